@@ -1,0 +1,107 @@
+"""Read every frame of a video file or an image folder, decoding ahead on a thread.
+
+For offline commands (replay, masks, bench, eval): no pacing, no drops. Decoding releases the
+GIL inside OpenCV, so prefetching overlaps it with processing on the second core.
+"""
+
+from __future__ import annotations
+
+import queue
+import re
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+_IMG_EXT = {".jpg", ".jpeg", ".png", ".bmp"}
+
+
+def list_images(folder: Path) -> list[tuple[int, Path]]:
+    """(number, path) of the frames in a folder; CDnet's in%06d.jpg keep their own numbering."""
+    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in _IMG_EXT)
+    out = []
+    for i, p in enumerate(files, 1):
+        m = re.search(r"(\d+)$", p.stem)
+        out.append((int(m.group(1)) if m else i, p))
+    return out
+
+
+def frame_count(path: str | Path) -> int:
+    p = Path(path)
+    if p.is_dir():
+        return len(list_images(p))
+    cap = cv2.VideoCapture(str(p))
+    n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+    cap.release()
+    return n
+
+
+def video_fps(path: str | Path, default: float = 10.0) -> float:
+    p = Path(path)
+    if p.is_dir():
+        return default
+    cap = cv2.VideoCapture(str(p))
+    f = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+    cap.release()
+    return f if 0 < f < 1000 else default
+
+
+def _produce(path: Path, q: queue.Queue, stop: threading.Event) -> None:
+    try:
+        if path.is_dir():
+            for num, p in list_images(path):
+                img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+                if img is None:
+                    raise IOError(f"cannot read image {p}")
+                while not stop.is_set():
+                    try:
+                        q.put((num, img), timeout=0.2)
+                        break
+                    except queue.Full:
+                        pass
+                if stop.is_set():
+                    return
+        else:
+            cap = cv2.VideoCapture(str(path))
+            if not cap.isOpened():
+                raise IOError(f"cannot open video {path}")
+            num = 1
+            while not stop.is_set():
+                ok, img = cap.read()
+                if not ok:
+                    break
+                while not stop.is_set():
+                    try:
+                        q.put((num, img), timeout=0.2)
+                        break
+                    except queue.Full:
+                        pass
+                num += 1
+            cap.release()
+        q.put(None)
+    except Exception as e:  # surfaced in the consumer
+        q.put(e)
+
+
+def iter_frames(path: str | Path, prefetch: int = 4) -> Iterator[tuple[int, np.ndarray]]:
+    """Yield (number, BGR image): 1-based for videos, the file's own number for folders."""
+    p = Path(path)
+    if not p.exists():
+        raise FileNotFoundError(f"no such video or folder: {p}")
+    q: queue.Queue = queue.Queue(maxsize=prefetch)
+    stop = threading.Event()
+    th = threading.Thread(target=_produce, args=(p, q, stop), daemon=True, name="frame-reader")
+    th.start()
+    try:
+        while True:
+            item = q.get()
+            if item is None:
+                return
+            if isinstance(item, Exception):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        th.join(timeout=2)

@@ -1,0 +1,185 @@
+"""Vehicle blob (image contour) -> footprint centre on the road, size and uncertainty.
+
+Three methods, selectable for comparison:
+
+- ``centroid``: the blob centroid ray-cast to the road (what a stock pipeline does). Biased
+  outward: a vehicle's roof and far side project beyond its footprint.
+- ``chassis``: the thesis' correction (eq. 3.5-3.6): the bounding-rectangle centre ray-cast to
+  the road, pulled toward the pole by d*h/(2H) with h from the vehicle's yaw.
+- ``box3d`` (default): exact for a box-shaped vehicle. Cast to the road from the camera centre,
+  the silhouette of a box with footprint F and height h is hull(F u T(F)), T the radial scaling
+  about the pole foot by s = H/(H-h) (the roof's "shadow" from a light at the camera). Along the
+  vehicle's own axes (heading from the track, else the silhouette's) each extent of F therefore
+  follows in closed form from the silhouette's extent: an edge on the pole's side is seen
+  directly, an edge beyond it is seen scaled by s. Height comes from the footprint length (cars
+  ~1.5 m, buses ~3.1 m).
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from .camera import FisheyeCamera
+from .config import Localisation as LocalisationConfig
+from .objects import Blob, Detection
+
+
+def height_for_length(length_m: float, cfg: LocalisationConfig) -> float:
+    """Typical vehicle height for a footprint length: cars 1.5, vans 2.1, trucks/buses ~3.1."""
+    if length_m <= 5.0:
+        return cfg.default_height_m
+    if length_m <= 6.5:
+        return cfg.default_height_m + (length_m - 5.0) / 1.5 * 0.6
+    return min(cfg.default_height_m + 0.6 + (length_m - 6.5) * 0.45, 3.3)
+
+
+def heading_to_axis(heading_deg: float) -> np.ndarray:
+    """Unit ENU vector of a heading measured clockwise from north."""
+    h = math.radians(heading_deg)
+    return np.array([math.sin(h), math.cos(h)])
+
+
+class Localiser:
+    def __init__(self, cfg: LocalisationConfig, camera: FisheyeCamera) -> None:
+        self.cfg = cfg
+        self.cam = camera
+        self.P = camera.pole_foot.astype(np.float64)
+        self.Hc = camera.height_m
+        self.gmap = camera.ground_map
+        self.area = camera.pixel_area_map
+
+    # ------------------------------------------------------------------ helpers
+    def _ground_pts(self, contour: np.ndarray) -> np.ndarray:
+        pts = contour.reshape(-1, 2)
+        h, w = self.gmap.shape[:2]
+        u = np.clip(pts[:, 0], 0, w - 1)
+        v = np.clip(pts[:, 1], 0, h - 1)
+        g = self.gmap[v, u].astype(np.float64)
+        return g[np.isfinite(g).all(axis=1)]
+
+    def _px_scale(self, blob: Blob) -> float:
+        h, w = self.area.shape
+        cx, cy = blob.centroid_px
+        a = float(self.area[min(max(int(cy), 0), h - 1), min(max(int(cx), 0), w - 1)])
+        return math.sqrt(a) if np.isfinite(a) else 1.0
+
+    def locate(self, blob: Blob, heading_prior_deg: float | None = None) -> Detection | None:
+        m = self.cfg.method
+        if m == "centroid":
+            return self._centroid(blob)
+        if m == "chassis":
+            return self._chassis(blob, heading_prior_deg)
+        return self._box3d(blob, heading_prior_deg)
+
+    def _detection(self, blob: Blob, x: float, y: float, L: float, W: float, yaw: float | None,
+                   sigma_iso: float, sigma_rad: float = 0.0) -> Detection:
+        r = np.array([x, y]) - self.P
+        n = np.linalg.norm(r)
+        rh = r / n if n > 1e-6 else np.array([1.0, 0.0])
+        cov = sigma_iso ** 2 * np.eye(2) + sigma_rad ** 2 * np.outer(rh, rh)
+        return Detection(x=float(x), y=float(y), cov=cov, length=float(L), width=float(W),
+                         yaw_deg=yaw, bbox=blob.bbox, area_px=blob.area_px, blob=blob)
+
+    # ------------------------------------------------------------------ methods
+    def _centroid(self, blob: Blob) -> Detection | None:
+        g = self.cam.pixel_to_ground(np.array([blob.centroid_px]))[0]
+        if not np.isfinite(g).all():
+            return None
+        pts = self._ground_pts(blob.contour)
+        L, W, yaw = _rect_dims(pts)
+        return self._detection(blob, g[0], g[1], L, W, yaw, 0.5 + 0.05 * np.hypot(*(g[:2] - self.P)))
+
+    def _chassis(self, blob: Blob, heading_prior_deg: float | None) -> Detection | None:
+        (cx, cy), _, _ = cv2.minAreaRect(blob.contour)
+        g = self.cam.pixel_to_ground(np.array([[cx, cy]]))[0]
+        if not np.isfinite(g).all():
+            return None
+        pts = self._ground_pts(blob.contour)
+        L, W, yaw = _rect_dims(pts)
+        phi = heading_prior_deg if heading_prior_deg is not None else (yaw or 0.0)
+        r = g[:2] - self.P
+        d = float(np.hypot(*r))
+        # eq. 3.6: theta = the point's azimuth, phi = the vehicle's yaw (same angular convention)
+        theta = math.degrees(math.atan2(r[0], r[1]))
+        hmax, hmin = self.cfg.h_max_m, self.cfg.h_min_m
+        h = (hmax - hmin) / 2 * abs(math.cos(math.radians(theta - phi))) + (hmax + hmin) / 2
+        err = d * h / (2 * self.Hc)  # eq. 3.5, toward the pole
+        xy = g[:2] - (r / d * err if d > 1e-6 else 0.0)
+        return self._detection(blob, xy[0], xy[1], L, W, yaw, 0.4 + 0.03 * d)
+
+    def _box3d(self, blob: Blob, heading_prior_deg: float | None) -> Detection | None:
+        pts = self._ground_pts(blob.contour)
+        if len(pts) < 3:
+            return None
+        if heading_prior_deg is not None:
+            yaw = float(heading_prior_deg)
+        else:
+            _, _, yaw = _rect_dims(pts)
+            if yaw is None:
+                yaw = 0.0
+        u = heading_to_axis(yaw)
+        v = np.array([u[1], -u[0]])
+        a = pts @ u
+        b = pts @ v
+        pu, pv = float(self.P @ u), float(self.P @ v)
+        amin, amax, bmin, bmax = float(a.min()), float(a.max()), float(b.min()), float(b.max())
+        H = self.cfg.default_height_m
+        for _ in range(3):
+            f1, f2, g1, g2 = _invert_extent(amin, amax, bmin, bmax, pu, pv, self.Hc, H)
+            L = f2 - f1
+            Hn = height_for_length(L, self.cfg)
+            if abs(Hn - H) < 0.05:
+                H = Hn
+                break
+            H = Hn
+        f1, f2, g1, g2 = _invert_extent(amin, amax, bmin, bmax, pu, pv, self.Hc, H)
+        L, W = max(f2 - f1, 0.3), max(g2 - g1, 0.3)
+        c = 0.5 * (f1 + f2) * u + 0.5 * (g1 + g2) * v
+        # Uncertainty: mask edges wrong by ~1.5 px each, height wrong by ~0.3 m (radial effect).
+        dH = 0.3
+        e1 = _invert_extent(amin, amax, bmin, bmax, pu, pv, self.Hc, min(H + dH, self.Hc * 0.8))
+        c2 = 0.5 * (e1[0] + e1[1]) * u + 0.5 * (e1[2] + e1[3]) * v
+        sig_rad = float(np.hypot(*(c2 - c)))
+        sig_px = 1.5 * self._px_scale(blob) * 1.4
+        return self._detection(blob, c[0], c[1], L, W, yaw if L >= W else (yaw + 90) % 360,
+                               math.hypot(0.12, sig_px), sig_rad)
+
+    def predicted_px(self, xs: np.ndarray, ys: np.ndarray, heights: np.ndarray) -> np.ndarray:
+        """Image position of vehicles at ENU (x, y) of given heights (mid-height point)."""
+        if len(xs) == 0:
+            return np.zeros((0, 2))
+        pw = np.stack([xs, ys, 0.5 * heights], axis=1)
+        return self.cam.world_to_pixel(pw)
+
+
+def _invert_extent(amin, amax, bmin, bmax, pu, pv, Hc, H):
+    """Footprint extents from silhouette extents along one pair of axes (see module doc)."""
+    s = Hc / max(Hc - H, 0.5)
+
+    def inv(lo, hi, p):
+        f1 = lo if lo >= p else p + (lo - p) / s
+        f2 = hi if hi <= p else p + (hi - p) / s
+        if f2 < f1:
+            f1 = f2 = 0.5 * (f1 + f2)
+        return f1, f2
+
+    f1, f2 = inv(amin, amax, pu)
+    g1, g2 = inv(bmin, bmax, pv)
+    return f1, f2, g1, g2
+
+
+def _rect_dims(pts: np.ndarray) -> tuple[float, float, float | None]:
+    """Length, width and long-axis heading (deg clockwise from north, mod 180) of road points."""
+    if len(pts) < 3:
+        return 0.0, 0.0, None
+    (cx, cy), (w, h), ang = cv2.minAreaRect(pts.astype(np.float32))
+    # OpenCV's angle is of the `w` side measured from +x (east) toward +y (north)
+    if w >= h:
+        L, W, a = w, h, ang
+    else:
+        L, W, a = h, w, ang + 90.0
+    heading = (90.0 - a) % 180.0  # math angle from east -> clockwise from north
+    return float(L), float(W), float(heading)

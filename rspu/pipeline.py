@@ -1,0 +1,152 @@
+"""The pure per-frame core: one BGR frame in, one ``rspu.tracks/1`` batch out.
+
+replay, the daemon's worker, bench and the tests all call this unchanged. State (background
+model, tracks) lives in the instance; nothing here does I/O except ``save_background``.
+
+Order per frame: background (with the previous frame's confirmed vehicles held out of learning)
+-> blobs (split by the tracker's predictions) -> footprints on the road (heading prior from the
+matching predicted track) -> tracker update -> WGS84.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .camera import FisheyeCamera
+from .config import Config
+from .geo import LocalFrame
+from .localise import Localiser, height_for_length
+from .messages import TrackBatch, TrackObject
+from .objects import Track
+from .roi import build_roi
+from .track.tracker import Tracker
+from .vision.background import make_background
+from .vision.detect import BlobDetector
+
+
+@dataclass
+class FrameResult:
+    batch: TrackBatch
+    mask: np.ndarray  # final foreground, uint8 0/255, full resolution
+    timings: dict[str, float] = field(default_factory=dict)
+    n_detections: int = 0
+    tracks: list[Track] = field(default_factory=list)  # reported tracks (in-process consumers)
+
+
+class Pipeline:
+    def __init__(self, cfg: Config, background: np.ndarray | None = None) -> None:
+        self.cfg = cfg
+        self.cam = FisheyeCamera.from_config(cfg.camera)
+        self.frame = LocalFrame.from_site(cfg.site)
+        self.roi = build_roi(cfg.roi, self.cam)
+        shape = (cfg.camera.height, cfg.camera.width)
+        self.bg = make_background(cfg.background, shape, roi=self.roi, initial=background)
+        self.detector = BlobDetector(cfg.detection, self.cam.pixel_area_map, self.roi)
+        self.localiser = Localiser(cfg.localisation, self.cam)
+        self.tracker = Tracker(cfg.tracking, cfg.fps)
+        self._hold: np.ndarray | None = None
+        self._shape = shape
+
+    # ------------------------------------------------------------------ per frame
+    def process(self, frame: np.ndarray, seq: int, capture_ns: int, t: float | None = None) -> FrameResult:
+        """``t`` (seconds) defaults to seq / fps: the source's frame index is the camera clock."""
+        if frame.shape[:2] != self._shape:
+            raise ValueError(f"frame is {frame.shape[1]}x{frame.shape[0]}, camera config says "
+                             f"{self._shape[1]}x{self._shape[0]}")
+        t = seq / self.cfg.fps if t is None else t
+        tm: dict[str, float] = {}
+        t0 = time.perf_counter()
+        mask = self.bg.apply(frame, self._hold)
+        t1 = time.perf_counter()
+        tm["background"] = t1 - t0
+
+        pred = [p for p in self.tracker.predict(t) if p.state == "confirmed"]
+        priors = self._priors_px(pred)
+        blobs, clean = self.detector.detect(mask, priors)
+        dets = []
+        for b in blobs:
+            d = self.localiser.locate(b, self._heading_prior(b, pred, priors))
+            if d is not None:
+                dets.append(d)
+        t2 = time.perf_counter()
+        tm["detection"] = t2 - t1
+
+        self.tracker.update(dets, t)
+        out = self.tracker.reportable()
+        t3 = time.perf_counter()
+        tm["tracking"] = t3 - t2
+
+        self._hold = self._hold_mask(out, dets)
+        objs = self._objects(out)
+        tm["geo"] = time.perf_counter() - t3
+        batch = TrackBatch(site=self.cfg.site.id, seq=seq, capture_ns=capture_ns, publish_ns=0,
+                           objects=objs)
+        return FrameResult(batch=batch, mask=clean if self.cfg.detection.fill_holes else mask,
+                           timings=tm, n_detections=len(dets), tracks=out)
+
+    # ------------------------------------------------------------------ helpers
+    def _priors_px(self, pred: list[Track]) -> np.ndarray:
+        if not pred:
+            return np.zeros((0, 2))
+        xs = np.array([p.x for p in pred])
+        ys = np.array([p.y for p in pred])
+        hs = np.array([height_for_length(p.length, self.cfg.localisation) for p in pred])
+        return self.localiser.predicted_px(xs, ys, hs)
+
+    @staticmethod
+    def _heading_prior(blob, pred: list[Track], priors: np.ndarray) -> float | None:
+        """Heading of the predicted track whose image position falls in (or nearest to) the blob."""
+        if not pred:
+            return None
+        x, y, w, h = blob.bbox
+        best, best_d = None, 1e18
+        cx, cy = blob.centroid_px
+        for p, (u, v) in zip(pred, priors):
+            if not (x - 0.25 * w <= u <= x + 1.25 * w and y - 0.25 * h <= v <= y + 1.25 * h):
+                continue
+            d = (u - cx) ** 2 + (v - cy) ** 2
+            if d < best_d:
+                best, best_d = p, d
+        if best is None or best.hits < 3:
+            return None
+        return best.heading_deg
+
+    def _hold_mask(self, out: list[Track], dets) -> np.ndarray | None:
+        """Pixels of blobs that belong to confirmed vehicles: the background must not learn them."""
+        idx = [t.det_index for t in out if t.det_index >= 0 and t.state == "confirmed"]
+        if not idx:
+            return None
+        m = np.zeros(self._shape, np.uint8)
+        cv2.drawContours(m, [dets[i].blob.contour for i in idx if dets[i].blob is not None], -1,
+                         255, cv2.FILLED)
+        return m
+
+    def _objects(self, out: list[Track]) -> list[TrackObject]:
+        if not out:
+            return []
+        xs = np.array([t.x for t in out])
+        ys = np.array([t.y for t in out])
+        lat, lon, _ = self.frame.to_wgs84(xs, ys, np.zeros_like(xs))
+        lat, lon = np.atleast_1d(lat), np.atleast_1d(lon)
+        objs = []
+        for i, t in enumerate(out):
+            sig = float(np.sqrt(max(np.trace(t.cov), 0.0) / 2.0))
+            objs.append(TrackObject(
+                track_id=t.id, lat=float(lat[i]), lon=float(lon[i]), x_m=round(t.x, 3),
+                y_m=round(t.y, 3), speed_mps=round(t.speed_mps, 3),
+                heading_deg=round(t.heading_deg % 360.0, 2), length_m=round(t.length, 2),
+                width_m=round(t.width, 2), stopped=bool(t.stopped), age_s=round(t.age_s, 2),
+                pos_sigma_m=round(sig, 3), bbox_px=[int(v) for v in t.bbox]))
+        return objs
+
+    # ------------------------------------------------------------------ background state
+    def background_image(self) -> np.ndarray:
+        return self.bg.background()
+
+    def save_background(self, path: str | Path) -> None:
+        self.bg.save(str(path))
