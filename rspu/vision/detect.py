@@ -143,7 +143,8 @@ def _concave_split(c: np.ndarray, box: tuple[int, int, int, int], depth_frac: fl
     long_ = max(rect[1])
     if long_ < 1.6 * short:  # not elongated: a single vehicle
         return [c]
-    deep = [(d[0][3] / 256.0, d[0][2]) for d in defects if d[0][3] / 256.0 > depth_frac * short]
+    defects = defects.reshape(-1, 4)  # (start, end, farthest, depth*256); layout varies by version
+    deep = [(d[3] / 256.0, int(d[2])) for d in defects if d[3] / 256.0 > depth_frac * short]
     if len(deep) < 2:
         return [c]
     deep.sort(reverse=True)

@@ -1,0 +1,154 @@
+#!/usr/bin/python3
+"""A real RTSP server for tests (GStreamer gst-rtsp-server), run with Debian's /usr/bin/python3.
+
+Why: the live source must be tested against a real camera-like server (reconnect after a kill,
+stall detection after SIGSTOP), not a mock. Usage:
+
+    /usr/bin/python3 tests/rtsp_server.py --port 8554 --mount /cam --pattern \
+        [--width 320 --height 240 --fps 10] [--user U --password W]
+    /usr/bin/python3 tests/rtsp_server.py --port 8554 --mount /cam --file clip.mp4 [--no-loop]
+
+--pattern: videotestsrc is-live=true ! x264enc tune=zerolatency (key frame every second so a
+client joining a shared stream decodes within 1 s). --file: an H.264 mp4 is passed through
+(qtdemux ! h264parse ! rtph264pay, no re-encode) and looped with segment seeks; make the clip
+with a short GOP (ffmpeg -g 10). Prints "READY rtsp://127.0.0.1:PORT/MOUNT" on stdout when
+listening; exits 1 with a message if the port cannot be bound.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+
+import gi
+
+gi.require_version("Gst", "1.0")
+gi.require_version("GstRtspServer", "1.0")
+from gi.repository import GLib, Gst, GstRtspServer  # noqa: E402
+
+
+def pattern_launch(width: int, height: int, fps: int, bitrate_kbps: int) -> str:
+    """Live test pattern encoded like a camera: H.264 baseline-ish, 1 s GOP, no B-frames."""
+    return (
+        f"( videotestsrc is-live=true pattern=ball ! "
+        f"video/x-raw,width={width},height={height},framerate={fps}/1,format=I420 ! "
+        f"x264enc tune=zerolatency speed-preset=ultrafast key-int-max={fps} bframes=0 "
+        f"bitrate={bitrate_kbps} threads=1 ! video/x-h264,profile=baseline ! "
+        f"rtph264pay name=pay0 pt=96 config-interval=1 )"
+    )
+
+
+def file_launch(path: str) -> str:
+    """Pass an H.264 mp4 through without re-encoding (no decoder needed on the server)."""
+    loc = path.replace("\\", "\\\\").replace('"', '\\"')
+    return (
+        f'( filesrc location="{loc}" ! qtdemux ! h264parse config-interval=-1 ! '
+        f"rtph264pay name=pay0 pt=96 config-interval=1 )"
+    )
+
+
+class LoopingFactory(GstRtspServer.RTSPMediaFactory):
+    """Media factory whose file pipeline loops (segment seek on SEGMENT_DONE) instead of EOS."""
+
+    def __init__(self, loop: bool) -> None:
+        super().__init__()
+        self._loop = loop
+        if loop:
+            self.connect("media-configure", self._on_configure)
+
+    def _on_configure(self, _factory, media) -> None:
+        pipeline = media.get_element()
+        bus = pipeline.get_bus() if hasattr(pipeline, "get_bus") else None
+        media.connect("prepared", self._on_prepared)
+        del bus
+
+    def _on_prepared(self, media) -> None:
+        pipe = media.get_element()
+        # The media's own bus watch swallows messages, so watch SEGMENT_DONE via a pad probe
+        # equivalent: ask for a segment seek once, and re-seek when the segment is done.
+        bin_ = pipe
+        parent = bin_.get_parent()
+        top = parent if parent is not None else bin_
+        bus = top.get_bus()
+        if bus is None:
+            return
+        bus.add_signal_watch()
+        bus.connect("message::segment-done", lambda _b, _m: self._seek(top, 0))
+        GLib.idle_add(lambda: self._seek(top, Gst.SeekFlags.FLUSH) and False)
+
+    @staticmethod
+    def _seek(pipe, extra) -> bool:
+        flags = Gst.SeekFlags.SEGMENT | extra
+        pipe.seek(1.0, Gst.Format.TIME, flags, Gst.SeekType.SET, 0, Gst.SeekType.NONE, -1)
+        return False
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--port", type=int, required=True)
+    ap.add_argument("--host", default="127.0.0.1")
+    ap.add_argument("--mount", default="/cam")
+    src = ap.add_mutually_exclusive_group()
+    src.add_argument("--file", help="H.264 mp4 to serve (passed through)")
+    src.add_argument("--pattern", action="store_true", help="live test pattern (default)")
+    ap.add_argument("--no-loop", action="store_true", help="--file: end the stream at EOF")
+    ap.add_argument("--width", type=int, default=320)
+    ap.add_argument("--height", type=int, default=240)
+    ap.add_argument("--fps", type=int, default=10)
+    ap.add_argument("--bitrate", type=int, default=0, help="kbit/s (pattern); default from size")
+    ap.add_argument("--user", default="")
+    ap.add_argument("--password", default="")
+    ap.add_argument("--not-shared", action="store_true", help="one pipeline per client")
+    args = ap.parse_args()
+
+    Gst.init(None)
+    loop = GLib.MainLoop()
+    server = GstRtspServer.RTSPServer()
+    server.set_address(args.host)
+    server.set_service(str(args.port))
+
+    if args.file:
+        factory = LoopingFactory(loop=not args.no_loop)
+        factory.set_launch(file_launch(args.file))
+    else:
+        factory = GstRtspServer.RTSPMediaFactory()
+        kbps = args.bitrate or max(200, args.width * args.height * args.fps // 10000)
+        factory.set_launch(pattern_launch(args.width, args.height, args.fps, kbps))
+    factory.set_shared(not args.not_shared)
+    factory.set_suspend_mode(GstRtspServer.RTSPSuspendMode.NONE)
+    factory.set_eos_shutdown(False)
+
+    if args.user:
+        auth = GstRtspServer.RTSPAuth()
+        token = GstRtspServer.RTSPToken()
+        token.set_string("media.factory.role", args.user)
+        auth.add_basic(GstRtspServer.RTSPAuth.make_basic(args.user, args.password), token)
+        server.set_auth(auth)
+        perms = GstRtspServer.RTSPPermissions()
+        perms.add_role_from_structure(
+            Gst.Structure.new_from_string(
+                f"{args.user}, media.factory.access=(boolean)true, "
+                "media.factory.construct=(boolean)true"
+            )
+        )
+        factory.set_permissions(perms)
+
+    server.get_mount_points().add_factory(args.mount, factory)
+    if server.attach(None) == 0:
+        print(f"ERROR cannot listen on {args.host}:{args.port}", file=sys.stderr, flush=True)
+        return 1
+
+    def _quit(*_a) -> bool:
+        loop.quit()
+        return False
+
+    GLib.unix_signal_add(GLib.PRIORITY_HIGH, signal.SIGTERM, _quit)
+    GLib.unix_signal_add(GLib.PRIORITY_HIGH, signal.SIGINT, _quit)
+    print(f"READY rtsp://{args.host}:{args.port}{args.mount}", flush=True)
+    loop.run()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,78 @@
+"""Config: the contract keys decode, errors name the key path, check-config exits 0/2."""
+
+import tomllib
+
+import pytest
+
+from rspu import config
+from rspu.cli import run
+
+CONTRACT = """
+[site]
+id = "univ-iowa"          # used in topic names
+latitude = 33.97562
+longitude = -117.32797
+altitude_m = 300.0
+[camera]
+model = "fisheye"
+width = 960
+height = 960
+K = [[310.0, 0.0, 479.5], [0.0, 310.0, 479.5], [0.0, 0.0, 1.0]]
+D = [0.0, 0.0, 0.0, 0.0]
+rvec = [3.14159265, 0.0, 0.0]
+tvec = [0.0, 0.0, 9.5]
+[source]
+url = "rtsp://user:pass@camera.example/stream1"
+realtime = true
+loop = false
+[zenoh]
+mode = "peer"
+listen = ["tcp/127.0.0.1:7447"]
+connect = []
+config_file = ""
+[metrics]
+listen = "127.0.0.1:9108"
+"""
+
+
+def test_contract_keys_decode(tmp_path):
+    p = tmp_path / "site.toml"
+    p.write_text(CONTRACT)
+    cfg = config.load(p)
+    assert cfg.site.id == "univ-iowa" and cfg.camera.tvec == [0.0, 0.0, 9.5]
+    assert cfg.zenoh.listen == ["tcp/127.0.0.1:7447"] and cfg.metrics.listen == "127.0.0.1:9108"
+    assert run(["check-config", str(p)]) == 0
+
+
+@pytest.mark.parametrize("patch,path", [
+    ({"site": {"latitude": 91.0}}, "site.latitude"),
+    ({"site": {"colour": "red"}}, "site.colour"),
+    ({"background": {"cascade": {"lr": 1.5}}}, "background.cascade.lr"),
+    ({"camera": {"K": [[0.0, 0, 1], [0, 1.0, 1], [0, 0, 1.0]]}}, "camera.K"),
+    ({"camera": {"D": [0.0, 0.0]}}, "camera.D"),
+    ({"zenoh": {"mode": "router"}}, "zenoh.mode"),
+    ({"zenoh": {"listen": [7447]}}, "zenoh.listen[0]"),
+    ({"metrics": {"listen": "nonsense"}}, "metrics.listen"),
+    ({"nosuchsection": {}}, "nosuchsection"),
+])
+def test_errors_name_the_key(tmp_path, patch, path, capsys):
+    with pytest.raises(config.ConfigError) as ei:
+        config.from_dict(patch)
+    assert ei.value.path == path
+    p = tmp_path / "bad.toml"
+    p.write_text(config.dumps_toml(patch) if patch.get("nosuchsection") is None else "[nosuchsection]\n")
+    assert run(["check-config", str(p)]) == 2
+    assert path in capsys.readouterr().err
+
+
+def test_missing_and_malformed_files(tmp_path, capsys):
+    assert run(["check-config", str(tmp_path / "nope.toml")]) == 2
+    p = tmp_path / "broken.toml"
+    p.write_text("[site\nid=")
+    assert run(["check-config", str(p)]) == 2
+    assert "invalid TOML" in capsys.readouterr().err
+
+
+def test_toml_writer_round_trips():
+    cfg = config.from_dict(tomllib.loads(CONTRACT))
+    assert config.from_dict(tomllib.loads(config.to_toml(cfg))) == cfg
