@@ -51,6 +51,8 @@ class Pipeline:
         self.tracker = Tracker(cfg.tracking, cfg.fps)
         self._hold: np.ndarray | None = None
         self._shape = shape
+        self._moved: dict[int, tuple[float, int]] = {}  # track id -> (fastest speed, last frame)
+        self._n = 0
 
     # ------------------------------------------------------------------ per frame
     def process(self, frame: np.ndarray, seq: int, capture_ns: int, t: float | None = None) -> FrameResult:
@@ -117,8 +119,19 @@ class Pipeline:
         return best.heading_deg
 
     def _hold_mask(self, out: list[Track], dets) -> np.ndarray | None:
-        """Pixels of blobs that belong to confirmed vehicles: the background must not learn them."""
-        idx = [t.det_index for t in out if t.det_index >= 0 and t.state == "confirmed"]
+        """Pixels of blobs that belong to confirmed vehicles: the background must not learn them.
+
+        Only vehicles seen moving are held: a blob that never moved (a ghost left in the
+        bootstrap background, a parked car) must be free to fade into the background.
+        """
+        self._n += 1
+        for t in out:
+            prev = self._moved.get(t.id, (0.0, 0))[0]
+            self._moved[t.id] = (max(prev, t.speed_mps), self._n)
+        if self._n % 256 == 0:  # forget vehicles not reported for a while
+            self._moved = {k: v for k, v in self._moved.items() if self._n - v[1] < 600}
+        idx = [t.det_index for t in out if t.det_index >= 0 and t.state == "confirmed"
+               and self._moved[t.id][0] >= 1.5]
         if not idx:
             return None
         m = np.zeros(self._shape, np.uint8)

@@ -1,0 +1,200 @@
+"""``rspu bench``: background methods side by side through the same pipeline on the same frames.
+
+Speed claims are ratios within one run: every method sees the same decoded frames in memory, in
+the same process, one after the other, and the table shows accuracy (CLEAR-MOT in metres,
+position error, stopped/moving recall, pixel F-measure) next to per-stage medians and p95.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import msgspec
+import numpy as np
+
+from . import config as config_mod
+from .messages import to_json, to_msgpack
+from .progress import Progress
+
+STAGES = ("decode", "background", "detection", "tracking", "geo", "encode")
+
+# name -> config overrides (section -> fields)
+VARIANTS: dict[str, dict[str, dict]] = {
+    "cascade": {"background": {"method": "cascade"}},
+    "mog2": {"background": {"method": "mog2"}},
+    "knn": {"background": {"method": "knn"}},
+    # what a stock OpenCV pipeline does: MOG2, blob centroid ray-cast, no splitting
+    "stock": {"background": {"method": "mog2"}, "localisation": {"method": "centroid"},
+              "detection": {"split_merged": False}},
+    "thesis": {"background": {"method": "cascade"}, "localisation": {"method": "chassis"}},
+}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--scene", help="a scene folder written by `rspu simulate`")
+    g.add_argument("--preset", default="default", help="simulate this preset (cached)")
+    p.add_argument("--seconds", type=float, default=60.0, help="length of a simulated scene")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--methods", default="cascade,mog2,knn,stock",
+                   help=f"comma list of {', '.join(VARIANTS)}")
+    p.add_argument("--max-frames", type=int, default=0)
+    p.add_argument("--json", help="write all numbers here")
+    p.add_argument("--keep", help="keep tracks and masks of each method under this folder")
+
+
+def _override(cfg: config_mod.Config, patch: dict[str, dict]) -> config_mod.Config:
+    raw = msgspec.to_builtins(cfg)
+    for sec, kv in patch.items():
+        raw.setdefault(sec, {}).update(kv)
+    return config_mod.from_dict(raw)
+
+
+def scene_dir(preset: str, seconds: float, seed: int) -> Path:
+    """Simulate (once) into the user cache; the folder is reused while its inputs match."""
+    from .cli import run as cli_run
+
+    base = Path(os.environ.get("RSPU_CACHE", Path.home() / ".cache" / "rspu"))
+    d = base / f"scene-{preset}-{seconds:g}s-seed{seed}"
+    if not (d / "gt.jsonl").exists() or not (d / "video.mp4").exists():
+        d.mkdir(parents=True, exist_ok=True)
+        rc = cli_run(["simulate", "--out", str(d), "--seconds", f"{seconds:g}", "--seed", str(seed),
+                      "--preset", preset])
+        if rc != 0:
+            raise SystemExit(rc)
+    return d
+
+
+def _stats(v: list[float]) -> tuple[float, float]:
+    a = np.asarray(v) * 1000.0
+    return (float(np.median(a)), float(np.percentile(a, 95))) if len(a) else (0.0, 0.0)
+
+
+def run_variant(cfg: config_mod.Config, frames: list[np.ndarray], decode_s: list[float],
+                out_dir: Path, label: str) -> dict:
+    """Process the frames; write tracks.jsonl and masks; return per-stage times."""
+    from .pipeline import Pipeline
+
+    pipe = Pipeline(cfg)
+    (out_dir / "masks").mkdir(parents=True, exist_ok=True)
+    st: dict[str, list[float]] = {k: [] for k in STAGES}
+    st["decode"] = list(decode_s)
+    prog = Progress(len(frames), f"bench {label}")
+    t_all = 0.0
+    with open(out_dir / "tracks.jsonl", "wb") as f:
+        for seq, img in enumerate(frames):
+            t0 = time.perf_counter()
+            res = pipe.process(img, seq, time.time_ns())
+            t1 = time.perf_counter()
+            res.batch.publish_ns = time.time_ns()
+            to_msgpack(res.batch)
+            t2 = time.perf_counter()
+            t_all += (t2 - t0)
+            for k, v in res.timings.items():
+                st.setdefault(k, []).append(v)
+            st["encode"].append(t2 - t1)
+            f.write(to_json(res.batch) + b"\n")
+            cv2.imwrite(str(out_dir / "masks" / f"bin{seq + 1:06d}.png"), res.mask,
+                        [cv2.IMWRITE_PNG_COMPRESSION, 1])
+            prog.update()
+    prog.close()
+    dec = float(np.sum(decode_s))
+    return {"stages_ms": {k: _stats(v) for k, v in st.items()},
+            "fps_core": len(frames) / t_all if t_all else 0.0,
+            "fps_with_decode": len(frames) / (t_all + dec) if t_all else 0.0}
+
+
+def score(scene: Path, out_dir: Path) -> dict:
+    from .evaluate import EvalParams, evaluate_tracking, load_gt, load_tracks, pixel_metrics, pole_foot_from_site
+
+    res: dict = {}
+    if (scene / "gt.jsonl").exists():
+        p = EvalParams(pole_foot=pole_foot_from_site(scene / "site.toml"))
+        res["tracking"] = {k: v for k, v in evaluate_tracking(
+            load_gt(scene / "gt.jsonl"), load_tracks(out_dir / "tracks.jsonl"), p).items()
+            if not k.startswith("_")}
+    if (scene / "groundtruth").is_dir():
+        res["pixels"] = pixel_metrics(scene, out_dir / "masks")
+    return res
+
+
+def _g(d: dict, *keys, default=float("nan")):
+    for k in keys:
+        if not isinstance(d, dict) or k not in d or d[k] is None:
+            return default
+        d = d[k]
+    return d
+
+
+def format_table(rows: dict[str, dict]) -> str:
+    hdr = (f"{'method':<8} {'MOTA':>6} {'IDF1':>5} {'IDSW':>5} {'err':>5} {'p95':>5} {'stopR':>5} "
+           f"{'movR':>5} {'pixF':>5} | " + " ".join(f"{s[:5]:>11}" for s in STAGES) + f" | {'FPS':>5} {'+dec':>5}")
+    lines = [hdr, "-" * len(hdr)]
+    for name, r in rows.items():
+        t, px = r.get("tracking", {}), r.get("pixels", {})
+        acc = (f"{_g(t, 'mota'):6.3f} {_g(t, 'idf1'):5.3f} {int(_g(t, 'idsw', default=0)):5d} "
+               f"{_g(t, 'error_m', 'mean'):5.2f} {_g(t, 'error_m', 'p95'):5.2f} "
+               f"{_g(t, 'stopped', 'recall'):5.3f} {_g(t, 'moving', 'recall'):5.3f} {_g(px, 'f_measure'):5.3f}")
+        sm = r["stages_ms"]
+        tm = " ".join(f"{sm[s][0]:5.1f}/{sm[s][1]:5.1f}" for s in STAGES)
+        lines.append(f"{name:<8} {acc} | {tm} | {r['fps_core']:5.1f} {r['fps_with_decode']:5.1f}")
+    lines.append("stage columns: median/p95 ms per frame; FPS = core only, +dec = including decode")
+    return "\n".join(lines)
+
+
+def main(args: argparse.Namespace) -> int:
+    scene = Path(args.scene) if args.scene else scene_dir(args.preset, args.seconds, args.seed)
+    cfg = config_mod.load(scene / "site.toml")
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    for m in methods:
+        if m not in VARIANTS:
+            print(f"rspu bench: unknown method {m!r} (choose from {', '.join(VARIANTS)})")
+            return 2
+    frames, dec = [], []
+    cap = cv2.VideoCapture(str(scene / "video.mp4"))
+    while True:
+        t0 = time.perf_counter()
+        ok, img = cap.read()
+        if not ok or (args.max_frames and len(frames) >= args.max_frames):
+            break
+        dec.append(time.perf_counter() - t0)
+        frames.append(img)
+    cap.release()
+    if not frames:
+        print(f"rspu bench: no frames in {scene / 'video.mp4'}")
+        return 2
+    print(f"bench: {len(frames)} frames of {scene} ({frames[0].shape[1]}x{frames[0].shape[0]}), "
+          f"methods {', '.join(methods)}")
+    keep = Path(args.keep) if args.keep else None
+    tmp = tempfile.TemporaryDirectory(prefix="rspu-bench-") if keep is None else None
+    root = keep or Path(tmp.name)
+    rows: dict[str, dict] = {}
+    try:
+        for m in methods:
+            out = root / m
+            r = run_variant(_override(cfg, VARIANTS[m]), frames, dec, out, m)
+            r.update(score(scene, out) if args.max_frames == 0 else {})
+            rows[m] = r
+        try:
+            from .vision.background import bench_background
+
+            rows_bg = bench_background(frames[: min(len(frames), 150)], cfg.background)
+        except Exception as e:  # the table above is the main result
+            rows_bg = {"error": str(e)}
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+    print()
+    print(format_table(rows))
+    print(f"\nbackground apply alone, same frames (ms): {json.dumps(rows_bg)}")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"scene": str(scene), "frames": len(frames),
+                                               "methods": rows, "background": rows_bg}, indent=1,
+                                              default=float))
+    return 0
