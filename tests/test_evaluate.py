@@ -418,3 +418,13 @@ def test_speed_1200_frames(tmp_path):
     r = ev.evaluate_tracking(gt, hyp, ev.EvalParams())
     assert time.perf_counter() - t0 < 5.0
     assert r["gt"] == 36000 and r["mota"] > 0.9 and not math.isnan(r["idf1"])
+
+
+def test_switch_during_occlusion_is_counted(tmp_path):
+    """A track change while the car is hidden (don't-care) is an ID switch once it is scored again."""
+    gt = [[{"id": 1, "x_m": float(k), "y_m": 0.0, "visible_px": 5 if 3 <= k < 6 else 500}]
+          for k in range(9)]
+    t = score(tmp_path, gt, [[(1 if k < 3 else 2, float(k), 0.0)] for k in range(9)])
+    assert (t["gt"], t["tp"], t["idsw"], t["dontcare_matches"], t["fp"]) == (6, 6, 1, 3, 0)
+    t = score(tmp_path, gt, [[(1, float(k), 0.0)] for k in range(9)])
+    assert (t["idsw"], t["idf1"]) == (0, 1.0)

@@ -1,0 +1,68 @@
+"""Annotated preview frame: what an operator looks at to see that the unit sees vehicles.
+
+Draws each published track's box footprint on the road (through the fisheye model, so it bends
+like the lane markings), its id, speed and a stopped marker, and a header with the site, frame
+number and track count.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from .camera import FisheyeCamera
+from .messages import TrackBatch
+
+
+def _footprint(o, n: int = 6) -> np.ndarray:
+    h = math.radians(o.heading_deg)
+    u = np.array([math.sin(h), math.cos(h)])
+    v = np.array([u[1], -u[0]])
+    c = np.array([o.x_m, o.y_m])
+    L, W = max(o.length_m, 0.5), max(o.width_m, 0.5)
+    corners = [c + a * L / 2 * u + b * W / 2 * v for a, b in ((1, 1), (1, -1), (-1, -1), (-1, 1))]
+    pts = []
+    for i in range(4):
+        p, q = corners[i], corners[(i + 1) % 4]
+        pts += [p + (q - p) * k / n for k in range(n)]
+    return np.column_stack([np.asarray(pts), np.zeros(len(pts))])
+
+
+def annotate(frame: np.ndarray, batch: TrackBatch, cam: FisheyeCamera,
+             mask: np.ndarray | None = None) -> np.ndarray:
+    img = frame.copy()
+    if mask is not None:
+        tint = img.copy()
+        tint[mask > 0] = (0.5 * tint[mask > 0] + (0, 90, 0)).astype(np.uint8)
+        img = tint
+    for o in batch.objects:
+        uv = cam.world_to_pixel(_footprint(o))
+        if not np.isfinite(uv).all():
+            continue
+        col = (0, 0, 255) if o.stopped else (0, 255, 255)
+        cv2.polylines(img, [np.round(uv).astype(np.int32)], True, col, 2, cv2.LINE_AA)
+        x, y, w, h = o.bbox_px
+        label = f"{o.track_id} {o.speed_mps * 3.6:.0f}km/h" + (" STOP" if o.stopped else "")
+        cv2.putText(img, label, (int(x), max(int(y) - 4, 10)), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
+                    (0, 0, 0), 3, cv2.LINE_AA)
+        cv2.putText(img, label, (int(x), max(int(y) - 4, 10)), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
+                    col, 1, cv2.LINE_AA)
+    pf = cam.world_to_pixel(np.array([[*cam.pole_foot, 0.0]]))[0]
+    cv2.drawMarker(img, (int(pf[0]), int(pf[1])), (255, 0, 255), cv2.MARKER_CROSS, 14, 2)
+    head = f"{batch.site}  frame {batch.seq}  {len(batch.objects)} vehicles"
+    cv2.putText(img, head, (10, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (0, 0, 0), 4, cv2.LINE_AA)
+    cv2.putText(img, head, (10, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (255, 255, 255), 1, cv2.LINE_AA)
+    return img
+
+
+def write_preview(path: str, frame: np.ndarray, batch: TrackBatch, cam: FisheyeCamera,
+                  mask: np.ndarray | None = None) -> None:
+    """Write atomically (tmp + rename) so a viewer never sees half a JPEG."""
+    import os
+
+    img = annotate(frame, batch, cam, mask)
+    tmp = f"{path}.tmp.jpg"
+    cv2.imwrite(tmp, img, [cv2.IMWRITE_JPEG_QUALITY, 85])
+    os.replace(tmp, path)
