@@ -87,6 +87,16 @@ class Cascade(_S):
     g2_lr: Unit = 0.005  # g2 follows the raw frames; its lr sets how fast light changes are learned
     k_sigma: Pos = 2.5  # ||Z - mu|| < k sigma matches a component (eq. 3.4)
     morph_px: NonNegInt = 3  # MorphoTrans kernel size (Algorithm 1 steps 6, 12)
+    min_model_px: PosInt = 320  # the model's longer side is at least this (small videos: full res)
+    sigma_min: Pos = 3.0  # variance floor of the Gaussian modules (grey levels)
+    gain_cell_px: PosInt = 16  # illumination gain field: one cell per this many model pixels
+    gain_sigma_cells: Pos = 2.0  # smoothing of the gain field (cells)
+    gain_max_step: Unit = 0.08  # largest per-frame relative illumination change followed
+    blink_lr: Unit = 0.02  # EMA rate of the per-pixel blink (flicker) rate
+    blink_gain: NonNeg = 6.0  # threshold multiplier 1 + blink_gain * blink_rate (vegetation)
+    ghost_every: NonNegInt = 10  # frames between ghost checks (0 = never)
+    ghost_edge_ratio: Pos = 1.5  # outline gradient background/frame above which it is a ghost
+    ghost_checks: PosInt = 3  # consecutive static-foreground checks before the edge test
 
 
 class Background(_S):
@@ -95,10 +105,16 @@ class Background(_S):
     bootstrap_frames: NonNegInt = 30  # frames used to build the initial background
     image: str = ""  # saved background to start from (skips bootstrap); see save_path
     save_path: str = ""  # where `save_background` writes (daemon: also on shutdown)
-    fg_threshold: Pos = 30.0  # final foreground: distance of frame to background
+    fg_threshold: Pos = 22.0  # final foreground: RGB distance of frame to background (cascade)
     history: PosInt = 500  # mog2/knn
     var_threshold: Pos = 16.0  # mog2
     dist2_threshold: Pos = 400.0  # knn
+    open_px: NonNegInt = 3  # final opening of the output mask (all methods)
+    shadow_suppression: bool = True  # remove cast shadows from the output mask
+    shadow_ratio_min: Unit = 0.35  # a shadow is darker than the background by this ratio range
+    shadow_ratio_max: Unit = 0.9
+    shadow_chroma: Unit = 0.12  # max relative per-channel ratio deviation (same chromaticity)
+    shadow_texture: Pos = 6.0  # max mean gradient difference (grey levels/px) (same texture)
 
 
 class Detection(_S):
@@ -119,12 +135,49 @@ class Localisation(_S):
 
 
 class Tracking(_S):
-    gate_m: Pos = 4.0  # association gate (Mahalanobis-scaled) in metres
+    """Multi-object tracker (rspu.track): IMM constant-velocity Kalman + cascaded Hungarian."""
+
+    gate_m: Pos = 4.0  # Euclidean association gate in metres, widened by the prediction's sigma
     confirm_hits: PosInt = 3
     max_lost_s: Pos = 2.0  # a track unseen this long is dropped
     stopped_speed_mps: NonNeg = 0.5
-    process_noise: Pos = 2.0  # acceleration std (m/s^2) of the constant-velocity model
-    meas_sigma_m: Pos = 0.4
+    process_noise: Pos = 2.0  # acceleration std (m/s^2) of the manoeuvring CV model
+    meas_sigma_m: Pos = 0.4  # measurement sigma used when a detection's cov is missing/invalid
+    # --- added by the tracker (defaults are the tested values) ---
+    process_noise_low: Pos = 0.15  # acceleration std of the quiet CV model (cruise / stopped)
+    # IMM model set: quiet CV + manoeuvring CV and/or CA, optionally a zero-velocity model
+    imm_models: Literal["cv2", "cv_ca", "cv2_ca", "zv_cv_ca", "zv_cv2_ca"] = "zv_cv2_ca"
+    zv_noise: Pos = 0.05  # position random walk (m/sqrt(s)) of the zero-velocity model
+    zv_entry_speed_mps: Pos = 1.0  # switching into the ZV model fades out above this speed
+    jerk_noise: Pos = 3.0  # jerk std (m/s^3) of the constant-acceleration model
+    init_accel_sigma_mps2: Pos = 2.0  # acceleration prior std of a new track (CA model)
+    imm_switch_rate: Pos = 0.5  # model switches per second (IMM transition matrix)
+    meas_floor_m: NonNeg = 0.1  # added (in quadrature) to every detection's sigma
+    init_speed_sigma_mps: Pos = 10.0  # velocity prior std of a new track
+    max_speed_mps: NonNeg = 30.0  # plausibility gate for tentative tracks (0 = off)
+    gate_chi2: Pos = 13.8  # Mahalanobis gate (2 dof; 13.8 = 99.9 %)
+    gate_growth_max_m: NonNeg = 4.0  # max widening of gate_m by 3 sigma of the predicted position
+    size_cost: NonNeg = 1.0  # weight of the (log length/width ratio)^2 term in the cost
+    confirm_window_s: Pos = 1.0  # confirm_hits must arrive within this time of the first hit
+    tentative_max_misses: NonNegInt = 1  # consecutive misses a tentative track survives
+    max_lost_stopped_s: Pos = 10.0  # longer patience for stopped tracks (background absorption)
+    stopped_confirm_s: NonNeg = 2.0  # ...that have been stopped at least this long
+    coast_s: NonNeg = 0.5  # confirmed tracks are still reported this long after their last hit
+    coast_max_sigma_m: Pos = 2.0  # ...if their predicted position sigma is below this
+    coast_damp_s: Pos = 0.5  # velocity time constant while coasting, for slow tracks
+    coast_damp_below_mps: NonNeg = 2.0  # tracks slower than this are damped while coasting
+    stopped_hysteresis: Annotated[float, Meta(ge=1.0)] = 2.0  # leave "stopped" above x * speed
+    heading_min_speed_mps: NonNeg = 1.0  # heading from velocity only above this speed
+    heading_max_sigma_deg: Pos = 25.0  # ...and only if the velocity's direction sigma is below this
+    heading_sigma_ref_deg: Pos = 6.0  # sigmas above this only partly update the heading
+    yaw_fuse: Unit = 0.0  # weight of a footprint-yaw correction of the velocity heading (0 = off;
+    # only for a localiser whose yaw is measured independently of the heading prior it is given)
+    yaw_fuse_ema: Unit = 0.5  # EMA weight of the newest yaw residual
+    yaw_fuse_gate_deg: Annotated[float, Meta(ge=0.0, le=90.0)] = 30.0  # larger residuals ignored
+    speed_ema: Unit = 0.5  # EMA weight of the newest speed
+    size_ema: Unit = 0.2  # EMA weight of the newest length/width
+    yaw_ema: Unit = 0.3  # EMA weight of the newest footprint yaw (heading of never-moved tracks)
+    spawn_min_dist_m: NonNeg = 2.0  # no new track this close to a track updated this frame
 
 
 class Output(_S):
@@ -133,13 +186,26 @@ class Output(_S):
 
 
 class Source(_S):
-    url: str = ""
-    realtime: bool = True
-    loop: bool = False
+    """Frame ingest (rspu.source): rtsp(s)/http camera URL, video file, or image folder."""
+
+    url: str = ""  # rtsp://user:pass@host/path, a video file (or file://), or an image folder
+    realtime: bool = True  # files/folders: pace at their FPS and keep only the newest frame
+    loop: bool = False  # files/folders: restart at the end (seq keeps increasing)
+    # Capped exponential backoff between reconnect attempts. The cap bounds how long after the
+    # camera comes back the first frame arrives (<= cap + ~1 s open/first key frame).
     reconnect_min_s: Pos = 0.5
-    reconnect_max_s: Pos = 10.0
+    reconnect_max_s: Pos = 1.0
     stall_timeout_s: Pos = 1.5  # no frame for this long = camera stalled
     open_timeout_s: Pos = 3.0
+    read_timeout_s: Pos = 2.0  # FFmpeg read timeout (CAP_PROP_READ_TIMEOUT_MSEC)
+    transport: Literal["tcp", "udp"] = "tcp"  # RTSP transport (OPENCV_FFMPEG_CAPTURE_OPTIONS)
+    probe_s: Annotated[float, Meta(ge=0.0, le=10.0)] = 0.5  # FFmpeg analyzeduration at open
+    ffmpeg_options: str = ""  # extra "key;value|key;value" FFmpeg options for live sources
+    fps: Annotated[float, Meta(gt=0.0, le=240.0)] = 10.0  # image folders; files lacking FPS
+
+    def __post_init__(self) -> None:
+        if self.reconnect_max_s < self.reconnect_min_s:
+            raise ValueError("reconnect_max_s: must be >= reconnect_min_s")
 
 
 class Zenoh(_S):
@@ -161,8 +227,11 @@ class Metrics(_S):
 class Worker(_S):
     restart_budget: NonNegInt = 5  # restarts allowed per restart_window_s
     restart_window_s: Pos = 300.0
-    hang_timeout_s: Pos = 5.0
+    hang_timeout_s: Pos = 5.0  # no result for an in-flight frame this long = worker hung
     ring_slots: Annotated[int, Meta(ge=2, le=64)] = 4
+    startup_timeout_s: Pos = 60.0  # a new worker must report ready within this
+    slow_retry_s: Pos = 60.0  # restart interval once the restart budget is spent
+    background_save_s: Pos = 30.0  # how often the worker's background is saved for restarts
 
 
 class Log(_S):

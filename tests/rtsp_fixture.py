@@ -58,19 +58,27 @@ def rtsp_available() -> bool:
     return not rtsp_unavailable_reason()
 
 
-def _skip_marker():
-    reason = rtsp_unavailable_reason()
-    return pytest.mark.skipif(bool(reason), reason=reason or "ok")
+def rtsp_required() -> bool:
+    """In CI (CI=true) or with RSPU_REQUIRE_RTSP=1 a missing server is a failure, not a skip."""
+    flag = os.environ.get("RSPU_REQUIRE_RTSP", os.environ.get("CI", ""))
+    return flag.strip().lower() in ("1", "true", "yes")
 
 
-class _LazySkip:
-    """``@requires_rtsp`` adds the rtsp mark and a skipif evaluated at collection."""
+class _RequiresRtsp:
+    """``@requires_rtsp``: the rtsp mark plus a skip (or, when required, a failure) with reason."""
 
     def __call__(self, fn):
-        return pytest.mark.rtsp(_skip_marker()(fn))
+        reason = rtsp_unavailable_reason()
+        if reason and rtsp_required():
+            @functools.wraps(fn)
+            def failing(*_a, **_k):
+                pytest.fail(f"RTSP tests are required here (CI / RSPU_REQUIRE_RTSP) but: {reason}")
+
+            return pytest.mark.rtsp(failing)
+        return pytest.mark.rtsp(pytest.mark.skipif(bool(reason), reason=reason or "ok")(fn))
 
 
-requires_rtsp = _LazySkip()
+requires_rtsp = _RequiresRtsp()
 
 
 def free_port() -> int:

@@ -6,12 +6,14 @@ stall detection after SIGSTOP), not a mock. Usage:
 
     /usr/bin/python3 tests/rtsp_server.py --port 8554 --mount /cam --pattern \
         [--width 320 --height 240 --fps 10] [--user U --password W]
-    /usr/bin/python3 tests/rtsp_server.py --port 8554 --mount /cam --file clip.mp4 [--no-loop]
+    /usr/bin/python3 tests/rtsp_server.py --port 8554 --mount /cam --file clip.mp4
 
 --pattern: videotestsrc is-live=true ! x264enc tune=zerolatency (key frame every second so a
 client joining a shared stream decodes within 1 s). --file: an H.264 mp4 is passed through
-(qtdemux ! h264parse ! rtph264pay, no re-encode) and looped with segment seeks; make the clip
-with a short GOP (ffmpeg -g 10). Prints "READY rtsp://127.0.0.1:PORT/MOUNT" on stdout when
+(qtdemux ! h264parse ! rtph264pay, no re-encode; the server has no H.264 decoder) and played
+ONCE (looping via an RTSPMedia subclass did not work with PyGObject here); for long runs make a
+long clip: `ffmpeg -stream_loop 20 -i in.mp4 -c copy long.mp4`, with a short GOP (-g 10) so
+clients joining the shared stream decode quickly. Prints "READY rtsp://127.0.0.1:PORT/MOUNT" on stdout when
 listening; exits 1 with a message if the port cannot be bound.
 """
 
@@ -48,42 +50,6 @@ def file_launch(path: str) -> str:
     )
 
 
-class LoopingFactory(GstRtspServer.RTSPMediaFactory):
-    """Media factory whose file pipeline loops (segment seek on SEGMENT_DONE) instead of EOS."""
-
-    def __init__(self, loop: bool) -> None:
-        super().__init__()
-        self._loop = loop
-        if loop:
-            self.connect("media-configure", self._on_configure)
-
-    def _on_configure(self, _factory, media) -> None:
-        pipeline = media.get_element()
-        bus = pipeline.get_bus() if hasattr(pipeline, "get_bus") else None
-        media.connect("prepared", self._on_prepared)
-        del bus
-
-    def _on_prepared(self, media) -> None:
-        pipe = media.get_element()
-        # The media's own bus watch swallows messages, so watch SEGMENT_DONE via a pad probe
-        # equivalent: ask for a segment seek once, and re-seek when the segment is done.
-        bin_ = pipe
-        parent = bin_.get_parent()
-        top = parent if parent is not None else bin_
-        bus = top.get_bus()
-        if bus is None:
-            return
-        bus.add_signal_watch()
-        bus.connect("message::segment-done", lambda _b, _m: self._seek(top, 0))
-        GLib.idle_add(lambda: self._seek(top, Gst.SeekFlags.FLUSH) and False)
-
-    @staticmethod
-    def _seek(pipe, extra) -> bool:
-        flags = Gst.SeekFlags.SEGMENT | extra
-        pipe.seek(1.0, Gst.Format.TIME, flags, Gst.SeekType.SET, 0, Gst.SeekType.NONE, -1)
-        return False
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--port", type=int, required=True)
@@ -92,7 +58,6 @@ def main() -> int:
     src = ap.add_mutually_exclusive_group()
     src.add_argument("--file", help="H.264 mp4 to serve (passed through)")
     src.add_argument("--pattern", action="store_true", help="live test pattern (default)")
-    ap.add_argument("--no-loop", action="store_true", help="--file: end the stream at EOF")
     ap.add_argument("--width", type=int, default=320)
     ap.add_argument("--height", type=int, default=240)
     ap.add_argument("--fps", type=int, default=10)
@@ -109,7 +74,7 @@ def main() -> int:
     server.set_service(str(args.port))
 
     if args.file:
-        factory = LoopingFactory(loop=not args.no_loop)
+        factory = GstRtspServer.RTSPMediaFactory()
         factory.set_launch(file_launch(args.file))
     else:
         factory = GstRtspServer.RTSPMediaFactory()
