@@ -72,9 +72,26 @@ class FisheyeCamera:
         t2 = theta * theta
         return theta * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
 
-    def _theta_from_d(self, theta_d: np.ndarray) -> np.ndarray:
-        """Invert theta_d(theta) by Newton's method (monotonic on the lens' working range)."""
+    @cached_property
+    def theta_max(self) -> float:
+        """Largest view angle (rad, <= 180 deg) up to which theta_d(theta) keeps increasing.
+
+        Beyond it the polynomial folds back and a pixel would have two rays; such pixels
+        (outside the lens' real image circle) get no ray at all.
+        """
+        th = np.linspace(0.0, np.pi, 4001)
         k1, k2, k3, k4 = self.D
+        t2 = th * th
+        df = 1 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
+        bad = np.nonzero(df <= 0)[0]
+        return float(th[bad[0] - 1]) if len(bad) else float(np.pi)
+
+    def _theta_from_d(self, theta_d: np.ndarray) -> np.ndarray:
+        """Invert theta_d(theta) by Newton's method on [0, theta_max]; NaN outside that range."""
+        k1, k2, k3, k4 = self.D
+        td_max = float(self._theta_d(np.array([self.theta_max]))[0])
+        out_of_range = theta_d > td_max
+        theta_d = np.minimum(theta_d, td_max)
         theta = theta_d.copy()
         for _ in range(30):
             t2 = theta * theta
@@ -82,9 +99,10 @@ class FisheyeCamera:
             df = 1 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
             step = f / np.where(np.abs(df) < 1e-12, 1e-12, df)
             theta = theta - step
+            theta = np.clip(theta, 0.0, self.theta_max)
             if np.all(np.abs(step) < 1e-14):
                 break
-        return theta
+        return np.where(out_of_range, np.nan, theta)
 
     # ----------------------------------------------------------------- projection
     def camera_to_pixel(self, pc: np.ndarray) -> np.ndarray:

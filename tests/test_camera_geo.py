@@ -79,3 +79,15 @@ def test_enu_wgs84_round_trip_and_geodesic_distance():
     la, lo, hh = lf.to_wgs84(0.0, 0.0, 0.0)
     assert la == pytest.approx(33.97562, abs=1e-12) and lo == pytest.approx(-117.32797, abs=1e-12)
     assert hh == pytest.approx(300.0, abs=1e-6)
+
+
+def test_pixels_beyond_the_lens_fold_have_no_ray():
+    # this distortion curve peaks near 70 deg: pixels beyond its radius are not real rays
+    cam = make_camera(D=(-0.35, 0.05, 0.0, 0.0))
+    assert cam.theta_max < math.radians(80)
+    edge_r = float(cam._theta_d(np.array([cam.theta_max]))[0]) * cam.K[0, 0]
+    cx = cam.K[0, 2]
+    inside = cam.pixel_to_ray(np.array([[cx + 0.9 * edge_r, cam.K[1, 2]]]))
+    outside = cam.pixel_to_ray(np.array([[cx + 1.05 * edge_r, cam.K[1, 2]]]))
+    assert np.isfinite(inside).all() and np.isnan(outside).all()
+    assert not np.isfinite(cam.range_map[int(cam.K[1, 2]), min(int(cx + 1.05 * edge_r), 959)])
