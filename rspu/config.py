@@ -95,8 +95,9 @@ class Cascade(_S):
     blink_lr: Unit = 0.02  # EMA rate of the per-pixel blink (flicker) rate
     blink_gain: NonNeg = 6.0  # threshold multiplier 1 + blink_gain * blink_rate (vegetation)
     ghost_every: NonNegInt = 10  # frames between ghost checks (0 = never)
-    ghost_edge_ratio: Pos = 1.5  # outline gradient background/frame above which it is a ghost
+    ghost_edge_ratio: Pos = 1.5  # outline edge fraction background/frame above which: ghost
     ghost_checks: PosInt = 3  # consecutive static-foreground checks before the edge test
+    fade_frames: NonNegInt = 1800  # static, un-held foreground older than this is learned (0 = never)
 
 
 class Background(_S):
@@ -113,7 +114,7 @@ class Background(_S):
     shadow_suppression: bool = True  # remove cast shadows from the output mask
     shadow_ratio_min: Unit = 0.35  # a shadow is darker than the background by this ratio range
     shadow_ratio_max: Unit = 0.9
-    shadow_chroma: Unit = 0.12  # max relative per-channel ratio deviation (same chromaticity)
+    shadow_chroma: Unit = 0.08  # max relative per-channel ratio deviation (same chromaticity)
     shadow_texture: Pos = 6.0  # max mean gradient difference (grey levels/px) (same texture)
 
 
@@ -135,7 +136,7 @@ class Localisation(_S):
 
 
 class Tracking(_S):
-    """Multi-object tracker (rspu.track): IMM constant-velocity Kalman + cascaded Hungarian."""
+    """Multi-object tracker (rspu.track): IMM Kalman (CV/CA/ZV models) + cascaded Hungarian."""
 
     gate_m: Pos = 4.0  # Euclidean association gate in metres, widened by the prediction's sigma
     confirm_hits: PosInt = 3
@@ -153,9 +154,12 @@ class Tracking(_S):
     init_accel_sigma_mps2: Pos = 2.0  # acceleration prior std of a new track (CA model)
     imm_switch_rate: Pos = 0.5  # model switches per second (IMM transition matrix)
     meas_floor_m: NonNeg = 0.1  # added (in quadrature) to every detection's sigma
+    meas_cov_scale: Pos = 1.0  # multiplies Detection.cov (> 1 if the localiser is over-confident)
+    meas_cov_adapt_max: Annotated[float, Meta(ge=1.0)] = 10.0  # learn an extra scale <= this (1 = off)
     init_speed_sigma_mps: Pos = 10.0  # velocity prior std of a new track
     max_speed_mps: NonNeg = 30.0  # plausibility gate for tentative tracks (0 = off)
     gate_chi2: Pos = 13.8  # Mahalanobis gate (2 dof; 13.8 = 99.9 %)
+    tentative_gate_chi2: Pos = 9.21  # tighter for tentative tracks (99 %): keeps clutter out
     gate_growth_max_m: NonNeg = 4.0  # max widening of gate_m by 3 sigma of the predicted position
     size_cost: NonNeg = 1.0  # weight of the (log length/width ratio)^2 term in the cost
     confirm_window_s: Pos = 1.0  # confirm_hits must arrive within this time of the first hit
@@ -178,6 +182,8 @@ class Tracking(_S):
     size_ema: Unit = 0.2  # EMA weight of the newest length/width
     yaw_ema: Unit = 0.3  # EMA weight of the newest footprint yaw (heading of never-moved tracks)
     spawn_min_dist_m: NonNeg = 2.0  # no new track this close to a track updated this frame
+    spawn_footprint_margin_m: float = 0.3  # ...nor inside its footprint + this margin (< 0 = off)
+    merge_after_s: NonNeg = 1.0  # a track inside an older one's footprint this long is dropped
 
 
 class Output(_S):
