@@ -150,10 +150,10 @@ class Pipeline:
         for i, t in enumerate(out):
             sig = float(np.sqrt(max(np.trace(t.cov), 0.0) / 2.0))
             objs.append(TrackObject(
-                track_id=t.id, lat=float(lat[i]), lon=float(lon[i]), x_m=round(t.x, 3),
-                y_m=round(t.y, 3), speed_mps=round(t.speed_mps, 3),
-                heading_deg=round(t.heading_deg % 360.0, 2), length_m=round(t.length, 2),
-                width_m=round(t.width, 2), stopped=bool(t.stopped), age_s=round(t.age_s, 2),
+                track_id=int(t.id), lat=float(lat[i]), lon=float(lon[i]), x_m=round(float(t.x), 3),
+                y_m=round(float(t.y), 3), speed_mps=round(float(t.speed_mps), 3),
+                heading_deg=round(float(t.heading_deg) % 360.0, 2), length_m=round(float(t.length), 2),
+                width_m=round(float(t.width), 2), stopped=bool(t.stopped), age_s=round(float(t.age_s), 2),
                 pos_sigma_m=round(sig, 3), bbox_px=[int(v) for v in t.bbox]))
         return objs
 

@@ -1,0 +1,115 @@
+"""``rspu echo SITE``: the vehicle side. Subscribe to a site's tracks and print them.
+
+Also watches the site's liveliness token, so the operator sees at once when the roadside unit
+goes away (``publisher gone``) or comes back. Exits 0 on Ctrl-C / SIGTERM or after ``--count``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import queue
+import signal
+import sys
+import threading
+import time
+
+DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("site", metavar="SITE_ID", help="site id (the [site] id of the publisher)")
+    p.add_argument("--connect", "-e", action="append", default=None,
+                   help=f"Zenoh endpoint to connect to (repeatable; default {DEFAULT_CONNECT})")
+    p.add_argument("--mode", choices=("peer", "client"), default="peer", help="Zenoh session mode")
+    p.add_argument("--count", "-n", type=int, default=0, help="exit after N batches (0 = run forever)")
+    p.add_argument("--json", action="store_true",
+                   help="print each batch as one JSON line (plus recv_ns, latency_ms)")
+    p.add_argument("--multicast", action="store_true", help="enable multicast scouting")
+    p.add_argument("--quiet", "-q", action="store_true", help="only the per-batch summary line")
+
+
+def _fmt_batch(b, lat_ms: float, quiet: bool) -> str:
+    lines = [f"seq {b.seq:6d}  objects {len(b.objects):3d}  latency {lat_ms:7.1f} ms"]
+    if not quiet:
+        for o in b.objects:
+            lines.append(f"  id {o.track_id:5d}  lat {o.lat:.7f}  lon {o.lon:.7f}  "
+                         f"speed {o.speed_mps:5.1f} m/s  heading {o.heading_deg:5.1f} deg"
+                         f"{'  stopped' if o.stopped else ''}")
+    return "\n".join(lines)
+
+
+def main(args: argparse.Namespace) -> int:
+    import zenoh
+
+    from .config import Zenoh as ZenohCfg
+    import msgspec
+
+    from .messages import from_msgpack
+    from .publish import keys, zenoh_config
+
+    endpoints = args.connect or [DEFAULT_CONNECT]
+    zc = ZenohCfg(mode=args.mode, listen=[], connect=endpoints,
+                  multicast_scouting=bool(args.multicast))
+    k = keys(args.site)
+    q: queue.Queue = queue.Queue(maxsize=1000)
+    stop = threading.Event()
+
+    def on_sample(s: zenoh.Sample) -> None:  # Zenoh thread: only enqueue
+        try:
+            q.put_nowait(("batch", time.time_ns(), s.payload.to_bytes()))
+        except queue.Full:
+            pass
+
+    def on_alive(s: zenoh.Sample) -> None:
+        q.put(("alive", s.kind == zenoh.SampleKind.PUT, str(s.key_expr)))
+
+    prev = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGTERM, signal.SIGINT)}
+    n = 0
+    out = sys.stdout
+    try:
+        with zenoh.open(zenoh_config(zc, listen=False)) as session:
+            sub = session.declare_subscriber(k["tracks"], on_sample)
+            live = session.liveliness().declare_subscriber(k["alive"], on_alive, history=True)
+            print(f"rspu echo: {k['tracks']} via {args.mode} {','.join(endpoints)}", file=sys.stderr,
+                  flush=True)
+            while not stop.is_set():
+                try:
+                    item = q.get(timeout=0.1)
+                except queue.Empty:
+                    continue
+                if item[0] == "alive":
+                    state = "alive" if item[1] else "gone"
+                    print(f"publisher {state} ({item[2]})", file=sys.stderr, flush=True)
+                    continue
+                _, recv_ns, data = item
+                try:
+                    b = from_msgpack(data)
+                except Exception as e:  # noqa: BLE001 - a foreign payload must not end the client
+                    print(f"undecodable batch: {e}", file=sys.stderr)
+                    continue
+                lat_ms = (recv_ns - b.capture_ns) / 1e6
+                if args.json:
+                    d = msgspec.to_builtins(b)
+                    d.update(recv_ns=recv_ns, latency_ms=round(lat_ms, 3))
+                    out.write(json.dumps(d) + "\n")
+                else:
+                    out.write(_fmt_batch(b, lat_ms, args.quiet) + "\n")
+                out.flush()
+                n += 1
+                if args.count and n >= args.count:
+                    break
+            sub.undeclare()
+            live.undeclare()
+    except KeyboardInterrupt:
+        pass
+    except zenoh.ZError as e:
+        print(f"rspu echo: cannot open a Zenoh {args.mode} session to {','.join(endpoints)}: {e}",
+              file=sys.stderr)
+        return 1
+    except BrokenPipeError:  # `rspu echo ... | head`
+        return 0
+    finally:
+        for sig, h in prev.items():
+            signal.signal(sig, h)
+    return 0

@@ -1,0 +1,145 @@
+"""Prometheus metrics of the live service: one table, a private registry, an HTTP endpoint.
+
+Every metric the service exports is a row of ``TABLE`` (the dashboard test checks its queries
+against it). Names follow the Prometheus conventions: ``rspu_`` prefix, base units, ``_total``
+on counters, no per-track labels. The latency buckets straddle the 90 ms budget.
+
+Two different conditions are kept apart on purpose: a *camera stall* (no frames from the source:
+``rspu_source_stalls_total``, ``rspu_source_up``) and a *pipeline behind* (frames skipped because
+the worker was still busy: ``rspu_frames_total{outcome="dropped"}``).
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+from dataclasses import dataclass
+from http.server import ThreadingHTTPServer
+from typing import Literal
+
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
+from prometheus_client.exposition import MetricsHandler
+
+from . import __version__
+
+LATENCY_BUCKETS = (0.005, 0.01, 0.02, 0.03, 0.05, 0.07, 0.09, 0.1, 0.15, 0.25, 0.5, 1.0)
+STAGE_BUCKETS = (0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.03, 0.05, 0.07, 0.09, 0.15, 0.25, 0.5, 1.0)
+BUDGET_S = 0.09  # capture -> publish budget; a frame above it counts in rspu_budget_overruns_total
+
+STAGES = ("read", "queue", "ipc", "background", "detection", "tracking", "geo", "encode", "publish")
+OUTCOMES = ("processed", "dropped", "failed")
+
+
+@dataclass(frozen=True)
+class MetricDef:
+    attr: str  # attribute on Metrics
+    kind: Literal["counter", "gauge", "histogram"]
+    name: str  # full exported name (counters: without the _total suffix prometheus_client adds)
+    help: str
+    labels: tuple[str, ...] = ()
+    buckets: tuple[float, ...] = ()
+
+
+TABLE: tuple[MetricDef, ...] = (
+    MetricDef("frame_latency", "histogram", "rspu_frame_latency_seconds",
+              "Capture to publish latency of each published batch", buckets=LATENCY_BUCKETS),
+    MetricDef("stage", "histogram", "rspu_stage_seconds",
+              "Time per stage: read (decoded -> daemon), queue (waiting for an idle worker), ipc "
+              "(to the worker and back), background, detection, tracking, geo (in the worker), "
+              "encode, publish", labels=("stage",), buckets=STAGE_BUCKETS),
+    MetricDef("frames", "counter", "rspu_frames",
+              "Frames by outcome: processed (published), dropped (pipeline behind: the worker was "
+              "busy and a newer frame replaced this one), failed (worker error or crash)",
+              labels=("outcome",)),
+    MetricDef("budget_overruns", "counter", "rspu_budget_overruns",
+              f"Published batches whose capture to publish latency exceeded {BUDGET_S} s"),
+    MetricDef("source_up", "gauge", "rspu_source_up",
+              "1 while the camera delivers frames, 0 while connecting, stalled, down or at end"),
+    MetricDef("source_reconnects", "counter", "rspu_source_reconnects",
+              "Times the source re-opened the camera"),
+    MetricDef("source_stalls", "counter", "rspu_source_stalls",
+              "Times the camera stopped delivering frames (camera stalled, not pipeline behind)"),
+    MetricDef("worker_restarts", "counter", "rspu_worker_restarts",
+              "Times the vision worker process was restarted after a crash or hang"),
+    MetricDef("worker_healthy", "gauge", "rspu_worker_healthy",
+              "1 while the vision worker runs, 0 while restarting or when the restart budget is spent"),
+    MetricDef("tracks_active", "gauge", "rspu_tracks_active",
+              "Objects in the last published batch"),
+    MetricDef("build_info", "gauge", "rspu_build_info", "Build information (value 1)",
+              labels=("version",)),
+)
+
+
+def exported_names() -> set[str]:
+    """Every sample family name a scrape shows (for the dashboard check)."""
+    out: set[str] = set()
+    for d in TABLE:
+        if d.kind == "counter":
+            out.add(d.name + "_total")
+        elif d.kind == "histogram":
+            out |= {d.name + s for s in ("_bucket", "_sum", "_count")}
+        else:
+            out.add(d.name)
+    return out
+
+
+class MetricsError(Exception):
+    """The metrics endpoint cannot start (address in use, bad address)."""
+
+
+class Metrics:
+    """The service's metrics in a private registry (no default process/platform collectors)."""
+
+    def __init__(self) -> None:
+        self.registry = CollectorRegistry(auto_describe=True)
+        for d in TABLE:
+            if d.kind == "histogram":
+                m = Histogram(d.name, d.help, d.labels, registry=self.registry, buckets=d.buckets)
+            elif d.kind == "counter":
+                m = Counter(d.name, d.help, d.labels, registry=self.registry)
+            else:
+                m = Gauge(d.name, d.help, d.labels, registry=self.registry)
+            setattr(self, d.attr, m)
+        # Pre-create label children so every series is visible (as 0) from the first scrape.
+        for o in OUTCOMES:
+            self.frames.labels(outcome=o)
+        for s in STAGES:
+            self.stage.labels(stage=s)
+        self.build_info.labels(version=__version__).set(1)
+        self.worker_healthy.set(0)
+        self._server: ThreadingHTTPServer | None = None
+        self._thread: threading.Thread | None = None
+
+    # -- HTTP endpoint --------------------------------------------------------------------------
+    def serve(self, listen: str) -> tuple[str, int] | None:
+        """Start the /metrics endpoint on ``HOST:PORT`` (empty = disabled). Returns the bound address."""
+        if not listen:
+            return None
+        host, _, port_s = listen.rpartition(":")
+        host = host.strip("[]") or "0.0.0.0"
+        try:
+            port = int(port_s)
+        except ValueError:
+            raise MetricsError(f"metrics.listen {listen!r}: port is not a number") from None
+        handler = MetricsHandler.factory(self.registry)
+        server_cls = ThreadingHTTPServer
+        if ":" in host:
+            server_cls = type("V6Server", (ThreadingHTTPServer,), {"address_family": socket.AF_INET6})
+        try:
+            server = server_cls((host, port), handler)
+        except OSError as e:
+            raise MetricsError(f"metrics.listen {listen}: cannot bind ({e.strerror or e}); "
+                               f"is another rspu already running? set [metrics] listen to a free "
+                               f"port or \"\" to disable") from None
+        server.daemon_threads = True
+        self._server = server
+        self._thread = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.2},
+                                        name="rspu-metrics-http", daemon=True)
+        self._thread.start()
+        return server.server_address[:2]
+
+    def close(self) -> None:
+        if self._server is not None:
+            self._server.shutdown()
+            self._server.server_close()
+            self._server = None

@@ -1,0 +1,149 @@
+"""Zenoh side of the live service: session, track publisher, liveliness token, queryables.
+
+Key expressions for site ``S``:
+  ``rspu/S/tracks``  put: one msgpack TrackBatch per processed frame; get: the latest batch
+  ``rspu/S/status``  get: health JSON (source state, fps, latency p50/p99, counters, version)
+  ``rspu/S/alive``   liveliness token held while the service runs
+
+zenoh-python 1.x has no asyncio API. Queryable callbacks run on Zenoh threads: they only read
+bytes the daemon prepared (``set_latest``, the ``status`` callable must be thread-safe and cheap)
+and reply; they never declare or put.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from typing import Callable
+
+import zenoh
+
+from .config import Zenoh as ZenohCfg
+from .messages import SCHEMA, TrackBatch, to_msgpack
+
+log = logging.getLogger("rspu.publish")
+
+# Zenoh has no predefined msgpack encoding: a custom MIME type with the schema as its suffix
+TRACKS_ENCODING = zenoh.Encoding("application/msgpack").with_schema(SCHEMA)
+
+
+def keys(site_id: str) -> dict[str, str]:
+    base = f"rspu/{site_id}"
+    return {"tracks": f"{base}/tracks", "status": f"{base}/status", "alive": f"{base}/alive"}
+
+
+def zenoh_config(zc: ZenohCfg, *, listen: bool = True) -> zenoh.Config:
+    """Our section on top of an optional Zenoh config file (the file is applied first)."""
+    conf = zenoh.Config.from_file(zc.config_file) if zc.config_file else zenoh.Config()
+    conf.insert_json5("mode", json.dumps(zc.mode))
+    if listen and zc.mode == "peer" and zc.listen:
+        conf.insert_json5("listen/endpoints", json.dumps(list(zc.listen)))
+    if zc.connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(zc.connect)))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(zc.multicast_scouting)))
+    return conf
+
+
+class PublishError(Exception):
+    """The Zenoh session cannot be opened (bad endpoint, port in use, bad config file)."""
+
+
+class TrackPublisher:
+    """Owns the Zenoh session and everything declared on it; ``close`` undoes it in order."""
+
+    def __init__(self, zc: ZenohCfg, site_id: str, status: Callable[[], dict]) -> None:
+        self.zc, self.site_id, self._status = zc, site_id, status
+        self.keys = keys(site_id)
+        self.session: zenoh.Session | None = None
+        self._pub: zenoh.Publisher | None = None
+        self._token: zenoh.LivelinessToken | None = None
+        self._queryables: list[zenoh.Queryable] = []
+        self._latest: bytes | None = None
+        self._lock = threading.Lock()
+        self.published = 0
+
+    def open(self) -> None:
+        try:
+            conf = zenoh_config(self.zc)
+            self.session = zenoh.open(conf)
+        except zenoh.ZError as e:
+            raise PublishError(f"zenoh: cannot open session (mode {self.zc.mode}, listen "
+                               f"{list(self.zc.listen)}, connect {list(self.zc.connect)}): {e}") from None
+        s = self.session
+        self._pub = s.declare_publisher(
+            self.keys["tracks"], encoding=TRACKS_ENCODING,
+            congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.REAL_TIME,
+            express=True)
+        self._queryables = [
+            s.declare_queryable(self.keys["tracks"], self._on_tracks_query),
+            s.declare_queryable(self.keys["status"], self._on_status_query),
+        ]
+        self._token = s.liveliness().declare_token(self.keys["alive"])
+        log.info("zenoh session %s (%s) publishing on %s", s.zid(), self.zc.mode, self.keys["tracks"])
+
+    # -- data path (event loop thread) ---------------------------------------------------------
+    def publish(self, batch: TrackBatch) -> tuple[int, float, float]:
+        """Stamp ``publish_ns``, encode and put. Returns (publish_ns, encode_s, put_s)."""
+        t0 = time.perf_counter()
+        batch.publish_ns = time.time_ns()
+        data = to_msgpack(batch)
+        t1 = time.perf_counter()
+        if self._pub is not None:
+            self._pub.put(data)
+        t2 = time.perf_counter()
+        with self._lock:
+            self._latest = data
+        self.published += 1
+        return batch.publish_ns, t1 - t0, t2 - t1
+
+    # -- queryables (Zenoh threads) ------------------------------------------------------------
+    def _on_tracks_query(self, query: zenoh.Query) -> None:
+        with self._lock:
+            data = self._latest
+        try:
+            if data is None:
+                query.reply_err(b"no batch published yet")
+            else:
+                query.reply(self.keys["tracks"], data, encoding=TRACKS_ENCODING)
+        except zenoh.ZError as e:  # the querier went away
+            log.debug("tracks reply failed: %s", e)
+
+    def _on_status_query(self, query: zenoh.Query) -> None:
+        try:
+            body = json.dumps(self._status()).encode()
+            query.reply(self.keys["status"], body, encoding=zenoh.Encoding.APPLICATION_JSON)
+        except Exception as e:  # noqa: BLE001 - never raise into Zenoh's thread
+            log.debug("status reply failed: %s", e)
+
+    # -- shutdown -------------------------------------------------------------------------------
+    def undeclare_token(self) -> None:
+        if self._token is not None:
+            try:
+                self._token.undeclare()
+            except zenoh.ZError:
+                pass
+            self._token = None
+
+    def close(self) -> None:
+        """Liveliness first (vehicles see 'gone' at once), then queryables, publisher, session."""
+        self.undeclare_token()
+        for q in self._queryables:
+            try:
+                q.undeclare()
+            except zenoh.ZError:
+                pass
+        self._queryables = []
+        if self._pub is not None:
+            try:
+                self._pub.undeclare()
+            except zenoh.ZError:
+                pass
+            self._pub = None
+        if self.session is not None:
+            try:
+                self.session.close()
+            except zenoh.ZError:
+                pass
+            self.session = None
