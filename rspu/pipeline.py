@@ -106,17 +106,14 @@ class Pipeline:
         if not pred:
             return None
         x, y, w, h = blob.bbox
-        best, best_d = None, 1e18
-        cx, cy = blob.centroid_px
-        for p, (u, v) in zip(pred, priors):
-            if not (x - 0.25 * w <= u <= x + 1.25 * w and y - 0.25 * h <= v <= y + 1.25 * h):
-                continue
-            d = (u - cx) ** 2 + (v - cy) ** 2
-            if d < best_d:
-                best, best_d = p, d
-        if best is None or best.hits < 3:
+        u, v = priors[:, 0], priors[:, 1]
+        near = (u >= x - 0.25 * w) & (u <= x + 1.25 * w) & (v >= y - 0.25 * h) & (v <= y + 1.25 * h)
+        if not near.any():
             return None
-        return best.heading_deg
+        cx, cy = blob.centroid_px
+        d = np.where(near, (u - cx) ** 2 + (v - cy) ** 2, np.inf)
+        best = pred[int(np.argmin(d))]
+        return best.heading_deg if best.hits >= 3 else None
 
     def _hold_mask(self, out: list[Track], dets) -> np.ndarray | None:
         """Pixels of blobs that belong to confirmed vehicles: the background must not learn them.

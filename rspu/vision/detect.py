@@ -106,13 +106,23 @@ def _blob(c: np.ndarray) -> Blob | None:
 
 
 def _voronoi_split(c: np.ndarray, box: tuple[int, int, int, int], seeds: np.ndarray) -> list[np.ndarray]:
-    """Assign each blob pixel to the nearest expected vehicle position."""
+    """Assign each blob pixel to the nearest expected vehicle position.
+
+    Labels are computed on a grid of at most ~4000 cells and upsampled: a region boundary a
+    pixel or two off does not move a footprint, and big blobs stay cheap.
+    """
     x, y, w, h = box
     local = np.zeros((h, w), np.uint8)
-    cv2.drawContours(local, [c - np.array([x, y], np.int32)], -1, 255, cv2.FILLED, offset=(0, 0))
-    vv, uu = np.mgrid[0:h, 0:w].astype(np.float32)
-    d = (uu[None] - (seeds[:, 0, None, None] - x)) ** 2 + (vv[None] - (seeds[:, 1, None, None] - y)) ** 2
-    lab = np.argmin(d, axis=0)
+    cv2.drawContours(local, [c - np.array([x, y], np.int32)], -1, 255, cv2.FILLED)
+    s = max(1, int(np.sqrt(w * h / 4000.0)))
+    gw, gh = max(w // s, 1), max(h // s, 1)
+    u = (np.arange(gw, dtype=np.float32)[None, :] + 0.5) * (w / gw)
+    v = (np.arange(gh, dtype=np.float32)[:, None] + 0.5) * (h / gh)
+    sx = seeds[:, 0, None, None] - x
+    sy = seeds[:, 1, None, None] - y
+    lab = np.argmin((u[None] - sx) ** 2 + (v[None] - sy) ** 2, axis=0).astype(np.uint8)
+    if s > 1:
+        lab = cv2.resize(lab, (w, h), interpolation=cv2.INTER_NEAREST)
     out = []
     for i in range(len(seeds)):
         part = np.where((lab == i) & (local > 0), 255, 0).astype(np.uint8)
