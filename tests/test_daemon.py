@@ -501,9 +501,13 @@ def test_realtime_false_processes_every_frame(tmp_path: Path) -> None:
         with zenoh.open(zconf("peer", connect=[ep])) as sub:
             w = Watcher(sub, "ord")
             assert wait_for(lambda: w.alive[-1:] == [True], 20)
-            assert wait_for(lambda: len(w.samples) >= 60, 30), (tmp_path / "daemon.log").read_text()
+            # batches published before this subscriber's routes existed are not delivered
+            # (Zenoh has no history here): check order and completeness from the first one seen
+            assert wait_for(lambda: w.batches() and w.batches()[-1][1].seq == 59, 30), \
+                (tmp_path / "daemon.log").read_text()
             time.sleep(0.3)
-            assert [b.seq for _, b in w.batches()] == list(range(60))
+            seqs = [b.seq for _, b in w.batches()]
+            assert seqs == list(range(seqs[0], 60)) and seqs[0] < 30, seqs
             st = w.status()
             assert st["frames"] == {"processed": 60, "dropped": 0, "failed": 0}
             dt = stop_daemon(proc)
