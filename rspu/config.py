@@ -93,7 +93,7 @@ class Cascade(_S):
     gain_sigma_cells: Pos = 2.0  # smoothing of the gain field (cells)
     gain_max_step: Unit = 0.08  # largest per-frame relative illumination change followed
     blink_lr: Unit = 0.02  # EMA rate of the per-pixel blink (flicker) rate
-    blink_gain: NonNeg = 6.0  # threshold multiplier 1 + blink_gain * blink_rate (vegetation)
+    blink_gain: NonNeg = 5.0  # threshold multiplier 1 + blink_gain * blink_rate (vegetation)
     ghost_every: NonNegInt = 10  # frames between ghost checks (0 = never)
     ghost_edge_ratio: Pos = 1.5  # outline edge fraction background/frame above which: ghost
     ghost_checks: PosInt = 3  # consecutive static-foreground checks before the edge test
@@ -125,7 +125,6 @@ class Detection(_S):
     min_area_m2: Pos = 1.5  # minimum footprint on the road; converted per pixel by distance
     max_area_m2: Pos = 60.0
     split_merged: bool = True
-    shadow_suppression: bool = True
 
 
 class Localisation(_S):
