@@ -17,6 +17,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import cv2
+import msgspec
 import numpy as np
 
 from .. import config
@@ -146,7 +147,11 @@ def main(args: argparse.Namespace) -> int:
     t_start = time.perf_counter()
     sim = Simulation(p, args.seed, args.seconds)
     t_setup = time.perf_counter() - t_start
-    (out / "site.toml").write_text(config.to_toml(sim.cfg))
+    # only what the scene determines: everything else keeps the reader's defaults
+    raw = msgspec.to_builtins(sim.cfg)
+    site = {k: raw[k] for k in ("fps", "site", "camera", "roi")}
+    (out / "site.toml").write_text("# written by rspu simulate: the renderer's exact camera\n"
+                                   + config.dumps_toml(site))
     roi = sim.renderer.roi
     cv2.imwrite(str(out / "ROI.bmp"), np.where(roi, 255, 0).astype(np.uint8))
     (out / "temporalROI.txt").write_text(f"1 {sim.n_frames}\n")
