@@ -116,6 +116,7 @@ class Background(_S):
     shadow_ratio_max: Unit = 0.9
     shadow_chroma: Unit = 0.08  # max relative per-channel ratio deviation (same chromaticity)
     shadow_texture: Pos = 6.0  # max mean gradient difference (grey levels/px) (same texture)
+    shadow_light_max: NonNeg = 1.6  # also drop pure brightenings up to this ratio (0 = off)
 
 
 class Detection(_S):
@@ -132,6 +133,10 @@ class Localisation(_S):
     h_min_m: NonNeg = 1.2  # eq. 3.6 predefined vehicle heights
     h_max_m: NonNeg = 1.8
     default_height_m: Pos = 1.5
+    # box3d: vehicle heights tried per blob (car, van, truck/bus); the best silhouette fit wins
+    heights_m: Annotated[list[Pos], Meta(min_length=1, max_length=8)] = field(
+        default_factory=lambda: [1.5, 2.2, 3.1])
+    split_queues: bool = False  # cut footprints too long/wide for one vehicle into car-sized pieces
 
 
 class Tracking(_S):

@@ -74,6 +74,31 @@ class Localiser:
             return self._chassis(blob, heading_prior_deg)
         return self._box3d(blob, heading_prior_deg)
 
+    def locate_all(self, blob: Blob, heading_prior_deg: float | None = None) -> list[Detection]:
+        """Like ``locate``, but a footprint too long or too wide for one vehicle of the fitted
+        height (a queue, or cars side by side, merged into one silhouette) is cut into the number
+        of car-sized pieces that fits it best."""
+        d = self.locate(blob, heading_prior_deg)
+        if d is None:
+            return []
+        if self.cfg.method != "box3d" or not self.cfg.split_queues:
+            return [d]
+        n, m = _pieces(d.length, d.width, d.height)
+        if n * m == 1:
+            return [d]
+        u = heading_to_axis(d.yaw_deg or 0.0)
+        v = np.array([u[1], -u[0]])
+        lp, wp = d.length / n, d.width / m
+        out = []
+        for i in range(n):
+            for j in range(m):
+                c = (np.array([d.x, d.y]) + ((i + 0.5) * lp - d.length / 2) * u
+                     + ((j + 0.5) * wp - d.width / 2) * v)
+                sig = math.sqrt(np.trace(d.cov) / 2) + 0.25 * lp
+                out.append(self._detection(blob, c[0], c[1], lp, wp, d.yaw_deg, sig))
+                out[-1].height = self.cfg.default_height_m
+        return out
+
     def _detection(self, blob: Blob, x: float, y: float, L: float, W: float, yaw: float | None,
                    sigma_iso: float, sigma_rad: float = 0.0) -> Detection:
         r = np.array([x, y]) - self.P
@@ -114,38 +139,59 @@ class Localiser:
         pts = self._ground_pts(blob.contour)
         if len(pts) < 3:
             return None
-        if heading_prior_deg is not None:
-            yaw = float(heading_prior_deg)
-        else:
-            _, _, yaw = _rect_dims(pts)
-            if yaw is None:
-                yaw = 0.0
-        u = heading_to_axis(yaw)
-        v = np.array([u[1], -u[0]])
-        a = pts @ u
-        b = pts @ v
-        pu, pv = float(self.P @ u), float(self.P @ v)
-        amin, amax, bmin, bmax = float(a.min()), float(a.max()), float(b.min()), float(b.max())
-        H = self.cfg.default_height_m
-        for _ in range(3):
-            f1, f2, g1, g2 = _invert_extent(amin, amax, bmin, bmax, pu, pv, self.Hc, H)
-            L = f2 - f1
-            Hn = height_for_length(L, self.cfg)
-            if abs(Hn - H) < 0.05:
-                H = Hn
-                break
-            H = Hn
-        f1, f2, g1, g2 = _invert_extent(amin, amax, bmin, bmax, pu, pv, self.Hc, H)
-        L, W = max(f2 - f1, 0.3), max(g2 - g1, 0.3)
-        c = 0.5 * (f1 + f2) * u + 0.5 * (g1 + g2) * v
-        # Uncertainty: mask edges wrong by ~1.5 px each, height wrong by ~0.3 m (radial effect).
-        dH = 0.3
-        e1 = _invert_extent(amin, amax, bmin, bmax, pu, pv, self.Hc, min(H + dH, self.Hc * 0.8))
-        c2 = 0.5 * (e1[0] + e1[1]) * u + 0.5 * (e1[2] + e1[3]) * v
-        sig_rad = float(np.hypot(*(c2 - c)))
+        g0 = cv2.convexHull(pts.astype(np.float32))
+        a0 = float(cv2.contourArea(g0))
+        if a0 <= 1e-3:
+            return None
+        best = None
+        for H in self.cfg.heights_m:
+            fit = self._fit_height(g0, a0, H, heading_prior_deg)
+            if fit is not None and (best is None or fit[0] > best[0]):
+                best = fit
+        if best is None:
+            return None
+        score, H, c, L, W, yaw = best
+        # Uncertainty: mask edges ~1.5 px each, height ~0.3 m wrong (radial effect), poor fit.
+        alt = self._fit_height(g0, a0, min(H + 0.3, 0.8 * self.Hc), yaw)
+        sig_rad = float(np.hypot(*(alt[2] - c))) if alt is not None else 0.3
         sig_px = 1.5 * self._px_scale(blob) * 1.4
-        return self._detection(blob, c[0], c[1], L, W, yaw if L >= W else (yaw + 90) % 360,
-                               math.hypot(0.12, sig_px), sig_rad)
+        sig_fit = 2.0 * (1.0 - score)
+        d = self._detection(blob, c[0], c[1], L, W, yaw, math.hypot(0.12, sig_px, sig_fit), sig_rad)
+        d.height = H
+        return d
+
+    def _fit_height(self, g0: np.ndarray, a0: float, H: float, yaw: float | None):
+        """Footprint for an assumed height: F = G0 n T^-1(G0) (exact for a box), then how well
+        hull(F u T(F)) re-creates the silhouette G0 (IoU) scores the height."""
+        s = self.Hc / max(self.Hc - H, 0.5)
+        P = self.P.astype(np.float32)
+        g1 = (P + (g0 - P) / s).astype(np.float32)
+        inter, poly = cv2.intersectConvexConvex(g0, g1)
+        if poly is None or inter <= 1e-3 or len(poly) < 3:
+            return None
+        poly = poly.reshape(-1, 2).astype(np.float64)
+        if yaw is None:
+            (cx, cy), (w, h), ang = cv2.minAreaRect(poly.astype(np.float32))
+            if w >= h:
+                L, W, a = w, h, ang
+            else:
+                L, W, a = h, w, ang + 90.0
+            yaw_f = (90.0 - a) % 180.0
+            c = np.array([cx, cy])
+        else:
+            u = heading_to_axis(yaw)
+            v = np.array([u[1], -u[0]])
+            pa, pb = poly @ u, poly @ v
+            L, W = float(pa.max() - pa.min()), float(pb.max() - pb.min())
+            c = 0.5 * (pa.max() + pa.min()) * u + 0.5 * (pb.max() + pb.min()) * v
+            yaw_f = float(yaw)
+        L, W = max(L, 0.3), max(W, 0.3)
+        corners = _rect_corners(c, yaw_f, L, W)
+        sil = cv2.convexHull(np.vstack([corners, P + (corners - P) * s]).astype(np.float32))
+        ia, _ = cv2.intersectConvexConvex(sil, g0)
+        iou = ia / max(a0 + float(cv2.contourArea(sil)) - ia, 1e-6)
+        plaus = _size_plausibility(L, W, H)
+        return iou * plaus, H, c, L, W, yaw_f
 
     def predicted_px(self, xs: np.ndarray, ys: np.ndarray, heights: np.ndarray) -> np.ndarray:
         """Image position of vehicles at ENU (x, y) of given heights (mid-height point)."""
@@ -153,6 +199,40 @@ class Localiser:
             return np.zeros((0, 2))
         pw = np.stack([xs, ys, 0.5 * heights], axis=1)
         return self.cam.world_to_pixel(pw)
+
+
+def _rect_corners(c: np.ndarray, yaw_deg: float, L: float, W: float) -> np.ndarray:
+    u = heading_to_axis(yaw_deg)
+    v = np.array([u[1], -u[0]])
+    return np.array([c + a * L / 2 * u + b * W / 2 * v for a, b in ((1, 1), (1, -1), (-1, -1), (-1, 1))])
+
+
+# (height, length range, width range) of the vehicle classes a height hypothesis stands for
+# and how common the class is (prior weight): a merged pair of cars must not pass for a bus
+_CLASSES = ((1.5, (3.0, 5.6), (1.4, 2.1), 1.0), (2.2, (4.3, 7.0), (1.7, 2.3), 1.0),
+            (3.1, (6.5, 13.5), (2.2, 2.8), 1.0))
+
+
+def _pieces(L: float, W: float, H: float, period: float = 6.7, lane: float = 3.4) -> tuple[int, int]:
+    """How many car-sized vehicles (along, across) a fitted footprint most likely holds.
+
+    Only low (car/van height) fits are cut: a tall fit is a truck or bus, whose length is real.
+    """
+    if H > 2.5:
+        n = max(1, int(round((L + 2.0) / 14.5))) if L > 15.0 else 1
+        return n, 1
+    n = max(1, int(round((L + 2.0) / period))) if L > 7.2 else 1
+    m = max(1, int(round(W / lane))) if W > 4.0 else 1
+    return min(n, 6), min(m, 3)
+
+
+def _size_plausibility(L: float, W: float, H: float) -> float:
+    """1 for a footprint typical of vehicles of height H, falling off outside (soft prior)."""
+    cls = min(_CLASSES, key=lambda c: abs(c[0] - H))
+    (l0, l1), (w0, w1) = cls[1], cls[2]
+    dl = max(l0 - L, 0.0, L - l1) / 2.0
+    dw = max(w0 - W, 0.0, W - w1) / 0.6
+    return cls[3] * (math.exp(-0.5 * (dl * dl + dw * dw)) * 0.5 + 0.5)
 
 
 def _invert_extent(amin, amax, bmin, bmax, pu, pv, Hc, H):

@@ -33,6 +33,7 @@ class Detection:
     bbox: tuple[int, int, int, int]
     area_px: float = 0.0
     blob: Blob | None = None
+    height: float = 1.5  # vehicle height the localiser assumed (m)
 
 
 @dataclass

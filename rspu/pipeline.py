@@ -72,9 +72,7 @@ class Pipeline:
         blobs, clean = self.detector.detect(mask, priors)
         dets = []
         for b in blobs:
-            d = self.localiser.locate(b, self._heading_prior(b, pred, priors))
-            if d is not None:
-                dets.append(d)
+            dets.extend(self.localiser.locate_all(b, self._heading_prior(b, pred, priors)))
         t2 = time.perf_counter()
         tm["detection"] = t2 - t1
 
