@@ -92,6 +92,7 @@ class Cascade(_S):
     gain_cell_px: PosInt = 16  # illumination gain field: one cell per this many model pixels
     gain_sigma_cells: Pos = 2.0  # smoothing of the gain field (cells)
     gain_max_step: Unit = 0.08  # largest per-frame relative illumination change followed
+    dark_luma: NonNeg = 110.0  # below this background luma the threshold shrinks ~sqrt (0 = off)
     blink_lr: Unit = 0.02  # EMA rate of the per-pixel blink (flicker) rate
     blink_gain: NonNeg = 5.0  # threshold multiplier 1 + blink_gain * blink_rate (vegetation)
     ghost_every: NonNegInt = 10  # frames between ghost checks (0 = never)
@@ -106,6 +107,7 @@ class Background(_S):
     bootstrap_frames: NonNegInt = 30  # frames used to build the initial background
     image: str = ""  # saved background to start from (skips bootstrap); see save_path
     save_path: str = ""  # where `save_background` writes (daemon: also on shutdown)
+    hold_after_m: NonNeg = 6.0  # vehicles that travelled this far are never learned (0: hold all)
     fg_threshold: Pos = 22.0  # final foreground: RGB distance of frame to background (cascade)
     history: PosInt = 500  # mog2/knn
     var_threshold: Pos = 16.0  # mog2

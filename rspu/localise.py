@@ -144,16 +144,20 @@ class Localiser:
         if a0 <= 1e-3:
             return None
         best = None
-        for H in self.cfg.heights_m:
+        for k, H in enumerate(self.cfg.heights_m):
             fit = self._fit_height(g0, a0, H, heading_prior_deg)
             if fit is not None and (best is None or fit[0] > best[0]):
                 best = fit
+            # a good fit at the lowest height with a car-sized footprint: taller ones can't win
+            if k == 0 and best is not None and best[0] > 0.75 and best[3] <= 5.0 and best[4] <= 2.1:
+                break
         if best is None:
             return None
         score, H, c, L, W, yaw = best
-        # Uncertainty: mask edges ~1.5 px each, height ~0.3 m wrong (radial effect), poor fit.
-        alt = self._fit_height(g0, a0, min(H + 0.3, 0.8 * self.Hc), yaw)
-        sig_rad = float(np.hypot(*(alt[2] - c))) if alt is not None else 0.3
+        # Uncertainty: mask edges ~1.5 px each; height ~0.3 m wrong moves the centre radially by
+        # about half the roof's extra projection; a poor silhouette fit adds its own share.
+        r = float(np.hypot(*(c - self.P)))
+        sig_rad = 0.5 * r * (self.Hc / max(self.Hc - H - 0.3, 0.5) - self.Hc / max(self.Hc - H, 0.5))
         sig_px = 1.5 * self._px_scale(blob) * 1.4
         sig_fit = 2.0 * (1.0 - score)
         d = self._detection(blob, c[0], c[1], L, W, yaw, math.hypot(0.12, sig_px, sig_fit), sig_rad)

@@ -10,6 +10,7 @@ matching predicted track) -> tracker update -> WGS84.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,7 +52,8 @@ class Pipeline:
         self.tracker = Tracker(cfg.tracking, cfg.fps)
         self._hold: np.ndarray | None = None
         self._shape = shape
-        self._moved: dict[int, tuple[float, int]] = {}  # track id -> (fastest speed, last frame)
+        # track id -> (first x, first y, farthest distance travelled, last frame reported)
+        self._moved: dict[int, tuple[float, float, float, int]] = {}
         self._n = 0
 
     # ------------------------------------------------------------------ per frame
@@ -116,17 +118,19 @@ class Pipeline:
     def _hold_mask(self, out: list[Track], dets) -> np.ndarray | None:
         """Pixels of blobs that belong to confirmed vehicles: the background must not learn them.
 
-        Only vehicles seen moving are held: a blob that never moved (a ghost left in the
-        bootstrap background, a parked car) must be free to fade into the background.
+        Only vehicles that travelled (``background.hold_after_m`` from where they were first
+        seen) are held: a blob that never went anywhere (a ghost left in the bootstrap
+        background, a parked car) must be free to fade into the background.
         """
         self._n += 1
         for t in out:
-            prev = self._moved.get(t.id, (0.0, 0))[0]
-            self._moved[t.id] = (max(prev, t.speed_mps), self._n)
+            x0, y0, moved, _ = self._moved.get(t.id, (t.x, t.y, 0.0, 0))
+            self._moved[t.id] = (x0, y0, max(moved, math.hypot(t.x - x0, t.y - y0)), self._n)
         if self._n % 256 == 0:  # forget vehicles not reported for a while
-            self._moved = {k: v for k, v in self._moved.items() if self._n - v[1] < 600}
+            self._moved = {k: v for k, v in self._moved.items() if self._n - v[3] < 600}
         idx = [t.det_index for t in out if t.det_index >= 0 and t.state == "confirmed"
-               and self._moved[t.id][0] >= 1.5]
+               and self._moved[t.id][2] >= self.cfg.background.hold_after_m
+               and dets[t.det_index].length <= 14.0 and dets[t.det_index].width <= 4.0]
         if not idx:
             return None
         m = np.zeros(self._shape, np.uint8)
