@@ -87,6 +87,7 @@ class Cascade(_S):
     g2_lr: Unit = 0.005  # g2 follows the raw frames; its lr sets how fast light changes are learned
     k_sigma: Pos = 2.5  # ||Z - mu|| < k sigma matches a component (eq. 3.4)
     morph_px: NonNegInt = 3  # MorphoTrans kernel size (Algorithm 1 steps 6, 12)
+    g_every: Annotated[int, Meta(ge=1, le=4)] = 2  # GMM modules update every n-th frame (x n rate)
     min_model_px: PosInt = 320  # the model's longer side is at least this (small videos: full res)
     sigma_min: Pos = 3.0  # variance floor of the Gaussian modules (grey levels)
     gain_cell_px: PosInt = 16  # illumination gain field: one cell per this many model pixels

@@ -1,0 +1,128 @@
+"""``rspu masks INPUT --out DIR``: foreground masks for a video or a CDnet frame folder.
+
+Writes ``DIR/bin%06d.png`` (0/255) with the input's numbering (CDnet ``in%06d.jpg`` numbers;
+video: 1-based frame index), so CDnet-style scorers and ``rspu eval`` can compare them with
+``groundtruth/gt%06d.png``. Needs no camera geometry; a config file only supplies
+``[background]``. A CDnet ``ROI.bmp`` next to the frames (``INPUT/ROI.bmp`` or
+``INPUT/../ROI.bmp``) zeroes the output outside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import msgspec
+import numpy as np
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("input", help="video file or folder of CDnet frames (in%%06d.jpg)")
+    p.add_argument("--out", required=True, help="output folder for bin%%06d.png")
+    p.add_argument("--config", help="TOML config (only [background] is used)")
+    p.add_argument("--method", choices=["cascade", "mog2", "knn"],
+                   help="override background.method")
+    p.add_argument("--roi", help="0/255 ROI image (default: CDnet ROI.bmp if present)")
+    p.add_argument("--save-background", help="write the final background image (PNG) here")
+    p.add_argument("--max-frames", type=int, default=0, help="stop after this many frames")
+
+
+_NUM = re.compile(r"(\d+)\.(?:jpg|jpeg|png|bmp)$", re.I)
+
+
+def _frames(src: Path):
+    """Yield (number, BGR frame) from a folder of numbered images or a video."""
+    if src.is_dir():
+        files = sorted((p for p in src.iterdir() if _NUM.search(p.name)),
+                       key=lambda p: int(_NUM.search(p.name).group(1)))
+        if not files:
+            raise SystemExit(f"rspu masks: no numbered images in {src}")
+        for p in files:
+            img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+            if img is None:
+                raise SystemExit(f"rspu masks: cannot read {p}")
+            yield int(_NUM.search(p.name).group(1)), img
+        return
+    cap = cv2.VideoCapture(str(src))
+    if not cap.isOpened():
+        raise SystemExit(f"rspu masks: cannot open video {src}")
+    i = 0
+    try:
+        while True:
+            ok, img = cap.read()
+            if not ok:
+                break
+            i += 1
+            yield i, img
+    finally:
+        cap.release()
+
+
+def _find_roi(src: Path, explicit: str | None) -> np.ndarray | None:
+    cands = [Path(explicit)] if explicit else []
+    if src.is_dir():
+        cands += [src / "ROI.bmp", src.parent / "ROI.bmp"]
+    else:
+        cands += [src.parent / "ROI.bmp"]
+    for c in cands:
+        if c.is_file():
+            roi = cv2.imread(str(c), cv2.IMREAD_GRAYSCALE)
+            if roi is not None:
+                return roi
+        elif explicit and c == Path(explicit):
+            raise SystemExit(f"rspu masks: cannot read ROI {c}")
+    return None
+
+
+def main(args: argparse.Namespace) -> int:
+    from . import config
+    from .vision.background import make_background
+
+    cfg = config.load(args.config).background if args.config else config.Background()
+    if args.method:
+        cfg = msgspec.structs.replace(cfg, method=args.method)
+    src = Path(args.input)
+    if not src.exists():
+        print(f"rspu masks: {src}: no such file or folder", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    roi = _find_roi(src, args.roi)
+    model = None
+    n = 0
+    t_model = 0.0
+    t0 = time.perf_counter()
+    for num, frame in _frames(src):
+        if model is None:
+            h, w = frame.shape[:2]
+            if roi is not None and roi.shape[:2] != (h, w):
+                roi = cv2.resize(roi, (w, h), interpolation=cv2.INTER_NEAREST)
+            initial = None
+            if cfg.image and Path(cfg.image).is_file():
+                initial = cv2.imread(cfg.image, cv2.IMREAD_COLOR)
+            model = make_background(cfg, (h, w), roi=roi, initial=initial)
+            print(f"rspu masks: {src} {w}x{h}, method {cfg.method}"
+                  f"{', ROI' if roi is not None else ''} -> {out}", flush=True)
+        ta = time.perf_counter()
+        mask = model.apply(frame)
+        t_model += time.perf_counter() - ta
+        cv2.imwrite(str(out / f"bin{num:06d}.png"), mask)
+        n += 1
+        if n % 200 == 0:
+            el = time.perf_counter() - t0
+            print(f"  {n} frames, {n / el:.1f} FPS", flush=True)
+        if args.max_frames and n >= args.max_frames:
+            break
+    if model is None:
+        print(f"rspu masks: no frames in {src}", file=sys.stderr)
+        return 1
+    if args.save_background:
+        model.save(args.save_background)
+    el = time.perf_counter() - t0
+    print(f"rspu masks: {n} frames in {el:.1f} s ({n / el:.1f} FPS overall, "
+          f"background {1e3 * t_model / n:.2f} ms/frame), masks in {out}")
+    return 0
