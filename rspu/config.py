@@ -128,6 +128,8 @@ class Detection(_S):
     fill_holes: bool = True
     min_area_m2: Pos = 1.5  # minimum footprint on the road; converted per pixel by distance
     max_area_m2: Pos = 60.0
+    max_length_m: Pos = 16.0  # footprints longer/wider than any vehicle are dropped
+    max_width_m: Pos = 4.5
     split_merged: bool = True
 
 

@@ -149,7 +149,7 @@ class Localiser:
             if fit is not None and (best is None or fit[0] > best[0]):
                 best = fit
             # a good fit at the lowest height with a car-sized footprint: taller ones can't win
-            if k == 0 and best is not None and best[0] > 0.75 and best[3] <= 5.0 and best[4] <= 2.1:
+            if k == 0 and best is not None and best[3] <= 5.3 and best[4] <= 2.2:
                 break
         if best is None:
             return None

@@ -73,8 +73,13 @@ class Pipeline:
         priors = self._priors_px(pred)
         blobs, clean = self.detector.detect(mask, priors)
         dets = []
+        dc = self.cfg.detection
         for b in blobs:
-            dets.extend(self.localiser.locate_all(b, self._heading_prior(b, pred, priors)))
+            for d in self.localiser.locate_all(b, self._heading_prior(b, pred, priors)):
+                # a footprint no vehicle has (a ghost region, a whole merged queue) is not
+                # reported as one vehicle somewhere in its middle
+                if d.length <= dc.max_length_m and d.width <= dc.max_width_m:
+                    dets.append(d)
         t2 = time.perf_counter()
         tm["detection"] = t2 - t1
 
