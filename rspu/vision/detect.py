@@ -108,13 +108,13 @@ def _blob(c: np.ndarray) -> Blob | None:
 def _voronoi_split(c: np.ndarray, box: tuple[int, int, int, int], seeds: np.ndarray) -> list[np.ndarray]:
     """Assign each blob pixel to the nearest expected vehicle position.
 
-    Labels are computed on a grid of at most ~4000 cells and upsampled: a region boundary a
+    Labels are computed on a grid of at most ~1500 cells and upsampled: a region boundary a
     pixel or two off does not move a footprint, and big blobs stay cheap.
     """
     x, y, w, h = box
     local = np.zeros((h, w), np.uint8)
     cv2.drawContours(local, [c - np.array([x, y], np.int32)], -1, 255, cv2.FILLED)
-    s = max(1, int(np.sqrt(w * h / 4000.0)))
+    s = max(1, int(np.sqrt(w * h / 1500.0)))
     gw, gh = max(w // s, 1), max(h // s, 1)
     u = (np.arange(gw, dtype=np.float32)[None, :] + 0.5) * (w / gw)
     v = (np.arange(gh, dtype=np.float32)[:, None] + 0.5) * (h / gh)
