@@ -62,7 +62,9 @@ def scene_dir(preset: str, seconds: float, seed: int) -> Path:
 
     base = Path(os.environ.get("RSPU_CACHE", Path.home() / ".cache" / "rspu"))
     d = base / f"scene-{preset}-{seconds:g}s-seed{seed}"
-    if not (d / "gt.jsonl").exists() or not (d / "video.mp4").exists():
+    from .demo import _usable
+
+    if not _usable(d):
         d.mkdir(parents=True, exist_ok=True)
         rc = cli_run(["simulate", "--out", str(d), "--seconds", f"{seconds:g}", "--seed", str(seed),
                       "--preset", preset])

@@ -34,11 +34,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="process the clip once as fast as possible instead of running live")
 
 
+def _usable(d: Path) -> bool:
+    """A cached scene is reused only if complete and its site.toml still loads."""
+    if not ((d / "video.mp4").exists() and (d / "site.toml").exists() and (d / "gt.jsonl").exists()):
+        return False
+    try:
+        config_mod.load(d / "site.toml")
+    except config_mod.ConfigError:
+        return False
+    return True
+
+
 def demo_scene(preset: str, seconds: float, seed: int, cache: Path) -> Path:
     from .cli import run as cli_run
 
     d = cache / f"demo-{preset}-{seconds:g}s-seed{seed}"
-    if not (d / "video.mp4").exists() or not (d / "site.toml").exists():
+    if not _usable(d):
         print(f"demo: rendering a {seconds:g} s synthetic intersection into {d} (first run only)",
               file=sys.stderr)
         d.mkdir(parents=True, exist_ok=True)
