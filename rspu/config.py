@@ -96,9 +96,10 @@ class Cascade(_S):
     dark_luma: NonNeg = 110.0  # below this background luma the threshold shrinks ~sqrt (0 = off)
     blink_lr: Unit = 0.02  # EMA rate of the per-pixel blink (flicker) rate
     blink_gain: NonNeg = 5.0  # threshold multiplier 1 + blink_gain * blink_rate (vegetation)
-    ghost_every: NonNegInt = 10  # frames between ghost checks (0 = never)
+    ghost_every: NonNegInt = 5  # frames between ghost checks (0 = never)
     ghost_edge_ratio: Pos = 1.5  # outline edge fraction background/frame above which: ghost
     ghost_checks: PosInt = 3  # consecutive static-foreground checks before the edge test
+    ghost_held_ratio: NonNeg = 0.0  # >0: held ghosts are reset on this x ghost_edge_ratio evidence
     fade_frames: NonNegInt = 1800  # static, un-held foreground older than this is learned (0 = never)
 
 
@@ -120,6 +121,11 @@ class Background(_S):
     shadow_chroma: Unit = 0.08  # max relative per-channel ratio deviation (same chromaticity)
     shadow_texture: Pos = 6.0  # max mean gradient difference (grey levels/px) (same texture)
     shadow_light_max: NonNeg = 1.6  # also drop pure brightenings up to this ratio (0 = off)
+    shadow_texture_win: PosInt = 5  # texture also passes if a 5x5 window within this (px) does...
+    shadow_texture_cap: Pos = 1.3  # ...and the pixel's own window misses by less than this factor
+    shadow_adapt: bool = False  # learn the scene's shadow ratio; darker "shadow" stays fg
+    shadow_adapt_lr: Unit = 0.05  # EMA rate of that estimate (per frame with enough shadow)
+    shadow_grow_px: NonNegInt = 0  # penumbra: shadow spreads this far into darker same-chroma fg
 
 
 class Detection(_S):

@@ -301,3 +301,29 @@ def test_bench_background_keys():
     for k in ("mog2_median_ms", "mog2_p95_ms", "cascade_median_ms", "cascade_p95_ms",
               "ratio_median"):
         assert r[k] > 0
+
+
+def test_shadow_next_to_vehicle_window_rescue():
+    """A shadow pixel fails the window texture test only because the casting car's outline is
+    in its window; ``tex_win`` rescues it, while the car (red, strong outline) stays foreground."""
+    from rspu.vision.shadow import shadow_mask
+
+    sc = Scene(7)
+    bg = sc.road.copy()
+    sh = np.zeros((S, S), np.uint8)
+    cv2.fillPoly(sh, [np.array([[150, 100], [200, 100], [230, 200], [180, 200]], np.int32)], 255)
+    car = _car(44, 24, (40, 40, 170))
+    f, gt = sc.frame(1.0, car, (176, 120), shadow=sh, shadow_ratio=0.55)
+    f = f.astype(np.float32)
+    cand = cv2.bitwise_or(sh, gt)
+    shadow_only = (sh > 0) & (gt == 0)
+    ring = shadow_only & (cv2.dilate(gt, np.ones((9, 9), np.uint8)) > 0)  # shadow next to car
+    args = (0.35, 0.9, 0.08, 6.0, 1.6)
+    old = shadow_mask(f, bg, cand, *args) > 0
+    new = shadow_mask(f, bg, cand, *args, tex_win=5, tex_cap=1.3) > 0
+    print("shadow next to car removed: old %.2f new %.2f; whole shadow old %.2f new %.2f; car "
+          "removed %.3f" % (old[ring].mean(), new[ring].mean(), old[shadow_only].mean(),
+                            new[shadow_only].mean(), new[gt > 0].mean()))
+    assert new[ring].mean() > old[ring].mean() + 0.1
+    assert new[shadow_only].mean() > old[shadow_only].mean()
+    assert new[gt > 0].mean() < 0.05

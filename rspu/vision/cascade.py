@@ -34,12 +34,15 @@ What the thesis does not have and we add:
   bilinearly to full resolution and thresholded (sub-pixel edges), then a small opening.
 * Illumination-invariant test: a candidate whose change is a pure brightness scaling (ratio
   0.35-0.9 for shadows, up to 1.6 for light returning) with the background's chromaticity and
-  texture is not foreground; on dark backgrounds the threshold shrinks ~sqrt(luma) (not where
+  texture (window test, rescued next to strong outlines, see :mod:`rspu.vision.shadow`) is not
+  foreground; on dark backgrounds the threshold shrinks ~sqrt(luma) (not where
   pixels blink).
 * Ghosts: a vehicle in the bootstrap median that drives off leaves a "ghost" AFD would never
-  update. Every ``ghost_every`` frames, static foreground components whose outline is an edge
-  of the background but not of the frame are reset to the frame; static un-held foreground older
-  than ``fade_frames`` is learned (parked cars). ``hold`` pixels are never touched.
+  update (``ghost_held_ratio`` > 0 also resets held components on stronger evidence: the
+  tracker can hold a ghost merged with the vehicle that left it; off by default, it cost F).
+  Every ``ghost_every`` frames, static foreground components whose outline is an edge of the
+  background but not of the frame are reset to the frame; static un-held foreground older than
+  ``fade_frames`` is learned (parked cars). By default ``hold`` pixels are never touched.
 * Bootstrap: temporal median of the first ``bootstrap_frames`` frames (robust to moving
   vehicles), or the ``initial`` image.
 * Cost: the GMM modules run on a schedule (``g_every`` = 2: g1 + g3, then g2) at twice their
@@ -135,6 +138,8 @@ class CascadeBackground:
         self.ghosts_removed = 0
         self._gh_prev: np.ndarray | None = None
         self._gh_count = np.zeros((self.h, self.w), np.uint8)
+        self._sh_med: float | None = None  # online cast-shadow ratio estimate (median, spread)
+        self._sh_spread = 0.0
         if initial is not None:
             self._start(self._small(initial).astype(np.float32))
 
@@ -325,7 +330,9 @@ class CascadeBackground:
         static = cv2.compare(cv2.transform(cv2.multiply(d, d), _ONES3), self.afd_t2 * 0.25,
                              cv2.CMP_LT)
         cand = cv2.bitwise_and(self.prev_out, static)
-        if hold_s is not None:
+        # held pixels stay candidates: the tracker can confirm (and hold) a ghost whose blob was
+        # merged with the vehicle that drove out of it; only clear ghost evidence resets them
+        if hold_s is not None and c.ghost_held_ratio <= 0:
             cand = cv2.bitwise_and(cand, cv2.bitwise_not(hold_s))
         # persistence: candidate at ghost_checks consecutive checks
         self._gh_count = cv2.bitwise_and(cv2.add(self._gh_count, 1), cand)
@@ -351,15 +358,24 @@ class CascadeBackground:
         # fraction, or gradient energy)
         ghost = ((eb > c.ghost_edge_ratio * ef + 0.05)
                  | (gb > c.ghost_edge_ratio * gf + 2.0)) & (cnt >= 12)
+        if hold_s is not None and c.ghost_held_ratio > 0:  # held: more evidence, both measures
+            inside = cand > 0
+            held = np.bincount(lab[inside], weights=(hold_s[inside] > 0), minlength=n) / \
+                np.maximum(np.bincount(lab[inside], minlength=n), 1)
+            r2 = c.ghost_held_ratio * c.ghost_edge_ratio
+            strong = (eb > r2 * ef + 0.1) & (gb > r2 * gf + 3.0)
+            ghost &= (held < 0.05) | strong
         ghost[0] = False
         gm = None
         if ghost.any():
             gm = cv2.dilate((ghost[lab] & (cand > 0)).astype(np.uint8) * 255, k3)
+        if fade is not None and hold_s is not None:
+            fade = cv2.bitwise_and(fade, cv2.bitwise_not(hold_s))  # fading never touches hold
         if fade is not None and cv2.countNonZero(fade):
             gm = fade if gm is None else cv2.bitwise_or(gm, fade)
         if gm is None:
             return
-        if hold_s is not None:
+        if hold_s is not None and c.ghost_held_ratio <= 0:
             gm = cv2.bitwise_and(gm, cv2.bitwise_not(hold_s))
         for g in (self.g1, self.g2, self.g3):
             cv2.copyTo(x, gm, g.mu)
@@ -371,14 +387,45 @@ class CascadeBackground:
         (shadows are smooth; this keeps the test at ~1/4 of its cost)."""
         cfg = self.cfg
         args = (cfg.shadow_ratio_min, cfg.shadow_ratio_max, cfg.shadow_chroma,
-                cfg.shadow_texture, cfg.shadow_light_max)
+                cfg.shadow_texture, cfg.shadow_light_max, cfg.shadow_texture_win,
+                cfg.shadow_grow_px)
+        st: dict | None = {} if cfg.shadow_adapt else None
         if max(self.w, self.h) <= 320:
-            return shadow_mask(xs, bg, raw, *args)
-        hw = (self.w // 2, self.h // 2)
-        sm = shadow_mask(cv2.resize(xs, hw, interpolation=cv2.INTER_AREA),
-                         cv2.resize(bg, hw, interpolation=cv2.INTER_AREA),
-                         cv2.resize(raw, hw, interpolation=cv2.INTER_NEAREST), *args)
-        return cv2.resize(sm, (self.w, self.h), interpolation=cv2.INTER_NEAREST)
+            sm = shadow_mask(xs, bg, raw, *args, stats=st, tex_cap=cfg.shadow_texture_cap)
+        else:
+            hw = (self.w // 2, self.h // 2)
+            sm = shadow_mask(cv2.resize(xs, hw, interpolation=cv2.INTER_AREA),
+                             cv2.resize(bg, hw, interpolation=cv2.INTER_AREA),
+                             cv2.resize(raw, hw, interpolation=cv2.INTER_NEAREST), *args, stats=st,
+                             tex_cap=cfg.shadow_texture_cap)
+        if st:
+            sm = self._adapt_shadow(sm, st["r"], st["seed"])
+        if sm.shape[:2] != (self.h, self.w):
+            sm = cv2.resize(sm, (self.w, self.h), interpolation=cv2.INTER_NEAREST)
+        return sm
+
+    def _adapt_shadow(self, sm: np.ndarray, r: np.ndarray, seed: np.ndarray) -> np.ndarray:
+        """Online estimate of the scene's dominant cast-shadow ratio (median and robust spread
+        of the darkening pixels that passed all shadow tests, EMA over frames). Shadow pixels
+        much darker than that (dark cars, windscreens) are given back to the foreground, so the
+        configured ratio window only bounds the estimate instead of deciding."""
+        cfg = self.cfg
+        rs = r[(seed > 0) & (r < 1.0)]
+        if rs.size >= 200:
+            med = float(np.median(rs))
+            spread = 1.4826 * float(np.median(np.abs(rs - med)))
+            if self._sh_med is None:
+                self._sh_med, self._sh_spread = med, spread
+            else:
+                a = cfg.shadow_adapt_lr
+                self._sh_med += a * (med - self._sh_med)
+                self._sh_spread += a * (spread - self._sh_spread)
+        if self._sh_med is None:
+            return sm
+        lo = self._sh_med - max(0.1, 3.0 * self._sh_spread)
+        if lo <= cfg.shadow_ratio_min:
+            return sm
+        return cv2.bitwise_and(sm, cv2.compare(r, lo, cv2.CMP_GE))
 
     def _morpho(self, m: np.ndarray, hold_s: np.ndarray | None) -> np.ndarray:
         """Algorithm 1 steps 6/12 MorphoTrans: close small holes, grow over object edges."""
