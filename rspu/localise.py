@@ -7,12 +7,11 @@ Three methods, selectable for comparison:
 - ``chassis``: the thesis' correction (eq. 3.5-3.6): the bounding-rectangle centre ray-cast to
   the road, pulled toward the pole by d*h/(2H) with h from the vehicle's yaw.
 - ``box3d`` (default): exact for a box-shaped vehicle. Cast to the road from the camera centre,
-  the silhouette of a box with footprint F and height h is hull(F u T(F)), T the radial scaling
-  about the pole foot by s = H/(H-h) (the roof's "shadow" from a light at the camera). Along the
-  vehicle's own axes (heading from the track, else the silhouette's) each extent of F therefore
-  follows in closed form from the silhouette's extent: an edge on the pole's side is seen
-  directly, an edge beyond it is seen scaled by s. Height comes from the footprint length (cars
-  ~1.5 m, buses ~3.1 m).
+  the silhouette of a box with footprint F and height h is G0 = hull(F u T(F)), T the radial
+  scaling about the pole foot by s = H/(H-h) (the roof's "shadow" from a light at the camera).
+  Because T scales about the pole, G0 n T^-1(G0) = F: the footprint follows in closed form,
+  with no heading needed (its rectangle gives yaw, length and width). The height is the one of
+  ``localisation.heights_m`` (car, van, bus) whose predicted silhouette best re-creates G0.
 """
 
 from __future__ import annotations
@@ -237,22 +236,6 @@ def _size_plausibility(L: float, W: float, H: float) -> float:
     dl = max(l0 - L, 0.0, L - l1) / 2.0
     dw = max(w0 - W, 0.0, W - w1) / 0.6
     return cls[3] * (math.exp(-0.5 * (dl * dl + dw * dw)) * 0.5 + 0.5)
-
-
-def _invert_extent(amin, amax, bmin, bmax, pu, pv, Hc, H):
-    """Footprint extents from silhouette extents along one pair of axes (see module doc)."""
-    s = Hc / max(Hc - H, 0.5)
-
-    def inv(lo, hi, p):
-        f1 = lo if lo >= p else p + (lo - p) / s
-        f2 = hi if hi <= p else p + (hi - p) / s
-        if f2 < f1:
-            f1 = f2 = 0.5 * (f1 + f2)
-        return f1, f2
-
-    f1, f2 = inv(amin, amax, pu)
-    g1, g2 = inv(bmin, bmax, pv)
-    return f1, f2, g1, g2
 
 
 def _rect_dims(pts: np.ndarray) -> tuple[float, float, float | None]:
