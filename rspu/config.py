@@ -318,7 +318,12 @@ def to_toml(cfg: Config) -> str:
     return dumps_toml(msgspec.to_builtins(cfg))
 
 
-def _toml_value(v: object) -> str:
+def toml_value(v: object) -> str:
+    """One TOML value (scalars, strings, nested lists; numpy arrays as lists)."""
+    if hasattr(v, "tolist"):
+        v = v.tolist()
+    if isinstance(v, tuple):
+        v = list(v)
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, (int, float)):
@@ -326,7 +331,7 @@ def _toml_value(v: object) -> str:
     if isinstance(v, str):
         return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
     if isinstance(v, list):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
     raise TypeError(f"cannot write {type(v).__name__} to TOML")
 
 
@@ -338,7 +343,7 @@ def dumps_toml(d: dict, prefix: str = "") -> str:
         if isinstance(v, dict):
             tables.append((f"{prefix}{k}", v))
         else:
-            lines.append(f"{k} = {_toml_value(v)}")
+            lines.append(f"{k} = {toml_value(v)}")
     out = "\n".join(lines)
     for name, sub in tables:
         body = dumps_toml(sub, f"{name}.")

@@ -48,6 +48,17 @@ def video_fps(path: str | Path, default: float = 10.0) -> float:
     return f if 0 < f < 1000 else default
 
 
+def _put(q: queue.Queue, item, stop: threading.Event) -> bool:
+    """Blocking put that gives up when the consumer has gone (returns False)."""
+    while not stop.is_set():
+        try:
+            q.put(item, timeout=0.2)
+            return True
+        except queue.Full:
+            pass
+    return False
+
+
 def _produce(path: Path, q: queue.Queue, stop: threading.Event) -> None:
     try:
         if path.is_dir():
@@ -55,31 +66,21 @@ def _produce(path: Path, q: queue.Queue, stop: threading.Event) -> None:
                 img = cv2.imread(str(p), cv2.IMREAD_COLOR)
                 if img is None:
                     raise IOError(f"cannot read image {p}")
-                while not stop.is_set():
-                    try:
-                        q.put((num, img), timeout=0.2)
-                        break
-                    except queue.Full:
-                        pass
-                if stop.is_set():
+                if not _put(q, (num, img), stop):
                     return
         else:
             cap = cv2.VideoCapture(str(path))
             if not cap.isOpened():
                 raise IOError(f"cannot open video {path}")
             num = 1
-            while not stop.is_set():
-                ok, img = cap.read()
-                if not ok:
-                    break
-                while not stop.is_set():
-                    try:
-                        q.put((num, img), timeout=0.2)
+            try:
+                while True:
+                    ok, img = cap.read()
+                    if not ok or not _put(q, (num, img), stop):
                         break
-                    except queue.Full:
-                        pass
-                num += 1
-            cap.release()
+                    num += 1
+            finally:
+                cap.release()
         q.put(None)
     except Exception as e:  # surfaced in the consumer
         q.put(e)

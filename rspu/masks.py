@@ -10,7 +10,6 @@ video: 1-based frame index), so CDnet-style scorers and ``rspu eval`` can compar
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 import time
 from pathlib import Path
@@ -18,6 +17,8 @@ from pathlib import Path
 import cv2
 import msgspec
 import numpy as np
+
+from .frames import iter_frames
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -29,37 +30,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--roi", help="0/255 ROI image (default: CDnet ROI.bmp if present)")
     p.add_argument("--save-background", help="write the final background image (PNG) here")
     p.add_argument("--max-frames", type=int, default=0, help="stop after this many frames")
-
-
-_NUM = re.compile(r"(\d+)\.(?:jpg|jpeg|png|bmp)$", re.I)
-
-
-def _frames(src: Path):
-    """Yield (number, BGR frame) from a folder of numbered images or a video."""
-    if src.is_dir():
-        files = sorted((p for p in src.iterdir() if _NUM.search(p.name)),
-                       key=lambda p: int(_NUM.search(p.name).group(1)))
-        if not files:
-            raise SystemExit(f"rspu masks: no numbered images in {src}")
-        for p in files:
-            img = cv2.imread(str(p), cv2.IMREAD_COLOR)
-            if img is None:
-                raise SystemExit(f"rspu masks: cannot read {p}")
-            yield int(_NUM.search(p.name).group(1)), img
-        return
-    cap = cv2.VideoCapture(str(src))
-    if not cap.isOpened():
-        raise SystemExit(f"rspu masks: cannot open video {src}")
-    i = 0
-    try:
-        while True:
-            ok, img = cap.read()
-            if not ok:
-                break
-            i += 1
-            yield i, img
-    finally:
-        cap.release()
 
 
 def _find_roi(src: Path, explicit: str | None) -> np.ndarray | None:
@@ -96,7 +66,7 @@ def main(args: argparse.Namespace) -> int:
     n = 0
     t_model = 0.0
     t0 = time.perf_counter()
-    for num, frame in _frames(src):
+    for num, frame in iter_frames(src):
         if model is None:
             h, w = frame.shape[:2]
             if roi is not None and roi.shape[:2] != (h, w):

@@ -22,6 +22,7 @@ import zenoh
 from rspu import config
 from rspu.messages import from_msgpack
 from rtsp_fixture import RtspServer, requires_rtsp
+from zenoh_fixture import zconf
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -69,15 +70,6 @@ def write_config(d: Path, video: Path, size: int, *, zenoh_sec: dict, metrics: s
     p = d / "site.toml"
     p.write_text(config.to_toml(cfg))
     return p
-
-
-def zconf(mode: str, listen=(), connect=()) -> zenoh.Config:
-    c = zenoh.Config()
-    c.insert_json5("mode", json.dumps(mode))
-    c.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    c.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    c.insert_json5("scouting/multicast/enabled", "false")
-    return c
 
 
 def start_daemon(cfg_path: Path, log_path: Path, *extra: str) -> subprocess.Popen:

@@ -12,21 +12,13 @@ import zenoh
 from rspu.config import Zenoh as ZenohCfg
 from rspu.messages import TrackBatch, TrackObject, from_msgpack
 from rspu.publish import PublishError, TrackPublisher, keys, zenoh_config
+from zenoh_fixture import zconf
 
 
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def zconf(mode: str, listen=(), connect=()) -> zenoh.Config:
-    c = zenoh.Config()
-    c.insert_json5("mode", json.dumps(mode))
-    c.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    c.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    c.insert_json5("scouting/multicast/enabled", "false")
-    return c
 
 
 def wait_for(cond, timeout: float) -> bool:

@@ -11,6 +11,8 @@ from __future__ import annotations
 import re
 import tomllib
 
+from ..config import toml_value
+
 _HEADER = re.compile(r"^\s*\[\[?\s*([A-Za-z0-9_\-.\"' ]+?)\s*\]\]?\s*(#.*)?$")
 
 
@@ -42,20 +44,6 @@ def _value_end(lines: list[str], start: int) -> int:
     return len(lines) - 1
 
 
-def format_value(v) -> str:
-    if hasattr(v, "tolist"):
-        v = v.tolist()
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(format_value(x) for x in v) + "]"
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, float)):
-        return repr(v)
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    raise TypeError(f"cannot write {type(v).__name__} to TOML")
-
-
 def set_table_keys(text: str, table: str, values: dict) -> str:
     """Return ``text`` with ``table.key = value`` set for each item of ``values``."""
     lines = text.splitlines(keepends=True)
@@ -76,7 +64,7 @@ def set_table_keys(text: str, table: str, values: dict) -> str:
         if table in raw:
             raise ValueError(f"[{table}] is not a plain table in this file (inline or dotted keys); "
                              f"cannot edit it in place - use --out and fix by hand")
-        body = "".join(f"{k} = {format_value(v)}{nl}" for k, v in values.items())
+        body = "".join(f"{k} = {toml_value(v)}{nl}" for k, v in values.items())
         sep = "" if not text or text.endswith(("\n", "\r\n")) else nl
         return text + sep + f"{nl}[{table}]{nl}" + body
     if end is None:
@@ -96,7 +84,7 @@ def set_table_keys(text: str, table: str, values: dict) -> str:
             stripped = _strip_comment(tail)
             if len(stripped) < len(tail):
                 comment = "  " + tail[len(stripped):].strip()
-            out.append(f"{m.group(1)}{m.group(2)} = {format_value(todo.pop(key))}{comment}{nl}")
+            out.append(f"{m.group(1)}{m.group(2)} = {toml_value(todo.pop(key))}{comment}{nl}")
             last_content = len(out) - 1
             i = j + 1
             continue
@@ -105,7 +93,7 @@ def set_table_keys(text: str, table: str, values: dict) -> str:
             last_content = len(out) - 1
         i += 1
     if todo:
-        ins = "".join(f"{k} = {format_value(v)}{nl}" for k, v in todo.items())
+        ins = "".join(f"{k} = {toml_value(v)}{nl}" for k, v in todo.items())
         if not out[last_content].endswith(("\n", "\r")):
             out[last_content] += nl
         out.insert(last_content + 1, ins)
