@@ -22,7 +22,7 @@ from . import config as config_mod
 from .messages import to_json, to_msgpack
 from .progress import Progress
 
-STAGES = ("decode", "background", "detection", "tracking", "geo", "encode")
+STAGES = ("decode", "background", "detection", "tracking", "geo", "learn", "encode")
 
 # name -> config overrides (section -> fields)
 VARIANTS: dict[str, dict[str, dict]] = {

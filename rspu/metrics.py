@@ -26,7 +26,8 @@ LATENCY_BUCKETS = (0.005, 0.01, 0.02, 0.03, 0.05, 0.07, 0.09, 0.1, 0.15, 0.25, 0
 STAGE_BUCKETS = (0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.03, 0.05, 0.07, 0.09, 0.15, 0.25, 0.5, 1.0)
 BUDGET_S = 0.09  # capture -> publish budget; a frame above it counts in rspu_budget_overruns_total
 
-STAGES = ("read", "queue", "ipc", "background", "detection", "tracking", "geo", "encode", "publish")
+STAGES = ("read", "queue", "ipc", "background", "detection", "tracking", "geo", "encode", "publish",
+          "learn")
 OUTCOMES = ("processed", "dropped", "failed")
 
 
@@ -46,7 +47,8 @@ TABLE: tuple[MetricDef, ...] = (
     MetricDef("stage", "histogram", "rspu_stage_seconds",
               "Time per stage: read (decoded -> daemon), queue (waiting for an idle worker), ipc "
               "(to the worker and back), background, detection, tracking, geo (in the worker), "
-              "encode, publish", labels=("stage",), buckets=STAGE_BUCKETS),
+              "encode, publish; learn: the worker's background update, run after the result "
+              "went out (not part of the latency)", labels=("stage",), buckets=STAGE_BUCKETS),
     MetricDef("frames", "counter", "rspu_frames",
               "Frames by outcome: processed (published), dropped (pipeline behind: the worker was "
               "busy and a newer frame replaced this one), failed (worker error or crash)",

@@ -55,17 +55,29 @@ class Pipeline:
         # track id -> (first x, first y, farthest distance travelled, last frame reported)
         self._moved: dict[int, tuple[float, float, float, int]] = {}
         self._n = 0
+        self._learn_pending = False
+        self._out: list[Track] = []
+        self._dets: list = []
 
     # ------------------------------------------------------------------ per frame
-    def process(self, frame: np.ndarray, seq: int, capture_ns: int, t: float | None = None) -> FrameResult:
-        """``t`` (seconds) defaults to seq / fps: the source's frame index is the camera clock."""
+    def process(self, frame: np.ndarray, seq: int, capture_ns: int, t: float | None = None,
+                defer_learning: bool = False) -> FrameResult:
+        """``t`` (seconds) defaults to seq / fps: the source's frame index is the camera clock.
+
+        ``defer_learning``: leave the frame's background update (about half of the background
+        cost, not needed for this frame's tracks) for :meth:`learn`, which a live worker calls
+        after it sent the result; the next ``process`` runs it first otherwise. Results are the
+        same either way.
+        """
         if frame.shape[:2] != self._shape:
             raise ValueError(f"frame is {frame.shape[1]}x{frame.shape[0]}, camera config says "
                              f"{self._shape[1]}x{self._shape[0]}")
         t = seq / self.cfg.fps if t is None else t
         tm: dict[str, float] = {}
+        if self._learn_pending:
+            self.learn()
         t0 = time.perf_counter()
-        mask = self.bg.apply(frame, self._hold)
+        mask = self.bg.classify(frame, self._hold)
         t1 = time.perf_counter()
         tm["background"] = t1 - t0
 
@@ -88,13 +100,26 @@ class Pipeline:
         t3 = time.perf_counter()
         tm["tracking"] = t3 - t2
 
-        self._hold = self._hold_mask(out, dets)
         objs = self._objects(out)
         tm["geo"] = time.perf_counter() - t3
         batch = TrackBatch(site=self.cfg.site.id, seq=seq, capture_ns=capture_ns, publish_ns=0,
                            objects=objs)
+        self._out, self._dets, self._learn_pending = out, dets, True
+        if not defer_learning:
+            t4 = time.perf_counter()
+            self.learn()
+            tm["learn"] = time.perf_counter() - t4
         return FrameResult(batch=batch, mask=clean if self.cfg.detection.fill_holes else mask,
                            timings=tm, n_detections=len(dets), tracks=out)
+
+    def learn(self) -> None:
+        """The last frame's deferred work: hold mask of its vehicles, background update."""
+        if not self._learn_pending:
+            return
+        self._learn_pending = False
+        self.bg.learn()
+        self._hold = self._hold_mask(self._out, self._dets)  # for the next frame
+        self._out, self._dets = [], []
 
     # ------------------------------------------------------------------ helpers
     def _priors_px(self, pred: list[Track]) -> np.ndarray:

@@ -365,8 +365,20 @@ class FileSource(Source):
             t0 = time.monotonic()
             i = 0  # frames scheduled since t0 (continues across loops: no drift, no burst)
             in_pass = 0
+            dec: list[float] = []  # recent decode times: decode starts just in time
             while not self._stop.is_set():
+                if cfg.realtime and dec:
+                    # decode the next frame just before it is due, not right after the last one
+                    # was released: decoding then would compete with the worker for the CPU
+                    # while it processes that frame (a camera's next frame is 1/fps away too)
+                    lead = 1.5 * max(dec) + 0.003
+                    early = t0 + i * period - lead - time.monotonic()
+                    if early > 0 and self._stop.wait(early):
+                        break
+                td = time.monotonic()
                 img = r.read()
+                dec.append(time.monotonic() - td)
+                del dec[:-20]
                 if img is None:
                     if cfg.loop and in_pass > 0:
                         in_pass = 0

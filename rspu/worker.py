@@ -222,6 +222,7 @@ def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, 
         return
     send(Ready(os.getpid(), time.perf_counter() - t0, bg is not None))
     preview, next_preview = cfg.output.preview_path, 0.0
+    learn_s: float | None = None
     saver: threading.Thread | None = None
 
     def save_async(path: str) -> threading.Thread | None:
@@ -252,10 +253,13 @@ def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, 
             out: Result | None = None
             res = None
             try:
-                res = pipe.process(ring.view(msg.slot), msg.seq, msg.capture_ns)
-                out = Result(msg.slot, msg.seq, msg.capture_ns, res.batch,
-                             {k: float(v) for k, v in res.timings.items()}, int(res.n_detections),
-                             start, time.time_ns())
+                res = pipe.process(ring.view(msg.slot), msg.seq, msg.capture_ns,
+                                   defer_learning=True)
+                tm = {k: float(v) for k, v in res.timings.items()}
+                if learn_s is not None:  # the previous frame's background update
+                    tm["learn"] = learn_s
+                out = Result(msg.slot, msg.seq, msg.capture_ns, res.batch, tm,
+                             int(res.n_detections), start, time.time_ns())
                 data = _enc.encode(out)
             except Exception as e:  # noqa: BLE001 - one bad frame must not kill the worker
                 out = None
@@ -263,6 +267,15 @@ def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, 
                                           time.time_ns(), f"{type(e).__name__}: {e}"))
             with send_lock:
                 conn.send_bytes(data)
+            # the background update is not needed for this frame's tracks: after the reply
+            t_learn = time.perf_counter()
+            try:
+                pipe.learn()
+                learn_s = time.perf_counter() - t_learn
+            except Exception as e:  # noqa: BLE001 - reported like a failed frame would be
+                learn_s = None
+                print(f"rspu worker: background update failed: {type(e).__name__}: {e}",
+                      file=sys.stderr)
             # after the reply, so it never adds latency; the daemon keeps this slot untouched
             if preview and out is not None and out.batch is not None and time.monotonic() >= next_preview:
                 next_preview = time.monotonic() + cfg.output.preview_every_s

@@ -1,7 +1,8 @@
 """Background model and final foreground mask.
 
-``make_background(cfg, shape, roi, initial)`` returns a model with ``apply(frame, hold) -> mask``,
-``background()``, ``save(path)`` and ``ready``. Three methods:
+``make_background(cfg, shape, roi, initial)`` returns a model with ``apply(frame, hold) -> mask``
+(= ``classify`` then ``learn``: a live worker publishes between the two), ``background()``,
+``save(path)`` and ``ready``. Three methods:
 
 * ``cascade`` (default): the thesis' Algorithm 1 (AFD -> GMM g1 -> GMM g2 on raw frames -> AFD
   -> GMM g3, eq. 3.1-3.4), built from OpenCV primitives at a reduced scale so that it costs about
@@ -75,6 +76,13 @@ class StockBackground:
         if self.roi is not None:
             m = cv2.bitwise_and(m, self.roi)
         return m
+
+    def classify(self, frame_bgr: np.ndarray, hold: np.ndarray | None = None) -> np.ndarray:
+        """OpenCV classifies and learns in one call: nothing is left for :meth:`learn`."""
+        return self.apply(frame_bgr, hold)
+
+    def learn(self) -> None:
+        pass
 
     def background(self) -> np.ndarray:
         b = self.sub.getBackgroundImage()

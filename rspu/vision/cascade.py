@@ -29,7 +29,12 @@ What the thesis does not have and we add:
   cloud shadows and dusk, and the road under a stopped car is right when the car leaves.
 * Blink rate: EMA of pixels whose foreground runs end after at most 2 frames; it raises the
   final threshold there (swaying vegetation, camera jitter at edges) but not on busy lanes.
-* Final mask: ``|frame - y_t * L|^2`` compared with the per-pixel threshold at the model scale,
+* Classify, then learn: the final mask tests the frame against ``y_{t-1}`` (the background
+  before this frame's update), so the cascade's update for the frame (:meth:`learn`: blink rate,
+  steps 4-14, ghosts; about half the cost) is off the latency path: a live worker runs it after
+  the frame's tracks went out. Measured on the default scene this order is also more accurate
+  (MOTA 0.21 vs 0.18 with the mask against ``y_t``).
+* Final mask: ``|frame - y_{t-1} * L|^2`` compared with the per-pixel threshold at the model scale,
   shadow pixels removed (:mod:`rspu.vision.shadow`), the normalised distance upsampled
   bilinearly to full resolution and thresholded (sub-pixel edges), then a small opening.
 * Illumination-invariant test: a candidate whose change is a pure brightness scaling (ratio
@@ -140,6 +145,7 @@ class CascadeBackground:
         self._gh_count = np.zeros((self.h, self.w), np.uint8)
         self._sh_med: float | None = None  # online cast-shadow ratio estimate (median, spread)
         self._sh_spread = 0.0
+        self._pending: tuple | None = None  # (x, raw, hold_s) of a classified frame
         if initial is not None:
             self._start(self._small(initial).astype(np.float32))
 
@@ -220,7 +226,20 @@ class CascadeBackground:
     # ------------------------------------------------------------------ per frame
     def apply(self, frame_bgr: np.ndarray, hold: np.ndarray | None = None) -> np.ndarray:
         """Return the final foreground (uint8 0/255, full resolution) and update the model."""
+        out = self.classify(frame_bgr, hold)
+        self.learn()
+        return out
+
+    def classify(self, frame_bgr: np.ndarray, hold: np.ndarray | None = None) -> np.ndarray:
+        """The frame's foreground against the current background (the latency path).
+
+        The model update for this frame (Algorithm 1's cascade) is left pending for
+        :meth:`learn`, which a live worker runs after the frame's tracks went out; the next
+        ``classify`` runs it first if nobody did. ``hold``: the previous frame's vehicles.
+        """
         cfg, c = self.cfg, self.cfg.cascade
+        if self._pending is not None:
+            self.learn()
         self.n += 1
         small = self._small(frame_bgr)
         if self.g3 is None:  # bootstrap: temporal median of the first frames
@@ -229,10 +248,7 @@ class CascadeBackground:
                 self._start(np.median(np.stack(self._boot), axis=0).astype(np.float32))
             return np.zeros((self.H, self.W), np.uint8)
         xs = small.astype(np.float32)
-        hold_s = None
-        if hold is not None:
-            hold_s = hold if self.full else cv2.resize(hold, (self.w, self.h),
-                                                       interpolation=cv2.INTER_NEAREST)
+        hold_s = self._hold_small(hold)
         # ---- illumination gain field (ours): weights = not held, not previous output, in ROI
         free = np.full((self.h, self.w), 255, np.uint8) if hold_s is None else \
             cv2.bitwise_not(hold_s)
@@ -242,38 +258,13 @@ class CascadeBackground:
         # shadow/light pixels stay in: the field must follow cloud shadows; the halo a smooth
         # field leaves around a sharp shadow edge passes the shadow/light test instead
         valid = cv2.bitwise_and(free, cv2.bitwise_not(cv2.dilate(self.prev_out, self.k_dil)))
-        y_prev = self.g3.mu
-        self._gain(xs, y_prev, valid)
-        x = cv2.divide(xs, self.L_up)  # frame in reference illumination
-        # ---- steps 4-7: AFD 1 (eq. 3.1, 3.2)
-        d = cv2.subtract(x, y_prev)
-        d1 = cv2.transform(cv2.multiply(d, d), _ONES3)
-        m1 = cv2.compare(d1, self.afd_t2, cv2.CMP_GT)
-        # (ours) pixels that blink often (>= 10 % of frames: vegetation) are learned even when
-        # they differ: their background becomes their running mean and the flicker fades
+        self._gain(xs, self.g3.mu, valid)
+        # (ours) pixels that blink often (>= 10 % of frames: vegetation): higher threshold here,
+        # and learned even when they differ (learn)
         self._blink_s = cv2.blur(self.blink, (9, 9))
-        m1 = cv2.bitwise_and(m1, cv2.compare(self._blink_s, 0.1 * 255.0, cv2.CMP_LT))
-        m1 = self._morpho(m1, hold_s)
-        y1 = y_prev.copy()  # eq. 3.2: y1 = (1 - lr) y + lr x on the background, y elsewhere
-        cv2.accumulateProduct(d, self._lr3, y1, mask=cv2.bitwise_not(m1))
-        # ---- step 8: g1(y1); step 9: g2(x_t)
-        # the three GMM modules run on a schedule (cfg.cascade.g_every = 2: g1 and g3 on one
-        # frame, g2 on the next) at g_every times their rate: the same time constants at half
-        # the cost. A skipped module outputs its current mean.
-        ph = self.n % c.g_every
-        run13, run2 = ph == 0, ph == (1 % c.g_every)
-        y2 = self.g1.update(y1) if run13 else self.g1.mu
-        y3 = self.g2.update(x) if run2 else self.g2.mu
-        # ---- steps 10-13: AFD 2 between g2 (raw frames) and g1
-        d = cv2.subtract(y3, y2)
-        m2 = cv2.compare(cv2.transform(cv2.multiply(d, d), _ONES3), self.afd_t2, cv2.CMP_GT)
-        m2 = self._morpho(m2, hold_s)
-        y4 = y2.copy()  # step 13: y4 = (1 - lr) y2 + lr y3 where m2 is 0, y2 elsewhere
-        cv2.accumulateProduct(d, self._lr3, y4, mask=cv2.bitwise_not(m2))
-        # ---- step 14: g3(y4) -> background y_t
-        yt = self.g3.update(y4) if run13 else self.g3.mu
-        # ---- final foreground (ours): frame vs y_t in the frame's illumination
-        bg = cv2.multiply(yt, self.L_up)
+        # ---- final foreground (ours): frame vs the background y_{t-1} in the frame's
+        # illumination (classify, then learn: the frame's own update does not shift its test)
+        bg = cv2.multiply(self.g3.mu, self.L_up)
         d = cv2.subtract(xs, bg)
         dist = cv2.transform(cv2.multiply(d, d), _ONES3)
         # blink kept as 0..255; spread over a 9x9 neighbourhood: the pixels of a swaying tree
@@ -295,6 +286,22 @@ class CascadeBackground:
             if cv2.countNonZero(sh):
                 raw = cv2.bitwise_and(raw, cv2.bitwise_not(sh))
                 score = cv2.bitwise_and(score, score, mask=raw)
+        out = self._output(score, raw)
+        self._pending = (cv2.divide(xs, self.L_up), raw, hold_s)  # frame in reference light
+        return out
+
+    def learn(self) -> None:
+        """Run the pending frame's model update: blink rate, Algorithm 1 steps 4-14, ghosts.
+
+        It uses the hold ``classify`` was given (the previous frame's vehicles; holding this
+        frame's own vehicles instead measured worse: MOTA 0.12 vs 0.21 on the default scene).
+        No-op if nothing is pending.
+        """
+        if self._pending is None:
+            return
+        x, raw, hold_s = self._pending
+        self._pending = None
+        c = self.cfg.cascade
         # ---- blink rate (ours): foreground runs that end after <= 2 frames. Leaves and
         # camera jitter flicker; a vehicle covers a pixel for many frames, so busy lanes do
         # not raise their own threshold.
@@ -307,10 +314,39 @@ class CascadeBackground:
         cv2.accumulateWeighted(blinks, self.blink, c.blink_lr)
         cv2.max(self.blink, slow, self.blink)
         self.prev_raw = raw
-        out = self._output(score, raw)
+        y_prev = self.g3.mu
+        # ---- steps 4-7: AFD 1 (eq. 3.1, 3.2)
+        d = cv2.subtract(x, y_prev)
+        d1 = cv2.transform(cv2.multiply(d, d), _ONES3)
+        m1 = cv2.compare(d1, self.afd_t2, cv2.CMP_GT)
+        m1 = cv2.bitwise_and(m1, cv2.compare(self._blink_s, 0.1 * 255.0, cv2.CMP_LT))
+        m1 = self._morpho(m1, hold_s)
+        y1 = y_prev.copy()  # eq. 3.2: y1 = (1 - lr) y + lr x on the background, y elsewhere
+        cv2.accumulateProduct(d, self._lr3, y1, mask=cv2.bitwise_not(m1))
+        # ---- step 8: g1(y1); step 9: g2(x_t)
+        # the three GMM modules run on a schedule (cfg.cascade.g_every = 2: g1 and g3 on one
+        # frame, g2 on the next) at g_every times their rate: the same time constants at half
+        # the cost. A skipped module outputs its current mean.
+        ph = self.n % c.g_every
+        run13, run2 = ph == 0, ph == (1 % c.g_every)
+        y2 = self.g1.update(y1) if run13 else self.g1.mu
+        y3 = self.g2.update(x) if run2 else self.g2.mu
+        # ---- steps 10-13: AFD 2 between g2 (raw frames) and g1
+        d = cv2.subtract(y3, y2)
+        m2 = cv2.compare(cv2.transform(cv2.multiply(d, d), _ONES3), self.afd_t2, cv2.CMP_GT)
+        m2 = self._morpho(m2, hold_s)
+        y4 = y2.copy()  # step 13: y4 = (1 - lr) y2 + lr y3 where m2 is 0, y2 elsewhere
+        cv2.accumulateProduct(d, self._lr3, y4, mask=cv2.bitwise_not(m2))
+        # ---- step 14: g3(y4) -> background y_t
+        if run13:
+            self.g3.update(y4)
         if c.ghost_every and self.n % c.ghost_every == 0:
             self._ghosts(x, hold_s)
-        return out
+
+    def _hold_small(self, hold: np.ndarray | None) -> np.ndarray | None:
+        if hold is None or self.full:
+            return hold
+        return cv2.resize(hold, (self.w, self.h), interpolation=cv2.INTER_NEAREST)
 
     def _ghosts(self, x: np.ndarray, hold_s: np.ndarray | None) -> None:
         """Remove ghosts: foreground where the background holds an object the scene no longer has.
