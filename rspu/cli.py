@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("rspu.sim.cli", "render a synthetic fisheye intersection with ground truth"),
     "eval": ("rspu.evaluate", "score tracks and masks against ground truth (CLEAR-MOT, pixels)"),
     "bench": ("rspu.bench", "background methods side by side: accuracy and per-stage time"),
+    "latency": ("rspu.latency", "measure the live service's capture->receive latency end to end"),
     "echo": ("rspu.echo", "subscribe to a site's tracks over Zenoh and print them"),
     "calibrate": ("rspu.calibrate", "estimate the camera pose/intrinsics and check it on a frame"),
     "check-config": ("rspu.cli", "validate a config file: exit 0 if good, 2 if not"),

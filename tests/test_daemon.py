@@ -276,6 +276,14 @@ def test_peer_mode_960_latency_and_echo(tmp_path: Path) -> None:
                       for k in m if k.startswith("rspu_stage_seconds_sum")}
             print("mean ms per stage: " + ", ".join(f"{k} {v:.2f}" for k, v in stages.items()))
             assert n >= n_frames // 2 and p50 < 500.0  # sanity only: 2 shared cores make timing noisy
+            # the exporter's latency histogram agrees with what the subscriber saw: same batches,
+            # and capture->publish is capture->receive minus a loopback hop
+            assert m["rspu_frame_latency_seconds_count"] == m['rspu_frames_total{outcome="processed"}']
+            pub_mean = m["rspu_frame_latency_seconds_sum"] / m["rspu_frame_latency_seconds_count"] * 1e3
+            sub_mean = float(np.mean([(t - b.capture_ns) / 1e6 for t, b in batches]))
+            print(f"mean latency: exporter (capture->publish) {pub_mean:.1f} ms, subscriber "
+                  f"(capture->receive) {sub_mean:.1f} ms")
+            assert -0.5 <= sub_mean - pub_mean < 10.0
             json_lines = [json.loads(x) for x in echo_out.read_text().splitlines() if x.strip()]
             assert json_lines and {"seq", "objects", "capture_ns", "latency_ms"} <= set(json_lines[0])
 

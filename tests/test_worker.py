@@ -120,6 +120,8 @@ def test_worker_process_real_pipeline(tmp_path: Path) -> None:
             assert r.seq == seq and r.slot == slot and r.capture_ns == t and not r.error
             assert r.batch is not None and r.batch.seq == seq and r.batch.publish_ns == 0
             assert {"background", "detection", "tracking", "geo"} <= set(r.timings)
+            if seq >= 1:  # the previous frame's background update ran after its reply
+                assert "learn" in r.timings
         bg = tmp_path / "bg.png"
         assert w.save(str(bg))
         s = col.get(Saved, 10)
@@ -141,3 +143,28 @@ def test_worker_process_real_pipeline(tmp_path: Path) -> None:
     finally:
         w.kill()
         ring.close()
+
+
+def test_deferred_learning_gives_the_same_results() -> None:
+    """The worker publishes before the background update (``defer_learning``) and runs it after;
+    replay runs it inline. Both must produce the same masks and tracks, frame by frame."""
+    from rspu.pipeline import Pipeline
+
+    cfg = small_cfg(320)
+    base = np.full((320, 320, 3), 70, np.uint8)
+    cv2.circle(base, (160, 160), 150, (120, 125, 120), -1)
+    inline, deferred = Pipeline(cfg), Pipeline(cfg)
+    n_obj = 0
+    for seq in range(40):
+        f = base.copy()
+        if seq >= 5:
+            x = 40 + 6 * (seq - 5)
+            cv2.rectangle(f, (x, 150), (x + 30, 170), (40, 40, 200), -1)
+        a = inline.process(f, seq, seq)
+        b = deferred.process(f, seq, seq, defer_learning=True)
+        assert "learn" in a.timings and "learn" not in b.timings
+        assert np.array_equal(a.mask, b.mask), seq
+        assert msgspec.json.encode(a.batch) == msgspec.json.encode(b.batch), seq
+        n_obj += len(a.batch.objects)
+        deferred.learn()
+    assert n_obj > 10  # the moving box was tracked, so the comparison covered tracks

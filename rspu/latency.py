@@ -1,0 +1,169 @@
+"""``rspu latency``: measure the live service end to end, as a vehicle sees it.
+
+Starts ``rspu run`` as a child process on a video played in real time (looped), with an
+independent subscriber written against the plain Zenoh API (not rspu's echo), and reports the
+capture -> receive latency percentiles, frames lost or skipped, the worker's per-stage means
+and whether the exporter's latency histogram agrees with what the subscriber saw. Without a
+video it uses the simulated scene ``rspu bench`` caches (a 960x960 intersection at 10 FPS).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import msgspec
+import numpy as np
+
+from . import config as config_mod
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("video", nargs="?", help="video file (default: a cached simulated scene)")
+    p.add_argument("--config", help="site config (default: the scene's site.toml)")
+    p.add_argument("--preset", default="default", help="simulated scene when no video is given")
+    p.add_argument("--seconds", type=float, default=30.0, help="how long to measure")
+    p.add_argument("--skip", type=int, default=0,
+                   help="ignore batches with seq below this (default: bootstrap + 10 frames)")
+    p.add_argument("--json", help="write the numbers here")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _zconf(listen: list[str]):
+    import zenoh
+
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps("peer"))
+    c.insert_json5("listen/endpoints", json.dumps(listen))
+    c.insert_json5("scouting/multicast/enabled", "false")
+    return c
+
+
+def _scrape(port: int) -> dict[str, float]:
+    text = urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=3).read().decode()
+    out: dict[str, float] = {}
+    for line in text.splitlines():
+        if line and not line.startswith("#"):
+            k, _, v = line.rpartition(" ")
+            out[k] = float(v)
+    return out
+
+
+def measure(video: Path, cfg: config_mod.Config, seconds: float, skip: int, workdir: Path) -> dict:
+    """Run the daemon on ``video`` for ``seconds`` and return the subscriber's numbers."""
+    import zenoh
+
+    from .messages import TrackBatch
+    from .progress import Progress
+
+    zp, sp, mp = _free_port(), _free_port(), _free_port()
+    raw = msgspec.to_builtins(cfg)
+    raw["source"].update(url=str(video), realtime=True, loop=True)
+    # the subscriber listens, the daemon connects to it: nothing is published before the
+    # subscriber's interest is known
+    raw["zenoh"].update(mode="peer", listen=[f"tcp/127.0.0.1:{zp}"],
+                        connect=[f"tcp/127.0.0.1:{sp}"], multicast_scouting=False, config_file="")
+    raw["metrics"]["listen"] = f"127.0.0.1:{mp}"
+    raw["background"]["save_path"] = ""
+    raw["output"]["preview_path"] = ""
+    run_cfg = workdir / "latency-site.toml"
+    run_cfg.write_text(config_mod.to_toml(config_mod.from_dict(raw)))
+    got: list[tuple[int, bytes]] = []
+    dec = msgspec.msgpack.Decoder(TrackBatch)
+    log_path = workdir / "latency-daemon.log"
+    with zenoh.open(_zconf([f"tcp/127.0.0.1:{sp}"])) as s:
+        s.declare_subscriber(f"rspu/{cfg.site.id}/tracks",
+                             lambda x: got.append((time.time_ns(), x.payload.to_bytes())))
+        with open(log_path, "wb") as log:
+            proc = subprocess.Popen([sys.executable, "-m", "rspu", "run", "--config", str(run_cfg)],
+                                    stdout=log, stderr=subprocess.STDOUT)
+        try:
+            t_end = time.monotonic() + 60.0
+            while not got and time.monotonic() < t_end and proc.poll() is None:
+                time.sleep(0.1)
+            if not got:
+                raise SystemExit(f"rspu latency: no batch arrived; daemon log: {log_path}")
+            prog = Progress(int(seconds * cfg.fps), "latency")
+            t0, n0 = time.monotonic(), len(got)
+            while time.monotonic() - t0 < seconds and proc.poll() is None:
+                time.sleep(0.5)
+                prog.update(len(got) - n0 - prog.n)
+            prog.close()
+            time.sleep(0.3)
+            metrics = _scrape(mp)
+        finally:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+    batches = [(t, dec.decode(p)) for t, p in got]
+    seqs = [b.seq for _, b in batches]
+    steady = [(t, b) for t, b in batches if b.seq >= skip]
+    if not steady:
+        raise SystemExit("rspu latency: no batch after the bootstrap; measure longer")
+    lat = np.array([(t - b.capture_ns) / 1e6 for t, b in steady])
+    n_pub = metrics.get("rspu_frame_latency_seconds_count", 0.0)
+    stages = {k.split('"')[1]: metrics[k] / max(metrics[k.replace("_sum", "_count")], 1) * 1e3
+              for k in metrics if k.startswith("rspu_stage_seconds_sum")}
+    return {
+        "video": str(video), "width": cfg.camera.width, "height": cfg.camera.height,
+        "fps": cfg.fps, "batches": len(batches), "steady_batches": len(steady),
+        "seq_gaps": sum(1 for a, b in zip(seqs, seqs[1:]) if b != a + 1),
+        "published": n_pub, "lost": n_pub - len(batches),
+        "dropped": metrics.get('rspu_frames_total{outcome="dropped"}', 0.0),
+        "latency_ms": {"p50": float(np.percentile(lat, 50)), "p90": float(np.percentile(lat, 90)),
+                       "p99": float(np.percentile(lat, 99)), "max": float(lat.max()),
+                       "mean": float(lat.mean())},
+        "exporter_mean_ms": metrics.get("rspu_frame_latency_seconds_sum", 0.0) / max(n_pub, 1) * 1e3,
+        "subscriber_mean_all_ms": float(np.mean([(t - b.capture_ns) / 1e6 for t, b in batches])),
+        "stage_mean_ms": stages,
+    }
+
+
+def main(args: argparse.Namespace) -> int:
+    if args.video:
+        video = Path(args.video)
+        if not args.config:
+            print("rspu latency: --config is required with a video", file=sys.stderr)
+            return 2
+        cfg_path = Path(args.config)
+    else:
+        from .bench import scene_dir
+
+        scene = scene_dir(args.preset, 60.0, 1)
+        video, cfg_path = scene / "video.mp4", Path(args.config or scene / "site.toml")
+    if not video.exists():
+        print(f"rspu latency: {video}: no such file", file=sys.stderr)
+        return 2
+    cfg = config_mod.load(cfg_path)
+    skip = args.skip or (cfg.background.bootstrap_frames + 10)
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="rspu-latency-") as tmp:
+        r = measure(video, cfg, args.seconds, skip, Path(tmp))
+    L = r["latency_ms"]
+    print(f"{r['width']}x{r['height']} at {r['fps']:g} FPS, {r['steady_batches']} batches after "
+          f"frame {skip}: capture->receive p50 {L['p50']:.1f} ms, p90 {L['p90']:.1f} ms, "
+          f"p99 {L['p99']:.1f} ms, max {L['max']:.1f} ms")
+    print(f"published {r['published']:.0f}, received {r['batches']} (lost {r['lost']:.0f}), "
+          f"skipped by the newest-frame policy {r['dropped']:.0f}, seq gaps {r['seq_gaps']}")
+    print(f"mean latency all batches: exporter (capture->publish) {r['exporter_mean_ms']:.1f} ms, "
+          f"subscriber (capture->receive) {r['subscriber_mean_all_ms']:.1f} ms")
+    print("worker/daemon stage means (ms): " + ", ".join(f"{k} {v:.2f}" for k, v in
+                                                          r["stage_mean_ms"].items()))
+    if args.json:
+        Path(args.json).write_text(json.dumps(r, indent=2))
+    return 0
