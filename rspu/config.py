@@ -126,6 +126,10 @@ class Background(_S):
     shadow_adapt: bool = False  # learn the scene's shadow ratio; darker "shadow" stays fg
     shadow_adapt_lr: Unit = 0.05  # EMA rate of that estimate (per frame with enough shadow)
     shadow_grow_px: NonNegInt = 0  # penumbra: shadow spreads this far into darker same-chroma fg
+    # detection mask (cascade): shadows removed without the texture test, at this chroma
+    # tolerance (0 = detect on the output mask). Footprints need the whole shadow gone, even if
+    # dark-grey paint goes with it; the output mask keeps the texture test (pixel recall)
+    shadow_detect_chroma: Unit = 0.12
 
 
 class Detection(_S):

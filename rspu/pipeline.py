@@ -83,7 +83,8 @@ class Pipeline:
 
         pred = [p for p in self.tracker.predict(t) if p.state == "confirmed"]
         priors = self._priors_px(pred)
-        blobs, clean = self.detector.detect(mask, priors)
+        det_mask = getattr(self.bg, "detect_mask", None)
+        blobs, clean = self.detector.detect(mask if det_mask is None else det_mask, priors)
         dets = []
         dc = self.cfg.detection
         for b in blobs:
@@ -109,6 +110,8 @@ class Pipeline:
             t4 = time.perf_counter()
             self.learn()
             tm["learn"] = time.perf_counter() - t4
+        if det_mask is not None and self.cfg.detection.fill_holes:
+            clean = self.detector.filled(mask)  # the output mask: cleaned the same way
         return FrameResult(batch=batch, mask=clean if self.cfg.detection.fill_holes else mask,
                            timings=tm, n_detections=len(dets), tracks=out)
 

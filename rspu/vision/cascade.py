@@ -146,6 +146,7 @@ class CascadeBackground:
         self._sh_med: float | None = None  # online cast-shadow ratio estimate (median, spread)
         self._sh_spread = 0.0
         self._pending: tuple | None = None  # (x, raw, hold_s) of a classified frame
+        self.detect_mask: np.ndarray | None = None  # this frame's mask for detection, if different
         if initial is not None:
             self._start(self._small(initial).astype(np.float32))
 
@@ -281,12 +282,18 @@ class CascadeBackground:
         raw = cv2.compare(score, 1.0, cv2.CMP_GT)
         if self.roi_s is not None:
             raw = cv2.bitwise_and(raw, self.roi_s)
+        self.detect_mask = None
+        loose = None
         if cfg.shadow_suppression and cv2.countNonZero(raw):
-            sh = self._shadows(xs, bg, raw)
+            sh, loose = self._shadows(xs, bg, raw)
             if cv2.countNonZero(sh):
                 raw = cv2.bitwise_and(raw, cv2.bitwise_not(sh))
                 score = cv2.bitwise_and(score, score, mask=raw)
         out = self._output(score, raw)
+        if loose is not None:  # the detection mask: every shadow-like pixel out
+            raw_d = cv2.bitwise_and(raw, cv2.bitwise_not(loose))
+            self.detect_mask = self._output(cv2.bitwise_and(score, score, mask=raw_d), raw_d,
+                                            keep=False)
         self._pending = (cv2.divide(xs, self.L_up), raw, hold_s)  # frame in reference light
         return out
 
@@ -418,27 +425,35 @@ class CascadeBackground:
         self._gh_count[gm > 0] = 0
         self.ghosts_removed += int(ghost.sum())
 
-    def _shadows(self, xs: np.ndarray, bg: np.ndarray, raw: np.ndarray) -> np.ndarray:
+    def _shadows(self, xs: np.ndarray, bg: np.ndarray, raw: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray | None]:
         """Cast-shadow pixels among ``raw``; on models above 320 px at half the model scale
         (shadows are smooth; this keeps the test at ~1/4 of its cost)."""
         cfg = self.cfg
         args = (cfg.shadow_ratio_min, cfg.shadow_ratio_max, cfg.shadow_chroma,
                 cfg.shadow_texture, cfg.shadow_light_max, cfg.shadow_texture_win,
                 cfg.shadow_grow_px)
-        st: dict | None = {} if cfg.shadow_adapt else None
+        lc = cfg.shadow_detect_chroma
+        st: dict | None = {} if (cfg.shadow_adapt or lc > 0) else None
         if max(self.w, self.h) <= 320:
-            sm = shadow_mask(xs, bg, raw, *args, stats=st, tex_cap=cfg.shadow_texture_cap)
+            sm = shadow_mask(xs, bg, raw, *args, stats=st, tex_cap=cfg.shadow_texture_cap,
+                             loose_chroma=lc)
         else:
             hw = (self.w // 2, self.h // 2)
             sm = shadow_mask(cv2.resize(xs, hw, interpolation=cv2.INTER_AREA),
                              cv2.resize(bg, hw, interpolation=cv2.INTER_AREA),
                              cv2.resize(raw, hw, interpolation=cv2.INTER_NEAREST), *args, stats=st,
-                             tex_cap=cfg.shadow_texture_cap)
-        if st:
+                             tex_cap=cfg.shadow_texture_cap, loose_chroma=lc)
+        if st and cfg.shadow_adapt:
             sm = self._adapt_shadow(sm, st["r"], st["seed"])
+        loose = None if st is None else st.get("loose")
         if sm.shape[:2] != (self.h, self.w):
             sm = cv2.resize(sm, (self.w, self.h), interpolation=cv2.INTER_NEAREST)
-        return sm
+            if loose is not None:
+                loose = cv2.resize(loose, (self.w, self.h), interpolation=cv2.INTER_NEAREST)
+        if loose is not None:
+            loose = cv2.bitwise_or(loose, sm)
+        return sm, loose
 
     def _adapt_shadow(self, sm: np.ndarray, r: np.ndarray, seed: np.ndarray) -> np.ndarray:
         """Online estimate of the scene's dominant cast-shadow ratio (median and robust spread
@@ -472,12 +487,15 @@ class CascadeBackground:
             m = cv2.bitwise_or(m, hold_s)
         return m
 
-    def _output(self, score: np.ndarray, raw: np.ndarray) -> np.ndarray:
+    def _output(self, score: np.ndarray, raw: np.ndarray, keep: bool = True) -> np.ndarray:
+        """Full-resolution mask from the model-scale score; ``keep``: it is the output mask
+        (remembered for the next frame's gain weights and the ghost test)."""
         if self.k_open is not None:
             out_s = cv2.morphologyEx(raw, cv2.MORPH_OPEN, self.k_open)
         else:
             out_s = raw
-        self.prev_out = out_s
+        if keep:
+            self.prev_out = out_s
         if self.full:
             out = out_s
         else:

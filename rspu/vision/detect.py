@@ -43,6 +43,14 @@ class BlobDetector:
             m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, self.k_close)
         return m
 
+    def filled(self, mask: np.ndarray) -> np.ndarray:
+        """``clean`` and the outer contours filled: the mask ``detect`` returns."""
+        m = self.clean(mask)
+        contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        m = np.zeros_like(m)
+        cv2.drawContours(m, contours, -1, 255, cv2.FILLED)
+        return m
+
     def _area_m2(self, c: np.ndarray, area_px: float, cx: float, cy: float) -> float:
         if self.pixel_area is None:
             return area_px

@@ -35,7 +35,8 @@ def _grad(gray: np.ndarray) -> np.ndarray:
 def shadow_mask(frame: np.ndarray, bg: np.ndarray, cand: np.ndarray, ratio_min: float,
                 ratio_max: float, chroma: float, texture: float,
                 light_max: float = 0.0, tex_win: int = 1, grow: int = 0,
-                stats: dict | None = None, tex_cap: float = 1e9) -> np.ndarray:
+                stats: dict | None = None, tex_cap: float = 1e9,
+                loose_chroma: float = 0.0) -> np.ndarray:
     """uint8 0/255 mask of candidate pixels that look like a cast shadow (or, with
     ``light_max`` > 1, like a pure brightening of the background, e.g. a cloud moving off).
 
@@ -47,6 +48,8 @@ def shadow_mask(frame: np.ndarray, bg: np.ndarray, cand: np.ndarray, ratio_min: 
     ratio lies between the shadow's and ``light_max`` (the soft edge of a shadow or of a cloud's
     shadow) with the background's chroma. ``stats``: if a dict, receives ``r`` (luminance ratio)
     and ``seed`` (pixels that passed all three tests, before growing), for online estimation.
+    ``loose_chroma`` > 0 (needs ``stats``): ``stats["loose"]`` receives the candidates that pass
+    the ratio test and a chroma test at this tolerance, without the texture test.
     """
     s_f = cv2.transform(frame, _ONES3)
     s_b = cv2.transform(bg, _ONES3)
@@ -71,6 +74,9 @@ def shadow_mask(frame: np.ndarray, bg: np.ndarray, cand: np.ndarray, ratio_min: 
     m = cv2.bitwise_and(cv2.bitwise_and(lum, chrom), cv2.bitwise_and(tex, cand))
     if stats is not None:
         stats["r"], stats["seed"] = r, m
+        if loose_chroma > 0:
+            ch2 = cv2.compare(dev, r * (1.5 * loose_chroma), cv2.CMP_LT)
+            stats["loose"] = cv2.bitwise_and(cv2.bitwise_and(lum, ch2), cand)
     if grow > 0 and cv2.countNonZero(m):
         r_hi = light_max if light_max > 1.0 else 1.0  # light edges too (a cloud moving off)
         soft = cv2.bitwise_and(cv2.bitwise_and(chrom, cand), cv2.inRange(r, ratio_min, r_hi))
