@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -56,6 +57,7 @@ class Pipeline:
         self._moved: dict[int, tuple[float, float, float, int]] = {}
         self._n = 0
         self._learn_pending = False
+        self._pool: ThreadPoolExecutor | None = None
         self._out: list[Track] = []
         self._dets: list = []
 
@@ -66,8 +68,9 @@ class Pipeline:
 
         ``defer_learning``: leave the frame's background update (about half of the background
         cost, not needed for this frame's tracks) for :meth:`learn`, which a live worker calls
-        after it sent the result; the next ``process`` runs it first otherwise. Results are the
-        same either way.
+        after it sent the result; the next ``process`` runs it first otherwise. Without it the
+        update runs on a second thread alongside detection and tracking. Results are the same
+        either way.
         """
         if frame.shape[:2] != self._shape:
             raise ValueError(f"frame is {frame.shape[1]}x{frame.shape[0]}, camera config says "
@@ -80,6 +83,9 @@ class Pipeline:
         mask = self.bg.classify(frame, self._hold)
         t1 = time.perf_counter()
         tm["background"] = t1 - t0
+        # the update needs only what classify saw: offline it runs on a second thread (OpenCV
+        # releases the GIL) while this one detects and tracks; results are the same
+        bg_job = None if defer_learning else self._executor().submit(self._timed_bg_learn)
 
         pred = [p for p in self.tracker.predict(t) if p.state == "confirmed"]
         priors = self._priors_px(pred)
@@ -105,15 +111,25 @@ class Pipeline:
         tm["geo"] = time.perf_counter() - t3
         batch = TrackBatch(site=self.cfg.site.id, seq=seq, capture_ns=capture_ns, publish_ns=0,
                            objects=objs)
-        self._out, self._dets, self._learn_pending = out, dets, True
-        if not defer_learning:
-            t4 = time.perf_counter()
-            self.learn()
-            tm["learn"] = time.perf_counter() - t4
+        if bg_job is None:
+            self._out, self._dets, self._learn_pending = out, dets, True
+        else:
+            tm["learn"] = bg_job.result()
+            self._hold = self._hold_mask(out, dets)  # for the next frame
         if det_mask is not None and self.cfg.detection.fill_holes:
             clean = self.detector.filled(mask)  # the output mask: cleaned the same way
         return FrameResult(batch=batch, mask=clean if self.cfg.detection.fill_holes else mask,
                            timings=tm, n_detections=len(dets), tracks=out)
+
+    def _executor(self) -> ThreadPoolExecutor:
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(1, thread_name_prefix="rspu-learn")
+        return self._pool
+
+    def _timed_bg_learn(self) -> float:
+        t0 = time.perf_counter()
+        self.bg.learn()
+        return time.perf_counter() - t0
 
     def learn(self) -> None:
         """The last frame's deferred work: hold mask of its vehicles, background update."""
