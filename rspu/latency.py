@@ -101,15 +101,17 @@ def measure(video: Path, cfg: config_mod.Config, seconds: float, skip: int, work
                 time.sleep(0.5)
                 prog.update(len(got) - n0 - prog.n)
             prog.close()
-            time.sleep(0.3)
             metrics = _scrape(mp)
+            scraped_ns = time.time_ns()
+            time.sleep(0.5)  # batches published before the scrape are still on their way
         finally:
             proc.send_signal(signal.SIGTERM)
             try:
                 proc.wait(5)
             except subprocess.TimeoutExpired:
                 proc.kill()
-    batches = [(t, dec.decode(p)) for t, p in got]
+    batches = [(t, dec.decode(p)) for t, p in list(got)]
+    n_recv = sum(1 for _, b in batches if b.publish_ns <= scraped_ns)  # same span as the exporter
     seqs = [b.seq for _, b in batches]
     steady = [(t, b) for t, b in batches if b.seq >= skip]
     if not steady:
@@ -122,7 +124,7 @@ def measure(video: Path, cfg: config_mod.Config, seconds: float, skip: int, work
         "video": str(video), "width": cfg.camera.width, "height": cfg.camera.height,
         "fps": cfg.fps, "batches": len(batches), "steady_batches": len(steady),
         "seq_gaps": sum(1 for a, b in zip(seqs, seqs[1:]) if b != a + 1),
-        "published": n_pub, "lost": n_pub - len(batches),
+        "published": n_pub, "lost": n_pub - n_recv,
         "dropped": metrics.get('rspu_frames_total{outcome="dropped"}', 0.0),
         "latency_ms": {"p50": float(np.percentile(lat, 50)), "p90": float(np.percentile(lat, 90)),
                        "p99": float(np.percentile(lat, 99)), "max": float(lat.max()),
@@ -158,7 +160,7 @@ def main(args: argparse.Namespace) -> int:
     print(f"{r['width']}x{r['height']} at {r['fps']:g} FPS, {r['steady_batches']} batches after "
           f"frame {skip}: capture->receive p50 {L['p50']:.1f} ms, p90 {L['p90']:.1f} ms, "
           f"p99 {L['p99']:.1f} ms, max {L['max']:.1f} ms")
-    print(f"published {r['published']:.0f}, received {r['batches']} (lost {r['lost']:.0f}), "
+    print(f"published {r['published']:.0f} (at the scrape), received {r['published'] - r['lost']:.0f} of them (lost {r['lost']:.0f}), "
           f"skipped by the newest-frame policy {r['dropped']:.0f}, seq gaps {r['seq_gaps']}")
     print(f"mean latency all batches: exporter (capture->publish) {r['exporter_mean_ms']:.1f} ms, "
           f"subscriber (capture->receive) {r['subscriber_mean_all_ms']:.1f} ms")

@@ -13,7 +13,9 @@ from __future__ import annotations
 import math
 import time
 from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 import cv2
@@ -34,10 +36,18 @@ from .vision.detect import BlobDetector
 @dataclass
 class FrameResult:
     batch: TrackBatch
-    mask: np.ndarray  # final foreground, uint8 0/255, full resolution
+    _mask: np.ndarray | Callable[[], np.ndarray]  # the mask, or how to make it when asked
     timings: dict[str, float] = field(default_factory=dict)
     n_detections: int = 0
     tracks: list[Track] = field(default_factory=list)  # reported tracks (in-process consumers)
+
+    @property
+    def mask(self) -> np.ndarray:
+        """Final foreground, uint8 0/255, full resolution (built on first use: a live worker
+        publishes without it)."""
+        if callable(self._mask):
+            self._mask = self._mask()
+        return self._mask
 
 
 class Pipeline:
@@ -116,10 +126,10 @@ class Pipeline:
         else:
             tm["learn"] = bg_job.result()
             self._hold = self._hold_mask(out, dets)  # for the next frame
-        if det_mask is not None and self.cfg.detection.fill_holes:
-            clean = self.detector.filled(mask)  # the output mask: cleaned the same way
-        return FrameResult(batch=batch, mask=clean if self.cfg.detection.fill_holes else mask,
-                           timings=tm, n_detections=len(dets), tracks=out)
+        out_mask: np.ndarray | Callable[[], np.ndarray] = clean if dc.fill_holes else mask
+        if det_mask is not None and dc.fill_holes:  # the output mask, cleaned the same way
+            out_mask = partial(self.detector.filled, mask)
+        return FrameResult(batch, out_mask, timings=tm, n_detections=len(dets), tracks=out)
 
     def _executor(self) -> ThreadPoolExecutor:
         if self._pool is None:
