@@ -20,9 +20,8 @@ illumination* (the frame divided by the illumination gain field ``L``, see below
 
 What the thesis does not have and we add:
 
-* Illumination gain field ``L`` (coarse grid, per channel): after each frame (in ``learn``, for
-  the next frame) the ratio frame / background is estimated on cells that are confidently
-  background (not this frame's foreground,
+* Illumination gain field ``L`` (coarse grid, per channel): each frame the ratio frame /
+  background is estimated on cells that are confidently background (not previous foreground,
   not held, in the ROI, and - second pass - consistent with a smooth gain), smoothed by a
   normalised Gaussian convolution with a weak prior on the robust global ratio, and multiplied
   into ``L``. Because the cascade works on ``frame / L``, the background everywhere - also under
@@ -251,12 +250,16 @@ class CascadeBackground:
             return np.zeros((self.H, self.W), np.uint8)
         xs = small.astype(np.float32)
         hold_s = self._hold_small(hold)
-        # ---- where the gain field may look (learn estimates it): not held, in the ROI
+        # ---- illumination gain field (ours): weights = not held, not previous output, in ROI
         free = np.full((self.h, self.w), 255, np.uint8) if hold_s is None else \
             cv2.bitwise_not(hold_s)
         if self.roi_s is not None:
             free = cv2.bitwise_and(free, self.roi_s)
         self._free = free
+        # shadow/light pixels stay in: the field must follow cloud shadows; the halo a smooth
+        # field leaves around a sharp shadow edge passes the shadow/light test instead
+        valid = cv2.bitwise_and(free, cv2.bitwise_not(cv2.dilate(self.prev_out, self.k_dil)))
+        self._gain(xs, self.g3.mu, valid)
         # (ours) pixels that blink often (>= 10 % of frames: vegetation): higher threshold here,
         # and learned even when they differ (learn)
         self._blink_s = cv2.blur(self.blink, (9, 9))
@@ -291,8 +294,7 @@ class CascadeBackground:
             raw_d = cv2.bitwise_and(raw, cv2.bitwise_not(loose))
             self.detect_mask = self._output(cv2.bitwise_and(score, score, mask=raw_d), raw_d,
                                             keep=False)
-        # frame in reference light, its output mask, hold, raw frame and gain weights for learn
-        self._pending = (cv2.divide(xs, self.L_up), raw, hold_s, xs, free)
+        self._pending = (cv2.divide(xs, self.L_up), raw, hold_s)  # frame in reference light
         return out
 
     def learn(self) -> None:
@@ -304,7 +306,7 @@ class CascadeBackground:
         """
         if self._pending is None:
             return
-        x, raw, hold_s, xs, free = self._pending
+        x, raw, hold_s = self._pending
         self._pending = None
         c = self.cfg.cascade
         # ---- blink rate (ours): foreground runs that end after <= 2 frames. Leaves and
@@ -347,13 +349,6 @@ class CascadeBackground:
             self.g3.update(y4)
         if c.ghost_every and self.n % c.ghost_every == 0:
             self._ghosts(x, hold_s)
-        # ---- illumination gain field (ours) for the next frame, from this one: light changes
-        # slowly, and this keeps the estimate off the latency path (measured: same accuracy).
-        # Weights = not held, not this frame's output, in the ROI; shadow/light pixels stay in:
-        # the field must follow cloud shadows; the halo a smooth field leaves around a sharp
-        # shadow edge passes the shadow/light test instead
-        valid = cv2.bitwise_and(free, cv2.bitwise_not(cv2.dilate(self.prev_out, self.k_dil)))
-        self._gain(xs, self.g3.mu, valid)
 
     def _hold_small(self, hold: np.ndarray | None) -> np.ndarray | None:
         if hold is None or self.full:
