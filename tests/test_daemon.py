@@ -524,3 +524,22 @@ def test_realtime_false_processes_every_frame(tmp_path: Path) -> None:
         if proc is not None and proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_latency_command_measures_a_real_run(tmp_path: Path) -> None:
+    """`rspu latency` starts `rspu run` with its own subscriber and reports what it received."""
+    video = make_video(tmp_path / "v.mp4", 320, 8.0)
+    cfg = write_config(tmp_path, video, 320, metrics="127.0.0.1:0", site="lat",
+                       zenoh_sec={"mode": "peer", "listen": [], "connect": []},
+                       extra={"background": {"bootstrap_frames": 3}})
+    out_json = tmp_path / "lat.json"
+    r = subprocess.run([sys.executable, "-m", "rspu", "latency", str(video), "--config", str(cfg),
+                        "--seconds", "3", "--skip", "5", "--json", str(out_json)],
+                       capture_output=True, text=True, timeout=90, cwd=REPO)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert re.search(r"capture->receive p50 [\d.]+ ms, p90 [\d.]+ ms, p99 [\d.]+ ms", r.stdout)
+    res = json.loads(out_json.read_text())
+    assert res["steady_batches"] >= 15 and res["lost"] == 0 and res["seq_gaps"] == 0
+    assert 0 < res["latency_ms"]["p50"] < 500
+    assert abs(res["subscriber_mean_all_ms"] - res["exporter_mean_ms"]) < 10
+    assert {"background", "detection", "publish"} <= set(res["stage_mean_ms"])
