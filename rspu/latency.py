@@ -15,6 +15,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 import urllib.request
 from pathlib import Path
@@ -152,8 +153,6 @@ def main(args: argparse.Namespace) -> int:
         return 2
     cfg = config_mod.load(cfg_path)
     skip = args.skip or (cfg.background.bootstrap_frames + 10)
-    import tempfile
-
     with tempfile.TemporaryDirectory(prefix="rspu-latency-") as tmp:
         r = measure(video, cfg, args.seconds, skip, Path(tmp))
     L = r["latency_ms"]

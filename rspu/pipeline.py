@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import math
 import time
-from concurrent.futures import ThreadPoolExecutor
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
@@ -66,10 +66,9 @@ class Pipeline:
         # track id -> (first x, first y, farthest distance travelled, last frame reported)
         self._moved: dict[int, tuple[float, float, float, int]] = {}
         self._n = 0
-        self._learn_pending = False
         self._pool: ThreadPoolExecutor | None = None
-        self._out: list[Track] = []
-        self._dets: list = []
+        # a frame whose background update was deferred: its reported tracks and detections
+        self._pending: tuple[list[Track], list] | None = None
 
     # ------------------------------------------------------------------ per frame
     def process(self, frame: np.ndarray, seq: int, capture_ns: int, t: float | None = None,
@@ -87,8 +86,7 @@ class Pipeline:
                              f"{self._shape[1]}x{self._shape[0]}")
         t = seq / self.cfg.fps if t is None else t
         tm: dict[str, float] = {}
-        if self._learn_pending:
-            self.learn()
+        self.learn()  # a deferred update of the previous frame, if any
         t0 = time.perf_counter()
         mask = self.bg.classify(frame, self._hold)
         t1 = time.perf_counter()
@@ -99,7 +97,7 @@ class Pipeline:
 
         pred = [p for p in self.tracker.predict(t) if p.state == "confirmed"]
         priors = self._priors_px(pred)
-        det_mask = getattr(self.bg, "detect_mask", None)
+        det_mask = self.bg.detect_mask
         blobs, clean = self.detector.detect(mask if det_mask is None else det_mask, priors)
         dets = []
         dc = self.cfg.detection
@@ -122,7 +120,7 @@ class Pipeline:
         batch = TrackBatch(site=self.cfg.site.id, seq=seq, capture_ns=capture_ns, publish_ns=0,
                            objects=objs)
         if bg_job is None:
-            self._out, self._dets, self._learn_pending = out, dets, True
+            self._pending = (out, dets)
         else:
             tm["learn"] = bg_job.result()
             self._hold = self._hold_mask(out, dets)  # for the next frame
@@ -143,12 +141,12 @@ class Pipeline:
 
     def learn(self) -> None:
         """The last frame's deferred work: hold mask of its vehicles, background update."""
-        if not self._learn_pending:
+        if self._pending is None:
             return
-        self._learn_pending = False
+        out, dets = self._pending
+        self._pending = None
         self.bg.learn()
-        self._hold = self._hold_mask(self._out, self._dets)  # for the next frame
-        self._out, self._dets = [], []
+        self._hold = self._hold_mask(out, dets)  # for the next frame
 
     # ------------------------------------------------------------------ helpers
     def _priors_px(self, pred: list[Track]) -> np.ndarray:

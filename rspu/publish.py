@@ -119,31 +119,25 @@ class TrackPublisher:
 
     # -- shutdown -------------------------------------------------------------------------------
     def undeclare_token(self) -> None:
-        if self._token is not None:
-            try:
-                self._token.undeclare()
-            except zenoh.ZError:
-                pass
-            self._token = None
+        _quietly(self._token, "undeclare")
+        self._token = None
 
     def close(self) -> None:
         """Liveliness first (vehicles see 'gone' at once), then queryables, publisher, session."""
         self.undeclare_token()
         for q in self._queryables:
-            try:
-                q.undeclare()
-            except zenoh.ZError:
-                pass
+            _quietly(q, "undeclare")
         self._queryables = []
-        if self._pub is not None:
-            try:
-                self._pub.undeclare()
-            except zenoh.ZError:
-                pass
-            self._pub = None
-        if self.session is not None:
-            try:
-                self.session.close()
-            except zenoh.ZError:
-                pass
-            self.session = None
+        _quietly(self._pub, "undeclare")
+        self._pub = None
+        _quietly(self.session, "close")
+        self.session = None
+
+
+def _quietly(obj: object | None, method: str) -> None:
+    """Call ``obj.method()`` if there is an object; a Zenoh error while shutting down is moot."""
+    if obj is not None:
+        try:
+            getattr(obj, method)()
+        except zenoh.ZError:
+            pass

@@ -272,7 +272,7 @@ def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, 
             try:
                 pipe.learn()
                 learn_s = time.perf_counter() - t_learn
-            except Exception as e:  # noqa: BLE001 - reported like a failed frame would be
+            except Exception as e:  # noqa: BLE001 - logged; the next frame classifies anyway
                 learn_s = None
                 print(f"rspu worker: background update failed: {type(e).__name__}: {e}",
                       file=sys.stderr)

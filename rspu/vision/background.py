@@ -42,6 +42,8 @@ class StockBackground:
     stopped vehicles fade into their background.
     """
 
+    detect_mask = None  # detection uses the output mask (the cascade may offer a stricter one)
+
     def __init__(self, cfg: BackgroundConfig, shape: tuple[int, int],
                  roi: np.ndarray | None = None, initial: np.ndarray | None = None) -> None:
         self.cfg = cfg
