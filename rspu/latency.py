@@ -112,7 +112,9 @@ def measure(video: Path, cfg: config_mod.Config, seconds: float, skip: int, work
             except subprocess.TimeoutExpired:
                 proc.kill()
     batches = [(t, dec.decode(p)) for t, p in list(got)]
-    n_recv = sum(1 for _, b in batches if b.publish_ns <= scraped_ns)  # same span as the exporter
+    # batches published before the scrape returned; the exporter counts a batch just after
+    # handing it to Zenoh, so one caught in between is received but not yet counted (not lost)
+    n_recv = sum(1 for _, b in batches if b.publish_ns <= scraped_ns)
     seqs = [b.seq for _, b in batches]
     steady = [(t, b) for t, b in batches if b.seq >= skip]
     if not steady:
@@ -125,7 +127,7 @@ def measure(video: Path, cfg: config_mod.Config, seconds: float, skip: int, work
         "video": str(video), "width": cfg.camera.width, "height": cfg.camera.height,
         "fps": cfg.fps, "batches": len(batches), "steady_batches": len(steady),
         "seq_gaps": sum(1 for a, b in zip(seqs, seqs[1:]) if b != a + 1),
-        "published": n_pub, "lost": n_pub - n_recv,
+        "published": n_pub, "lost": max(0.0, n_pub - n_recv),
         "dropped": metrics.get('rspu_frames_total{outcome="dropped"}', 0.0),
         "latency_ms": {"p50": float(np.percentile(lat, 50)), "p90": float(np.percentile(lat, 90)),
                        "p99": float(np.percentile(lat, 99)), "max": float(lat.max()),
