@@ -8,6 +8,7 @@ writing run on a worker thread (OpenCV releases the GIL), overlapping with rende
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import shutil
 import subprocess
@@ -24,15 +25,18 @@ from .. import config
 from ..geo import LocalFrame
 from . import presets
 from .render import SCORED_RANGE_M, Renderer, camera_pose, make_camera, sun_vector
-from .scene import CLASSES, Traffic, compass_deg
+from .scene import CLASSES, Traffic, compass_deg, luma
+
+REGION_TOL_PX = 2  # silhouettes this close in the image are one region (morphology merges them)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="output directory (created)")
     p.add_argument("--seconds", type=float, default=120.0, help="clip length (default 120)")
     p.add_argument("--seed", type=int, default=0, help="random seed (same seed = same scene)")
-    p.add_argument("--preset", default="default", choices=sorted(presets.PRESETS),
-                   help="scene preset")
+    p.add_argument("--preset", default="default", choices=presets.CHOICES,
+                   help="scene preset; 'random' draws an unseen site from --seed (pole 8-11 m, "
+                        "yaw, tilt 0-4 deg, lens, lanes, traffic, time of day, clouds)")
     p.add_argument("--sample-png", default="", help="also save frame N/2 as this PNG")
     p.add_argument("--codec", choices=["auto", "mp4v", "x264"], default="auto",
                    help="auto: libx264 through ffmpeg when it is on PATH, else OpenCV mp4v")
@@ -83,6 +87,67 @@ def site_config(p: presets.Preset, site_id: str) -> config.Config:
                          roi=config.Roi(max_range_m=SCORED_RANGE_M + 5.0), fps=p.fps)
 
 
+def silhouette_regions(ids: np.ndarray, tol_px: int = REGION_TOL_PX) -> dict[int, int]:
+    """Vehicle id -> region key (the smallest vehicle id of its region).
+
+    A region is a connected part of the ground-truth vehicle mask (all vehicle pixels, 8-connected)
+    after closing gaps of up to ``tol_px`` pixels (a (2 tol + 1)^2 dilation): vehicles whose
+    visible silhouettes touch or nearly touch in the image, as a queue does, share a region. A
+    vehicle split into pieces by an occluder joins the regions of all its pieces.
+    """
+    fg = cv2.compare(ids, 0, cv2.CMP_GT)
+    if tol_px > 0:
+        fg = cv2.dilate(fg, np.ones((2 * tol_px + 1, 2 * tol_px + 1), np.uint8))
+    n, lab = cv2.connectedComponents(fg, connectivity=8, ltype=cv2.CV_32S)
+    nz = ids > 0
+    if not nz.any():
+        return {}
+    pairs = np.unique(lab[nz].astype(np.int64) * 65536 + ids[nz])
+    lab_of, vid_of = pairs // 65536, pairs % 65536
+    parent: dict[int, int] = {}
+
+    def find(a: int) -> int:
+        while parent.setdefault(a, a) != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    first: dict[int, int] = {}
+    for lb, v in zip(lab_of.tolist(), vid_of.tolist()):
+        if lb in first:
+            ra, rb = find(first[lb]), find(v)
+            if ra != rb:
+                parent[max(ra, rb)] = min(ra, rb)
+        else:
+            first[lb] = v
+            find(v)
+    return {v: find(v) for v in parent}
+
+
+def difficulty_fields(snap: dict, keep: list[int], ids: np.ndarray, renderer: Renderer,
+                      t: float) -> list[dict]:
+    """Per kept vehicle: ``body_luma`` (Rec. 601 luma of its paint, 0-255), ``seen_luma`` (the
+    same times the scene brightness at t: what a dark vehicle at dusk looks like),
+    ``shadow_m`` (length of its cast shadow on the road beyond its footprint, 0 without sun),
+    ``region`` (key of its ground-truth silhouette region, 0 when no pixel is visible) and
+    ``region_n`` (vehicles in that region; >= 2 means it touches another vehicle in the image)."""
+    reg = silhouette_regions(ids)
+    count: dict[int, int] = {}
+    for r in reg.values():
+        count[r] = count.get(r, 0) + 1
+    b, _ = renderer.brightness(t)
+    shadow_per_m = float(np.linalg.norm(renderer._shadow_d)) if renderer.p.sun else 0.0
+    out = []
+    for i in keep:
+        vid = int(snap["id"][i])
+        bl = float(luma(snap["colour"][i]))
+        r = reg.get(vid, 0)
+        out.append({"body_luma": round(bl, 1), "seen_luma": round(bl * b, 1),
+                    "shadow_m": round(shadow_per_m * float(snap["H"][i]), 2),
+                    "region": int(r), "region_n": int(count.get(r, 0))})
+    return out
+
+
 def gt_mask(ids: np.ndarray, roi255: np.ndarray, notroi85: np.ndarray) -> np.ndarray:
     """CDnet encoding: 255 vehicle, 0 background, 85 outside the scored region."""
     m = cv2.bitwise_and(cv2.compare(ids, 0, cv2.CMP_GT), roi255)
@@ -106,10 +171,15 @@ class Simulation:
         self.frame = LocalFrame.from_site(self.cfg.site)
         self.traffic.run_until(0.0, 1.0 / preset.fps)
 
-    def objects(self, snap: dict, vis_px: dict[int, int], in_image: set) -> list[dict]:
+    def objects(self, snap: dict, vis_px: dict[int, int], in_image: set,
+                ids: np.ndarray | None = None, t: float = 0.0) -> list[dict]:
+        """Ground truth of the vehicles in the image. With the frame's id buffer ``ids`` each
+        object also gets the fields the difficulty classes of ``rspu eval`` need (see
+        :func:`difficulty_fields`)."""
         keep = [i for i in range(len(snap["id"])) if int(snap["id"][i]) in in_image]
         if not keep:
             return []
+        extra = difficulty_fields(snap, keep, ids, self.renderer, t) if ids is not None else None
         k = np.array(keep)
         lat, lon, _ = self.frame.to_wgs84(snap["x"][k], snap["y"][k], np.zeros(len(k)))
         lat, lon = np.atleast_1d(lat), np.atleast_1d(lon)
@@ -127,6 +197,8 @@ class Simulation:
                         "height_m": round(float(snap["H"][i]), 3),
                         "stopped_s": round(float(snap["stopped"][i]), 2),
                         "visible_px": int(vis_px.get(vid, 0))})
+            if extra is not None:
+                out[-1].update(extra[n])
         return out
 
     def frames(self):
@@ -136,12 +208,12 @@ class Simulation:
             t = seq * dt
             snap = self.traffic.snapshot()
             frame, ids, vis_px, in_image = self.renderer.render(snap, t)
-            yield seq, t, frame, ids, self.objects(snap, vis_px, in_image)
+            yield seq, t, frame, ids, self.objects(snap, vis_px, in_image, ids, t)
             self.traffic.step(dt)
 
 
 def main(args: argparse.Namespace) -> int:
-    p = presets.get(args.preset)
+    p = presets.resolve(args.preset, args.seed)
     out = Path(args.out)
     (out / "groundtruth").mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
@@ -210,6 +282,7 @@ def main(args: argparse.Namespace) -> int:
         "noise_sigma": p.noise_sigma, "trees": len(sim.renderer.trees),
         "vehicles_seen": len(stats["ids"]), "max_stopped_s": stats["max_stopped_s"],
         "render_fps": round(fps, 2), "setup_s": round(t_setup, 2),
+        "params": dataclasses.asdict(p),  # every preset field (random sites: the drawn site)
     }
     (out / "scene.json").write_text(json.dumps(scene, indent=2) + "\n")
     if not args.quiet:

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
+
 
 @dataclass(frozen=True)
 class Preset:
@@ -49,12 +51,16 @@ class Preset:
     cloud_scale_m: float = 90.0
     wind_mps: tuple[float, float] = (4.0, 1.5)  # cloud drift (ENU m/s)
     brightness_end: float = 1.0  # global brightness at the clip end (dusk ramps down)
+    brightness_start: float = 1.0  # global brightness at the clip start
     tint_end: tuple[float, float, float] = (1.0, 1.0, 1.0)  # BGR multiplier at the end
     # nuisances
     noise_sigma: float = 2.5
     trees: int = 14
     sway_amp_m: float = 0.35
     extra: dict = field(default_factory=dict)
+    # harder traffic (defaults keep the original presets' scenes byte for byte)
+    jam_gap_m: float = 2.0  # IDM standstill gap between queued vehicles (bumper to bumper)
+    dark_frac: float = 0.0  # extra share of vehicles painted a dark colour (body luma < 45)
 
 
 PRESETS: dict[str, Preset] = {
@@ -77,8 +83,80 @@ PRESETS: dict[str, Preset] = {
         Preset("low", "8 m pole near the intersection centre, 2 lanes per direction",
                height_m=8.0, yaw_deg=-20.0, tilt_deg=2.0, lanes=2, centre_e=-2.5, centre_n=-3.0,
                fx=287.0, D=(0.03, -0.006, 0.0015, -0.0002), arrivals_per_lane_h=220.0),
+        # the hard cases of issue 9 (queues of ten or more, dark vehicles, long shadows)
+        Preset("queues", "noon, queues of ten or more bumper to bumper in three lanes",
+               sun_elevation_deg=58.0, sun_azimuth_deg=170.0, yaw_deg=-28.0, tilt_deg=1.5,
+               tilt_azimuth_deg=120.0, centre_e=-3.0, centre_n=-7.0, arrivals_per_lane_h=480.0,
+               green_through_s=28.0, green_left_s=10.0, jam_gap_m=1.1, warmup_s=160.0,
+               cloud_cover=0.15, dark_frac=0.08),
+        Preset("dusk-low", "8 m pole at dusk: sun 9 deg, long shadows, dark vehicles, queues",
+               height_m=8.0, yaw_deg=63.0, tilt_deg=2.5, tilt_azimuth_deg=300.0, fx=288.0,
+               D=(0.028, -0.006, 0.0014, -0.0002), centre_e=-5.0, centre_n=2.0,
+               sun_elevation_deg=9.0, sun_azimuth_deg=262.0, ambient=0.62,
+               brightness_start=0.8, brightness_end=0.42, tint_end=(0.78, 0.9, 1.06),
+               noise_sigma=4.0, cloud_cover=0.1, arrivals_per_lane_h=430.0,
+               green_through_s=24.0, jam_gap_m=1.3, warmup_s=160.0, dark_frac=0.2),
     ]
 }
+
+# lens families of the fixed presets (distortion coefficients of r(theta)): random sites scale one
+_LENSES = ((0.01, -0.002, 0.001, -0.0002), (-0.045, 0.012, -0.004, 0.0006),
+           (0.03, -0.006, 0.0015, -0.0002))
+TIMES_OF_DAY = ("noon", "afternoon", "dusk", "overcast")
+
+
+def random_preset(seed: int) -> Preset:
+    """An unseen site drawn from ``seed``: nobody tuned on it.
+
+    Pole 8-11 m, yaw anywhere, tilt 0-4 deg in any direction, one of three lens families scaled
+    by 0.7-1.3, 2 or 3 lanes, the intersection centre up to 9 m from the pole foot, traffic from
+    light to saturated (250-520 vehicles per lane and hour, 1.0-2.0 m standstill gaps), a time of
+    day (seed mod 4: noon, afternoon, dusk with a low sun and dark vehicles, overcast) and
+    cloudiness. The
+    draw uses its own stream: the scene's traffic and texture still come from ``seed`` as usual.
+    """
+    r = np.random.default_rng([int(seed), 0x5173])
+    u = lambda a, b: float(r.uniform(a, b))  # noqa: E731
+    lens = _LENSES[int(r.integers(len(_LENSES)))]
+    k = u(0.7, 1.3)
+    tod = TIMES_OF_DAY[int(seed) % 4]  # consecutive seeds cover every time of day
+    kw: dict = dict(
+        height_m=u(8.0, 11.0), yaw_deg=u(-180.0, 180.0), tilt_deg=u(0.0, 4.0),
+        tilt_azimuth_deg=u(0.0, 360.0), fx=u(282.0, 315.0),
+        D=tuple(round(c * k, 6) for c in lens), centre_e=u(-9.0, 9.0), centre_n=u(-9.0, 9.0),
+        lanes=int(r.choice([2, 3], p=[0.35, 0.65])), arrivals_per_lane_h=u(250.0, 520.0),
+        green_through_s=u(15.0, 32.0), green_left_s=u(7.0, 12.0), turn_frac=u(0.15, 0.4),
+        jam_gap_m=u(1.0, 2.0), dark_frac=u(0.0, 0.15), warmup_s=160.0,
+        trees=int(r.integers(6, 21)), sway_amp_m=u(0.2, 0.5), noise_sigma=u(2.0, 3.5),
+        cloud_cover=u(0.0, 0.5), cloud_strength=u(0.2, 0.6), cloud_scale_m=u(60.0, 120.0),
+        wind_mps=(u(-7.0, 7.0), u(-7.0, 7.0)), sun_azimuth_deg=u(0.0, 360.0))
+    if tod == "noon":
+        kw.update(sun_elevation_deg=u(45.0, 70.0), ambient=u(0.42, 0.55))
+    elif tod == "afternoon":
+        kw.update(sun_elevation_deg=u(20.0, 42.0), ambient=u(0.45, 0.58))
+    elif tod == "dusk":
+        b0 = u(0.65, 0.9)
+        kw.update(sun_elevation_deg=u(5.0, 15.0), ambient=u(0.55, 0.65), brightness_start=b0,
+                  brightness_end=b0 * u(0.45, 0.7), tint_end=(u(0.75, 0.85), u(0.88, 0.95), 1.05),
+                  noise_sigma=u(3.5, 4.5), dark_frac=u(0.2, 0.35))
+    else:
+        kw.update(sun=False, ambient=u(0.32, 0.4), cloud_strength=u(0.8, 1.0),
+                  cloud_cover=u(0.4, 0.6))
+    desc = (f"random site {seed}: {kw['height_m']:.1f} m pole, yaw {kw['yaw_deg']:.0f}, tilt "
+            f"{kw['tilt_deg']:.1f} deg, {kw['lanes']} lanes, {kw['arrivals_per_lane_h']:.0f} "
+            f"veh/lane/h, {tod}")
+    return Preset(f"random-{seed}", desc, extra={"time_of_day": tod, "site_seed": int(seed)},
+                  **kw)
+
+
+def resolve(name: str, seed: int) -> Preset:
+    """A named preset, or ``random`` (a site drawn from the seed, see :func:`random_preset`)."""
+    if name == "random":
+        return random_preset(seed)
+    return get(name)
+
+
+CHOICES = sorted(PRESETS) + ["random"]
 
 
 def get(name: str) -> Preset:

@@ -434,7 +434,8 @@ class Renderer:
 
     def brightness(self, t: float) -> tuple[float, np.ndarray]:
         a = min(max(t / self.duration, 0.0), 1.0)
-        b = 1.0 + (self.p.brightness_end - 1.0) * a
+        b0 = self.p.brightness_start
+        b = b0 + (self.p.brightness_end - b0) * a
         tint = 1.0 + (np.array(self.p.tint_end) - 1.0) * a
         return b, tint
 

@@ -186,6 +186,16 @@ COLOURS = [
 ]
 
 
+# extra dark bodies of ``Preset.dark_frac``: black, anthracite, dark blue, dark brown
+DARK_COLOURS = [(22, 22, 24), (38, 36, 34), (48, 30, 26), (26, 30, 42), (40, 40, 44)]
+
+
+def luma(bgr) -> np.ndarray:
+    """Rec. 601 luma of BGR colours (..., 3) -> (...)."""
+    c = np.asarray(bgr, float)
+    return 0.114 * c[..., 0] + 0.587 * c[..., 1] + 0.299 * c[..., 2]
+
+
 class Traffic:
     """The whole traffic state as arrays; ``step(dt)`` advances it by dt seconds."""
 
@@ -289,6 +299,9 @@ class Traffic:
             if CLASSES[cls] == "bus" and rng.random() < 0.6:
                 col = np.array([30, 190, 235], np.uint8) if rng.random() < 0.5 else \
                     np.array([225, 225, 222], np.uint8)
+            if p.dark_frac > 0 and rng.random() < p.dark_frac:  # dark vehicles (dusk, issue 9)
+                base = DARK_COLOURS[int(rng.integers(len(DARK_COLOURS)))]
+                col = np.clip(np.array(base) * rng.uniform(0.8, 1.1), 0, 255).astype(np.uint8)
             new = {"id": self.next_id, "cls": cls, "L": L, "Wd": float(rng.uniform(w0, w1)),
                    "H": float(rng.uniform(h0, h1)), "path": moves[move], "lane": li,
                    "s": L / 2, "v": v0, "v_des": v_des, "a_max": am, "b": bc, "stopped": 0.0,
@@ -389,7 +402,7 @@ class Traffic:
             ss = s0 + np.maximum(0.0, v * T + v * (v - vl) / (2 * np.sqrt(a * b)))
             return -a * (ss / np.maximum(gp, 0.05)) ** 2
 
-        acc = a * (1 - (v / v0) ** 4) + idm_int(gap, v_lead, 2.0)
+        acc = a * (1 - (v / v0) ** 4) + idm_int(gap, v_lead, self.p.jam_gap_m)
         acc_stop = a * (1 - (v / v0) ** 4) + idm_int(d_stop, 0.0, 0.4)
         acc = np.where(must_stop, np.minimum(acc, acc_stop), acc)
         acc = np.clip(acc, -9.0, a)
