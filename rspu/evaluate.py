@@ -46,6 +46,11 @@ class GtFrame:
     visible_px: np.ndarray  # (N,) float
     speed_mps: np.ndarray  # (N,)
     stopped_s: np.ndarray  # (N,)
+    # difficulty fields of ``rspu simulate`` (NaN where a gt.jsonl does not have them)
+    t_s: float = math.nan
+    body_luma: np.ndarray | None = None  # (N,) paint luma 0-255
+    shadow_m: np.ndarray | None = None  # (N,) cast shadow length on the road
+    region_n: np.ndarray | None = None  # (N,) vehicles in its ground-truth silhouette region
 
 
 @dataclass
@@ -65,6 +70,10 @@ class EvalParams:
     band_m: float = 10.0
     pole_foot: tuple[float, float] = (0.0, 0.0)
     first_seq: int = 0
+    # difficulty classes (see DIFFICULTY_CLASSES)
+    dark_luma: float = 50.0
+    long_shadow_m: float = 5.0
+    far_m: float = 40.0
 
 
 @dataclass
@@ -103,9 +112,12 @@ def load_gt(path: str | Path) -> dict[int, GtFrame]:
                 vis = np.array([float(o.get("visible_px", math.inf)) for o in objs], float)
                 spd = np.array([float(o.get("speed_mps", 0.0)) for o in objs], float)
                 stp = np.array([float(o.get("stopped_s", 0.0)) for o in objs], float)
+                extra = {k: np.array([float(o.get(k, math.nan)) for o in objs], float)
+                         for k in ("body_luma", "shadow_m", "region_n")}
+                t_s = float(d.get("t_s", math.nan))
             except (KeyError, ValueError, TypeError) as e:
                 raise EvalError(f"{path}:{ln}: bad ground-truth line ({e})") from e
-            frames[seq] = GtFrame(seq, ids, xy, vis, spd, stp)
+            frames[seq] = GtFrame(seq, ids, xy, vis, spd, stp, t_s, **extra)
     return frames
 
 
@@ -171,6 +183,8 @@ def evaluate_tracking(gt: dict[int, GtFrame], hyp: dict[int, HypFrame], p: EvalP
     gt_paths: dict[int, list[tuple[float, float]]] = defaultdict(list)
     hyp_paths: dict[int, list[tuple[float, float]]] = defaultdict(list)
     g2 = p.gate_m * p.gate_m
+    cls_n = {c: 0 for c in DIFFICULTY_CLASSES}
+    cls_hit = {c: 0 for c in DIFFICULTY_CLASSES}
 
     for s in seqs:
         g = gt[s]
@@ -249,6 +263,10 @@ def evaluate_tracking(gt: dict[int, GtFrame], hyp: dict[int, HypFrame], p: EvalP
         n_stopped_hit += int((stopped & matched_g).sum())
         n_moving += int(moving.sum())
         n_moving_hit += int((moving & matched_g).sum())
+        for c, sel in difficulty_masks(g, g_r, p).items():
+            sel = sel & care
+            cls_n[c] += int(sel.sum())
+            cls_hit[c] += int((sel & matched_g).sum())
 
     idtp = _idtp(idtp_pairs)
     idfn, idfp = n_gt - idtp, n_hyp_counted - idtp
@@ -296,13 +314,128 @@ def evaluate_tracking(gt: dict[int, GtFrame], hyp: dict[int, HypFrame], p: EvalP
                     "recall": n_stopped_hit / n_stopped if n_stopped else None},
         "moving": {"gt": n_moving, "matched": n_moving_hit,
                    "recall": n_moving_hit / n_moving if n_moving else None},
+        "classes": {c: {"gt": cls_n[c], "matched": cls_hit[c],
+                        "recall": cls_hit[c] / cls_n[c] if cls_n[c] else None}
+                    for c in DIFFICULTY_CLASSES},
         "params": {"range_m": p.range_m, "gate_m": p.gate_m, "min_visible_px": p.min_visible_px,
                    "stopped_s": p.stopped_s, "moving_mps": p.moving_mps,
-                   "pole_foot": list(p.pole_foot), "first_seq": p.first_seq},
+                   "pole_foot": list(p.pole_foot), "first_seq": p.first_seq,
+                   "dark_luma": p.dark_luma, "long_shadow_m": p.long_shadow_m,
+                   "far_m": p.far_m},
         # for the plot; dropped from the JSON by main()
         "_gt_paths": gt_paths,
         "_hyp_paths": hyp_paths,
     }
+
+
+# Recall by class of difficulty (issue 9). Each class is a subset of the scored ground truth
+# (in range, visible); a vehicle can be in several. Classes whose field a gt.jsonl lacks are empty.
+DIFFICULTY_CLASSES = {
+    "queued": "its ground-truth silhouette region (vehicle pixels, gaps <= 2 px closed) holds "
+              "other vehicles too (gt region_n >= 2): one foreground region, several vehicles",
+    "isolated": "alone in its silhouette region (region_n == 1)",
+    "dark": "paint luma below dark_luma (default 50 of 255; asphalt is ~95, asphalt in shadow "
+            "~50): darker than the shadowed road",
+    "long_shadow": "its cast shadow reaches more than long_shadow_m (default 5 m) beyond its "
+                   "footprint (low sun)",
+    "far": "more than far_m (default 40 m) from the pole foot",
+}
+
+
+def difficulty_masks(g: GtFrame, g_r: np.ndarray, p: EvalParams) -> dict[str, np.ndarray]:
+    """Boolean (N,) membership of each ground-truth object of a frame in every class."""
+    n = len(g.ids)
+    nan = np.full(n, math.nan)
+
+    def f(a):
+        return nan if a is None or len(a) != n else a
+
+    reg, lum, sh = f(g.region_n), f(g.body_luma), f(g.shadow_m)
+    with np.errstate(invalid="ignore"):
+        return {"queued": reg >= 2, "isolated": reg == 1, "dark": lum < p.dark_luma,
+                "long_shadow": sh > p.long_shadow_m,
+                "far": g_r > p.far_m if len(g_r) == n else np.zeros(n, bool)}
+
+
+def steady_first_seq(gt: dict[int, GtFrame], from_s: float, fps: float | None = None) -> int | None:
+    """First frame at or after ``from_s`` seconds (by gt ``t_s``, else seq / fps); None if the
+    clip is not that long."""
+    seqs = sorted(gt)
+    for s in seqs:
+        t = gt[s].t_s
+        if not math.isfinite(t):
+            if not fps:
+                raise EvalError("gt.jsonl has no t_s: the steady state needs the frame rate")
+            t = s / fps
+        if t >= from_s - 1e-9:
+            return s
+    return None
+
+
+def evaluate_whole_and_steady(gt: dict[int, GtFrame], hyp: dict[int, HypFrame], p: EvalParams,
+                              steady_from_s: float = 60.0, fps: float | None = None) -> dict:
+    """Tracking scored over the whole clip (from ``p.first_seq``) and over the steady state (from
+    ``steady_from_s`` seconds on, when the background model has long settled). ``steady`` is None
+    when the clip is shorter than that: the four standard scenes must be 120 s for it."""
+    from dataclasses import replace
+
+    whole = evaluate_tracking(gt, hyp, p)
+    first = steady_first_seq(gt, steady_from_s, fps) if steady_from_s > 0 else None
+    steady = None
+    if first is not None:
+        steady = evaluate_tracking(gt, hyp, replace(p, first_seq=max(first, p.first_seq)))
+    return {"whole": whole, "steady": steady, "steady_from_s": steady_from_s,
+            "steady_first_seq": first}
+
+
+SUMMARY_COLUMNS = (  # key, header, format
+    ("mota", "MOTA", "6.3f"), ("idf1", "IDF1", "5.3f"), ("err_mean", "err", "5.2f"),
+    ("err_p95", "p95", "5.2f"), ("stopped_r", "stopR", "5.3f"), ("moving_r", "movR", "5.3f"),
+    ("pixel_f", "pixF", "5.3f"), ("queued_r", "queuR", "5.3f"), ("isolated_r", "isoR", "5.3f"),
+    ("dark_r", "darkR", "5.3f"), ("long_shadow_r", "shdR", "5.3f"), ("far_r", "farR", "5.3f"),
+)
+
+
+def summary_row(tracking: dict | None, pixels: dict | None = None) -> dict:
+    """The headline numbers of one scored run, flat (None where not measured)."""
+    t, px = tracking or {}, pixels or {}
+    cl = t.get("classes", {})
+
+    def rec(c):
+        return (cl.get(c) or {}).get("recall")
+
+    return {"mota": t.get("mota"), "idf1": t.get("idf1"),
+            "err_mean": (t.get("error_m") or {}).get("mean"),
+            "err_p95": (t.get("error_m") or {}).get("p95"),
+            "stopped_r": (t.get("stopped") or {}).get("recall"),
+            "moving_r": (t.get("moving") or {}).get("recall"),
+            "pixel_f": px.get("f_measure"),
+            **{f"{c}_r": rec(c) for c in DIFFICULTY_CLASSES}}
+
+
+def format_summary(rows: list[tuple[str, dict]], label: str = "") -> str:
+    """Rows of :func:`summary_row` as one fixed-width table."""
+    w = max([len(label)] + [len(n) for n, _ in rows]) + 1
+    widths = [int(fmt.split(".")[0]) for _, _, fmt in SUMMARY_COLUMNS]
+    hdr = f"{label:<{w}}" + " ".join(f"{h:>{wd}}" for (_, h, _), wd in zip(SUMMARY_COLUMNS, widths))
+    out = [hdr]
+    for name, r in rows:
+        cells = []
+        for (k, _, fmt), wd in zip(SUMMARY_COLUMNS, widths):
+            v = r.get(k)
+            cells.append(f"{'-':>{wd}}" if v is None or (isinstance(v, float) and math.isnan(v))
+                         else format(v, fmt))
+        out.append(f"{name:<{w}}" + " ".join(cells))
+    return "\n".join(out)
+
+
+def mean_rows(rows: list[dict]) -> dict:
+    """Column means over rows (ignoring None)."""
+    out = {}
+    for k, _, _ in SUMMARY_COLUMNS:
+        v = [r[k] for r in rows if r.get(k) is not None]
+        out[k] = float(np.mean(v)) if v else None
+    return out
 
 
 def _idtp(pairs: dict[tuple[int, int], int]) -> int:
@@ -458,6 +591,33 @@ def _f(v: float | None, nd: int = 3) -> str:
     return "-" if v is None else f"{v:.{nd}f}"
 
 
+def _format_classes(t: dict) -> list[str]:
+    cl = t.get("classes")
+    if not cl or not any(v["gt"] for v in cl.values()):
+        return []
+    pr = t["params"]
+    names = {"queued": "queued (region with others)", "isolated": "isolated",
+             "dark": f"dark (luma < {pr.get('dark_luma', 50):g})",
+             "long_shadow": f"long shadow (> {pr.get('long_shadow_m', 5):g} m)",
+             "far": f"far (> {pr.get('far_m', 40):g} m)"}
+    cells = [f"{names[c]} {_f(v['recall'])} ({v['matched']}/{v['gt']})" for c, v in cl.items()]
+    return ["  recall by difficulty: " + ", ".join(cells[:2]) + ",", "    " + ", ".join(cells[2:])]
+
+
+def format_whole_steady(res: dict) -> str:
+    """Whole clip next to the steady state (``res['steady']`` from :func:`run_eval`)."""
+    st = res.get("steady")
+    if not st:
+        return ""
+    rows = [("whole clip", summary_row(res.get("tracking"), res.get("pixels")))]
+    if st.get("first_seq") is None:
+        return (f"Steady state (from {st['from_s']:g} s): the clip is shorter; score a longer "
+                "clip (the standard scenes: --seconds 120)")
+    rows.append((f"from {st['from_s']:g} s", summary_row(st.get("tracking"), st.get("pixels"))))
+    return (f"Whole clip vs steady state (from {st['from_s']:g} s = frame {st['first_seq']})\n"
+            + format_summary(rows))
+
+
 def format_report(res: dict) -> str:
     out: list[str] = []
     t = res.get("tracking")
@@ -476,6 +636,7 @@ def format_report(res: dict) -> str:
                 f"{_f(t['stopped']['recall'])} ({t['stopped']['matched']}/{t['stopped']['gt']}),"
                 f" of moving (>= {pr['moving_mps']:g} m/s) {_f(t['moving']['recall'])} "
                 f"({t['moving']['matched']}/{t['moving']['gt']})",
+                *_format_classes(t),
                 "",
                 "Positioning error (m) of matched pairs, by ground distance from the pole",
                 f"  {'range':>10} {'n':>7} {'mean':>7} {'median':>7} {'p95':>7} {'max':>7}"]
@@ -527,6 +688,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="a GT vehicle at least this fast counts as moving (default 1.0)")
     p.add_argument("--first-seq", type=int, default=0, metavar="N",
                    help="score tracking from 0-based frame N on (e.g. skip background warm-up)")
+    p.add_argument("--steady-from", type=float, default=60.0, metavar="S",
+                   help="also score the steady state, from S seconds of the clip on (default "
+                        "60; 0 = off), and print it next to the whole clip")
+    p.add_argument("--dark-luma", type=float, default=50.0, metavar="L",
+                   help="difficulty class 'dark': paint luma below L (default 50)")
+    p.add_argument("--long-shadow-m", type=float, default=5.0, metavar="M",
+                   help="difficulty class 'long shadow': cast shadow longer than M (default 5)")
+    p.add_argument("--far-m", type=float, default=40.0, metavar="M",
+                   help="difficulty class 'far': farther than M from the pole foot (default 40)")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -536,6 +706,9 @@ def main(args: argparse.Namespace) -> int:
         print(f"rspu eval: {e}", file=sys.stderr)
         return 2
     print(format_report(res))
+    ws = format_whole_steady(res)
+    if ws:
+        print("\n" + ws)
     if args.json:
         Path(args.json).write_text(json.dumps(_public(res), indent=2) + "\n")
     if args.plot:
@@ -569,14 +742,31 @@ def run_eval(args: argparse.Namespace) -> dict:
             pf = (0.0, 0.0)
         params = EvalParams(range_m=args.range_m, gate_m=args.gate_m,
                             min_visible_px=args.min_visible_px, stopped_s=args.stopped_s,
-                            moving_mps=args.moving_mps, pole_foot=pf, first_seq=args.first_seq)
-        res["tracking"] = evaluate_tracking(load_gt(gt_file), load_tracks(args.tracks), params)
+                            moving_mps=args.moving_mps, pole_foot=pf, first_seq=args.first_seq,
+                            dark_luma=getattr(args, "dark_luma", 50.0),
+                            long_shadow_m=getattr(args, "long_shadow_m", 5.0),
+                            far_m=getattr(args, "far_m", 40.0))
+        fps = None
+        if site.exists():
+            from . import config
+
+            fps = float(config.load(site).fps)
+        ws = evaluate_whole_and_steady(load_gt(gt_file), load_tracks(args.tracks), params,
+                                       getattr(args, "steady_from", 0.0), fps)
+        res["tracking"] = ws["whole"]
+        if ws["steady_from_s"] > 0:
+            res["steady"] = {"from_s": ws["steady_from_s"], "first_seq": ws["steady_first_seq"],
+                             "tracking": ws["steady"]}
     if args.masks:
         if not Path(args.masks).is_dir():
             raise EvalError(f"--masks {args.masks}: not a directory")
         if not (gt_dir / "groundtruth").is_dir():
             raise EvalError(f"--masks needs {gt_dir / 'groundtruth'}, which does not exist")
         res["pixels"] = pixel_metrics(gt_dir, args.masks)
+        st = res.get("steady")
+        if st and st.get("first_seq") is not None:
+            res["steady"]["pixels"] = pixel_metrics(
+                gt_dir, args.masks, (st["first_seq"] + 1, res["pixels"]["last"]))
     return res
 
 
@@ -585,4 +775,12 @@ def _public(res: dict) -> dict:
     out = dict(res)
     if "tracking" in out:
         out["tracking"] = {k: v for k, v in out["tracking"].items() if not k.startswith("_")}
+    if out.get("steady"):
+        st = dict(out["steady"])
+        if st.get("tracking"):
+            st["tracking"] = {k: v for k, v in st["tracking"].items() if not k.startswith("_")}
+        out["steady"] = st
+        out["summary"] = {"whole": summary_row(out.get("tracking"), out.get("pixels")),
+                          "steady": summary_row(st.get("tracking"), st.get("pixels"))
+                          if st.get("first_seq") is not None else None}
     return out

@@ -1,0 +1,342 @@
+"""Measuring the pipeline the way it fails (issue 9, item 8): library behind ``rspu bench``.
+
+- :func:`run_scene` runs the pipeline (a method variant, or an *oracle* in place of one part)
+  over a simulated scene, writing ``tracks.jsonl`` and ``masks/bin%06d.png``.
+- :func:`score_scene` scores a run over the whole clip and over the steady state (from 60 s)
+  with the difficulty-class recalls of :mod:`rspu.evaluate`.
+- Oracles measure the ceiling of each part: ``gt-masks`` feeds the ground-truth vehicle masks
+  (``groundtruth/gt%06d.png``) in place of the background model, so MOTA with perfect masks says
+  how much is lost after the background model (turning a mask into vehicles, tracking).
+- :func:`run_suite` renders (cached) and scores a list of scenes, e.g. the held-out random sites
+  ``random`` seed 101.. that nobody tuned on, and :func:`format_suite` prints one table.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from . import evaluate as ev
+
+ORACLES = ("gt-masks",)
+STEADY_FROM_S = 60.0
+
+
+# ------------------------------------------------------------------------------ oracles
+class GtMaskBackground:
+    """Stands in for the background model: frame k's foreground is the ground-truth vehicle
+    mask ``groundtruth/gt{k+1:06d}.png`` (255 = vehicle; shadows, 0 and 85 are background).
+
+    ``degrade(mask, seq) -> mask`` optionally spoils it (tests, sensitivity studies). The frame
+    itself is ignored, so an oracle run needs no video decoding.
+    """
+
+    detect_mask = None
+
+    def __init__(self, scene: str | Path, shape: tuple[int, int],
+                 degrade: Callable[[np.ndarray, int], np.ndarray] | None = None,
+                 first_seq: int = 0) -> None:
+        self.gdir = Path(scene) / "groundtruth"
+        self.shape = shape
+        self.degrade = degrade
+        self.seq = first_seq
+        if not (self.gdir / f"gt{first_seq + 1:06d}.png").exists():
+            raise FileNotFoundError(f"no ground-truth masks in {self.gdir}")
+
+    def ready(self) -> bool:
+        return True
+
+    def classify(self, frame_bgr: np.ndarray, hold: np.ndarray | None = None) -> np.ndarray:
+        g = cv2.imread(str(self.gdir / f"gt{self.seq + 1:06d}.png"), cv2.IMREAD_GRAYSCALE)
+        m = np.zeros(self.shape, np.uint8) if g is None else cv2.compare(g, 255, cv2.CMP_EQ)
+        if m.shape != self.shape:
+            m = cv2.resize(m, (self.shape[1], self.shape[0]), interpolation=cv2.INTER_NEAREST)
+        if self.degrade is not None:
+            m = self.degrade(m, self.seq)
+        self.seq += 1
+        return m
+
+    apply = classify
+
+    def learn(self) -> None:
+        pass
+
+    def background(self) -> np.ndarray:
+        return np.zeros(self.shape + (3,), np.uint8)
+
+    def save(self, path: str | Path) -> None:
+        pass
+
+
+def drop_half(mask: np.ndarray, seq: int) -> np.ndarray:
+    """A deliberately degraded mask: every region whose centroid lies in the left half of the
+    image is removed, so about half the vehicles are missing for as long as they are there (a
+    mask missing them only now and then would be bridged by the tracker)."""
+    n, lab, _, cen = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if n <= 1:
+        return mask
+    keep = cen[:, 0] >= mask.shape[1] / 2
+    keep[0] = False
+    return np.where(keep[lab], 255, 0).astype(np.uint8)
+
+
+def merge_neighbours(mask: np.ndarray, seq: int, px: int = 9) -> np.ndarray:
+    """Degraded: vehicles grown by ``px`` pixels, so neighbours merge (like shadows do)."""
+    return cv2.dilate(mask, np.ones((px, px), np.uint8))
+
+
+DEGRADE = {"drop-half": drop_half, "merge": merge_neighbours}
+
+
+# ------------------------------------------------------------------------------ runs
+def method_config(cfg, method: str):
+    """The scene config with a bench method variant applied (``cascade``, ``knn``, ``stock`` ...)."""
+    import msgspec
+
+    from . import config as config_mod
+
+    variants = _variants()
+    if method not in variants:
+        raise ValueError(f"unknown method {method!r} (choose from {', '.join(variants)})")
+    raw = msgspec.to_builtins(cfg)
+    for sec, kv in variants[method].items():
+        raw.setdefault(sec, {}).update(kv)
+    return config_mod.from_dict(raw)
+
+
+def _variants() -> dict:
+    try:
+        from .cmd.bench import VARIANTS
+    except ImportError:
+        from .bench import VARIANTS
+    return VARIANTS
+
+
+@dataclass
+class RunInfo:
+    frames: int
+    seconds: float
+
+    @property
+    def fps(self) -> float:
+        return self.frames / self.seconds if self.seconds else 0.0
+
+
+def run_scene(scene: str | Path, out_dir: str | Path, method: str = "cascade",
+              oracle: str | None = None, degrade: str | Callable | None = None,
+              max_frames: int = 0, progress: bool = False) -> RunInfo:
+    """Run the pipeline over ``scene/video.mp4`` (or, with an oracle, over its ground truth)
+    and write ``out_dir/tracks.jsonl`` and ``out_dir/masks/bin%06d.png`` (1-based)."""
+    from . import config as config_mod
+    from .messages import to_json
+    from .pipeline import Pipeline
+
+    scene, out_dir = Path(scene), Path(out_dir)
+    cfg = method_config(config_mod.load(scene / "site.toml"), method)
+    pipe = Pipeline(cfg)
+    shape = (cfg.camera.height, cfg.camera.width)
+    n_total = _scene_frames(scene)
+    if max_frames:
+        n_total = min(n_total, max_frames)
+    if oracle is not None:
+        if oracle not in ORACLES:
+            raise ValueError(f"unknown oracle {oracle!r} (choose from {', '.join(ORACLES)})")
+        fn = DEGRADE[degrade] if isinstance(degrade, str) else degrade
+        pipe.bg = GtMaskBackground(scene, shape, fn)
+        blank = np.zeros(shape + (3,), np.uint8)
+        frames = (blank for _ in range(n_total))
+    else:
+        frames = _read_video(scene / "video.mp4", n_total)
+    (out_dir / "masks").mkdir(parents=True, exist_ok=True)
+    prog = None
+    if progress:
+        from .progress import Progress
+
+        prog = Progress(n_total, f"{scene.name} {oracle or method}")
+    t0 = time.perf_counter()
+    n = 0
+    with open(out_dir / "tracks.jsonl", "wb") as f:
+        for seq, img in enumerate(frames):
+            res = pipe.process(img, seq, time.time_ns())
+            f.write(to_json(res.batch) + b"\n")
+            cv2.imwrite(str(out_dir / "masks" / f"bin{seq + 1:06d}.png"), res.mask,
+                        [cv2.IMWRITE_PNG_COMPRESSION, 1])
+            n += 1
+            if prog is not None:
+                prog.update()
+    if prog is not None:
+        prog.close()
+    return RunInfo(n, time.perf_counter() - t0)
+
+
+def _scene_frames(scene: Path) -> int:
+    sj = scene / "scene.json"
+    if sj.exists():
+        return int(json.loads(sj.read_text())["frames"])
+    return sum(1 for _ in open(scene / "gt.jsonl", "rb"))
+
+
+def _read_video(path: Path, n: int):
+    cap = cv2.VideoCapture(str(path))
+    try:
+        for _ in range(n):
+            ok, img = cap.read()
+            if not ok:
+                return
+            yield img
+    finally:
+        cap.release()
+
+
+def score_scene(scene: str | Path, out_dir: str | Path, steady_from_s: float = STEADY_FROM_S,
+                pixels: bool = True, params: ev.EvalParams | None = None) -> dict:
+    """Score a run: ``tracking``/``pixels`` (whole clip, as ``rspu eval``), ``steady`` (the same
+    from ``steady_from_s`` on, or None for a shorter clip) and ``summary`` rows of both."""
+    from dataclasses import replace
+
+    from . import config as config_mod
+
+    scene, out_dir = Path(scene), Path(out_dir)
+    p = params or ev.EvalParams()
+    p = replace(p, pole_foot=ev.pole_foot_from_site(scene / "site.toml"))
+    fps = float(config_mod.load(scene / "site.toml").fps)
+    gt = ev.load_gt(scene / "gt.jsonl")
+    hyp = ev.load_tracks(out_dir / "tracks.jsonl")
+    # score only the frames that were run (a --max-frames run)
+    gt = {s: g for s, g in gt.items() if s <= max(hyp, default=-1)} if hyp else gt
+    ws = ev.evaluate_whole_and_steady(gt, hyp, p, steady_from_s, fps)
+    strip = lambda t: {k: v for k, v in t.items() if not k.startswith("_")} if t else None  # noqa: E731
+    res: dict = {"tracking": strip(ws["whole"]), "pixels": None,
+                 "steady": {"from_s": steady_from_s, "first_seq": ws["steady_first_seq"],
+                            "tracking": strip(ws["steady"]), "pixels": None}}
+    if pixels and (scene / "groundtruth").is_dir():
+        last = len(gt)
+        res["pixels"] = ev.pixel_metrics(scene, out_dir / "masks", (1, last))
+        first = ws["steady_first_seq"]
+        if first is not None and first + 1 <= last:
+            res["steady"]["pixels"] = ev.pixel_metrics(scene, out_dir / "masks", (first + 1, last))
+    st = res["steady"]
+    res["summary"] = {"whole": ev.summary_row(res["tracking"], res["pixels"]),
+                      "steady": ev.summary_row(st["tracking"], st["pixels"])
+                      if st["tracking"] else None}
+    return res
+
+
+# ------------------------------------------------------------------------------ scenes
+def scene_path(preset: str, seconds: float, seed: int) -> Path:
+    """The shared scene cache (``rspu bench --preset P --seed S``): rendered once."""
+    try:
+        from .cmd.scenes import scene_dir
+    except ImportError:
+        from .bench import scene_dir
+    return scene_dir(preset, seconds, seed)
+
+
+def suite_scenes(suite: str, n: int = 3, seconds: float = 120.0, first_seed: int = 101
+                 ) -> list[tuple[str, str, int, float]]:
+    """(label, preset, seed, seconds) of a named suite.
+
+    ``unseen``: ``n`` random sites, seeds ``first_seed``.. (101, 102, 103 by default); nothing
+    was tuned on them. ``standard``: the four scenes of the README (default 1, cloudy 2, dusk 3,
+    dense 1). ``hard``: the fixed hard presets (queues 1, dusk-low 1).
+    """
+    if suite == "unseen":
+        return [(f"random-{s}", "random", s, seconds) for s in range(first_seed, first_seed + n)]
+    if suite == "standard":
+        return [(p, p, s, seconds) for p, s in (("default", 1), ("cloudy", 2), ("dusk", 3),
+                                                ("dense", 1))]
+    if suite == "hard":
+        return [(p, p, 1, seconds) for p in ("queues", "dusk-low")]
+    raise ValueError(f"unknown suite {suite!r} (unseen, standard, hard)")
+
+
+SUITES = ("unseen", "standard", "hard")
+
+
+def run_suite(scenes: list[tuple[str, str, int, float]], methods: list[str],
+              oracles: list[str] = (), out_root: str | Path | None = None,
+              steady_from_s: float = STEADY_FROM_S, max_frames: int = 0,
+              log: Callable[[str], None] | None = None) -> dict:
+    """Render (cached), run every method and oracle on every scene, score. Returns
+    ``{label: {"scene": dir, "runs": {name: {"summary": {"whole", "steady"}, "fps", ...}}}}``.
+    With ``out_root`` each run's tracks, masks and ``score.json`` are kept (and a run whose
+    ``score.json`` exists is not repeated)."""
+    import tempfile
+
+    tmp = tempfile.TemporaryDirectory(prefix="rspu-suite-") if out_root is None else None
+    root = Path(out_root) if out_root is not None else Path(tmp.name)
+    out: dict = {}
+    try:
+        for label, preset, seed, seconds in scenes:
+            d = scene_path(preset, seconds, seed)
+            runs: dict = {}
+            todo = [(m, None) for m in methods] + [(f"oracle:{o}", o) for o in oracles]
+            for name, orc in todo:
+                rd = root / label / name.replace(":", "-")
+                sf = rd / "score.json"
+                if sf.exists():
+                    runs[name] = json.loads(sf.read_text())
+                    continue
+                # an oracle replaces one part of the default (cascade) pipeline
+                info = run_scene(d, rd, method="cascade" if orc else name, oracle=orc,
+                                 max_frames=max_frames)
+                sc = score_scene(d, rd, steady_from_s)
+                sc["fps"] = info.fps
+                sc["frames"] = info.frames
+                rd.mkdir(parents=True, exist_ok=True)
+                sf.write_text(json.dumps(sc, indent=1, default=float) + "\n")
+                runs[name] = sc
+                if log:
+                    w = sc["summary"]["whole"]
+                    log(f"suite: {label} {name}: MOTA {_n(w['mota'])} IDF1 {_n(w['idf1'])} "
+                        f"({info.frames} frames, {info.fps:.1f} FPS)")
+                if out_root is None:  # nothing kept: free the disk as we go
+                    import shutil
+
+                    shutil.rmtree(rd / "masks", ignore_errors=True)
+            desc = ""
+            sj = d / "scene.json"
+            if sj.exists():
+                desc = json.loads(sj.read_text()).get("description", "")
+            out[label] = {"scene": str(d), "description": desc, "runs": runs}
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+    return out
+
+
+def _n(v, nd=3) -> str:
+    return "-" if v is None else f"{v:.{nd}f}"
+
+
+def format_suite(res: dict, steady: bool = True) -> str:
+    """One table: a row per scene and run (whole clip, and steady state below it), then the
+    mean over scenes per run."""
+    rows: list[tuple[str, dict]] = []
+    per_run: dict[str, list[dict]] = {}
+    per_run_st: dict[str, list[dict]] = {}
+    for label, r in res.items():
+        for name, sc in r["runs"].items():
+            s = sc["summary"]
+            rows.append((f"{label} {name}", s["whole"]))
+            per_run.setdefault(name, []).append(s["whole"])
+            if steady and s.get("steady"):
+                rows.append((f"{label} {name} 60s-", s["steady"]))
+                per_run_st.setdefault(name, []).append(s["steady"])
+    if len(res) > 1:
+        for name, lst in per_run.items():
+            rows.append((f"mean {name}", ev.mean_rows(lst)))
+            if name in per_run_st:
+                rows.append((f"mean {name} 60s-", ev.mean_rows(per_run_st[name])))
+    legend = ("MOTA/IDF1 CLEAR-MOT on the road plane (3 m gate, 60 m); err/p95 position error "
+              "(m); stopR stopped >= 10 s, movR moving recall; pixF pixel F (shadows are not "
+              "vehicle); queuR/isoR recall of vehicles whose GT silhouette region holds others / "
+              "is alone; darkR paint luma < 50; shdR shadow > 5 m; farR > 40 m; rows '60s-' = "
+              "steady state, scored from 60 s on")
+    return ev.format_summary(rows, "scene run") + "\n" + legend
