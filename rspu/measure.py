@@ -6,7 +6,9 @@
   with the difficulty-class recalls of :mod:`rspu.evaluate`.
 - Oracles measure the ceiling of each part: ``gt-masks`` feeds the ground-truth vehicle masks
   (``groundtruth/gt%06d.png``) in place of the background model, so MOTA with perfect masks says
-  how much is lost after the background model (turning a mask into vehicles, tracking).
+  how much is lost after the background model (turning a mask into vehicles, tracking);
+  ``gt-footprints`` also replaces detection and localisation by the true footprints of the
+  scored vehicles: what is then lost is the tracker's (and the reporting rules').
 - :func:`run_suite` renders (cached) and scores a list of scenes, e.g. the held-out random sites
   ``random`` seed 101.. that nobody tuned on, and :func:`format_suite` prints one table.
 """
@@ -24,7 +26,7 @@ import numpy as np
 
 from . import evaluate as ev
 
-ORACLES = ("gt-masks",)
+ORACLES = ("gt-masks", "gt-footprints")
 STEADY_FROM_S = 60.0
 
 
@@ -72,6 +74,54 @@ class GtMaskBackground:
 
     def save(self, path: str | Path) -> None:
         pass
+
+
+class _GtBlob:
+    """A stand-in blob carrying one ground-truth footprint (see :class:`GtFootprints`)."""
+
+    def __init__(self, det, uv) -> None:
+        self.det = det
+        self.contour = None
+        self.centroid_px = (float(uv[0]), float(uv[1]))
+        self.bbox = (int(uv[0]) - 4, int(uv[1]) - 4, 9, 9)
+        self.area_px = 81.0
+
+
+class GtFootprints:
+    """Stands in for detection and localisation: each frame's "blobs" are the ground-truth
+    footprints (centre, length, width, heading) of the vehicles the evaluator scores (at least
+    ``min_visible_px`` visible, within ``range_m`` of the pole foot), with ``sigma_m`` of stated
+    uncertainty and no noise. What the tracker then loses is the tracker's own ceiling."""
+
+    def __init__(self, scene: str | Path, cam, range_m: float = 65.0,
+                 min_visible_px: float = 30.0, sigma_m: float = 0.2) -> None:
+        self.f = open(Path(scene) / "gt.jsonl", "rb")
+        self.cam = cam
+        self.range_m, self.min_px, self.sig = range_m, min_visible_px, sigma_m
+        self.pf = np.asarray(cam.pole_foot[:2], float)
+
+    def detect(self, mask: np.ndarray, priors=None):
+        from .objects import Detection
+
+        line = self.f.readline()
+        objs = json.loads(line)["objects"] if line.strip() else []
+        keep = [o for o in objs if o.get("visible_px", 1e9) >= self.min_px
+                and np.hypot(o["x_m"] - self.pf[0], o["y_m"] - self.pf[1]) <= self.range_m]
+        if not keep:
+            return [], mask
+        uv = self.cam.world_to_pixel(np.array([[o["x_m"], o["y_m"], 0.0] for o in keep]))
+        blobs = []
+        for o, p in zip(keep, uv):
+            d = Detection(x=float(o["x_m"]), y=float(o["y_m"]), cov=np.eye(2) * self.sig ** 2,
+                          length=float(o["length_m"]), width=float(o["width_m"]),
+                          yaw_deg=float(o["heading_deg"]) % 180.0,
+                          bbox=(int(p[0]) - 4, int(p[1]) - 4, 9, 9), area_px=81.0,
+                          height=float(o.get("height_m", 1.5)))
+            blobs.append(_GtBlob(d, p))
+        return blobs, mask
+
+    def locate_all(self, blob: _GtBlob, heading_prior=None) -> list:
+        return [blob.det]
 
 
 def drop_half(mask: np.ndarray, seq: int) -> np.ndarray:
@@ -149,6 +199,10 @@ def run_scene(scene: str | Path, out_dir: str | Path, method: str = "cascade",
             raise ValueError(f"unknown oracle {oracle!r} (choose from {', '.join(ORACLES)})")
         fn = DEGRADE[degrade] if isinstance(degrade, str) else degrade
         pipe.bg = GtMaskBackground(scene, shape, fn)
+        if oracle == "gt-footprints":  # detection and localisation replaced too
+            gf = GtFootprints(scene, pipe.cam)
+            pipe.detector.detect = gf.detect  # the instances' other methods stay
+            pipe.localiser.locate_all = gf.locate_all
         blank = np.zeros(shape + (3,), np.uint8)
         frames = (blank for _ in range(n_total))
     else:
@@ -217,10 +271,15 @@ def score_scene(scene: str | Path, out_dir: str | Path, steady_from_s: float = S
                             "tracking": strip(ws["steady"]), "pixels": None}}
     if pixels and (scene / "groundtruth").is_dir():
         last = len(gt)
-        res["pixels"] = ev.pixel_metrics(scene, out_dir / "masks", (1, last))
         first = ws["steady_first_seq"]
-        if first is not None and first + 1 <= last:
-            res["steady"]["pixels"] = ev.pixel_metrics(scene, out_dir / "masks", (first + 1, last))
+        if first is not None and 1 <= first < last:  # counts add up: read every mask once
+            a = ev.pixel_metrics(scene, out_dir / "masks", (1, first))
+            b = ev.pixel_metrics(scene, out_dir / "masks", (first + 1, last))
+            res["steady"]["pixels"] = b
+            res["pixels"] = {"frames": a["frames"] + b["frames"], "first": 1, "last": last,
+                             **ev.cdnet_ratios(*(a[k] + b[k] for k in ("tp", "fp", "tn", "fn")))}
+        else:
+            res["pixels"] = ev.pixel_metrics(scene, out_dir / "masks", (1, last))
     st = res["steady"]
     res["summary"] = {"whole": ev.summary_row(res["tracking"], res["pixels"]),
                       "steady": ev.summary_row(st["tracking"], st["pixels"])

@@ -197,5 +197,9 @@ def test_gt_mask_oracle_beats_a_degraded_mask(small_scene, tmp_path):
     assert mg > mb + 0.1, (mg, mb)
     assert sg["pixels"]["f_measure"] > 0.95 > sb["pixels"]["f_measure"]
     assert sg["tracking"]["classes"]["queued"]["gt"] > 0  # queued vehicles are scored
+    # with the true footprints too, only the tracker can lose anything
+    measure.run_scene(small_scene, tmp_path / "fp", oracle="gt-footprints")
+    sf = measure.score_scene(small_scene, tmp_path / "fp", pixels=False)
+    assert sf["tracking"]["mota"] > max(mg, 0.8) and sf["tracking"]["error_m"]["mean"] < 0.1
     with pytest.raises(ValueError):
         measure.run_scene(small_scene, tmp_path / "x", oracle="nope")
