@@ -316,6 +316,11 @@ def suite_scenes(suite: str, n: int = 3, seconds: float = 120.0, first_seed: int
 
 
 SUITES = ("unseen", "standard", "hard")
+LEGEND = ("MOTA/IDF1 CLEAR-MOT on the road plane (3 m gate, 60 m); err/p95 position error "
+          "(m); stopR stopped >= 10 s, movR moving recall; pixF pixel F (shadows are not "
+          "vehicle); queuR/isoR recall of vehicles whose GT silhouette region holds others / "
+          "is alone; darkR paint luma < 50; shdR shadow > 5 m; farR > 40 m; rows '60s-' = "
+          "steady state, scored from 60 s on")
 
 
 def run_suite(scenes: list[tuple[str, str, int, float]], methods: list[str],
@@ -393,9 +398,4 @@ def format_suite(res: dict, steady: bool = True) -> str:
             rows.append((f"mean {name}", ev.mean_rows(lst)))
             if name in per_run_st:
                 rows.append((f"mean {name} 60s-", ev.mean_rows(per_run_st[name])))
-    legend = ("MOTA/IDF1 CLEAR-MOT on the road plane (3 m gate, 60 m); err/p95 position error "
-              "(m); stopR stopped >= 10 s, movR moving recall; pixF pixel F (shadows are not "
-              "vehicle); queuR/isoR recall of vehicles whose GT silhouette region holds others / "
-              "is alone; darkR paint luma < 50; shdR shadow > 5 m; farR > 40 m; rows '60s-' = "
-              "steady state, scored from 60 s on")
-    return ev.format_summary(rows, "scene run") + "\n" + legend
+    return ev.format_summary(rows, "scene run") + "\n" + LEGEND
