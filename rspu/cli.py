@@ -1,7 +1,8 @@
-"""Command line entry point: ``rspu <command> ...``.
+"""Command line entry point: ``rspu <command> ...``, a dispatcher only.
 
-Each command lives in its own module exposing ``add_arguments(parser)`` and ``main(args) -> int``;
-only the chosen module is imported, so ``rspu echo`` starts without loading OpenCV's whole stack.
+Each command lives in its own module under ``rspu.cmd`` exposing ``add_arguments(parser)`` and
+``main(args) -> int``; only the chosen module is imported, so ``rspu echo`` starts without
+loading OpenCV's whole stack.
 A ConfigError anywhere exits 2 with the key path and reason.
 """
 
@@ -15,30 +16,19 @@ from .config import ConfigError
 
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("rspu.demo", "run the live service on a generated synthetic intersection"),
-    "run": ("rspu.daemon", "the live service: ingest, track, publish on Zenoh, serve metrics"),
-    "replay": ("rspu.replay", "process a video as fast as possible, write tracks as JSON lines"),
-    "masks": ("rspu.masks", "write foreground masks (bin%06d.png) for a video or CDnet folder"),
-    "simulate": ("rspu.sim.cli", "render a synthetic fisheye intersection with ground truth"),
-    "eval": ("rspu.evaluate", "score tracks and masks against ground truth (CLEAR-MOT, pixels)"),
-    "bench": ("rspu.bench", "background methods side by side: accuracy and per-stage time"),
-    "latency": ("rspu.latency", "measure the live service's capture->receive latency end to end"),
-    "echo": ("rspu.echo", "subscribe to a site's tracks over Zenoh and print them"),
-    "calibrate": ("rspu.calibrate", "estimate the camera pose/intrinsics and check it on a frame"),
-    "check-config": ("rspu.cli", "validate a config file: exit 0 if good, 2 if not"),
+    "demo": ("rspu.cmd.demo", "run the live service on a generated synthetic intersection"),
+    "run": ("rspu.cmd.run", "the live service: ingest, track, publish on Zenoh, serve metrics"),
+    "replay": ("rspu.cmd.replay", "process a video as fast as possible, write tracks as JSON lines"),
+    "masks": ("rspu.cmd.masks", "write foreground masks (bin%06d.png) for a video or CDnet folder"),
+    "simulate": ("rspu.cmd.simulate", "render a synthetic fisheye intersection with ground truth"),
+    "eval": ("rspu.cmd.eval", "score tracks and masks against ground truth (CLEAR-MOT, pixels)"),
+    "bench": ("rspu.cmd.bench", "background methods side by side: accuracy and per-stage time"),
+    "latency": ("rspu.cmd.latency", "measure the live service's capture->receive latency end to end"),
+    "echo": ("rspu.cmd.echo", "subscribe to a site's tracks over Zenoh and print them"),
+    "calibrate": ("rspu.cmd.calibrate", "estimate the camera pose/intrinsics and check it on a frame"),
+    "check-config": ("rspu.cmd.check_config",
+                     "validate a config file (exit 0 if good, 2 if not); --explain every key"),
 }
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("file", help="TOML config file")
-
-
-def main(args: argparse.Namespace) -> int:  # check-config
-    from . import config
-
-    cfg = config.load(args.file)
-    print(f"{args.file}: OK (site {cfg.site.id}, background {cfg.background.method})")
-    return 0
 
 
 def _top_help() -> str:

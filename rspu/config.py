@@ -2,19 +2,29 @@
 
 The TOML file is decoded straight into frozen msgspec Structs, so unknown keys and out-of-range
 values fail at load time with the key path (``camera.K``, ``background.cascade.lr``) in the
-message. ``[site]``, ``[camera]``, ``[source]``, ``[zenoh]`` and ``[metrics]`` are a contract
-other tools write: their names and meaning must not change.
+message. Sections are nested by concern (``[background.shadow]``, ``[tracking.gates]``, ...);
+every field carries a one-line description (``doc(...)``) that ``rspu check-config --explain``
+prints. ``[site]``, ``[camera]``, ``[roi]``, ``[source]``, ``[zenoh]`` and ``[metrics]`` are a
+contract other tools write: their names and meaning must not change. A key that moved to another
+place is an error that names its new place (``MOVED``).
 """
 
 from __future__ import annotations
 
 import re
 import tomllib
+import typing
 from pathlib import Path
 from typing import Annotated, Literal
 
 import msgspec
 from msgspec import Meta, Struct, field
+
+
+def doc(text: str) -> Meta:
+    """The one-line description of a config field (shown by ``rspu check-config --explain``)."""
+    return Meta(description=text)
+
 
 Lat = Annotated[float, Meta(ge=-90.0, le=90.0)]
 Lon = Annotated[float, Meta(ge=-180.0, le=180.0)]
@@ -24,6 +34,7 @@ Unit = Annotated[float, Meta(ge=0.0, le=1.0)]
 PosInt = Annotated[int, Meta(ge=1)]
 NonNegInt = Annotated[int, Meta(ge=0)]
 Vec3 = Annotated[list[float], Meta(min_length=3, max_length=3)]
+Point2 = Annotated[list[float], Meta(min_length=2, max_length=2)]
 
 
 class ConfigError(Exception):
@@ -39,25 +50,36 @@ class _S(Struct, forbid_unknown_fields=True, frozen=True, kw_only=True):
     """Base for every config section: unknown keys are errors, instances are immutable."""
 
 
-class Site(_S):
-    id: Annotated[str, Meta(pattern=r"^[A-Za-z0-9_\-]+$", min_length=1, max_length=64)] = "demo"
-    latitude: Lat = 33.97562
-    longitude: Lon = -117.32797
-    altitude_m: Annotated[float, Meta(ge=-500.0, le=9000.0)] = 300.0
+# ==================================================================== the operator's contract
+class SiteConfig(_S):
+    """Where the camera is: the local ENU origin on the road surface under it."""
+
+    id: Annotated[str, Meta(pattern=r"^[A-Za-z0-9_\-]+$", min_length=1, max_length=64),
+                  doc("site name, used in topic names rspu/<id>/tracks, /status, /alive")] = "demo"
+    latitude: Annotated[Lat, doc("WGS84 latitude of the local origin (deg)")] = 33.97562
+    longitude: Annotated[Lon, doc("WGS84 longitude of the local origin (deg)")] = -117.32797
+    altitude_m: Annotated[float, Meta(ge=-500.0, le=9000.0),
+                          doc("ellipsoidal height of the local origin (m)")] = 300.0
 
 
-class Camera(_S):
-    model: Literal["fisheye"] = "fisheye"
-    width: Annotated[int, Meta(ge=16, le=8192)] = 960
-    height: Annotated[int, Meta(ge=16, le=8192)] = 960
-    K: Annotated[list[Vec3], Meta(min_length=3, max_length=3)] = field(
+class CameraConfig(_S):
+    """The fisheye model (OpenCV cv2.fisheye, Kannala-Brandt) and its pose."""
+
+    model: Annotated[Literal["fisheye"], doc("camera model (only fisheye)")] = "fisheye"
+    width: Annotated[int, Meta(ge=16, le=8192), doc("image width (px)")] = 960
+    height: Annotated[int, Meta(ge=16, le=8192), doc("image height (px)")] = 960
+    K: Annotated[list[Vec3], Meta(min_length=3, max_length=3),
+                 doc("intrinsics [[fx, skew, cx], [0, fy, cy], [0, 0, 1]]")] = field(
         default_factory=lambda: [[310.0, 0.0, 479.5], [0.0, 310.0, 479.5], [0.0, 0.0, 1.0]]
     )
-    D: Annotated[list[float], Meta(min_length=4, max_length=4)] = field(
+    D: Annotated[list[float], Meta(min_length=4, max_length=4),
+                 doc("fisheye distortion k1..k4 (the thesis' r(theta) polynomial)")] = field(
         default_factory=lambda: [0.0, 0.0, 0.0, 0.0]
     )
-    rvec: Vec3 = field(default_factory=lambda: [3.14159265, 0.0, 0.0])
-    tvec: Vec3 = field(default_factory=lambda: [0.0, 0.0, 9.5])
+    rvec: Annotated[Vec3, doc("world -> camera rotation (Rodrigues); world = local ENU")] = field(
+        default_factory=lambda: [3.14159265, 0.0, 0.0])
+    tvec: Annotated[Vec3, doc("world -> camera translation: x_cam = R x_world + t (m)")] = field(
+        default_factory=lambda: [0.0, 0.0, 9.5])
 
     def __post_init__(self) -> None:
         k = self.K
@@ -67,220 +89,446 @@ class Camera(_S):
             raise ValueError("K: must be [[fx, skew, cx], [0, fy, cy], [0, 0, 1]]")
 
 
-class Roi(_S):
+class RoiConfig(_S):
     """Where vehicles can be. Empty = the whole image inside the fisheye circle."""
 
-    # Pixel polygons [[[u, v], ...], ...] and/or road-plane polygons in ENU metres.
-    polygons_px: list[list[Annotated[list[float], Meta(min_length=2, max_length=2)]]] = []
-    polygons_enu: list[list[Annotated[list[float], Meta(min_length=2, max_length=2)]]] = []
-    png: str = ""  # a 0/255 mask image, same size as the camera; combined (AND) with the polygons
-    max_range_m: Pos = 80.0  # ground distance from the pole beyond which nothing is detected
+    polygons_px: Annotated[list[list[Point2]], doc("image polygons [[[u, v], ...], ...] (px)")] = []
+    polygons_enu: Annotated[list[list[Point2]],
+                            doc("road-plane polygons [[[x, y], ...], ...] (ENU m)")] = []
+    png: Annotated[str, doc("0/255 mask image, camera size; combined (AND) with the polygons")] = ""
+    max_range_m: Annotated[Pos, doc("ground distance from the pole beyond which nothing is "
+                                    "detected (m)")] = 80.0
 
 
-class Cascade(_S):
-    """Parameters of the thesis' Algorithm 1 (AFD -> g1 -> g2 -> AFD -> g3)."""
+class SourceConfig(_S):
+    """Frame ingest (rspu.service.source): rtsp(s)/http camera URL, video file, or image folder."""
 
-    scale: Annotated[float, Meta(gt=0.05, le=1.0)] = 0.5  # background modelled at this scale
-    lr: Unit = 0.05  # AFD learning rate (eq. 3.2)
-    afd_threshold: Pos = 30.0  # sqrt of the eq. 3.1 squared-RGB-distance threshold
-    g_lr: Unit = 0.01  # learning rate of the GMM modules g1, g3
-    g2_lr: Unit = 0.005  # g2 follows the raw frames; its lr sets how fast light changes are learned
-    k_sigma: Pos = 2.5  # ||Z - mu|| < k sigma matches a component (eq. 3.4)
-    morph_px: NonNegInt = 3  # MorphoTrans kernel size (Algorithm 1 steps 6, 12)
-    g_every: Annotated[int, Meta(ge=1, le=4)] = 2  # GMM modules update every n-th frame (x n rate)
-    min_model_px: PosInt = 320  # the model's longer side is at least this (small videos: full res)
-    sigma_min: Pos = 3.0  # variance floor of the Gaussian modules (grey levels)
-    gain_cell_px: PosInt = 16  # illumination gain field: one cell per this many model pixels
-    gain_sigma_cells: Pos = 2.0  # smoothing of the gain field (cells)
-    gain_max_step: Unit = 0.08  # largest per-frame relative illumination change followed
-    dark_luma: NonNeg = 110.0  # below this background luma the threshold shrinks ~sqrt (0 = off)
-    blink_lr: Unit = 0.02  # EMA rate of the per-pixel blink (flicker) rate
-    blink_gain: NonNeg = 5.0  # threshold multiplier 1 + blink_gain * blink_rate (vegetation)
-    ghost_every: NonNegInt = 5  # frames between ghost checks (0 = never)
-    ghost_edge_ratio: Pos = 1.5  # outline edge fraction background/frame above which: ghost
-    ghost_checks: PosInt = 3  # consecutive static-foreground checks before the edge test
-    ghost_held_ratio: NonNeg = 0.0  # >0: held ghosts are reset on this x ghost_edge_ratio evidence
-    fade_frames: NonNegInt = 1800  # static, un-held foreground older than this is learned (0 = never)
-
-
-class Background(_S):
-    method: Literal["cascade", "mog2", "knn"] = "cascade"
-    cascade: Cascade = Cascade()
-    bootstrap_frames: NonNegInt = 30  # frames used to build the initial background
-    image: str = ""  # saved background to start from (skips bootstrap); see save_path
-    save_path: str = ""  # where `save_background` writes (daemon: also on shutdown)
-    hold_after_m: NonNeg = 6.0  # vehicles that travelled this far are never learned (0: hold all)
-    fg_threshold: Pos = 22.0  # final foreground: RGB distance of frame to background (cascade)
-    history: PosInt = 500  # mog2/knn
-    var_threshold: Pos = 16.0  # mog2
-    dist2_threshold: Pos = 400.0  # knn
-    open_px: NonNegInt = 3  # final opening of the output mask (all methods)
-    shadow_suppression: bool = True  # remove cast shadows from the output mask
-    shadow_ratio_min: Unit = 0.35  # a shadow is darker than the background by this ratio range
-    shadow_ratio_max: Unit = 0.9
-    shadow_chroma: Unit = 0.08  # max relative per-channel ratio deviation (same chromaticity)
-    shadow_texture: Pos = 6.0  # max mean gradient difference (grey levels/px) (same texture)
-    shadow_light_max: NonNeg = 1.6  # also drop pure brightenings up to this ratio (0 = off)
-    shadow_texture_win: PosInt = 5  # texture also passes if a 5x5 window within this (px) does...
-    shadow_texture_cap: Pos = 1.3  # ...and the pixel's own window misses by less than this factor
-    shadow_adapt: bool = False  # learn the scene's shadow ratio; darker "shadow" stays fg
-    shadow_adapt_lr: Unit = 0.05  # EMA rate of that estimate (per frame with enough shadow)
-    shadow_grow_px: NonNegInt = 0  # penumbra: shadow spreads this far into darker same-chroma fg
-    # detection mask (cascade): shadows removed without the texture test, at this chroma
-    # tolerance (0 = detect on the output mask). Footprints need the whole shadow gone, even if
-    # dark-grey paint goes with it; the output mask keeps the texture test (pixel recall)
-    shadow_detect_chroma: Unit = 0.12
-
-
-class Detection(_S):
-    morph_open_px: NonNegInt = 3
-    morph_close_px: NonNegInt = 7
-    fill_holes: bool = True
-    min_area_m2: Pos = 1.5  # minimum footprint on the road; converted per pixel by distance
-    max_area_m2: Pos = 60.0
-    max_length_m: Pos = 16.0  # footprints longer/wider than any vehicle are dropped
-    max_width_m: Pos = 4.5
-    split_merged: bool = True
-
-
-class Localisation(_S):
-    method: Literal["centroid", "chassis", "box3d"] = "box3d"
-    h_min_m: NonNeg = 1.2  # eq. 3.6 predefined vehicle heights
-    h_max_m: NonNeg = 1.8
-    default_height_m: Pos = 1.5
-    # box3d: vehicle heights tried per blob (car, van, truck/bus); the best silhouette fit wins
-    heights_m: Annotated[list[Pos], Meta(min_length=1, max_length=8)] = field(
-        default_factory=lambda: [1.5, 2.2, 3.1])
-    split_queues: bool = False  # cut footprints too long/wide for one vehicle into car-sized pieces
-
-
-class Tracking(_S):
-    """Multi-object tracker (rspu.track): IMM Kalman (CV/CA/ZV models) + cascaded Hungarian."""
-
-    gate_m: Pos = 4.0  # Euclidean association gate in metres, widened by the prediction's sigma
-    confirm_hits: PosInt = 3
-    max_lost_s: Pos = 2.0  # a track unseen this long is dropped
-    stopped_speed_mps: NonNeg = 0.5
-    process_noise: Pos = 2.0  # acceleration std (m/s^2) of the manoeuvring CV model
-    meas_sigma_m: Pos = 0.4  # measurement sigma used when a detection's cov is missing/invalid
-    # --- added by the tracker (defaults are the tested values) ---
-    process_noise_low: Pos = 0.15  # acceleration std of the quiet CV model (cruise / stopped)
-    # IMM model set: quiet CV + manoeuvring CV and/or CA, optionally a zero-velocity model
-    imm_models: Literal["cv2", "cv_ca", "cv2_ca", "zv_cv_ca", "zv_cv2_ca"] = "zv_cv2_ca"
-    zv_noise: Pos = 0.05  # position random walk (m/sqrt(s)) of the zero-velocity model
-    zv_entry_speed_mps: Pos = 1.0  # switching into the ZV model fades out above this speed
-    jerk_noise: Pos = 3.0  # jerk std (m/s^3) of the constant-acceleration model
-    init_accel_sigma_mps2: Pos = 2.0  # acceleration prior std of a new track (CA model)
-    imm_switch_rate: Pos = 0.5  # model switches per second (IMM transition matrix)
-    meas_floor_m: NonNeg = 0.1  # added (in quadrature) to every detection's sigma
-    meas_cov_scale: Pos = 1.0  # multiplies Detection.cov (> 1 if the localiser is over-confident)
-    meas_cov_adapt_max: Annotated[float, Meta(ge=1.0)] = 10.0  # learn an extra scale <= this (1 = off)
-    init_speed_sigma_mps: Pos = 10.0  # velocity prior std of a new track
-    max_speed_mps: NonNeg = 30.0  # plausibility gate for tentative tracks (0 = off)
-    gate_chi2: Pos = 13.8  # Mahalanobis gate (2 dof; 13.8 = 99.9 %)
-    tentative_gate_chi2: Pos = 9.21  # tighter for tentative tracks (99 %): keeps clutter out
-    gate_growth_max_m: NonNeg = 4.0  # max widening of gate_m by 3 sigma of the predicted position
-    size_cost: NonNeg = 1.0  # weight of the (log length/width ratio)^2 term in the cost
-    confirm_window_s: Pos = 1.0  # confirm_hits must arrive within this time of the first hit
-    tentative_max_misses: NonNegInt = 1  # consecutive misses a tentative track survives
-    max_lost_stopped_s: Pos = 10.0  # longer patience for stopped tracks (background absorption)
-    stopped_confirm_s: NonNeg = 2.0  # ...that have been stopped at least this long
-    coast_s: NonNeg = 0.5  # confirmed tracks are still reported this long after their last hit
-    coast_max_sigma_m: Pos = 2.0  # ...if their predicted position sigma is below this
-    coast_damp_s: Pos = 0.5  # velocity time constant while coasting, for slow tracks
-    coast_damp_below_mps: NonNeg = 2.0  # tracks slower than this are damped while coasting
-    stopped_hysteresis: Annotated[float, Meta(ge=1.0)] = 2.0  # leave "stopped" above x * speed
-    heading_min_speed_mps: NonNeg = 1.0  # heading from velocity only above this speed
-    heading_max_sigma_deg: Pos = 25.0  # ...and only if the velocity's direction sigma is below this
-    heading_sigma_ref_deg: Pos = 6.0  # sigmas above this only partly update the heading
-    yaw_fuse: Unit = 0.0  # weight of a footprint-yaw correction of the velocity heading (0 = off;
-    # only for a localiser whose yaw is measured independently of the heading prior it is given)
-    yaw_fuse_ema: Unit = 0.5  # EMA weight of the newest yaw residual
-    yaw_fuse_gate_deg: Annotated[float, Meta(ge=0.0, le=90.0)] = 30.0  # larger residuals ignored
-    speed_ema: Unit = 0.5  # EMA weight of the newest speed
-    size_ema: Unit = 0.2  # EMA weight of the newest length/width
-    yaw_ema: Unit = 0.3  # EMA weight of the newest footprint yaw (heading of never-moved tracks)
-    spawn_min_dist_m: NonNeg = 2.0  # no new track this close to a track updated this frame
-    spawn_footprint_margin_m: float = 0.3  # ...nor inside its footprint + this margin (< 0 = off)
-    merge_after_s: NonNeg = 1.0  # a track inside an older one's footprint this long is dropped
-
-
-class Output(_S):
-    preview_path: str = ""  # annotated preview JPEG, refreshed periodically by the daemon
-    preview_every_s: NonNeg = 1.0
-
-
-class Source(_S):
-    """Frame ingest (rspu.source): rtsp(s)/http camera URL, video file, or image folder."""
-
-    url: str = ""  # rtsp://user:pass@host/path, a video file (or file://), or an image folder
-    realtime: bool = True  # files/folders: pace at their FPS and keep only the newest frame
-    loop: bool = False  # files/folders: restart at the end (seq keeps increasing)
-    # Capped exponential backoff between reconnect attempts. The cap bounds how long after the
-    # camera comes back the first frame arrives (<= cap + ~1 s open/first key frame).
-    reconnect_min_s: Pos = 0.5
-    reconnect_max_s: Pos = 1.0
-    stall_timeout_s: Pos = 1.5  # no frame for this long = camera stalled
-    open_timeout_s: Pos = 3.0
-    read_timeout_s: Pos = 2.0  # FFmpeg read timeout (CAP_PROP_READ_TIMEOUT_MSEC)
-    transport: Literal["tcp", "udp"] = "tcp"  # RTSP transport (OPENCV_FFMPEG_CAPTURE_OPTIONS)
-    probe_s: Annotated[float, Meta(ge=0.0, le=10.0)] = 0.5  # FFmpeg analyzeduration at open
-    ffmpeg_options: str = ""  # extra "key;value|key;value" FFmpeg options for live sources
-    fps: Annotated[float, Meta(gt=0.0, le=240.0)] = 10.0  # image folders; files lacking FPS
+    url: Annotated[str, doc("rtsp://user:pass@host/path, a video file (or file://), or an image "
+                            "folder")] = ""
+    realtime: Annotated[bool, doc("files/folders: pace at their frame rate and keep only the "
+                                  "newest frame")] = True
+    loop: Annotated[bool, doc("files/folders: restart at the end (seq keeps increasing)")] = False
+    # The backoff cap bounds how long after the camera comes back the first frame arrives
+    # (<= cap + ~1 s to open and get a key frame).
+    reconnect_min_s: Annotated[Pos, doc("first reconnect delay (capped exponential backoff)")] = 0.5
+    reconnect_max_s: Annotated[Pos, doc("largest reconnect delay")] = 1.0
+    stall_timeout_s: Annotated[Pos, doc("no frame for this long = camera stalled")] = 1.5
+    open_timeout_s: Annotated[Pos, doc("FFmpeg open timeout (CAP_PROP_OPEN_TIMEOUT_MSEC)")] = 3.0
+    read_timeout_s: Annotated[Pos, doc("FFmpeg read timeout (CAP_PROP_READ_TIMEOUT_MSEC)")] = 2.0
+    transport: Annotated[Literal["tcp", "udp"], doc("RTSP transport")] = "tcp"
+    probe_s: Annotated[float, Meta(ge=0.0, le=10.0),
+                       doc("FFmpeg analyzeduration at open (s)")] = 0.5
+    ffmpeg_options: Annotated[str, doc('extra "key;value|key;value" FFmpeg options for live '
+                                       'sources')] = ""
+    fps: Annotated[float, Meta(gt=0.0, le=240.0),
+                   doc("camera frame rate: the tracker's clock (t = seq / fps); paces image "
+                       "folders and files that state none")] = 10.0
 
     def __post_init__(self) -> None:
         if self.reconnect_max_s < self.reconnect_min_s:
             raise ValueError("reconnect_max_s: must be >= reconnect_min_s")
 
 
-class Zenoh(_S):
-    mode: Literal["peer", "client"] = "peer"
-    listen: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
-    connect: list[str] = []
-    config_file: str = ""
-    multicast_scouting: bool = False
+class ZenohConfig(_S):
+    """How tracks leave the box (rspu.service.publish)."""
+
+    mode: Annotated[Literal["peer", "client"], doc("peer, or client (then connect to a "
+                                                    "router)")] = "peer"
+    listen: Annotated[list[str], doc("endpoints to listen on")] = field(
+        default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    connect: Annotated[list[str], doc("endpoints to connect to (routers, peers)")] = []
+    config_file: Annotated[str, doc("optional Zenoh JSON5 file applied first")] = ""
+    multicast_scouting: Annotated[bool, doc("find peers by multicast")] = False
 
 
-class Metrics(_S):
-    listen: str = "127.0.0.1:9108"
+class MetricsConfig(_S):
+    """The Prometheus exporter (rspu.service.metrics)."""
+
+    listen: Annotated[str, doc('HOST:PORT of the /metrics endpoint; "" disables it')] = \
+        "127.0.0.1:9108"
 
     def __post_init__(self) -> None:
         if self.listen and not re.fullmatch(r"\[?[0-9A-Za-z.:\-]*\]?:\d{1,5}", self.listen):
             raise ValueError("listen: expected HOST:PORT (or empty to disable)")
 
 
-class Worker(_S):
-    restart_budget: NonNegInt = 5  # restarts allowed per restart_window_s
-    restart_window_s: Pos = 300.0
-    hang_timeout_s: Pos = 5.0  # no result for an in-flight frame this long = worker hung
-    ring_slots: Annotated[int, Meta(ge=2, le=64)] = 4
-    startup_timeout_s: Pos = 60.0  # a new worker must report ready within this
-    slow_retry_s: Pos = 60.0  # restart interval once the restart budget is spent
-    background_save_s: Pos = 30.0  # how often the worker's background is saved for restarts
+# ==================================================================== vision
+class CascadeConfig(_S):
+    """Parameters of the thesis' Algorithm 1 (AFD -> g1 -> g2 -> AFD -> g3) and our additions."""
+
+    scale: Annotated[float, Meta(gt=0.05, le=1.0), doc("the background is modelled at this "
+                                                       "scale of the frame")] = 0.5
+    lr: Annotated[Unit, doc("AFD learning rate (eq. 3.2)")] = 0.05
+    afd_threshold: Annotated[Pos, doc("sqrt of the eq. 3.1 squared-RGB-distance threshold")] = 30.0
+    g_lr: Annotated[Unit, doc("learning rate of the GMM modules g1, g3")] = 0.01
+    g2_lr: Annotated[Unit, doc("learning rate of g2 (raw frames): how fast light changes are "
+                               "learned")] = 0.005
+    k_sigma: Annotated[Pos, doc("||Z - mu|| < k sigma matches a component (eq. 3.4)")] = 2.5
+    morph_px: Annotated[NonNegInt, doc("MorphoTrans kernel size (Algorithm 1 steps 6, 12)")] = 3
+    g_every: Annotated[int, Meta(ge=1, le=4), doc("GMM modules update every n-th frame (at n x "
+                                                  "their rate)")] = 2
+    min_model_px: Annotated[PosInt, doc("the model's longer side is at least this (small videos: "
+                                        "full resolution)")] = 320
+    sigma_min: Annotated[Pos, doc("variance floor of the Gaussian modules (grey levels)")] = 3.0
+    fg_threshold: Annotated[Pos, doc("final foreground: RGB distance of frame to background")] = 22.0
+    gain_cell_px: Annotated[PosInt, doc("illumination gain field: one cell per this many model "
+                                        "pixels")] = 16
+    gain_sigma_cells: Annotated[Pos, doc("smoothing of the gain field (cells)")] = 2.0
+    gain_max_step: Annotated[Unit, doc("largest per-frame relative illumination change "
+                                       "followed")] = 0.08
+    dark_luma: Annotated[NonNeg, doc("below this background luma the threshold shrinks ~sqrt "
+                                     "(0 = off)")] = 110.0
+    blink_lr: Annotated[Unit, doc("EMA rate of the per-pixel blink (flicker) rate")] = 0.02
+    blink_gain: Annotated[NonNeg, doc("threshold x (1 + blink_gain * blink_rate): swaying "
+                                      "vegetation")] = 5.0
+    ghost_every: Annotated[NonNegInt, doc("frames between ghost checks (0 = never)")] = 5
+    ghost_edge_ratio: Annotated[Pos, doc("outline edge fraction background/frame above which a "
+                                         "blob is a ghost")] = 1.5
+    ghost_checks: Annotated[PosInt, doc("consecutive static-foreground checks before the edge "
+                                        "test")] = 3
+    ghost_held_ratio: Annotated[NonNeg, doc(">0: held ghosts are reset on this x "
+                                            "ghost_edge_ratio evidence")] = 0.0
+    fade_frames: Annotated[NonNegInt, doc("static, un-held foreground older than this is learned "
+                                          "(0 = never)")] = 1800
 
 
-class Log(_S):
-    format: Literal["text", "json"] = "text"
-    level: Literal["debug", "info", "warning", "error"] = "info"
+class StockConfig(_S):
+    """OpenCV's MOG2/KNN subtractors (method = "mog2" / "knn"), for comparison."""
+
+    history: Annotated[PosInt, doc("frames of history (mog2, knn)")] = 500
+    var_threshold: Annotated[Pos, doc("MOG2 varThreshold")] = 16.0
+    dist2_threshold: Annotated[Pos, doc("KNN dist2Threshold")] = 400.0
+
+
+class ShadowConfig(_S):
+    """Cast-shadow removal (rspu.vision.shadow): darker, same chromaticity, same texture."""
+
+    enabled: Annotated[bool, doc("remove cast shadows from the output mask")] = True
+    ratio_min: Annotated[Unit, doc("a shadow is darker than the background by a ratio of at "
+                                   "least this...")] = 0.35
+    ratio_max: Annotated[Unit, doc("...and at most this")] = 0.9
+    chroma: Annotated[Unit, doc("max relative per-channel ratio deviation (same "
+                                "chromaticity)")] = 0.08
+    texture: Annotated[Pos, doc("max mean gradient difference (grey levels/px) (same "
+                                "texture)")] = 6.0
+    light_max: Annotated[NonNeg, doc("also drop pure brightenings up to this ratio (0 = "
+                                     "off)")] = 1.6
+    texture_win: Annotated[PosInt, doc("texture also passes if a 5x5 window within this (px) "
+                                       "does...")] = 5
+    texture_cap: Annotated[Pos, doc("...and the pixel's own window misses by less than this "
+                                    "factor")] = 1.3
+    adapt: Annotated[bool, doc("learn the scene's shadow ratio; darker 'shadow' stays "
+                               "foreground")] = False
+    adapt_lr: Annotated[Unit, doc("EMA rate of that estimate (per frame with enough "
+                                  "shadow)")] = 0.05
+    grow_px: Annotated[NonNegInt, doc("penumbra: shadow spreads this far into darker same-chroma "
+                                      "foreground")] = 0
+    # Footprints need the whole shadow gone, even if dark-grey paint goes with it; the output
+    # mask keeps the texture test (pixel recall).
+    detect_chroma: Annotated[Unit, doc("detection mask: shadows removed without the texture test "
+                                       "at this chroma tolerance (0 = detect on the output "
+                                       "mask)")] = 0.12
+
+
+class HoldConfig(_S):
+    """Which tracked vehicles the background must not learn (rspu.track.travel)."""
+
+    after_m: Annotated[NonNeg, doc("vehicles that travelled this far from where they were first "
+                                   "seen are held (0: hold all)")] = 6.0
+    # A footprint larger than a single vehicle is a merged blob or a ghost region: holding it
+    # would freeze a large part of the background.
+    max_length_m: Annotated[Pos, doc("footprints longer than this are not held")] = 14.0
+    max_width_m: Annotated[Pos, doc("footprints wider than this are not held")] = 4.0
+
+
+class BackgroundConfig(_S):
+    """The background model (rspu.vision) and its final foreground mask."""
+
+    method: Annotated[Literal["cascade", "mog2", "knn"],
+                      doc("cascade (the thesis' Algorithm 1) or a stock OpenCV subtractor")] = \
+        "cascade"
+    bootstrap_frames: Annotated[NonNegInt, doc("frames used to build the initial "
+                                               "background")] = 30
+    image: Annotated[str, doc("saved background to start from (skips the bootstrap)")] = ""
+    save_path: Annotated[str, doc("where the service saves its background (periodically and on "
+                                  "shutdown); reused at start")] = ""
+    open_px: Annotated[NonNegInt, doc("final opening of the output mask (all methods)")] = 3
+    cascade: CascadeConfig = CascadeConfig()
+    stock: StockConfig = StockConfig()
+    shadow: ShadowConfig = ShadowConfig()
+    hold: HoldConfig = HoldConfig()
+
+
+class DetectionConfig(_S):
+    """Blobs from the mask (rspu.vision.detect) and the footprints kept (rspu.pipeline)."""
+
+    morph_open_px: Annotated[NonNegInt, doc("opening kernel before contours (px)")] = 3
+    morph_close_px: Annotated[NonNegInt, doc("closing kernel before contours (px)")] = 7
+    fill_holes: Annotated[bool, doc("fill holes inside blobs (also in the output mask)")] = True
+    min_area_m2: Annotated[Pos, doc("smallest footprint on the road; converted per pixel by "
+                                    "distance")] = 1.5
+    max_area_m2: Annotated[Pos, doc("largest footprint on the road")] = 60.0
+    max_length_m: Annotated[Pos, doc("footprints longer than any vehicle are dropped")] = 16.0
+    max_width_m: Annotated[Pos, doc("footprints wider than any vehicle are dropped")] = 4.5
+    split_merged: Annotated[bool, doc("split blobs at concave points / tracker "
+                                      "predictions")] = True
+
+
+class LocalisationConfig(_S):
+    """Blob -> footprint on the road (rspu.vision.localise)."""
+
+    method: Annotated[Literal["centroid", "chassis", "box3d"],
+                      doc("centroid ray-cast, the thesis' chassis correction, or a 3-D box "
+                          "fit")] = "box3d"
+    h_min_m: Annotated[NonNeg, doc("eq. 3.6 smallest predefined vehicle height (m)")] = 1.2
+    h_max_m: Annotated[NonNeg, doc("eq. 3.6 largest predefined vehicle height (m)")] = 1.8
+    default_height_m: Annotated[Pos, doc("height assumed for a vehicle of unknown size (m)")] = 1.5
+    heights_m: Annotated[list[Pos], Meta(min_length=1, max_length=8),
+                         doc("box3d: heights tried per blob (car, van, truck/bus); the best "
+                             "silhouette fit wins")] = field(
+        default_factory=lambda: [1.5, 2.2, 3.1])
+    split_queues: Annotated[bool, doc("cut footprints too long/wide for one vehicle into "
+                                      "car-sized pieces")] = False
+
+
+# ==================================================================== tracking
+class MotionConfig(_S):
+    """The IMM filter's models (rspu.track.kalman) and a new track's prior."""
+
+    imm_models: Annotated[Literal["cv2", "cv_ca", "cv2_ca", "zv_cv_ca", "zv_cv2_ca"],
+                          doc("model set: quiet CV + manoeuvring CV and/or CA, optionally "
+                              "zero-velocity")] = "zv_cv2_ca"
+    process_noise_low: Annotated[Pos, doc("acceleration std of the quiet CV model (cruise, "
+                                          "stopped) (m/s^2)")] = 0.15
+    process_noise: Annotated[Pos, doc("acceleration std of the manoeuvring CV model "
+                                      "(m/s^2)")] = 2.0
+    jerk_noise: Annotated[Pos, doc("jerk std of the constant-acceleration model (m/s^3)")] = 3.0
+    zv_noise: Annotated[Pos, doc("position random walk of the zero-velocity model "
+                                 "(m/sqrt(s))")] = 0.05
+    zv_entry_speed_mps: Annotated[Pos, doc("switching into the ZV model fades out above this "
+                                           "speed")] = 1.0
+    imm_switch_rate: Annotated[Pos, doc("model switches per second (IMM transition "
+                                        "matrix)")] = 0.5
+    init_speed_sigma_mps: Annotated[Pos, doc("velocity prior std of a new track")] = 10.0
+    init_accel_sigma_mps2: Annotated[Pos, doc("acceleration prior std of a new track (CA "
+                                              "model)")] = 2.0
+
+
+class MeasurementConfig(_S):
+    """How far a detection's own covariance is trusted."""
+
+    meas_sigma_m: Annotated[Pos, doc("position sigma used when a detection's covariance is "
+                                     "missing or invalid")] = 0.4
+    meas_floor_m: Annotated[NonNeg, doc("added (in quadrature) to every detection's sigma")] = 0.1
+    meas_cov_scale: Annotated[Pos, doc("multiplies Detection.cov (> 1 if the localiser is "
+                                       "over-confident)")] = 1.0
+    meas_cov_adapt_max: Annotated[float, Meta(ge=1.0),
+                                  doc("learn an extra scale up to this from settled tracks "
+                                      "(1 = off)")] = 10.0
+
+
+class GatesConfig(_S):
+    """Association: which detection may update which track (rspu.track.assign)."""
+
+    gate_m: Annotated[Pos, doc("Euclidean gate (m), widened by the prediction's sigma")] = 4.0
+    gate_growth_max_m: Annotated[NonNeg, doc("largest widening of gate_m by 3 sigma of the "
+                                             "predicted position (m)")] = 4.0
+    gate_chi2: Annotated[Pos, doc("Mahalanobis gate, 2 dof (13.8 = 99.9 %)")] = 13.8
+    tentative_gate_chi2: Annotated[Pos, doc("tighter gate for tentative tracks (9.21 = 99 %): "
+                                            "keeps clutter out")] = 9.21
+    size_cost: Annotated[NonNeg, doc("weight of the (log length/width ratio)^2 term in the "
+                                     "cost")] = 1.0
+    max_speed_mps: Annotated[NonNeg, doc("plausibility gate for tentative tracks; 1.5 x this "
+                                         "deletes a track (0 = off)")] = 30.0
+
+
+class LifecycleConfig(_S):
+    """Confirmation and deletion."""
+
+    confirm_hits: Annotated[PosInt, doc("hits that confirm a tentative track...")] = 3
+    confirm_window_s: Annotated[Pos, doc("...within this time of its first hit")] = 1.0
+    tentative_max_misses: Annotated[NonNegInt, doc("consecutive misses a tentative track "
+                                                   "survives")] = 1
+    max_lost_s: Annotated[Pos, doc("a confirmed track unseen this long is deleted")] = 2.0
+    max_lost_stopped_s: Annotated[Pos, doc("longer patience for stopped tracks (their blob "
+                                           "fades into the background)...")] = 10.0
+    stopped_confirm_s: Annotated[NonNeg, doc("...that have been stopped at least this long")] = 2.0
+
+
+class CoastConfig(_S):
+    """Tracks without a detection this frame."""
+
+    coast_s: Annotated[NonNeg, doc("confirmed tracks are still reported this long after their "
+                                   "last hit...")] = 0.5
+    coast_max_sigma_m: Annotated[Pos, doc("...if their predicted position sigma is below this "
+                                          "(m)")] = 2.0
+    coast_damp_s: Annotated[Pos, doc("velocity time constant while coasting, for slow "
+                                     "tracks")] = 0.5
+    coast_damp_below_mps: Annotated[NonNeg, doc("tracks slower than this (or stopped) are damped "
+                                                "while coasting")] = 2.0
+
+
+class SpawnConfig(_S):
+    """New tracks from leftover detections, and duplicates of one vehicle."""
+
+    spawn_min_dist_m: Annotated[NonNeg, doc("no new track this close to a track updated this "
+                                            "frame")] = 2.0
+    spawn_footprint_margin_m: Annotated[float, doc("...nor inside its footprint + this margin "
+                                                   "(< 0 = off)")] = 0.3
+    merge_after_s: Annotated[NonNeg, doc("a track inside an older one's footprint this long is "
+                                         "deleted (0 = never)")] = 1.0
+
+
+class StateConfig(_S):
+    """Reported speed, size and the stopped flag."""
+
+    stopped_speed_mps: Annotated[NonNeg, doc("a track slower than this is stopped")] = 0.5
+    stopped_hysteresis: Annotated[float, Meta(ge=1.0), doc("a stopped track moves again above "
+                                                           "this x stopped_speed_mps")] = 2.0
+    speed_ema: Annotated[Unit, doc("EMA weight of the newest speed")] = 0.5
+    size_ema: Annotated[Unit, doc("EMA weight of the newest length/width")] = 0.2
+
+
+class HeadingConfig(_S):
+    """Reported heading: velocity direction, or the footprint yaw of a track that never moved."""
+
+    heading_min_speed_mps: Annotated[NonNeg, doc("heading from velocity only above this "
+                                                 "speed...")] = 1.0
+    heading_max_sigma_deg: Annotated[Pos, doc("...and only if the velocity's direction sigma is "
+                                              "below this")] = 25.0
+    heading_sigma_ref_deg: Annotated[Pos, doc("direction sigmas above this only partly update "
+                                              "the heading")] = 6.0
+    # only for a localiser whose yaw is measured independently of the heading prior it is given
+    yaw_fuse: Annotated[Unit, doc("weight of a footprint-yaw correction of the velocity heading "
+                                  "(0 = off)")] = 0.0
+    yaw_fuse_ema: Annotated[Unit, doc("EMA weight of the newest yaw residual")] = 0.5
+    yaw_fuse_gate_deg: Annotated[float, Meta(ge=0.0, le=90.0),
+                                 doc("yaw residuals larger than this are ignored")] = 30.0
+    yaw_ema: Annotated[Unit, doc("EMA weight of the newest footprint yaw (tracks that never "
+                                 "moved)")] = 0.3
+
+
+class TrackingConfig(_S):
+    """Multi-object tracker (rspu.track): IMM Kalman (CV/CA/ZV models) + cascaded Hungarian."""
+
+    motion: MotionConfig = MotionConfig()
+    measurement: MeasurementConfig = MeasurementConfig()
+    gates: GatesConfig = GatesConfig()
+    lifecycle: LifecycleConfig = LifecycleConfig()
+    coast: CoastConfig = CoastConfig()
+    spawn: SpawnConfig = SpawnConfig()
+    state: StateConfig = StateConfig()
+    heading: HeadingConfig = HeadingConfig()
+
+
+# ==================================================================== service
+class OutputConfig(_S):
+    """Operator aids."""
+
+    preview_path: Annotated[str, doc("annotated preview JPEG refreshed by the service (\"\" = "
+                                     "none)")] = ""
+    preview_every_s: Annotated[NonNeg, doc("preview refresh interval")] = 1.0
+
+
+class WorkerConfig(_S):
+    """The vision worker process and its supervision (rspu.service.supervisor)."""
+
+    restart_budget: Annotated[NonNegInt, doc("restarts allowed per restart_window_s")] = 5
+    restart_window_s: Annotated[Pos, doc("window of the restart budget")] = 300.0
+    hang_timeout_s: Annotated[Pos, doc("no result for an in-flight frame this long = worker "
+                                       "hung")] = 5.0
+    ring_slots: Annotated[int, Meta(ge=2, le=64), doc("shared-memory frame slots")] = 4
+    startup_timeout_s: Annotated[Pos, doc("a new worker must report ready within this")] = 60.0
+    slow_retry_s: Annotated[Pos, doc("restart interval once the restart budget is spent")] = 60.0
+    background_save_s: Annotated[Pos, doc("how often the worker's background is saved for "
+                                          "restarts")] = 30.0
+
+
+class LogConfig(_S):
+    """Service logs (rspu.service.logs)."""
+
+    format: Annotated[Literal["text", "json"], doc("text, or one JSON object per line")] = "text"
+    level: Annotated[Literal["debug", "info", "warning", "error"], doc("lowest level "
+                                                                       "logged")] = "info"
 
 
 class Config(_S):
-    site: Site = Site()
-    camera: Camera = Camera()
-    roi: Roi = Roi()
-    background: Background = Background()
-    detection: Detection = Detection()
-    localisation: Localisation = Localisation()
-    tracking: Tracking = Tracking()
-    output: Output = Output()
-    source: Source = Source()
-    zenoh: Zenoh = Zenoh()
-    metrics: Metrics = Metrics()
-    worker: Worker = Worker()
-    log: Log = Log()
-    fps: Annotated[float, Meta(gt=0.0, le=240.0)] = 10.0  # nominal camera rate
+    site: SiteConfig = SiteConfig()
+    camera: CameraConfig = CameraConfig()
+    roi: RoiConfig = RoiConfig()
+    source: SourceConfig = SourceConfig()
+    zenoh: ZenohConfig = ZenohConfig()
+    metrics: MetricsConfig = MetricsConfig()
+    background: BackgroundConfig = BackgroundConfig()
+    detection: DetectionConfig = DetectionConfig()
+    localisation: LocalisationConfig = LocalisationConfig()
+    tracking: TrackingConfig = TrackingConfig()
+    output: OutputConfig = OutputConfig()
+    worker: WorkerConfig = WorkerConfig()
+    log: LogConfig = LogConfig()
 
 
+# ==================================================================== keys that moved
+def _moved() -> dict[str, str]:
+    """Old dotted key -> its new place (from the flat layout before sections were nested)."""
+    m = {"fps": "source.fps", "background.hold_after_m": "background.hold.after_m",
+         "background.fg_threshold": "background.cascade.fg_threshold",
+         "background.shadow_suppression": "background.shadow.enabled"}
+    for k in ("history", "var_threshold", "dist2_threshold"):
+        m[f"background.{k}"] = f"background.stock.{k}"
+    for k in msgspec.structs.fields(ShadowConfig):
+        if k.name != "enabled":
+            m[f"background.shadow_{k.name}"] = f"background.shadow.{k.name}"
+    for f in msgspec.structs.fields(TrackingConfig):
+        for k in msgspec.structs.fields(f.type):
+            m[f"tracking.{k.name}"] = f"tracking.{f.name}.{k.name}"
+    return m
+
+
+MOVED: dict[str, str] = _moved()
+
+
+def _get(raw: dict, dotted: str) -> tuple[bool, object]:
+    d: object = raw
+    for part in dotted.split("."):
+        if not isinstance(d, dict) or part not in d:
+            return False, None
+        d = d[part]
+    return True, d
+
+
+def _check_moved(raw: dict, file: str | None) -> None:
+    for old, new in MOVED.items():
+        if _get(raw, old)[0]:
+            raise ConfigError(old, f"moved to {new}", file)
+
+
+def migrate(raw: dict) -> dict:
+    """A copy of ``raw`` with every moved key put in its new place (a value already at the new
+    place wins). For files this code wrote before a key moved (cached simulator scenes)."""
+    out = _deepcopy(raw)
+    for old, new in MOVED.items():
+        found, v = _get(out, old)
+        if not found:
+            continue
+        *head, last = old.split(".")
+        parent = out
+        for p in head:
+            parent = parent[p]
+        del parent[last]
+        *nhead, nlast = new.split(".")
+        d = out
+        for p in nhead:
+            d = d.setdefault(p, {})
+        d.setdefault(nlast, v)
+    return out
+
+
+def _deepcopy(d: dict) -> dict:
+    return {k: _deepcopy(v) if isinstance(v, dict) else v for k, v in d.items()}
+
+
+# ==================================================================== load / validate
 _PATH_RE = re.compile(r"^(?P<msg>.*?)(?: - at `\$(?P<path>[^`]*)`)?$", re.S)
 
 
@@ -290,6 +538,7 @@ def _dotted(path: str) -> str:
 
 def from_dict(raw: dict, file: str | None = None) -> Config:
     """Validate a plain dict (parsed TOML) into a Config or raise ConfigError."""
+    _check_moved(raw, file)
     try:
         return msgspec.convert(raw, Config, strict=False)
     except msgspec.ValidationError as e:
@@ -305,16 +554,87 @@ def from_dict(raw: dict, file: str | None = None) -> Config:
         raise ConfigError(_dotted(path), msg, file) from None
 
 
-def load(path: str | Path) -> Config:
-    """Read a TOML file; relative paths inside it stay relative to the caller's cwd."""
+def read_toml(path: str | Path) -> dict:
+    """The parsed TOML file, or ConfigError (file not found, invalid TOML)."""
     p = Path(path)
     try:
-        raw = tomllib.loads(p.read_text())
+        return tomllib.loads(p.read_text())
     except FileNotFoundError:
         raise ConfigError("", "file not found", str(p)) from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError("", f"invalid TOML: {e}", str(p)) from None
-    return from_dict(raw, str(p))
+
+
+def load(path: str | Path) -> Config:
+    """Read a TOML file; relative paths inside it stay relative to the caller's cwd."""
+    return from_dict(read_toml(path), str(path))
+
+
+def with_overrides(cfg: Config, patch: dict) -> Config:
+    """``cfg`` with ``patch`` (nested dicts: section -> key -> value, any depth) merged in,
+    validated again."""
+    raw = msgspec.to_builtins(cfg)
+
+    def merge(d: dict, p: dict) -> None:
+        for k, v in p.items():
+            if isinstance(v, dict) and isinstance(d.get(k), dict):
+                merge(d[k], v)
+            else:
+                d[k] = v
+
+    merge(raw, patch)
+    return from_dict(raw)
+
+
+# ==================================================================== describe / write
+def explain(cfg: Config | None = None) -> str:
+    """Every key as TOML (``cfg``'s values, defaults without one) with its description."""
+    cfg = Config() if cfg is None else cfg
+    lines: list[str] = []
+
+    def walk(obj: Struct, name: str) -> None:
+        hints = typing.get_type_hints(type(obj), include_extras=True)
+        fields = msgspec.structs.fields(obj)
+        scalars = [f for f in fields if not isinstance(getattr(obj, f.name), Struct)]
+        if name:
+            lines.append("")
+            head = (type(obj).__doc__ or "").strip().splitlines()
+            lines.append(f"[{name}]" + (f"  # {head[0]}" if head else ""))
+        for f in scalars:
+            text = _description(hints[f.name])
+            value = toml_value(msgspec.to_builtins(getattr(obj, f.name)))
+            lines.append(f"{f.name} = {value}" + (f"  # {text}" if text else ""))
+        for f in fields:
+            sub = getattr(obj, f.name)
+            if isinstance(sub, Struct):
+                walk(sub, f"{name}.{f.name}" if name else f.name)
+
+    walk(cfg, "")
+    return "\n".join(lines).strip("\n") + "\n"
+
+
+def _description(tp: object) -> str:
+    for m in getattr(tp, "__metadata__", ()):
+        if isinstance(m, Meta) and m.description:
+            return m.description
+    return ""
+
+
+def undocumented() -> list[str]:
+    """Dotted keys without a description (the tests keep this empty)."""
+    out: list[str] = []
+
+    def walk(cls: type, name: str) -> None:
+        hints = typing.get_type_hints(cls, include_extras=True)
+        for f in msgspec.structs.fields(cls):
+            t = f.type
+            if isinstance(t, type) and issubclass(t, Struct):
+                walk(t, f"{name}{f.name}.")
+            elif not _description(hints[f.name]):
+                out.append(f"{name}{f.name}")
+
+    walk(Config, "")
+    return out
 
 
 def to_toml(cfg: Config) -> str:

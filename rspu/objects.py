@@ -5,7 +5,7 @@ blob (pixels, from vision.detect) -> Detection (road metres, from localise) -> T
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -57,7 +57,6 @@ class Track:
     hits: int
     bbox: tuple[int, int, int, int]
     det_index: int = -1  # index of the detection associated in this update, -1 if none
-    extra: dict = field(default_factory=dict)
 
     @property
     def age_s(self) -> float:

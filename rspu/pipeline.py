@@ -10,7 +10,6 @@ matching predicted track) -> tracker update -> WGS84.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -24,13 +23,21 @@ import numpy as np
 from .camera import FisheyeCamera
 from .config import Config
 from .geo import LocalFrame
-from .localise import Localiser, height_for_length
 from .messages import TrackBatch, TrackObject
-from .objects import Track
+from .objects import Blob, Detection, Track
 from .roi import build_roi
 from .track.tracker import Tracker
+from .track.travel import TravelLog
 from .vision.background import make_background
 from .vision.detect import BlobDetector
+from .vision.localise import Localiser, height_for_length
+
+# a predicted track lends its heading to the localiser once it has this many hits: a younger
+# one's heading is still its first footprint's yaw, which would only echo the localiser
+HEADING_PRIOR_MIN_HITS = 3
+# a predicted track's image position belongs to a blob inside its box grown by this fraction of
+# the box size on each side
+PRIOR_BOX_MARGIN = 0.25
 
 
 @dataclass
@@ -60,20 +67,19 @@ class Pipeline:
         self.bg = make_background(cfg.background, shape, roi=self.roi, initial=background)
         self.detector = BlobDetector(cfg.detection, self.cam.pixel_area_map, self.roi)
         self.localiser = Localiser(cfg.localisation, self.cam)
-        self.tracker = Tracker(cfg.tracking, cfg.fps)
+        self.tracker = Tracker(cfg.tracking)
+        self.travel = TravelLog(cfg.background.hold)
         self._hold: np.ndarray | None = None
         self._shape = shape
-        # track id -> (first x, first y, farthest distance travelled, last frame reported)
-        self._moved: dict[int, tuple[float, float, float, int]] = {}
-        self._n = 0
         self._pool: ThreadPoolExecutor | None = None
         # a frame whose background update was deferred: its reported tracks and detections
-        self._pending: tuple[list[Track], list] | None = None
+        self._pending: tuple[list[Track], list[Detection]] | None = None
 
     # ------------------------------------------------------------------ per frame
     def process(self, frame: np.ndarray, seq: int, capture_ns: int, t: float | None = None,
                 defer_learning: bool = False) -> FrameResult:
-        """``t`` (seconds) defaults to seq / fps: the source's frame index is the camera clock.
+        """``t`` (seconds) defaults to seq / source.fps: the source's frame index is the camera
+        clock.
 
         ``defer_learning``: leave the frame's background update (about half of the background
         cost, not needed for this frame's tracks) for :meth:`learn`, which a live worker calls
@@ -84,7 +90,7 @@ class Pipeline:
         if frame.shape[:2] != self._shape:
             raise ValueError(f"frame is {frame.shape[1]}x{frame.shape[0]}, camera config says "
                              f"{self._shape[1]}x{self._shape[0]}")
-        t = seq / self.cfg.fps if t is None else t
+        t = seq / self.cfg.source.fps if t is None else t
         tm: dict[str, float] = {}
         self.learn()  # a deferred update of the previous frame, if any
         t0 = time.perf_counter()
@@ -158,36 +164,25 @@ class Pipeline:
         return self.localiser.predicted_px(xs, ys, hs)
 
     @staticmethod
-    def _heading_prior(blob, pred: list[Track], priors: np.ndarray) -> float | None:
+    def _heading_prior(blob: Blob, pred: list[Track], priors: np.ndarray) -> float | None:
         """Heading of the predicted track whose image position falls in (or nearest to) the blob."""
         if not pred:
             return None
         x, y, w, h = blob.bbox
         u, v = priors[:, 0], priors[:, 1]
-        near = (u >= x - 0.25 * w) & (u <= x + 1.25 * w) & (v >= y - 0.25 * h) & (v <= y + 1.25 * h)
+        mw, mh = PRIOR_BOX_MARGIN * w, PRIOR_BOX_MARGIN * h
+        near = (u >= x - mw) & (u <= x + w + mw) & (v >= y - mh) & (v <= y + h + mh)
         if not near.any():
             return None
         cx, cy = blob.centroid_px
         d = np.where(near, (u - cx) ** 2 + (v - cy) ** 2, np.inf)
         best = pred[int(np.argmin(d))]
-        return best.heading_deg if best.hits >= 3 else None
+        return best.heading_deg if best.hits >= HEADING_PRIOR_MIN_HITS else None
 
-    def _hold_mask(self, out: list[Track], dets) -> np.ndarray | None:
-        """Pixels of blobs that belong to confirmed vehicles: the background must not learn them.
-
-        Only vehicles that travelled (``background.hold_after_m`` from where they were first
-        seen) are held: a blob that never went anywhere (a ghost left in the bootstrap
-        background, a parked car) must be free to fade into the background.
-        """
-        self._n += 1
-        for t in out:
-            x0, y0, moved, _ = self._moved.get(t.id, (t.x, t.y, 0.0, 0))
-            self._moved[t.id] = (x0, y0, max(moved, math.hypot(t.x - x0, t.y - y0)), self._n)
-        if self._n % 256 == 0:  # forget vehicles not reported for a while
-            self._moved = {k: v for k, v in self._moved.items() if self._n - v[3] < 600}
-        idx = [t.det_index for t in out if t.det_index >= 0 and t.state == "confirmed"
-               and self._moved[t.id][2] >= self.cfg.background.hold_after_m
-               and dets[t.det_index].length <= 14.0 and dets[t.det_index].width <= 4.0]
+    def _hold_mask(self, out: list[Track], dets: list[Detection]) -> np.ndarray | None:
+        """Pixels of the blobs of vehicles the background must not learn (rspu.track.travel)."""
+        self.travel.update(out)
+        idx = self.travel.held(out, dets)
         if not idx:
             return None
         m = np.zeros(self._shape, np.uint8)

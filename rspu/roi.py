@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 
 from .camera import FisheyeCamera
-from .config import ConfigError, Roi
+from .config import ConfigError, RoiConfig
 
 
 def _poly_enu_to_px(cam: FisheyeCamera, poly: list[list[float]], step_m: float = 0.5) -> np.ndarray:

@@ -12,8 +12,10 @@ import msgspec
 import numpy as np
 import pytest
 
-from rspu.config import Background
-from rspu.vision.background import bench_background, load_background_image, make_background
+from rspu.cmd.bench import bench_background
+from rspu.config import BackgroundConfig
+from rspu.io.images import read_image
+from rspu.vision.background import make_background
 
 S = 320
 
@@ -79,8 +81,8 @@ class Scene:
         return np.clip(img, 0, 255).astype(np.uint8), gt
 
 
-def _cfg(**kw) -> Background:
-    return msgspec.structs.replace(Background(), **kw)
+def _cfg(**kw) -> BackgroundConfig:
+    return msgspec.structs.replace(BackgroundConfig(), **kw)
 
 
 def _fill(mask: np.ndarray) -> np.ndarray:
@@ -261,7 +263,7 @@ def test_api_bootstrap_roi_save_load(tmp_path):
     assert bg.shape == (S, S, 3) and bg.dtype == np.uint8
     p = tmp_path / "bg.png"
     m.save(p)
-    img = load_background_image(p)
+    img = read_image(p)
     assert np.abs(img.astype(int) - sc.road.clip(0, 255).astype(int)).mean() < 4
     m2 = make_background(_cfg(), (S, S), initial=img)
     assert m2.ready

@@ -76,3 +76,43 @@ def test_missing_and_malformed_files(tmp_path, capsys):
 def test_toml_writer_round_trips():
     cfg = config.from_dict(tomllib.loads(CONTRACT))
     assert config.from_dict(tomllib.loads(config.to_toml(cfg))) == cfg
+
+
+def test_every_key_has_a_description_and_explain_shows_it(capsys):
+    assert config.undocumented() == []
+    assert run(["check-config", "--explain"]) == 0
+    out = capsys.readouterr().out
+    assert "[tracking.gates]" in out and "gate_m = 4.0  # " in out
+    assert config.from_dict(tomllib.loads(out)) == config.Config()  # the listing is valid TOML
+
+
+@pytest.mark.parametrize("old,new", [
+    ({"fps": 12.0}, "source.fps"),
+    ({"tracking": {"gate_m": 5.0}}, "tracking.gates.gate_m"),
+    ({"background": {"shadow_ratio_min": 0.3}}, "background.shadow.ratio_min"),
+    ({"background": {"hold_after_m": 3.0}}, "background.hold.after_m"),
+])
+def test_moved_key_names_its_new_place(tmp_path, capsys, old, new):
+    with pytest.raises(config.ConfigError) as ei:
+        config.from_dict(old)
+    assert ei.value.reason == f"moved to {new}"
+    p = tmp_path / "old.toml"
+    p.write_text(config.dumps_toml(old))
+    assert run(["check-config", str(p)]) == 2
+    assert f"moved to {new}" in capsys.readouterr().err
+    assert config.from_dict(config.migrate(old)) != config.Config()
+
+
+def test_cached_scene_with_an_old_site_toml_is_migrated_not_rendered_again(tmp_path):
+    from rspu.cmd import scenes
+
+    d = tmp_path / "scene-default-60s-seed1"
+    d.mkdir()
+    (d / "video.mp4").write_bytes(b"")
+    (d / "gt.jsonl").write_text("")
+    (d / "site.toml").write_text('fps = 12.0\n\n[site]\nid = "sim-default"\n')
+    assert scenes.usable(d)
+    cfg = config.load(d / "site.toml")
+    assert cfg.source.fps == 12.0 and cfg.site.id == "sim-default"
+    (d / "site.toml").write_text("[site]\nnosuchkey = 1\n")
+    assert not scenes.usable(d)

@@ -436,17 +436,17 @@ def test_unreachable_camera_is_retried_and_credentials_never_logged(tmp_path: Pa
 
 def test_source_events_feed_metrics() -> None:
     """Camera-side events (stall, reconnect) land in the source metrics, not in frame drops."""
-    from rspu.daemon import Daemon
+    from rspu.service.daemon import Daemon
 
     d = Daemon(config.Config())
-    d._on_source_event("connected", {"fps": 10.0})
+    d.health.on_source_event("connected", {"fps": 10.0})
     assert d.metrics.source_up._value.get() == 1
-    d._on_source_event("stalled", {"age_s": 1.6, "url": "rtsp://u:pw@cam/x"})
-    d._on_source_event("reconnecting", {"attempt": 1})
+    d.health.on_source_event("stalled", {"age_s": 1.6, "url": "rtsp://u:pw@cam/x"})
+    d.health.on_source_event("reconnecting", {"attempt": 1})
     assert d.metrics.source_stalls._value.get() == 1
     assert d.metrics.source_up._value.get() == 0
     assert d.metrics.frames.labels(outcome="dropped")._value.get() == 0
-    d._cleanup_files()
+    d.supervisor.cleanup()
 
 
 @requires_rtsp

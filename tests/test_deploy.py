@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from rspu import config
-from rspu.metrics import Metrics, exported_names
+from rspu.service.metrics import Metrics, exported_names
 
 ROOT = Path(__file__).resolve().parent.parent
 DEPLOY = ROOT / "deploy"

@@ -159,7 +159,7 @@ def test_range_and_visibility_are_dont_care(tmp_path):
 
 def test_range_is_measured_from_the_pole_foot(tmp_path):
     # camera centre 20 m east of the ENU origin (R = diag(1, -1, -1): centre = (-tx, ty, tz))
-    cfg = config.Config(camera=config.Camera(tvec=[-20.0, 0.0, 9.5]))
+    cfg = config.Config(camera=config.CameraConfig(tvec=[-20.0, 0.0, 9.5]))
     gt = [[{"id": 1, "x_m": 75.0, "y_m": 0.0}, {"id": 2, "x_m": -45.0, "y_m": 0.0}]]
     t = score(tmp_path, gt, [[]], cfg)
     assert t["params"]["pole_foot"] == pytest.approx([20.0, 0.0], abs=1e-6)

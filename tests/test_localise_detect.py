@@ -4,8 +4,8 @@ import numpy as np
 import cv2
 import pytest
 
-from rspu.config import Detection as DetCfg, Localisation
-from rspu.localise import Localiser
+from rspu.config import DetectionConfig as DetCfg, LocalisationConfig as Localisation
+from rspu.vision.localise import Localiser
 from rspu.vision.detect import BlobDetector, _blob
 
 from boxes import box_corners, draw_box, make_camera

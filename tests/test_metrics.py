@@ -7,7 +7,7 @@ import urllib.request
 import pytest
 
 from rspu import __version__
-from rspu.metrics import BUDGET_S, LATENCY_BUCKETS, TABLE, Metrics, MetricsError, exported_names
+from rspu.service.metrics import BUDGET_S, LATENCY_BUCKETS, TABLE, Metrics, MetricsError, exported_names
 
 
 def test_table_naming_rules() -> None:

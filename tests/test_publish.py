@@ -9,9 +9,9 @@ import time
 import pytest
 import zenoh
 
-from rspu.config import Zenoh as ZenohCfg
+from rspu.config import ZenohConfig as ZenohCfg
 from rspu.messages import TrackBatch, TrackObject, from_msgpack
-from rspu.publish import PublishError, TrackPublisher, keys, zenoh_config
+from rspu.service.publish import PublishError, TrackPublisher, keys, zenoh_config
 from zenoh_fixture import zconf
 
 

@@ -13,7 +13,9 @@ import pytest
 
 from rspu import config
 from rspu.camera import FisheyeCamera
-from rspu.sim import cli, presets
+from rspu.cmd import simulate as simulate_cmd
+from rspu.sim import export as cli
+from rspu.sim import presets
 from rspu.sim.render import SCORED_RANGE_M
 from rspu.sim.scene import CLASSES, Traffic, box_corners, overlaps
 
@@ -154,10 +156,10 @@ def test_queues_wait_at_red_and_nobody_overlaps():
 
 def run_cli(out, seed, seconds=0.4, preset="default", codec="auto") -> int:
     parser = argparse.ArgumentParser()
-    cli.add_arguments(parser)
+    simulate_cmd.add_arguments(parser)
     args = parser.parse_args(["--out", str(out), "--seconds", str(seconds), "--seed", str(seed),
                               "--preset", preset, "--codec", codec, "--quiet"])
-    return cli.main(args)
+    return simulate_cmd.main(args)
 
 
 def test_cli_layout_and_reproducibility(tmp_path):
@@ -199,7 +201,7 @@ def test_cli_layout_and_reproducibility(tmp_path):
         assert frames == 4
     assert json.loads((b / "scene.json").read_text())["codec"] == "mp4v"
     cfg = config.load(a / "site.toml")
-    assert cfg.fps == 10.0 and cfg.roi.max_range_m >= SCORED_RANGE_M
+    assert cfg.source.fps == 10.0 and cfg.roi.max_range_m >= SCORED_RANGE_M
 
 
 def test_same_seed_same_frames_other_seed_other_scene():

@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 
 from rspu import config
-from rspu.redact import redact, redact_text
-from rspu.source import Frame, open_source
+from rspu.service.redact import redact, redact_text
+from rspu.service.source import Frame, open_source
 
 from rtsp_fixture import RtspServer, free_port, requires_rtsp, rtsp_server
 
@@ -85,7 +85,7 @@ def clip10(tmp_path_factory) -> Path:
 # ---------------------------------------------------------------------------------------------
 def test_file_realtime_pacing(clip10: Path) -> None:
     events: list[str] = []
-    src = open_source(config.Source(url=str(clip10), realtime=True),
+    src = open_source(config.SourceConfig(url=str(clip10), realtime=True),
                       on_event=lambda k, i: events.append(k))
     src.start()
     try:
@@ -104,7 +104,7 @@ def test_file_realtime_pacing(clip10: Path) -> None:
 
 
 def test_file_not_realtime_every_frame_in_order(clip10: Path) -> None:
-    src = open_source(config.Source(url=f"file://{clip10}", realtime=False))
+    src = open_source(config.SourceConfig(url=f"file://{clip10}", realtime=False))
     src.start()
     frames: list[Frame] = []
     try:
@@ -126,7 +126,7 @@ def test_file_not_realtime_every_frame_in_order(clip10: Path) -> None:
 
 def test_file_loop_seq_keeps_increasing(tmp_path: Path) -> None:
     clip = make_clip(tmp_path / "short.mp4", 5, 10.0)
-    src = open_source(config.Source(url=str(clip), realtime=False, loop=True))
+    src = open_source(config.SourceConfig(url=str(clip), realtime=False, loop=True))
     src.start()
     try:
         frames = drain(src, 13)
@@ -139,7 +139,7 @@ def test_file_loop_seq_keeps_increasing(tmp_path: Path) -> None:
 
 def test_file_realtime_loop_no_drift(tmp_path: Path) -> None:
     clip = make_clip(tmp_path / "short.mp4", 5, 20.0)
-    src = open_source(config.Source(url=str(clip), realtime=True, loop=True))
+    src = open_source(config.SourceConfig(url=str(clip), realtime=True, loop=True))
     src.start()
     try:
         frames = drain(src, 21)
@@ -156,7 +156,7 @@ def test_folder_source(tmp_path: Path) -> None:
     for i in range(12):
         cv2.imwrite(str(d / f"in{i + 1:06d}.png"), _frame_img(i, 64, 48)[:, :, 0])  # grey -> BGR
     (d / "notes.txt").write_text("ignored")
-    src = open_source(config.Source(url=str(d), realtime=False))
+    src = open_source(config.SourceConfig(url=str(d), realtime=False))
     src.start()
     try:
         frames = drain(src, 100)
@@ -167,7 +167,7 @@ def test_folder_source(tmp_path: Path) -> None:
     assert src.finished and src.stats.state == "eof"
 
     # realtime: paced by cfg.fps
-    src = open_source(config.Source(url=str(d / "in%06d.png"), realtime=True, fps=20.0))
+    src = open_source(config.SourceConfig(url=str(d / "in%06d.png"), realtime=True, fps=20.0))
     src.start()
     try:
         frames = drain(src, 12)
@@ -180,7 +180,7 @@ def test_folder_source(tmp_path: Path) -> None:
 def test_newest_frame_semantics_slow_consumer(tmp_path: Path) -> None:
     """Consumer at ~4 Hz, source at 50 fps: frames are dropped and counted, latency stays low."""
     clip = make_clip(tmp_path / "fast.mp4", 32, 50.0)
-    src = open_source(config.Source(url=str(clip), realtime=True, loop=True))
+    src = open_source(config.SourceConfig(url=str(clip), realtime=True, loop=True))
     src.start()
     lat_ms, seqs = [], []
     try:
@@ -203,13 +203,13 @@ def test_newest_frame_semantics_slow_consumer(tmp_path: Path) -> None:
 
 def test_missing_file_raises_config_error() -> None:
     with pytest.raises(FileNotFoundError):
-        open_source(config.Source(url="/nonexistent/video.mp4"))
+        open_source(config.SourceConfig(url="/nonexistent/video.mp4"))
     with pytest.raises(ValueError):
-        open_source(config.Source(url=""))
+        open_source(config.SourceConfig(url=""))
 
 
 def test_stop_is_prompt(clip10: Path) -> None:
-    src = open_source(config.Source(url=str(clip10), realtime=False))
+    src = open_source(config.SourceConfig(url=str(clip10), realtime=False))
     src.start()
     time.sleep(0.2)  # producer now blocked on the full queue
     t = time.monotonic()
@@ -283,8 +283,8 @@ def _source_threads() -> list[str]:
     return [t.name for t in threading.enumerate() if t.name.startswith("rspu-source")]
 
 
-def _live_cfg(url: str, **kw) -> config.Source:
-    return config.Source(url=url, **kw)
+def _live_cfg(url: str, **kw) -> config.SourceConfig:
+    return config.SourceConfig(url=url, **kw)
 
 
 @requires_rtsp

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.optimize import linear_sum_assignment
 
-from rspu.config import Tracking
+from rspu.config import HeadingConfig, TrackingConfig as Tracking
 from rspu.objects import Detection
 from rspu.track import Tracker
 
@@ -39,7 +39,7 @@ class Sim:
     """Runs a tracker over frames of ground-truth positions and records GT -> track ID maps."""
 
     def __init__(self, cfg: Tracking | None = None, fps: float = 10.0, match_m: float = 2.0) -> None:
-        self.tr = Tracker(cfg or Tracking(), fps=fps)
+        self.tr = Tracker(cfg or Tracking())
         self.match_m = match_m
         self.assign: dict[int, list[tuple[float, int | None]]] = {}  # gt id -> [(t, track id)]
         self.reported: list[tuple[float, list]] = []
@@ -266,7 +266,7 @@ def _turn_errors(cfg: Tracking, sig: float, ramp: float, seed: int, yaw_sig: flo
 @pytest.mark.parametrize("seed", [8, 9])
 def test_turning_car_with_footprint_yaw(seed: int) -> None:
     """Quarter circle r=12 m at 5 m/s, 0.3 m noise: velocity heading + independent yaw (3 deg)."""
-    cfg = msgspec.structs.replace(Tracking(), yaw_fuse=1.0)
+    cfg = Tracking(heading=HeadingConfig(yaw_fuse=1.0))
     errs = _turn_errors(cfg, 0.3, 0.0, seed, yaw_sig=3.0)
     assert max(errs) < 10.0, max(errs)
 
@@ -284,7 +284,7 @@ def test_turning_car_velocity_only(seed: int) -> None:
 
 def test_yaw_echo_is_ignored() -> None:
     """box3d returns the heading prior as its yaw: fusing that must not bias the heading."""
-    cfg = msgspec.structs.replace(Tracking(), yaw_fuse=1.0)
+    cfg = Tracking(heading=HeadingConfig(yaw_fuse=1.0))
     rng = np.random.default_rng(14)
     tr = Tracker(cfg)
     hdg = None
@@ -451,9 +451,10 @@ def test_edge_cases_and_ids() -> None:
 def test_config_fields_load() -> None:
     from rspu import config
 
-    cfg = config.from_dict({"tracking": {"gate_m": 5.0, "coast_s": 0.3, "imm_models": "cv2"}})
-    assert cfg.tracking.gate_m == 5.0 and cfg.tracking.coast_s == 0.3
-    Tracker(cfg.tracking, cfg.fps).update([], 0.0)
+    cfg = config.from_dict({"tracking": {"gates": {"gate_m": 5.0}, "coast": {"coast_s": 0.3},
+                                         "motion": {"imm_models": "cv2"}}})
+    assert cfg.tracking.gates.gate_m == 5.0 and cfg.tracking.coast.coast_s == 0.3
+    Tracker(cfg.tracking).update([], 0.0)
     with pytest.raises(config.ConfigError):
-        config.from_dict({"tracking": {"imm_models": "nope"}})
+        config.from_dict({"tracking": {"motion": {"imm_models": "nope"}}})
     assert "[tracking]" in config.to_toml(cfg)

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from rspu import config
-from rspu.worker import FrameRing, Ready, Result, Saved, WorkerProcess, _dec_from, _enc
+from rspu.service.worker import FrameRing, Ready, Result, Saved, WorkerProcess, _dec_from, _enc
 
 
 def small_cfg(size: int = 160) -> config.Config:
@@ -53,7 +53,7 @@ def test_ring_write_skips_busy_slots_and_unlinks() -> None:
 
 def test_ring_unlinked_after_owner_is_killed(tmp_path: Path) -> None:
     """The daemon dying with SIGKILL must not leak the segment (the resource tracker unlinks)."""
-    code = ("import sys, time; from rspu.worker import FrameRing; "
+    code = ("import sys, time; from rspu.service.worker import FrameRing; "
             "r = FrameRing.create(2, (8, 8, 3)); print(r.name, flush=True); time.sleep(30)")
     p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
                          text=True)

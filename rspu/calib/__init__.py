@@ -1,4 +1,4 @@
 """Camera calibration library behind ``rspu calibrate``: GCP pose, fisheye intrinsics, overlays.
 
-Kept separate from ``rspu.calibrate`` (the CLI) so tests and tools can call the solvers directly.
+Kept separate from ``rspu.cmd.calibrate`` (the command) so tests and tools can call the solvers directly.
 """

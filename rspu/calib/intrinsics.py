@@ -14,8 +14,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-IMAGE_EXT = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
-
+from ..io import images
 
 @dataclass
 class IntrinsicsResult:
@@ -47,10 +46,10 @@ def find_corners(gray: np.ndarray, cols: int, rows: int) -> np.ndarray | None:
 
 
 def list_images(d: str | Path) -> list[Path]:
-    p = Path(d)
-    if not p.is_dir():
-        raise FileNotFoundError(f"{p}: not a directory")
-    return sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_EXT)
+    """The calibration photos in folder ``d`` (rspu.io's lister; a missing folder is an error)."""
+    if not Path(d).is_dir():
+        raise FileNotFoundError(f"{d}: not a directory")
+    return images.list_images(d)
 
 
 def _fisheye_calibrate(views: dict[str, np.ndarray], names: list[str], obj: np.ndarray,

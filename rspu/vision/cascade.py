@@ -62,7 +62,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..config import Background as BackgroundConfig
+from ..config import BackgroundConfig
 from .shadow import shadow_mask
 
 _ONES3 = np.ones((1, 3), np.float32)
@@ -129,7 +129,7 @@ class CascadeBackground:
         self.k_open = _rect(cfg.open_px)
         self.k_dil = _rect(5)
         self.afd_t2 = float(c.afd_threshold) ** 2
-        self.fg_t2 = float(cfg.fg_threshold) ** 2
+        self.fg_t2 = float(c.fg_threshold) ** 2
         self.L = np.ones((self.gh, self.gw, 3), np.float32)
         self.L_up = np.ones((self.h, self.w, 3), np.float32)
         self._lr3 = np.full((self.h, self.w, 3), c.lr, np.float32)
@@ -284,7 +284,7 @@ class CascadeBackground:
             raw = cv2.bitwise_and(raw, self.roi_s)
         self.detect_mask = None
         loose = None
-        if cfg.shadow_suppression and cv2.countNonZero(raw):
+        if cfg.shadow.enabled and cv2.countNonZero(raw):
             sh, loose = self._shadows(xs, bg, raw)
             if cv2.countNonZero(sh):
                 raw = cv2.bitwise_and(raw, cv2.bitwise_not(sh))
@@ -429,22 +429,21 @@ class CascadeBackground:
                  ) -> tuple[np.ndarray, np.ndarray | None]:
         """Cast-shadow pixels among ``raw``; on models above 320 px at half the model scale
         (shadows are smooth; this keeps the test at ~1/4 of its cost)."""
-        cfg = self.cfg
-        args = (cfg.shadow_ratio_min, cfg.shadow_ratio_max, cfg.shadow_chroma,
-                cfg.shadow_texture, cfg.shadow_light_max, cfg.shadow_texture_win,
-                cfg.shadow_grow_px)
-        lc = cfg.shadow_detect_chroma
-        st: dict | None = {} if (cfg.shadow_adapt or lc > 0) else None
+        cfg = self.cfg.shadow
+        args = (cfg.ratio_min, cfg.ratio_max, cfg.chroma, cfg.texture, cfg.light_max,
+                cfg.texture_win, cfg.grow_px)
+        lc = cfg.detect_chroma
+        st: dict | None = {} if (cfg.adapt or lc > 0) else None
         if max(self.w, self.h) <= 320:
-            sm = shadow_mask(xs, bg, raw, *args, stats=st, tex_cap=cfg.shadow_texture_cap,
+            sm = shadow_mask(xs, bg, raw, *args, stats=st, tex_cap=cfg.texture_cap,
                              loose_chroma=lc)
         else:
             hw = (self.w // 2, self.h // 2)
             sm = shadow_mask(cv2.resize(xs, hw, interpolation=cv2.INTER_AREA),
                              cv2.resize(bg, hw, interpolation=cv2.INTER_AREA),
                              cv2.resize(raw, hw, interpolation=cv2.INTER_NEAREST), *args, stats=st,
-                             tex_cap=cfg.shadow_texture_cap, loose_chroma=lc)
-        if st and cfg.shadow_adapt:
+                             tex_cap=cfg.texture_cap, loose_chroma=lc)
+        if st and cfg.adapt:
             sm = self._adapt_shadow(sm, st["r"], st["seed"])
         loose = None if st is None else st.get("loose")
         if sm.shape[:2] != (self.h, self.w):
@@ -460,7 +459,7 @@ class CascadeBackground:
         of the darkening pixels that passed all shadow tests, EMA over frames). Shadow pixels
         much darker than that (dark cars, windscreens) are given back to the foreground, so the
         configured ratio window only bounds the estimate instead of deciding."""
-        cfg = self.cfg
+        cfg = self.cfg.shadow
         rs = r[(seed > 0) & (r < 1.0)]
         if rs.size >= 200:
             med = float(np.median(rs))
@@ -468,13 +467,13 @@ class CascadeBackground:
             if self._sh_med is None:
                 self._sh_med, self._sh_spread = med, spread
             else:
-                a = cfg.shadow_adapt_lr
+                a = cfg.adapt_lr
                 self._sh_med += a * (med - self._sh_med)
                 self._sh_spread += a * (spread - self._sh_spread)
         if self._sh_med is None:
             return sm
         lo = self._sh_med - max(0.1, 3.0 * self._sh_spread)
-        if lo <= cfg.shadow_ratio_min:
+        if lo <= cfg.ratio_min:
             return sm
         return cv2.bitwise_and(sm, cv2.compare(r, lo, cv2.CMP_GE))
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ..config import Detection as DetectionConfig
+from ..config import DetectionConfig
 from ..objects import Blob
 
 

@@ -90,10 +90,6 @@ def setup(fmt: str = "text", level: str = "info", stream: TextIO | None = None) 
     return log
 
 
-def setup_from_config(cfg_log) -> logging.Logger:  # cfg_log: rspu.config.Log
-    return setup(cfg_log.format, cfg_log.level)
-
-
 class RateLimit:
     """Allow one log line per ``interval_s``; count the events in between (thread-safe)."""
 

@@ -20,8 +20,8 @@ from typing import Callable
 
 import zenoh
 
-from .config import Zenoh as ZenohCfg
-from .messages import SCHEMA, TrackBatch, to_msgpack
+from ..config import ZenohConfig
+from ..messages import SCHEMA, TrackBatch, to_msgpack
 
 log = logging.getLogger("rspu.publish")
 
@@ -34,7 +34,7 @@ def keys(site_id: str) -> dict[str, str]:
     return {"tracks": f"{base}/tracks", "status": f"{base}/status", "alive": f"{base}/alive"}
 
 
-def zenoh_config(zc: ZenohCfg, *, listen: bool = True) -> zenoh.Config:
+def zenoh_config(zc: ZenohConfig, *, listen: bool = True) -> zenoh.Config:
     """Our section on top of an optional Zenoh config file (the file is applied first)."""
     conf = zenoh.Config.from_file(zc.config_file) if zc.config_file else zenoh.Config()
     conf.insert_json5("mode", json.dumps(zc.mode))
@@ -53,7 +53,7 @@ class PublishError(Exception):
 class TrackPublisher:
     """Owns the Zenoh session and everything declared on it; ``close`` undoes it in order."""
 
-    def __init__(self, zc: ZenohCfg, site_id: str, status: Callable[[], dict]) -> None:
+    def __init__(self, zc: ZenohConfig, site_id: str, status: Callable[[], dict]) -> None:
         self.zc, self.site_id, self._status = zc, site_id, status
         self.keys = keys(site_id)
         self.session: zenoh.Session | None = None

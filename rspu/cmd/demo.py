@@ -16,9 +16,8 @@ import sys
 import threading
 from pathlib import Path
 
-import msgspec
-
-from . import config as config_mod
+from .. import config as config_mod
+from . import scenes
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -29,50 +28,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="stop after this many seconds (0 = until Ctrl-C)")
     p.add_argument("--zenoh-listen", default="tcp/127.0.0.1:7447")
     p.add_argument("--metrics", default="127.0.0.1:9108", help="HOST:PORT, empty to disable")
-    p.add_argument("--cache", default=os.environ.get("RSPU_CACHE", str(Path.home() / ".cache" / "rspu")))
+    p.add_argument("--cache", default=str(scenes.cache_root()))
     p.add_argument("--replay", action="store_true",
                    help="process the clip once as fast as possible instead of running live")
 
 
-def _usable(d: Path) -> bool:
-    """A cached scene is reused only if complete and its site.toml still loads."""
-    if not ((d / "video.mp4").exists() and (d / "site.toml").exists() and (d / "gt.jsonl").exists()):
-        return False
-    try:
-        config_mod.load(d / "site.toml")
-    except config_mod.ConfigError:
-        return False
-    return True
-
-
-def demo_scene(preset: str, seconds: float, seed: int, cache: Path) -> Path:
-    from .cli import run as cli_run
-
-    d = cache / f"demo-{preset}-{seconds:g}s-seed{seed}"
-    if not _usable(d):
-        print(f"demo: rendering a {seconds:g} s synthetic intersection into {d} (first run only)",
-              file=sys.stderr)
-        d.mkdir(parents=True, exist_ok=True)
-        rc = cli_run(["simulate", "--out", str(d), "--seconds", f"{seconds:g}", "--seed",
-                      str(seed), "--preset", preset])
-        if rc != 0:
-            raise SystemExit(rc)
-    return d
-
-
 def demo_config(scene: Path, zenoh_listen: str, metrics: str) -> config_mod.Config:
-    raw = msgspec.to_builtins(config_mod.load(scene / "site.toml"))
-    raw["source"] = {**raw.get("source", {}), "url": str(scene / "video.mp4"), "realtime": True,
-                     "loop": True}
-    raw["zenoh"] = {**raw.get("zenoh", {}), "mode": "peer", "listen": [zenoh_listen], "connect": []}
-    raw["metrics"] = {**raw.get("metrics", {}), "listen": metrics}
-    raw["output"] = {**raw.get("output", {}), "preview_path": str(scene / "preview.jpg")}
-    raw["background"] = {**raw.get("background", {}), "save_path": str(scene / "background.png")}
-    return config_mod.from_dict(raw, str(scene / "site.toml"))
+    return config_mod.with_overrides(config_mod.load(scene / "site.toml"), {
+        "source": {"url": str(scene / "video.mp4"), "realtime": True, "loop": True},
+        "zenoh": {"mode": "peer", "listen": [zenoh_listen], "connect": []},
+        "metrics": {"listen": metrics},
+        "output": {"preview_path": str(scene / "preview.jpg")},
+        "background": {"save_path": str(scene / "background.png")},
+    })
 
 
 def main(args: argparse.Namespace) -> int:
-    scene = demo_scene(args.preset, args.seconds, args.seed, Path(args.cache))
+    scene = scenes.scene(args.preset, args.seconds, args.seed, prefix="demo",
+                         root=Path(args.cache), announce="demo")
     cfg = demo_config(scene, args.zenoh_listen, args.metrics)
     if args.replay:
         from .replay import run_replay
@@ -83,12 +56,12 @@ def main(args: argparse.Namespace) -> int:
         print(f"score it: rspu eval --gt {scene} --tracks {scene / 'tracks.jsonl'} "
               f"--masks {scene / 'masks'} --plot {scene / 'eval.png'}")
         return 0
-    from .daemon import serve
+    from ..service.daemon import serve
 
     site = cfg.site.id
     print("\n".join([
         "rspu demo: live service on a synthetic fisheye intersection (Ctrl-C to stop)",
-        f"  video      {cfg.source.url} (paced at {cfg.fps:g} FPS, looped)",
+        f"  video      {cfg.source.url} (paced at {cfg.source.fps:g} FPS, looped)",
         f"  tracks     Zenoh key rspu/{site}/tracks (peer, listening on {args.zenoh_listen})",
         f"  subscribe  rspu echo {site} --connect {args.zenoh_listen}",
         f"  status     Zenoh get rspu/{site}/status",

@@ -21,9 +21,9 @@ import math
 import cv2
 import numpy as np
 
-from .camera import FisheyeCamera
-from .config import Localisation as LocalisationConfig
-from .objects import Blob, Detection
+from ..camera import FisheyeCamera
+from ..config import LocalisationConfig
+from ..objects import Blob, Detection
 
 
 def height_for_length(length_m: float, cfg: LocalisationConfig) -> float:

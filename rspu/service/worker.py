@@ -22,13 +22,16 @@ import threading
 import time
 from multiprocessing import shared_memory
 from multiprocessing.connection import Connection
-from pathlib import Path
 from typing import Callable, Union
 
+import cv2
 import msgspec
 import numpy as np
 
-from .messages import TrackBatch
+from ..io.images import write_image_atomic
+from ..io.start import load_start_background
+from ..messages import TrackBatch
+from .preview import write_preview
 
 log = logging.getLogger("rspu.worker")
 
@@ -157,42 +160,9 @@ class FrameRing:
 
 
 # --------------------------------------------------------------------------- worker side
-def _tmp_name(path: str) -> Path:
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    return p.with_name(p.stem + ".tmp" + (p.suffix or ".png"))
-
-
-def _atomic_save(pipe, path: str) -> None:
-    """Write the background to ``path`` via a temp file so a crash never leaves half an image."""
-    tmp = _tmp_name(path)
-    pipe.save_background(str(tmp))
-    os.replace(tmp, path)
-
-
-def _write_png_atomic(img: np.ndarray, path: str) -> None:
-    import cv2
-
-    tmp = _tmp_name(path)
-    if not cv2.imwrite(str(tmp), img, [cv2.IMWRITE_PNG_COMPRESSION, 1]):
-        raise OSError(f"could not write {tmp}")
-    os.replace(tmp, path)
-
-
-def _load_background(path: str) -> np.ndarray | None:
-    if not path or not os.path.exists(path):
-        return None
-    import cv2
-
-    return cv2.imread(path, cv2.IMREAD_COLOR)
-
-
-def _write_preview(path: str, frame: np.ndarray, batch: TrackBatch, cam, mask) -> None:
-    """The operator's annotated JPEG (rspu.preview draws it; atomic replace)."""
-    from .preview import write_preview
-
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    write_preview(path, frame, batch, cam, mask)
+def _save_background(img: np.ndarray, path: str) -> None:
+    """PNG, lightly compressed (it is written every few seconds), replaced atomically."""
+    write_image_atomic(path, img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
 
 
 def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, int, int],
@@ -208,14 +178,12 @@ def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, 
             conn.send_bytes(data)
 
     try:
-        from .config import Config
-        from .pipeline import Pipeline
+        from ..config import Config
+        from ..pipeline import Pipeline
 
         cfg = msgspec.msgpack.decode(cfg_bytes, type=Config)
         ring = FrameRing.attach(ring_name, slots, shape)
-        bg = _load_background(background_path)
-        if bg is not None and bg.shape != tuple(shape):
-            bg = None
+        bg = load_start_background(background_path, (shape[0], shape[1]))
         pipe = Pipeline(cfg, background=bg)
     except Exception as e:  # noqa: BLE001 - report why we cannot start, then exit
         send(Fatal(f"{type(e).__name__}: {e}"))
@@ -234,7 +202,7 @@ def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, 
 
         def run() -> None:
             try:
-                _write_png_atomic(img, path)
+                _save_background(img, path)
                 send(Saved(path, True))
             except Exception as e:  # noqa: BLE001
                 send(Saved(path, False, f"{type(e).__name__}: {e}"))
@@ -280,8 +248,8 @@ def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, 
             if preview and out is not None and out.batch is not None and time.monotonic() >= next_preview:
                 next_preview = time.monotonic() + cfg.output.preview_every_s
                 try:
-                    _write_preview(preview, ring.view(msg.slot), out.batch, pipe.cam,
-                                   None if res is None else res.mask)
+                    write_preview(preview, ring.view(msg.slot), out.batch, pipe.cam,
+                                  None if res is None else res.mask)
                 except Exception as e:  # noqa: BLE001
                     print(f"rspu worker: preview failed: {e}", file=sys.stderr)
         elif isinstance(msg, Save):
@@ -294,7 +262,7 @@ def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, 
                 saver.join(1.0)
             if msg.save_path:
                 try:
-                    _atomic_save(pipe, msg.save_path)
+                    _save_background(pipe.background_image(), msg.save_path)
                     send(Saved(msg.save_path, True))
                 except Exception as e:  # noqa: BLE001
                     send(Saved(msg.save_path, False, str(e)))

@@ -1,4 +1,5 @@
-"""``rspu simulate``: render a synthetic fisheye intersection with ground truth.
+"""Render a synthetic fisheye intersection with ground truth into a scene folder
+(``write_scene``; the ``rspu simulate`` command and the scene cache call it).
 
 Writes the "Synthetic scene directory" of docs/CONTRACTS.md: video.mp4, site.toml, scene.json,
 gt.jsonl, groundtruth/gt%06d.png (CDnet 0/255/85), ROI.bmp, temporalROI.txt. Encoding and PNG
@@ -7,7 +8,6 @@ writing run on a worker thread (OpenCV releases the GIL), overlapping with rende
 
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
 import subprocess
@@ -25,18 +25,6 @@ from ..geo import LocalFrame
 from . import presets
 from .render import SCORED_RANGE_M, Renderer, camera_pose, make_camera, sun_vector
 from .scene import CLASSES, Traffic, compass_deg
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", required=True, help="output directory (created)")
-    p.add_argument("--seconds", type=float, default=120.0, help="clip length (default 120)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (same seed = same scene)")
-    p.add_argument("--preset", default="default", choices=sorted(presets.PRESETS),
-                   help="scene preset")
-    p.add_argument("--sample-png", default="", help="also save frame N/2 as this PNG")
-    p.add_argument("--codec", choices=["auto", "mp4v", "x264"], default="auto",
-                   help="auto: libx264 through ffmpeg when it is on PATH, else OpenCV mp4v")
-    p.add_argument("--quiet", action="store_true", help="no progress lines")
 
 
 class Video:
@@ -76,11 +64,12 @@ class Video:
 def site_config(p: presets.Preset, site_id: str) -> config.Config:
     """The rspu config of the rendered camera (exactly: rvec/tvec as used by the renderer)."""
     K, D, rvec, tvec = camera_pose(p)
-    cam = config.Camera(width=p.width, height=p.height, K=[[float(v) for v in r] for r in K],
+    cam = config.CameraConfig(width=p.width, height=p.height, K=[[float(v) for v in r] for r in K],
                         D=[float(v) for v in D], rvec=[float(v) for v in rvec],
                         tvec=[float(v) for v in tvec])
-    return config.Config(site=config.Site(id=site_id), camera=cam,
-                         roi=config.Roi(max_range_m=SCORED_RANGE_M + 5.0), fps=p.fps)
+    return config.Config(site=config.SiteConfig(id=site_id), camera=cam,
+                         roi=config.RoiConfig(max_range_m=SCORED_RANGE_M + 5.0),
+                         source=config.SourceConfig(fps=p.fps))
 
 
 def gt_mask(ids: np.ndarray, roi255: np.ndarray, notroi85: np.ndarray) -> np.ndarray:
@@ -140,22 +129,26 @@ class Simulation:
             self.traffic.step(dt)
 
 
-def main(args: argparse.Namespace) -> int:
-    p = presets.get(args.preset)
-    out = Path(args.out)
+SITE_SECTIONS = ("site", "camera", "roi")  # what the scene determines, besides source.fps
+
+
+def write_scene(out: Path, preset: str, seconds: float, seed: int, *, sample_png: str = "",
+                codec: str = "auto", quiet: bool = False) -> None:
+    """Render ``seconds`` of ``preset`` with ``seed`` into ``out`` (created)."""
+    p = presets.get(preset)
     (out / "groundtruth").mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
-    sim = Simulation(p, args.seed, args.seconds)
+    sim = Simulation(p, seed, seconds)
     t_setup = time.perf_counter() - t_start
     # only what the scene determines: everything else keeps the reader's defaults
     raw = msgspec.to_builtins(sim.cfg)
-    site = {k: raw[k] for k in ("fps", "site", "camera", "roi")}
+    site = {k: raw[k] for k in SITE_SECTIONS} | {"source": {"fps": raw["source"]["fps"]}}
     (out / "site.toml").write_text("# written by rspu simulate: the renderer's exact camera\n"
                                    + config.dumps_toml(site))
     roi = sim.renderer.roi
     cv2.imwrite(str(out / "ROI.bmp"), np.where(roi, 255, 0).astype(np.uint8))
     (out / "temporalROI.txt").write_text(f"1 {sim.n_frames}\n")
-    video = Video(out / "video.mp4", p.width, p.height, p.fps, getattr(args, "codec", "auto"))
+    video = Video(out / "video.mp4", p.width, p.height, p.fps, codec)
     pool = ThreadPoolExecutor(1)
     pending: list[Future] = []
     gt_f = open(out / "gt.jsonl", "w")
@@ -178,10 +171,10 @@ def main(args: argparse.Namespace) -> int:
         for o in objs:
             stats["ids"].add(o["id"])
             stats["max_stopped_s"] = max(stats["max_stopped_s"], o["stopped_s"])
-        if args.sample_png and seq == n // 2:
-            cv2.imwrite(args.sample_png, frame)
+        if sample_png and seq == n // 2:
+            cv2.imwrite(sample_png, frame)
         now = time.perf_counter()
-        if not args.quiet and (now - last > 2.0 or seq == n - 1):
+        if not quiet and (now - last > 2.0 or seq == n - 1):
             last = now
             print(f"simulate: frame {seq + 1}/{n}  {(seq + 1) / (now - t0):.1f} fps  "
                   f"{len(objs)} vehicles in view", file=sys.stderr, flush=True)
@@ -194,7 +187,7 @@ def main(args: argparse.Namespace) -> int:
     fps = n / elapsed if elapsed > 0 else float("inf")
     sun = sun_vector(p)
     scene = {
-        "preset": p.name, "description": p.description, "seed": args.seed, "fps": p.fps,
+        "preset": p.name, "description": p.description, "seed": seed, "fps": p.fps,
         "frames": n, "width": p.width, "height": p.height, "codec": video.codec,
         "sun_enu": [float(v) for v in sun] if p.sun else None,
         "sun_azimuth_deg": p.sun_azimuth_deg if p.sun else None,
@@ -212,10 +205,9 @@ def main(args: argparse.Namespace) -> int:
         "render_fps": round(fps, 2), "setup_s": round(t_setup, 2),
     }
     (out / "scene.json").write_text(json.dumps(scene, indent=2) + "\n")
-    if not args.quiet:
-        print(f"simulate: wrote {out} — preset {p.name}, seed {args.seed}, {n} frames in "
+    if not quiet:
+        print(f"simulate: wrote {out} — preset {p.name}, seed {seed}, {n} frames in "
               f"{elapsed:.1f} s ({fps:.1f} fps, setup {t_setup:.1f} s), "
               f"{len(stats['ids'])} vehicles, {stats['objects'] / max(n, 1):.1f} per frame, "
               f"longest stop {stats['max_stopped_s']:.0f} s, codec {video.codec}",
               file=sys.stderr)
-    return 0

@@ -9,17 +9,19 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import tempfile
 import time
 from pathlib import Path
 
 import cv2
-import msgspec
 import numpy as np
 
-from . import config as config_mod
-from .messages import to_json, to_msgpack
+from .. import config as config_mod
+from ..config import BackgroundConfig, Config
+from ..pipeline import Pipeline
+from ..vision.background import make_background
+from . import scenes
+from .offline import process_frames
 from .progress import Progress
 
 STAGES = ("decode", "background", "detection", "tracking", "geo", "learn", "encode")
@@ -49,63 +51,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--keep", help="keep tracks and masks of each method under this folder")
 
 
-def _override(cfg: config_mod.Config, patch: dict[str, dict]) -> config_mod.Config:
-    raw = msgspec.to_builtins(cfg)
-    for sec, kv in patch.items():
-        raw.setdefault(sec, {}).update(kv)
-    return config_mod.from_dict(raw)
-
-
-def scene_dir(preset: str, seconds: float, seed: int) -> Path:
-    """Simulate (once) into the user cache; the folder is reused while its inputs match."""
-    from .cli import run as cli_run
-
-    base = Path(os.environ.get("RSPU_CACHE", Path.home() / ".cache" / "rspu"))
-    d = base / f"scene-{preset}-{seconds:g}s-seed{seed}"
-    from .demo import _usable
-
-    if not _usable(d):
-        d.mkdir(parents=True, exist_ok=True)
-        rc = cli_run(["simulate", "--out", str(d), "--seconds", f"{seconds:g}", "--seed", str(seed),
-                      "--preset", preset])
-        if rc != 0:
-            raise SystemExit(rc)
-    return d
-
-
 def _stats(v: list[float]) -> tuple[float, float]:
     a = np.asarray(v) * 1000.0
     return (float(np.median(a)), float(np.percentile(a, 95))) if len(a) else (0.0, 0.0)
 
 
-def run_variant(cfg: config_mod.Config, frames: list[np.ndarray], decode_s: list[float],
+def run_variant(cfg: Config, frames: list[np.ndarray], decode_s: list[float],
                 out_dir: Path, label: str) -> dict:
     """Process the frames; write tracks.jsonl and masks; return per-stage times."""
-    from .pipeline import Pipeline
-
-    pipe = Pipeline(cfg)
-    (out_dir / "masks").mkdir(parents=True, exist_ok=True)
-    st: dict[str, list[float]] = {k: [] for k in STAGES}
-    st["decode"] = list(decode_s)
+    out_dir.mkdir(parents=True, exist_ok=True)
     prog = Progress(len(frames), f"bench {label}")
-    t_all = 0.0
-    with open(out_dir / "tracks.jsonl", "wb") as f:
-        for seq, img in enumerate(frames):
-            t0 = time.perf_counter()
-            res = pipe.process(img, seq, time.time_ns())
-            t1 = time.perf_counter()
-            res.batch.publish_ns = time.time_ns()
-            to_msgpack(res.batch)
-            t2 = time.perf_counter()
-            t_all += (t2 - t0)
-            for k, v in res.timings.items():
-                st.setdefault(k, []).append(v)
-            st["encode"].append(t2 - t1)
-            f.write(to_json(res.batch) + b"\n")
-            cv2.imwrite(str(out_dir / "masks" / f"bin{seq + 1:06d}.png"), res.mask,
-                        [cv2.IMWRITE_PNG_COMPRESSION, 1])
-            prog.update()
+    run = process_frames(Pipeline(cfg), enumerate(frames, 1), out_dir / "tracks.jsonl",
+                         out_dir / "masks", on_frame=lambda _: prog.update())
     prog.close()
+    st: dict[str, list[float]] = {k: [] for k in STAGES}
+    st.update(run.stages)
+    st["decode"] = list(decode_s)
+    t_all = run.core_s
     dec = float(np.sum(decode_s))
     return {"stages_ms": {k: _stats(v) for k, v in st.items()},
             "fps_core": len(frames) / t_all if t_all else 0.0,
@@ -113,7 +75,7 @@ def run_variant(cfg: config_mod.Config, frames: list[np.ndarray], decode_s: list
 
 
 def score(scene: Path, out_dir: Path) -> dict:
-    from .evaluate import EvalParams, evaluate_tracking, load_gt, load_tracks, pixel_metrics, pole_foot_from_site
+    from ..evaluate import EvalParams, evaluate_tracking, load_gt, load_tracks, pixel_metrics, pole_foot_from_site
 
     res: dict = {}
     if (scene / "gt.jsonl").exists():
@@ -151,7 +113,7 @@ def format_table(rows: dict[str, dict]) -> str:
 
 
 def main(args: argparse.Namespace) -> int:
-    scene = Path(args.scene) if args.scene else scene_dir(args.preset, args.seconds, args.seed)
+    scene = Path(args.scene) if args.scene else scenes.scene(args.preset, args.seconds, args.seed)
     cfg = config_mod.load(scene / "site.toml")
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     for m in methods:
@@ -180,12 +142,10 @@ def main(args: argparse.Namespace) -> int:
     try:
         for m in methods:
             out = root / m
-            r = run_variant(_override(cfg, VARIANTS[m]), frames, dec, out, m)
+            r = run_variant(config_mod.with_overrides(cfg, VARIANTS[m]), frames, dec, out, m)
             r.update(score(scene, out) if args.max_frames == 0 else {})
             rows[m] = r
         try:
-            from .vision.background import bench_background
-
             rows_bg = bench_background(frames[: min(len(frames), 150)], cfg.background)
         except Exception as e:  # the table above is the main result
             rows_bg = {"error": str(e)}
@@ -200,3 +160,44 @@ def main(args: argparse.Namespace) -> int:
                                                "methods": rows, "background": rows_bg}, indent=1,
                                               default=float))
     return 0
+
+
+def bench_background(frames: list[np.ndarray], cfg: BackgroundConfig | None = None,
+                     warmup: int = 5) -> dict:
+    """Time one stock MOG2 apply vs one cascade apply on the same frames, interleaved.
+
+    Both models start from the median of the first frames (no bootstrap in the timed part).
+    Returns median/p95 milliseconds of each and their ratio (the requirement: cascade median at
+    most 1.5x MOG2 median on 960x960).
+    """
+    import msgspec
+
+    if cfg is None:
+        cfg = BackgroundConfig()
+    frames = [np.ascontiguousarray(f) for f in frames]
+    h, w = frames[0].shape[:2]
+    init = np.median(np.stack(frames[: min(len(frames), 15)]), axis=0).astype(np.uint8)
+    casc = make_background(msgspec.structs.replace(cfg, method="cascade"), (h, w), initial=init)
+    mog = cv2.createBackgroundSubtractorMOG2(history=cfg.stock.history,
+                                             varThreshold=cfg.stock.var_threshold,
+                                             detectShadows=True)
+    mog.apply(init, learningRate=1.0)
+    tm: list[float] = []
+    tc: list[float] = []
+    for i, f in enumerate(frames):
+        t0 = time.perf_counter()
+        mog.apply(f)
+        t1 = time.perf_counter()
+        casc.apply(f)
+        t2 = time.perf_counter()
+        if i >= warmup:
+            tm.append(t1 - t0)
+            tc.append(t2 - t1)
+    if not tm:
+        raise ValueError(f"bench_background needs more than {warmup} frames")
+    mm, mp = _stats(tm)
+    cm, cp = _stats(tc)
+    return {"frames": len(tm), "width": w, "height": h, "threads": cv2.getNumThreads(),
+            "mog2_median_ms": mm, "mog2_p95_ms": mp,
+            "cascade_median_ms": cm, "cascade_p95_ms": cp,
+            "ratio_median": cm / mm if mm > 0 else float("inf")}

@@ -42,14 +42,14 @@ def _fmt_batch(b, lat_ms: float, quiet: bool) -> str:
 def main(args: argparse.Namespace) -> int:
     import zenoh
 
-    from .config import Zenoh as ZenohCfg
+    from ..config import ZenohConfig
     import msgspec
 
-    from .messages import from_msgpack
-    from .publish import keys, zenoh_config
+    from ..messages import from_msgpack
+    from ..service.publish import keys, zenoh_config
 
     endpoints = args.connect or [DEFAULT_CONNECT]
-    zc = ZenohCfg(mode=args.mode, listen=[], connect=endpoints,
+    zc = ZenohConfig(mode=args.mode, listen=[], connect=endpoints,
                   multicast_scouting=bool(args.multicast))
     k = keys(args.site)
     q: queue.Queue = queue.Queue(maxsize=1000)

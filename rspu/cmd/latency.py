@@ -23,7 +23,8 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
-from . import config as config_mod
+from .. import config as config_mod
+from . import scenes
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -66,21 +67,23 @@ def measure(video: Path, cfg: config_mod.Config, seconds: float, skip: int, work
     """Run the daemon on ``video`` for ``seconds`` and return the subscriber's numbers."""
     import zenoh
 
-    from .messages import TrackBatch
+    from ..messages import TrackBatch
     from .progress import Progress
 
     zp, sp, mp = _free_port(), _free_port(), _free_port()
-    raw = msgspec.to_builtins(cfg)
-    raw["source"].update(url=str(video), realtime=True, loop=True)
-    # the subscriber listens, the daemon connects to it: nothing is published before the
-    # subscriber's interest is known
-    raw["zenoh"].update(mode="peer", listen=[f"tcp/127.0.0.1:{zp}"],
-                        connect=[f"tcp/127.0.0.1:{sp}"], multicast_scouting=False, config_file="")
-    raw["metrics"]["listen"] = f"127.0.0.1:{mp}"
-    raw["background"]["save_path"] = ""
-    raw["output"]["preview_path"] = ""
+    run = config_mod.with_overrides(cfg, {
+        "source": {"url": str(video), "realtime": True, "loop": True},
+        # the subscriber listens, the daemon connects to it: nothing is published before the
+        # subscriber's interest is known
+        "zenoh": {"mode": "peer", "listen": [f"tcp/127.0.0.1:{zp}"],
+                  "connect": [f"tcp/127.0.0.1:{sp}"], "multicast_scouting": False,
+                  "config_file": ""},
+        "metrics": {"listen": f"127.0.0.1:{mp}"},
+        "background": {"save_path": ""},
+        "output": {"preview_path": ""},
+    })
     run_cfg = workdir / "latency-site.toml"
-    run_cfg.write_text(config_mod.to_toml(config_mod.from_dict(raw)))
+    run_cfg.write_text(config_mod.to_toml(run))
     got: list[tuple[int, bytes]] = []
     dec = msgspec.msgpack.Decoder(TrackBatch)
     log_path = workdir / "latency-daemon.log"
@@ -96,7 +99,7 @@ def measure(video: Path, cfg: config_mod.Config, seconds: float, skip: int, work
                 time.sleep(0.1)
             if not got:
                 raise SystemExit(f"rspu latency: no batch arrived; daemon log: {log_path}")
-            prog = Progress(int(seconds * cfg.fps), "latency")
+            prog = Progress(int(seconds * cfg.source.fps), "latency")
             t0, n0 = time.monotonic(), len(got)
             while time.monotonic() - t0 < seconds and proc.poll() is None:
                 time.sleep(0.5)
@@ -125,7 +128,7 @@ def measure(video: Path, cfg: config_mod.Config, seconds: float, skip: int, work
               for k in metrics if k.startswith("rspu_stage_seconds_sum")}
     return {
         "video": str(video), "width": cfg.camera.width, "height": cfg.camera.height,
-        "fps": cfg.fps, "batches": len(batches), "steady_batches": len(steady),
+        "fps": cfg.source.fps, "batches": len(batches), "steady_batches": len(steady),
         "seq_gaps": sum(1 for a, b in zip(seqs, seqs[1:]) if b != a + 1),
         "published": n_pub, "lost": max(0.0, n_pub - n_recv),
         "dropped": metrics.get('rspu_frames_total{outcome="dropped"}', 0.0),
@@ -146,9 +149,7 @@ def main(args: argparse.Namespace) -> int:
             return 2
         cfg_path = Path(args.config)
     else:
-        from .bench import scene_dir
-
-        scene = scene_dir(args.preset, 60.0, 1)
+        scene = scenes.scene(args.preset, 60.0, 1)
         video, cfg_path = scene / "video.mp4", Path(args.config or scene / "site.toml")
     if not video.exists():
         print(f"rspu latency: {video}: no such file", file=sys.stderr)

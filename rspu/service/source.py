@@ -22,12 +22,10 @@ with different options cannot race on the variable.
 
 from __future__ import annotations
 
-import glob
 import logging
 import math
 import os
 import random
-import re
 import threading
 import time
 from collections import deque
@@ -39,8 +37,9 @@ from urllib.parse import unquote, urlsplit
 import cv2
 import numpy as np
 
-from rspu import config
-from rspu.redact import redact, redact_text
+from ..config import SourceConfig
+from ..io.images import list_images
+from .redact import redact, redact_text
 
 __all__ = ["Frame", "SourceStats", "Source", "open_source", "redact", "is_live_url"]
 
@@ -49,7 +48,6 @@ log = logging.getLogger("rspu.source")
 EventCallback = Callable[[str, dict], None]
 
 _LIVE_SCHEMES = ("rtsp", "rtsps", "rtmp", "http", "https", "udp", "tcp", "srt")
-_IMAGE_EXT = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 _ENV = "OPENCV_FFMPEG_CAPTURE_OPTIONS"
 _env_lock = threading.Lock()
 _env_user_value = os.environ.get(_ENV)  # a user's own setting wins over ours
@@ -104,7 +102,7 @@ def _as_bgr(img: np.ndarray) -> np.ndarray:
 class Source:
     """Common delivery machinery: newest-frame slot (or a bounded FIFO), stats, events."""
 
-    def __init__(self, cfg: config.Source, on_event: EventCallback | None = None) -> None:
+    def __init__(self, cfg: SourceConfig, on_event: EventCallback | None = None) -> None:
         self.cfg = cfg
         self.url = redact(cfg.url)
         self._on_event = on_event
@@ -296,33 +294,10 @@ class _VideoReader(_Reader):
             self.cap = None
 
 
-def _printf_to_regex(name: str) -> re.Pattern[str]:
-    parts = re.split(r"(%0?\d*d)", name)
-    rx = "".join(r"\d+" if p.startswith("%") else re.escape(p) for p in parts)
-    return re.compile(f"^{rx}$")
-
-
-def list_images(path: str) -> list[str]:
-    """Sorted image files of a folder, or of a printf pattern such as ``dir/in%06d.jpg``."""
-    p = Path(path)
-    if "%" in p.name:
-        rx = _printf_to_regex(p.name)
-        files = [str(f) for f in p.parent.iterdir() if rx.match(f.name)] if p.parent.is_dir() else []
-        return sorted(files, key=lambda s: (int(re.findall(r"\d+", Path(s).name)[-1]), s))
-    if "*" in path or "?" in path:
-        return sorted(glob.glob(path))
-    if not p.is_dir():
-        return []
-    inputs = sorted(str(f) for f in p.glob("in[0-9]*.*") if f.suffix.lower() in _IMAGE_EXT)
-    if inputs:  # CDnet layout: input/in000001.jpg
-        return inputs
-    return sorted(str(f) for f in p.iterdir() if f.suffix.lower() in _IMAGE_EXT and f.is_file())
-
-
 class _FolderReader(_Reader):
     def __init__(self, path: str, fps: float) -> None:
         self.path, self.fps = path, fps
-        self.files: list[str] = []
+        self.files: list[Path] = []
         self.i = 0
 
     def open(self) -> bool:
@@ -334,7 +309,7 @@ class _FolderReader(_Reader):
         while self.i < len(self.files):
             f = self.files[self.i]
             self.i += 1
-            img = cv2.imread(f, cv2.IMREAD_COLOR)
+            img = cv2.imread(str(f), cv2.IMREAD_COLOR)
             if img is not None:
                 return img
             log.warning("source: unreadable image %s skipped", f)
@@ -344,7 +319,7 @@ class _FolderReader(_Reader):
 class FileSource(Source):
     """Video file or image folder. realtime: paced at the file's FPS; else ordered, no drops."""
 
-    def __init__(self, cfg: config.Source, on_event: EventCallback | None, reader: _Reader) -> None:
+    def __init__(self, cfg: SourceConfig, on_event: EventCallback | None, reader: _Reader) -> None:
         super().__init__(cfg, on_event)
         self._reader = reader
         self._ordered = not cfg.realtime
@@ -437,7 +412,7 @@ class LiveSource(Source):
 
     _MAX_ABANDONED = 8  # stuck readers tolerated; beyond this wait for them before opening more
 
-    def __init__(self, cfg: config.Source, on_event: EventCallback | None = None) -> None:
+    def __init__(self, cfg: SourceConfig, on_event: EventCallback | None = None) -> None:
         super().__init__(cfg, on_event)
         self._ordered = False
         self._abandoned: list[_Session] = []
@@ -598,7 +573,7 @@ class LiveSource(Source):
         self._abandoned = [s for s in self._abandoned if not s.done.is_set()]
 
 
-def open_source(cfg: config.Source, *, on_event: EventCallback | None = None) -> Source:
+def open_source(cfg: SourceConfig, *, on_event: EventCallback | None = None) -> Source:
     """Build the source for ``cfg.url`` (not started). Raises ValueError for an empty URL and
     FileNotFoundError for a local path that does not exist (a config error, not a camera fault)."""
     url = cfg.url.strip()

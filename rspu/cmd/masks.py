@@ -18,7 +18,11 @@ import cv2
 import msgspec
 import numpy as np
 
-from .frames import iter_frames
+from .. import config
+from ..io.frames import iter_frames
+from ..io.images import read_image
+from ..io.start import start_background
+from ..vision.background import make_background
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -40,7 +44,7 @@ def _find_roi(src: Path, explicit: str | None) -> np.ndarray | None:
         cands += [src.parent / "ROI.bmp"]
     for c in cands:
         if c.is_file():
-            roi = cv2.imread(str(c), cv2.IMREAD_GRAYSCALE)
+            roi = read_image(c, grey=True)
             if roi is not None:
                 return roi
         elif explicit and c == Path(explicit):
@@ -49,10 +53,7 @@ def _find_roi(src: Path, explicit: str | None) -> np.ndarray | None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from . import config
-    from .vision.background import make_background
-
-    cfg = config.load(args.config).background if args.config else config.Background()
+    cfg = config.load(args.config).background if args.config else config.BackgroundConfig()
     if args.method:
         cfg = msgspec.structs.replace(cfg, method=args.method)
     src = Path(args.input)
@@ -71,10 +72,7 @@ def main(args: argparse.Namespace) -> int:
             h, w = frame.shape[:2]
             if roi is not None and roi.shape[:2] != (h, w):
                 roi = cv2.resize(roi, (w, h), interpolation=cv2.INTER_NEAREST)
-            initial = None
-            if cfg.image and Path(cfg.image).is_file():
-                initial = cv2.imread(cfg.image, cv2.IMREAD_COLOR)
-            model = make_background(cfg, (h, w), roi=roi, initial=initial)
+            model = make_background(cfg, (h, w), roi=roi, initial=start_background(cfg))
             print(f"rspu masks: {src} {w}x{h}, method {cfg.method}"
                   f"{', ROI' if roi is not None else ''} -> {out}", flush=True)
         ta = time.perf_counter()

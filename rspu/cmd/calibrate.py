@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import config
+from .. import config
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -64,7 +64,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from .calib.gcp import GcpError
+    from ..calib.gcp import GcpError
 
     try:
         return int(args.func(args) or 0)
@@ -92,7 +92,7 @@ def _write_text(path: Path, text: str) -> None:
 
 def update_camera_keys(src: str | Path, values: dict, out: str | Path | None = None) -> config.Config:
     """Set [camera] keys in the TOML text of ``src`` (in place, or into ``out``) and validate."""
-    from .calib.tomledit import set_table_keys
+    from ..calib.tomledit import set_table_keys
 
     src = Path(src)
     text = src.read_text()
@@ -112,9 +112,9 @@ def update_camera_keys(src: str | Path, values: dict, out: str | Path | None = N
 
 # ---------------------------------------------------------------------------- pose
 def _pose(args: argparse.Namespace) -> int:
-    from .calib.gcp import read_gcps
-    from .calib.pose import CHI2_2DOF_P001, ground_uncertainty, site_checks, solve_pose, yaw_deg
-    from .geo import LocalFrame
+    from ..calib.gcp import read_gcps
+    from ..calib.pose import CHI2_2DOF_P001, ground_uncertainty, site_checks, solve_pose, yaw_deg
+    from ..geo import LocalFrame
 
     cfg = config.load(args.config)
     g = read_gcps(args.gcps, cfg.site)
@@ -192,7 +192,7 @@ def _parse_board(s: str) -> tuple[int, int]:
 
 
 def _intrinsics(args: argparse.Namespace) -> int:
-    from .calib.intrinsics import calibrate_images, list_images
+    from ..calib.intrinsics import calibrate_images, list_images
 
     cols, rows = _parse_board(args.board)
     if args.square <= 0:
@@ -239,10 +239,10 @@ def _intrinsics(args: argparse.Namespace) -> int:
 def _check(args: argparse.Namespace) -> int:
     import cv2
 
-    from .calib.gcp import read_gcps
-    from .calib.overlay import draw_overlay
-    from .calib.pose import yaw_deg
-    from .camera import FisheyeCamera
+    from ..calib.gcp import read_gcps
+    from ..calib.overlay import draw_overlay
+    from ..calib.pose import yaw_deg
+    from ..camera import FisheyeCamera
 
     cfg = config.load(args.config)
     cam = FisheyeCamera.from_config(cfg.camera)

@@ -12,8 +12,9 @@ import math
 import cv2
 import numpy as np
 
-from .camera import FisheyeCamera
-from .messages import TrackBatch
+from ..camera import FisheyeCamera
+from ..io.images import write_image_atomic
+from ..messages import TrackBatch
 
 
 def _footprint(o, n: int = 6) -> np.ndarray:
@@ -60,9 +61,4 @@ def annotate(frame: np.ndarray, batch: TrackBatch, cam: FisheyeCamera,
 def write_preview(path: str, frame: np.ndarray, batch: TrackBatch, cam: FisheyeCamera,
                   mask: np.ndarray | None = None) -> None:
     """Write atomically (tmp + rename) so a viewer never sees half a JPEG."""
-    import os
-
-    img = annotate(frame, batch, cam, mask)
-    tmp = f"{path}.tmp.jpg"
-    cv2.imwrite(tmp, img, [cv2.IMWRITE_JPEG_QUALITY, 85])
-    os.replace(tmp, path)
+    write_image_atomic(path, annotate(frame, batch, cam, mask), [cv2.IMWRITE_JPEG_QUALITY, 85])

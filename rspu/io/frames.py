@@ -7,7 +7,6 @@ GIL inside OpenCV, so prefetching overlaps it with processing on the second core
 from __future__ import annotations
 
 import queue
-import re
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -15,17 +14,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-_IMG_EXT = {".jpg", ".jpeg", ".png", ".bmp"}
+from .images import frame_number, list_images
 
 
-def list_images(folder: Path) -> list[tuple[int, Path]]:
+def numbered_images(folder: Path) -> list[tuple[int, Path]]:
     """(number, path) of the frames in a folder; CDnet's in%06d.jpg keep their own numbering."""
-    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in _IMG_EXT)
-    out = []
-    for i, p in enumerate(files, 1):
-        m = re.search(r"(\d+)$", p.stem)
-        out.append((int(m.group(1)) if m else i, p))
-    return out
+    return [(frame_number(p, i), p) for i, p in enumerate(list_images(folder), 1)]
 
 
 def frame_count(path: str | Path) -> int:
@@ -62,7 +56,7 @@ def _put(q: queue.Queue, item, stop: threading.Event) -> bool:
 def _produce(path: Path, q: queue.Queue, stop: threading.Event) -> None:
     try:
         if path.is_dir():
-            for num, p in list_images(path):
+            for num, p in numbered_images(path):
                 img = cv2.imread(str(p), cv2.IMREAD_COLOR)
                 if img is None:
                     raise IOError(f"cannot read image {p}")

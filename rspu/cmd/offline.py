@@ -1,0 +1,98 @@
+"""The offline loop ``replay`` and ``bench`` share: every frame through the core, stamped and
+written like the live service would publish it, masks written off the main thread."""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..messages import to_json, to_msgpack
+from ..pipeline import FrameResult, Pipeline
+
+MASK_QUEUE = 8  # masks waiting for the writer thread (bounds memory)
+
+
+class MaskWriter:
+    """``bin%06d.png`` masks encoded on a thread (OpenCV drops the GIL), bounded queue."""
+
+    def __init__(self, folder: Path) -> None:
+        folder.mkdir(parents=True, exist_ok=True)
+        self.folder = folder
+        self.q: queue.Queue[tuple[int, np.ndarray] | None] = queue.Queue(maxsize=MASK_QUEUE)
+        self.err: Exception | None = None
+        self.th = threading.Thread(target=self._run, daemon=True, name="mask-writer")
+        self.th.start()
+
+    def _run(self) -> None:
+        while (item := self.q.get()) is not None:
+            num, mask = item
+            try:
+                cv2.imwrite(str(self.folder / f"bin{num:06d}.png"), mask,
+                            [cv2.IMWRITE_PNG_COMPRESSION, 1])
+            except Exception as e:  # pragma: no cover - disk errors
+                self.err = e
+
+    def put(self, num: int, mask: np.ndarray) -> None:
+        self.q.put((num, mask))
+
+    def close(self) -> None:
+        self.q.put(None)
+        self.th.join()
+        if self.err:
+            raise self.err
+
+
+@dataclass
+class OfflineRun:
+    """What a pass over the frames measured."""
+
+    frames: int = 0
+    seconds: float = 0.0  # wall time of the whole pass
+    core_s: float = 0.0  # time in process + encode only
+    stages: dict[str, list[float]] = field(default_factory=dict)  # seconds per frame
+    last_objects: int = 0
+
+
+def process_frames(pipe: Pipeline, frames: Iterable[tuple[int, np.ndarray]], tracks: Path,
+                   masks: Path | None = None, max_frames: int = 0,
+                   on_frame: Callable[[FrameResult], None] | None = None) -> OfflineRun:
+    """Process ``(number, image)`` frames in order (seq = 0, 1, ...); write one rspu.tracks/1
+    JSON line per frame to ``tracks`` and, with ``masks``, ``bin<number>.png``. The ``encode``
+    stage is the msgpack encoding the live service puts on the wire."""
+    run = OfflineRun()
+    writer = MaskWriter(masks) if masks is not None else None
+    t_start = time.perf_counter()
+    try:
+        with open(tracks, "wb") as f:
+            for seq, (num, img) in enumerate(frames):
+                if max_frames and seq >= max_frames:
+                    break
+                t0 = time.perf_counter()
+                res = pipe.process(img, seq, time.time_ns())
+                t1 = time.perf_counter()
+                res.batch.publish_ns = time.time_ns()
+                to_msgpack(res.batch)
+                t2 = time.perf_counter()
+                run.core_s += t2 - t0
+                for k, v in res.timings.items():
+                    run.stages.setdefault(k, []).append(v)
+                run.stages.setdefault("encode", []).append(t2 - t1)
+                f.write(to_json(res.batch) + b"\n")
+                if writer is not None:
+                    writer.put(num, res.mask)
+                run.frames += 1
+                run.last_objects = len(res.batch.objects)
+                if on_frame is not None:
+                    on_frame(res)
+    finally:
+        if writer is not None:
+            writer.close()
+    run.seconds = time.perf_counter() - t_start
+    return run

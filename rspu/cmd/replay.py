@@ -1,0 +1,80 @@
+"""``rspu replay``: every frame of a video through the core, as fast as it goes.
+
+Writes one ``rspu.tracks/1`` JSON object per frame (the daemon's message) and, with ``--masks``,
+the final foreground mask of each frame as ``bin%06d.png``. Decoding runs ahead on one thread and
+PNG writing on another, so the core has the main thread to itself.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .. import config as config_mod
+from ..config import Config
+from ..io.frames import frame_count, iter_frames
+from ..io.start import start_background
+from ..pipeline import Pipeline
+from .offline import process_frames
+from .progress import Progress
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("video", help="video file or folder of frames")
+    p.add_argument("--config", required=True, help="site TOML (camera geometry is required)")
+    p.add_argument("--out", required=True, help="tracks JSON-lines output")
+    p.add_argument("--masks", help="folder for bin%%06d.png foreground masks (1-based)")
+    p.add_argument("--background",
+                   help="start from this saved background image (default: background.image)")
+    p.add_argument("--save-background", help="write the final background image here")
+    p.add_argument("--max-frames", type=int, default=0, help="stop after N frames (0 = all)")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+
+
+def run_replay(cfg: Config, video: str, out: str, masks: str | None = None,
+               background: np.ndarray | None = None, max_frames: int = 0,
+               quiet: bool = False) -> tuple[dict, Pipeline]:
+    """Process ``video``; returns (summary dict: frames, seconds, fps, stage medians; pipeline)."""
+    pipe = Pipeline(cfg, background=background)
+    total = frame_count(video)
+    if max_frames:
+        total = min(total, max_frames) if total else max_frames
+    prog = Progress(total, "replay") if not quiet else None
+
+    def tick(res) -> None:
+        if prog:
+            prog.update(1, f"{len(res.batch.objects)} tracks")
+
+    run = process_frames(pipe, iter_frames(video), Path(out), Path(masks) if masks else None,
+                         max_frames, tick)
+    if prog:
+        prog.close(f"{run.last_objects} tracks")
+    el, n = run.seconds, run.frames
+    summary = {"frames": n, "seconds": round(el, 3), "fps": round(n / el, 2) if el > 0 else 0.0,
+               "stage_ms_median": {k: round(1000 * float(np.median(v)), 2)
+                                   for k, v in run.stages.items()}}
+    return summary, pipe
+
+
+def main(args: argparse.Namespace) -> int:
+    cfg = config_mod.load(args.config)
+    # an explicit --background must be readable; background.image is used as the service uses
+    # it (a missing file means bootstrapping)
+    bg = start_background(cfg.background, args.background or "")
+    if args.background and (bg is None or not Path(args.background).is_file()):
+        print(f"rspu replay: cannot read background image {args.background}", file=sys.stderr)
+        return 2
+    if not Path(args.video).exists():
+        print(f"rspu replay: no such video or folder: {args.video}", file=sys.stderr)
+        return 2
+    summary, pipe = run_replay(cfg, args.video, args.out, args.masks, bg, args.max_frames,
+                               args.quiet)
+    if args.save_background:
+        pipe.save_background(args.save_background)
+    st = "  ".join(f"{k} {v} ms" for k, v in summary["stage_ms_median"].items())
+    print(f"replay: {summary['frames']} frames in {summary['seconds']} s = {summary['fps']} FPS "
+          f"(median per stage: {st}) -> {args.out}")
+    return 0

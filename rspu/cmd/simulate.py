@@ -1,0 +1,28 @@
+"""``rspu simulate``: render a synthetic fisheye intersection with ground truth
+(rspu.sim.export writes the "Synthetic scene directory" of docs/CONTRACTS.md)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ..sim import presets
+from ..sim.export import write_scene
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", required=True, help="output directory (created)")
+    p.add_argument("--seconds", type=float, default=120.0, help="clip length (default 120)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (same seed = same scene)")
+    p.add_argument("--preset", default="default", choices=sorted(presets.PRESETS),
+                   help="scene preset")
+    p.add_argument("--sample-png", default="", help="also save frame N/2 as this PNG")
+    p.add_argument("--codec", choices=["auto", "mp4v", "x264"], default="auto",
+                   help="auto: libx264 through ffmpeg when it is on PATH, else OpenCV mp4v")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
+def main(args: argparse.Namespace) -> int:
+    write_scene(Path(args.out), args.preset, args.seconds, args.seed, sample_png=args.sample_png,
+                codec=args.codec, quiet=args.quiet)
+    return 0

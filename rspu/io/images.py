@@ -1,0 +1,81 @@
+"""Image files: the one lister (folders, CDnet layouts, printf patterns, globs), reading, and
+atomic writes (a crash or a concurrent reader never sees half a file)."""
+
+from __future__ import annotations
+
+import glob
+import os
+import re
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+IMAGE_EXT = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+
+
+def _printf_to_regex(name: str) -> re.Pattern[str]:
+    parts = re.split(r"(%0?\d*d)", name)
+    rx = "".join(r"\d+" if p.startswith("%") else re.escape(p) for p in parts)
+    return re.compile(f"^{rx}$")
+
+
+def list_images(path: str | Path) -> list[Path]:
+    """Sorted image files of a folder, of a printf pattern (``dir/in%06d.jpg``) or of a glob.
+
+    A folder holding CDnet inputs (``in000001.jpg``...) yields only those.
+    """
+    s = str(path)
+    p = Path(s)
+    if "%" in p.name:
+        rx = _printf_to_regex(p.name)
+        files = [f for f in p.parent.iterdir() if rx.match(f.name)] if p.parent.is_dir() else []
+        return sorted(files, key=lambda f: (int(re.findall(r"\d+", f.name)[-1]), str(f)))
+    if "*" in s or "?" in s:
+        return [Path(f) for f in sorted(glob.glob(s))]
+    if not p.is_dir():
+        return []
+    inputs = sorted(f for f in p.glob("in[0-9]*.*") if f.suffix.lower() in IMAGE_EXT)
+    if inputs:  # CDnet layout: input/in000001.jpg
+        return inputs
+    return sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_EXT and f.is_file())
+
+
+def frame_number(path: Path, default: int) -> int:
+    """The number a frame file carries (CDnet ``in000123.jpg`` -> 123), else ``default``."""
+    m = re.search(r"(\d+)$", path.stem)
+    return int(m.group(1)) if m else default
+
+
+def read_image(path: str | Path, grey: bool = False) -> np.ndarray | None:
+    """BGR (or grey) uint8 image, None if the file is missing or unreadable."""
+    if not path or not os.path.isfile(path):
+        return None
+    return cv2.imread(str(path), cv2.IMREAD_GRAYSCALE if grey else cv2.IMREAD_COLOR)
+
+
+def fit_image(img: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """``img`` as contiguous BGR uint8 of ``shape`` (H, W): grey expanded, other sizes resized."""
+    if img.ndim == 2:
+        img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+    if img.shape[:2] != shape:
+        img = cv2.resize(img, (shape[1], shape[0]), interpolation=cv2.INTER_AREA)
+    return np.ascontiguousarray(img, dtype=np.uint8)
+
+
+def write_image_atomic(path: str | Path, img: np.ndarray, params: list[int] | None = None) -> None:
+    """Encode to a temporary file next to ``path``, then rename over it."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(p.stem + ".tmp" + (p.suffix or ".png"))
+    if not cv2.imwrite(str(tmp), img, params or []):
+        raise OSError(f"could not write {tmp}")
+    os.replace(tmp, p)
+
+
+def write_text_atomic(path: str | Path, text: str) -> None:
+    """Write ``text`` to a temporary file next to ``path``, then rename over it."""
+    p = Path(path)
+    tmp = p.with_name(p.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, p)
