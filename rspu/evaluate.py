@@ -750,7 +750,7 @@ def run_eval(args: argparse.Namespace) -> dict:
         if site.exists():
             from . import config
 
-            fps = float(config.load(site).fps)
+            fps = float(config.load(site).source.fps)
         ws = evaluate_whole_and_steady(load_gt(gt_file), load_tracks(args.tracks), params,
                                        getattr(args, "steady_from", 0.0), fps)
         res["tracking"] = ws["whole"]

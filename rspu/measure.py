@@ -147,25 +147,12 @@ DEGRADE = {"drop-half": drop_half, "merge": merge_neighbours}
 # ------------------------------------------------------------------------------ runs
 def method_config(cfg, method: str):
     """The scene config with a bench method variant applied (``cascade``, ``knn``, ``stock`` ...)."""
-    import msgspec
-
     from . import config as config_mod
+    from .cmd.bench import VARIANTS
 
-    variants = _variants()
-    if method not in variants:
-        raise ValueError(f"unknown method {method!r} (choose from {', '.join(variants)})")
-    raw = msgspec.to_builtins(cfg)
-    for sec, kv in variants[method].items():
-        raw.setdefault(sec, {}).update(kv)
-    return config_mod.from_dict(raw)
-
-
-def _variants() -> dict:
-    try:
-        from .cmd.bench import VARIANTS
-    except ImportError:
-        from .bench import VARIANTS
-    return VARIANTS
+    if method not in VARIANTS:
+        raise ValueError(f"unknown method {method!r} (choose from {', '.join(VARIANTS)})")
+    return config_mod.with_overrides(cfg, VARIANTS[method])
 
 
 @dataclass
@@ -259,7 +246,7 @@ def score_scene(scene: str | Path, out_dir: str | Path, steady_from_s: float = S
     scene, out_dir = Path(scene), Path(out_dir)
     p = params or ev.EvalParams()
     p = replace(p, pole_foot=ev.pole_foot_from_site(scene / "site.toml"))
-    fps = float(config_mod.load(scene / "site.toml").fps)
+    fps = float(config_mod.load(scene / "site.toml").source.fps)
     gt = ev.load_gt(scene / "gt.jsonl")
     hyp = ev.load_tracks(out_dir / "tracks.jsonl")
     # score only the frames that were run (a --max-frames run)
@@ -290,11 +277,9 @@ def score_scene(scene: str | Path, out_dir: str | Path, steady_from_s: float = S
 # ------------------------------------------------------------------------------ scenes
 def scene_path(preset: str, seconds: float, seed: int) -> Path:
     """The shared scene cache (``rspu bench --preset P --seed S``): rendered once."""
-    try:
-        from .cmd.scenes import scene_dir
-    except ImportError:
-        from .bench import scene_dir
-    return scene_dir(preset, seconds, seed)
+    from .cmd.scenes import scene
+
+    return scene(preset, seconds, seed)
 
 
 def suite_scenes(suite: str, n: int = 3, seconds: float = 120.0, first_seed: int = 101

@@ -13,7 +13,7 @@ from test_evaluate import run_cli, write_scene
 
 from rspu import config, measure
 from rspu import evaluate as ev
-from rspu.sim import cli as sim_cli
+from rspu.sim import export as sim_cli
 from rspu.sim import presets
 from rspu.sim.render import camera_pose, make_camera
 from rspu.sim.scene import CLASSES
@@ -177,11 +177,7 @@ def test_steady_state_split(tmp_path):
 def small_scene(tmp_path_factory):
     """6 s of the default site (some vehicles queued at the stop lines)."""
     d = tmp_path_factory.mktemp("scene")
-    import argparse
-
-    rc = sim_cli.main(argparse.Namespace(out=str(d), seconds=6.0, seed=4, preset="default",
-                                         sample_png="", codec="mp4v", quiet=True))
-    assert rc == 0
+    sim_cli.write_scene(d, "default", 6.0, 4, codec="mp4v", quiet=True)
     return d
 
 
