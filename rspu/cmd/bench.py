@@ -18,6 +18,7 @@ import numpy as np
 
 from .. import config as config_mod
 from ..config import BackgroundConfig, Config
+from ..io.frames import decode_all
 from ..pipeline import Pipeline
 from ..vision.background import make_background
 from . import scenes
@@ -120,16 +121,7 @@ def main(args: argparse.Namespace) -> int:
         if m not in VARIANTS:
             print(f"rspu bench: unknown method {m!r} (choose from {', '.join(VARIANTS)})")
             return 2
-    frames, dec = [], []
-    cap = cv2.VideoCapture(str(scene / "video.mp4"))
-    while True:
-        t0 = time.perf_counter()
-        ok, img = cap.read()
-        if not ok or (args.max_frames and len(frames) >= args.max_frames):
-            break
-        dec.append(time.perf_counter() - t0)
-        frames.append(img)
-    cap.release()
+    frames, dec = decode_all(scene / "video.mp4", args.max_frames)
     if not frames:
         print(f"rspu bench: no frames in {scene / 'video.mp4'}")
         return 2

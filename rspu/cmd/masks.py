@@ -20,7 +20,7 @@ import numpy as np
 
 from .. import config
 from ..io.frames import iter_frames
-from ..io.images import read_image
+from ..io.images import MaskWriter, read_image
 from ..io.start import start_background
 from ..vision.background import make_background
 
@@ -63,6 +63,7 @@ def main(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     roi = _find_roi(src, args.roi)
+    writer = MaskWriter(out)
     model = None
     n = 0
     t_model = 0.0
@@ -78,13 +79,14 @@ def main(args: argparse.Namespace) -> int:
         ta = time.perf_counter()
         mask = model.apply(frame)
         t_model += time.perf_counter() - ta
-        cv2.imwrite(str(out / f"bin{num:06d}.png"), mask)
+        writer.put(num, mask)
         n += 1
         if n % 200 == 0:
             el = time.perf_counter() - t0
             print(f"  {n} frames, {n / el:.1f} FPS", flush=True)
         if args.max_frames and n >= args.max_frames:
             break
+    writer.close()
     if model is None:
         print(f"rspu masks: no frames in {src}", file=sys.stderr)
         return 1

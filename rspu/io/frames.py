@@ -1,6 +1,6 @@
 """Read every frame of a video file or an image folder, decoding ahead on a thread.
 
-For offline commands (replay, masks, bench, eval): no pacing, no drops. Decoding releases the
+For offline commands (replay, masks, bench): no pacing, no drops. Decoding releases the
 GIL inside OpenCV, so prefetching overlaps it with processing on the second core.
 """
 
@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import queue
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -32,14 +33,23 @@ def frame_count(path: str | Path) -> int:
     return n
 
 
-def video_fps(path: str | Path, default: float = 10.0) -> float:
-    p = Path(path)
-    if p.is_dir():
-        return default
-    cap = cv2.VideoCapture(str(p))
-    f = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
-    cap.release()
-    return f if 0 < f < 1000 else default
+def decode_all(path: str | Path, max_frames: int = 0) -> tuple[list[np.ndarray], list[float]]:
+    """Every frame of a video decoded into memory (``bench``: all methods see the same frames),
+    with each frame's decode time in seconds."""
+    frames: list[np.ndarray] = []
+    dec: list[float] = []
+    cap = cv2.VideoCapture(str(path))
+    try:
+        while True:
+            t0 = time.perf_counter()
+            ok, img = cap.read()
+            if not ok or (max_frames and len(frames) >= max_frames):
+                break
+            dec.append(time.perf_counter() - t0)
+            frames.append(img)
+    finally:
+        cap.release()
+    return frames, dec
 
 
 def _put(q: queue.Queue, item, stop: threading.Event) -> bool:

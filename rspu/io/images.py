@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import glob
 import os
+import queue
 import re
+import threading
 from pathlib import Path
 
 import cv2
@@ -79,3 +81,36 @@ def write_text_atomic(path: str | Path, text: str) -> None:
     tmp = p.with_name(p.name + ".tmp")
     tmp.write_text(text)
     os.replace(tmp, p)
+
+
+MASK_QUEUE = 8  # masks waiting for the writer thread (bounds memory)
+
+
+class MaskWriter:
+    """``bin%06d.png`` masks encoded on a thread (OpenCV drops the GIL), bounded queue."""
+
+    def __init__(self, folder: Path) -> None:
+        folder.mkdir(parents=True, exist_ok=True)
+        self.folder = folder
+        self.q: queue.Queue[tuple[int, np.ndarray] | None] = queue.Queue(maxsize=MASK_QUEUE)
+        self.err: Exception | None = None
+        self.th = threading.Thread(target=self._run, daemon=True, name="mask-writer")
+        self.th.start()
+
+    def _run(self) -> None:
+        while (item := self.q.get()) is not None:
+            num, mask = item
+            try:
+                cv2.imwrite(str(self.folder / f"bin{num:06d}.png"), mask,
+                            [cv2.IMWRITE_PNG_COMPRESSION, 1])
+            except Exception as e:  # pragma: no cover - disk errors
+                self.err = e
+
+    def put(self, num: int, mask: np.ndarray) -> None:
+        self.q.put((num, mask))
+
+    def close(self) -> None:
+        self.q.put(None)
+        self.th.join()
+        if self.err:
+            raise self.err

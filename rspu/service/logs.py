@@ -19,7 +19,7 @@ _CRED_RE = re.compile(r"(?P<scheme>[A-Za-z][A-Za-z0-9+.\-]*://)(?P<cred>[^/@\s:]
 
 
 def redact(text: str) -> str:
-    """Mask credentials in every URL inside ``text`` (the shared ``rspu.redact`` helper, plus a
+    """Mask credentials in every URL inside ``text`` (the shared ``rspu.service.redact`` helper, plus a
     last regex pass for ``user:pass@`` forms it might leave)."""
     try:
         from .redact import redact_text

@@ -1,12 +1,12 @@
 """The process boundary: the vision core runs in a spawned worker fed through shared memory.
 
-The daemon creates a ring of ``slots`` HxWx3 uint8 frames in one shared-memory segment up front,
+The supervisor creates a ring of ``slots`` HxWx3 uint8 frames in one shared-memory segment up front,
 copies a frame into a free slot and sends only ``(slot, seq, capture_ns)`` over a Pipe. The worker
 runs ``Pipeline.process`` on the slot in place and sends the TrackBatch + timings back, msgpack
 encoded with msgspec (no pickle, no frame copies across the boundary).
 
 ``WorkerProcess`` is one worker process plus a reader thread that turns the pipe into callbacks.
-Supervision policy (when to restart, budget) lives in the daemon; this module only provides the
+Supervision policy (when to restart, budget) lives in supervisor.py; this module only provides the
 mechanisms: start, submit, save background, stop, kill.
 """
 
@@ -81,6 +81,8 @@ class Fatal(msgspec.Struct, tag="fatal", array_like=True):
 
 ToWorker = Union[Job, Save, Stop]
 FromWorker = Union[Ready, Result, Saved, Fatal]
+
+
 def _enc_hook(obj: object) -> object:
     """numpy scalars/arrays that slip into a batch become plain Python values on the wire."""
     if isinstance(obj, np.generic):
@@ -283,7 +285,8 @@ class WorkerProcess:
     _ctx = mp.get_context("spawn")
 
     def __init__(self, cfg_bytes: bytes, ring: FrameRing, background_path: str,
-                 on_message: Callable[[object], None], on_exit: Callable[[int | None], None]) -> None:
+                 on_message: Callable[[FromWorker], None],
+                 on_exit: Callable[[int | None], None]) -> None:
         self._parent, child = self._ctx.Pipe(duplex=True)
         self.proc = self._ctx.Process(
             target=worker_main, name="rspu-worker", daemon=True,
