@@ -498,9 +498,13 @@ def _get(raw: dict, dotted: str) -> tuple[bool, object]:
 
 
 def _check_moved(raw: dict, file: str | None) -> None:
-    for old, new in MOVED.items():
-        if _get(raw, old)[0]:
-            raise ConfigError(old, f"moved to {new}", file)
+    """ConfigError for the first moved key; the reason also lists the others, so that an old
+    file can be fixed in one pass."""
+    moved = [(old, new) for old, new in MOVED.items() if _get(raw, old)[0]]
+    if moved:
+        (old, new), rest = moved[0], moved[1:]
+        more = f" (also {', '.join(f'{o} -> {n}' for o, n in rest)})" if rest else ""
+        raise ConfigError(old, f"moved to {new}{more}", file)
 
 
 def migrate(raw: dict) -> dict:
