@@ -23,10 +23,11 @@ import cv2
 import numpy as np
 
 from .. import config as config_mod
+from .. import measure
 from ..config import BackgroundConfig, Config
+from ..io.frames import decode_all
 from ..pipeline import Pipeline
 from ..vision.background import make_background
-from .. import measure
 from . import scenes
 from .offline import process_frames
 from .progress import Progress
@@ -178,16 +179,7 @@ def main(args: argparse.Namespace) -> int:
         return main_suite(args, methods)
     scene = Path(args.scene) if args.scene else scenes.scene(args.preset, args.seconds, args.seed)
     cfg = config_mod.load(scene / "site.toml")
-    frames, dec = [], []
-    cap = cv2.VideoCapture(str(scene / "video.mp4"))
-    while True:
-        t0 = time.perf_counter()
-        ok, img = cap.read()
-        if not ok or (args.max_frames and len(frames) >= args.max_frames):
-            break
-        dec.append(time.perf_counter() - t0)
-        frames.append(img)
-    cap.release()
+    frames, dec = decode_all(scene / "video.mp4", args.max_frames)
     if not frames:
         print(f"rspu bench: no frames in {scene / 'video.mp4'}")
         return 2
