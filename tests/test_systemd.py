@@ -1,0 +1,140 @@
+"""systemd integration: the sd_notify datagrams (systemd's side of NOTIFY_SOCKET played here) and
+the unit files, checked by systemd's own ``systemd-analyze verify``."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from rspu.service.notify import Notifier, notify, watchdog_interval
+
+ROOT = Path(__file__).resolve().parent.parent
+DEPLOY = ROOT / "deploy"
+
+
+class FakeSystemd:
+    """The receiving end of NOTIFY_SOCKET: a bound AF_UNIX datagram socket."""
+
+    def __init__(self, path: str | None = None, abstract: str | None = None) -> None:
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        if abstract:
+            self.sock.bind(b"\0" + abstract.encode())
+            self.env = "@" + abstract
+        else:
+            self.sock.bind(path)
+            self.env = path
+        self.sock.settimeout(2.0)
+
+    def recv(self) -> dict[str, str]:
+        data = self.sock.recv(4096).decode()
+        return dict(line.split("=", 1) for line in data.split("\n") if line)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def test_notify_path_socket(tmp_path):
+    sd = FakeSystemd(path=str(tmp_path / "notify"))
+    try:
+        n = Notifier(env={"NOTIFY_SOCKET": sd.env})
+        assert n.enabled
+        assert n.ready("fps 10.0")
+        assert sd.recv() == {"READY": "1", "STATUS": "fps 10.0"}
+        assert not n.ready()  # READY is sent once
+        assert n.watchdog() and sd.recv() == {"WATCHDOG": "1"}
+        assert n.status("a\nb") and sd.recv() == {"STATUS": "a b"}  # one line
+        assert n.stopping() and sd.recv() == {"STOPPING": "1", "STATUS": "stopping"}
+        n.close()
+    finally:
+        sd.close()
+
+
+def test_notify_abstract_socket():
+    name = f"rspu-test-{os.getpid()}"
+    sd = FakeSystemd(abstract=name)
+    try:
+        n = Notifier(env={"NOTIFY_SOCKET": "@" + name})
+        assert n.watchdog()
+        assert sd.recv() == {"WATCHDOG": "1"}
+    finally:
+        sd.close()
+
+
+def test_notify_without_systemd_is_a_noop(tmp_path, monkeypatch):
+    monkeypatch.delenv("NOTIFY_SOCKET", raising=False)
+    assert not notify(READY=1)
+    n = Notifier(env={})
+    assert not n.enabled and not n.watchdog()
+    # a socket that vanished: no exception, returns False
+    n = Notifier(env={"NOTIFY_SOCKET": str(tmp_path / "gone")})
+    assert not n.watchdog() and not n.watchdog()
+    assert not Notifier(env={"NOTIFY_SOCKET": "vsock:2:1"}).enabled
+
+
+def test_watchdog_usec_parsing():
+    pid = str(os.getpid())
+    assert watchdog_interval({"WATCHDOG_USEC": "10000000"}) == 5.0
+    assert watchdog_interval({"WATCHDOG_USEC": "10000000", "WATCHDOG_PID": pid}) == 5.0
+    assert watchdog_interval({"WATCHDOG_USEC": "10000000", "WATCHDOG_PID": "1"}) is None
+    for bad in ("", "0", "-5", "abc", "1.5"):
+        assert watchdog_interval({"WATCHDOG_USEC": bad}) is None
+    assert watchdog_interval({}) is None
+
+
+def _verify(tmp_path: Path, unit: str, instance: str | None = None) -> subprocess.CompletedProcess:
+    tool = shutil.which("systemd-analyze")
+    if tool is None:
+        pytest.skip("systemd-analyze not installed (Debian package systemd)")
+    # verify checks that ExecStart= binaries exist: point them at a stand-in executable
+    stub = tmp_path / "rspu"
+    stub.write_text("#!/bin/sh\nexit 0\n")
+    stub.chmod(0o755)
+    text = (DEPLOY / unit).read_text().replace("/usr/local/bin/rspu", str(stub))
+    (tmp_path / unit).write_text(text)
+    target = tmp_path / (unit.replace("@.", f"@{instance}.") if instance else unit)
+    return subprocess.run([tool, "verify", str(target)], capture_output=True, text=True,
+                          timeout=60, cwd=tmp_path)
+
+
+@pytest.mark.parametrize("unit,instance", [("rspu@.service", "north"), ("rspu.service", None)])
+def test_systemd_analyze_verify(tmp_path, unit, instance):
+    r = _verify(tmp_path, unit, instance)
+    out = (r.stdout + r.stderr).strip()
+    # verify exits 0 even on ignored (mis-spelt) settings: any output is a finding
+    assert r.returncode == 0 and not out, out
+
+
+def test_template_unit_contract():
+    text = (DEPLOY / "rspu@.service").read_text()
+    kv = {}
+    for line in text.splitlines():
+        if "=" in line and not line.lstrip().startswith("#"):
+            k, _, v = line.partition("=")
+            kv.setdefault(k.strip(), v.strip())
+    assert kv["Type"] == "notify" and int(kv["WatchdogSec"]) > 0
+    assert "/etc/rspu/%i.toml" in kv["ExecStart"] and "--state" in kv["ExecStart"]
+    assert kv["StateDirectory"] == "rspu/%i"
+    assert kv["RestartPreventExitStatus"] == "2"
+    # the hardening of the single-camera unit is all there
+    old = (DEPLOY / "rspu.service").read_text()
+    for key in ("NoNewPrivileges", "ProtectSystem", "ProtectHome", "PrivateTmp", "User"):
+        assert f"{key}=" in old and kv[key] == dict(
+            ln.split("=", 1) for ln in old.splitlines() if ln.startswith(f"{key}="))[key]
+    assert kv["ReadWritePaths"] == "/var/lib/rspu/%i"
+
+
+def test_systemd_analyze_catches_a_broken_unit(tmp_path):
+    """The verify test above would notice a mistake (guards against a silently passing tool)."""
+    tool = shutil.which("systemd-analyze")
+    if tool is None:
+        pytest.skip("systemd-analyze not installed (Debian package systemd)")
+    bad = (DEPLOY / "rspu@.service").read_text().replace("Type=notify", "Type=notifyy")
+    (tmp_path / "rspu@.service").write_text(bad.replace("/usr/local/bin/rspu", "/bin/true"))
+    r = subprocess.run([tool, "verify", str(tmp_path / "rspu@x.service")], capture_output=True,
+                       text=True, timeout=60)
+    assert "Type" in (r.stdout + r.stderr) or "type" in (r.stdout + r.stderr)
