@@ -1,0 +1,149 @@
+"""State directory: atomic writes, header with the camera fingerprint, corrupt/mismatched files set
+aside (never fatal), a full disk survived (real ENOSPC on a tiny tmpfs when mounting is allowed)."""
+
+from __future__ import annotations
+
+import logging
+import os
+import subprocess
+import uuid
+
+import numpy as np
+import pytest
+
+from rspu import config
+from rspu.service.state import StateStore, atomic_write, camera_fingerprint, decode, encode
+
+
+def _fp(**cam) -> str:
+    raw = {"camera": cam} if cam else {}
+    return camera_fingerprint(config.from_dict(raw))
+
+
+def test_roundtrip_arrays_and_dicts(tmp_path):
+    s = StateStore(tmp_path, _fp())
+    bg = np.random.default_rng(1).integers(0, 255, (48, 64, 3), dtype=np.uint8)
+    gain = np.linspace(0.5, 1.5, 12, dtype=np.float32).reshape(3, 4)
+    assert s.put("background", bg)
+    assert s.put("interp", {"lane_field": {"dirs": gain, "n": 3}, "sun": [0.1, -0.2, 0.97],
+                            "frames": 1234})
+    s2 = StateStore(tmp_path, _fp())  # a new process reads it at start
+    got = s2.get("background")
+    assert got.dtype == np.uint8 and np.array_equal(got, bg)
+    d = s2.get("interp")
+    assert np.array_equal(d["lane_field"]["dirs"], gain) and d["sun"] == [0.1, -0.2, 0.97]
+    assert s2.names() == ["background", "interp"]
+    assert s2.get("missing", "dflt") == "dflt"
+    assert not [p for p in os.listdir(tmp_path) if ".tmp-" in p]  # nothing half-written left
+
+
+def test_camera_fingerprint_follows_the_camera():
+    assert _fp() == _fp()
+    assert _fp() != _fp(width=800, height=800)
+    assert _fp() != _fp(tvec=[0.0, 0.0, 9.0])
+
+
+@pytest.mark.parametrize("damage", ["truncate", "flip", "garbage", "empty", "directory"])
+def test_corrupt_file_is_set_aside_not_fatal(tmp_path, damage, caplog):
+    s = StateStore(tmp_path, _fp())
+    s.put("gain", {"g": np.ones((4, 4), np.float32)})
+    p = s.path("gain")
+    data = p.read_bytes()
+    if damage == "truncate":
+        p.write_bytes(data[: len(data) // 2])
+    elif damage == "flip":
+        p.write_bytes(data[:-3] + bytes([data[-3] ^ 0xFF]) + data[-2:])
+    elif damage == "garbage":
+        p.write_bytes(os.urandom(300))
+    elif damage == "empty":
+        p.write_bytes(b"")
+    else:
+        p.unlink()
+        p.mkdir()
+    with caplog.at_level(logging.WARNING, "rspu.state"):
+        s2 = StateStore(tmp_path, _fp())
+        assert s2.get("gain") is None
+    assert len(s2.set_aside) == 1 and ".state.bad-" in s2.set_aside[0].name
+    assert not p.exists()
+    assert sum("set aside" in r.getMessage() for r in caplog.records) == 1
+    # and the store works again afterwards
+    assert s2.put("gain", {"g": 1}) and StateStore(tmp_path, _fp()).get("gain") == {"g": 1}
+
+
+def test_mismatched_camera_is_set_aside(tmp_path, caplog):
+    StateStore(tmp_path, _fp()).put("background", np.zeros((8, 8, 3), np.uint8))
+    with caplog.at_level(logging.WARNING, "rspu.state"):
+        s = StateStore(tmp_path, _fp(width=800, height=800))
+        assert s.get("background") is None
+    assert "another camera config" in caplog.text
+    assert len(list(tmp_path.glob("background.state.bad-*"))) == 1
+
+
+def test_set_aside_files_are_bounded(tmp_path):
+    for i in range(6):
+        (tmp_path / "x.state").write_bytes(b"junk")
+        s = StateStore(tmp_path, "fp")
+        assert s.get("x") is None
+    assert len(list(tmp_path.glob("x.state.bad-*"))) == 3
+
+
+def test_leftover_temporaries_are_cleaned(tmp_path):
+    (tmp_path / ".bg.state.tmp-123").write_bytes(b"half")
+    StateStore(tmp_path, "fp")
+    assert not list(tmp_path.glob(".*tmp-*"))
+
+
+def test_crash_between_write_and_rename_keeps_old_value(tmp_path, monkeypatch):
+    s = StateStore(tmp_path, "fp")
+    s.put("a", {"v": 1})
+
+    def boom(*a, **k):
+        raise KeyboardInterrupt  # the process dies between fsync and rename
+
+    monkeypatch.setattr(os, "replace", boom)
+    with pytest.raises(KeyboardInterrupt):
+        atomic_write(s.path("a"), encode("a", "fp", {"v": 2}))
+    monkeypatch.undo()
+    assert decode(s.path("a").read_bytes())[1] == {"v": 1}
+    assert not list(tmp_path.glob(".*tmp-*"))
+
+
+@pytest.fixture
+def tiny_fs(tmp_path):
+    """A 256 KiB tmpfs: a real ENOSPC. Skips where mounting is not allowed (not root)."""
+    d = tmp_path / f"tiny-{uuid.uuid4().hex[:6]}"
+    d.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(d)],
+                       capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs for a real ENOSPC: {r.stderr.strip()}")
+    try:
+        yield d
+    finally:
+        subprocess.run(["umount", "-l", str(d)], check=False)
+
+
+def test_disk_full_is_survived_and_retried(tiny_fs, caplog):
+    s = StateStore(tiny_fs / "state", "fp", retry_s=0.0)
+    small = np.zeros((16, 16), np.uint8)
+    assert s.put("small", small)
+    filler = tiny_fs / "filler"
+    with open(filler, "wb", buffering=0) as f:  # another process fills the disk
+        try:
+            while True:
+                f.write(b"\0" * 4096)
+                f.flush()
+        except OSError:
+            pass
+    big = np.ones((200, 200, 3), np.uint8)
+    with caplog.at_level(logging.WARNING, "rspu.state"):
+        assert not s.put("background", big)  # no exception
+        assert not s.put("background", big)
+    assert s.pending == ["background"] and s.write_errors >= 2
+    assert sum("disk full" in r.getMessage() for r in caplog.records) == 1  # warned once
+    assert np.array_equal(s.get("background"), big)  # newest value still served from memory
+    assert np.array_equal(StateStore(tiny_fs / "state", "fp").get("small"), small)  # old intact
+    assert not [p for p in os.listdir(tiny_fs / "state") if ".tmp-" in p]
+    filler.unlink()  # space comes back: the next flush writes it
+    assert s.flush()
+    assert np.array_equal(StateStore(tiny_fs / "state", "fp").get("background"), big)
