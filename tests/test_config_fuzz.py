@@ -1,0 +1,362 @@
+"""Bad configs, generated: every one exits 2 with the key path and never a traceback.
+
+The base is the shipped example (configs/site.example.toml, a complete site config). Hypothesis
+mutates one thing at a time: a value of the wrong type, a value outside the schema's declared
+bounds, NaN/inf anywhere a number is, an unknown key, a missing [site] or [camera]. The explicit
+cases the issue found (NaN K, NaN/inf rvec/tvec, tvec = 0, width = "960", max_range_m = inf, a
+directory / binary / unreadable / empty-named file) are listed separately, and a few run through
+real ``rspu`` subprocesses (check-config, run, replay) to see the real exit code and stderr.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import io
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import tomllib
+from pathlib import Path
+
+import msgspec.inspect as mi
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from rspu import cli, config
+
+ROOT = Path(__file__).resolve().parent.parent
+EXAMPLE = ROOT / "configs" / "site.example.toml"
+BASE = tomllib.loads(EXAMPLE.read_text())
+SETTINGS = settings(max_examples=120, deadline=None, derandomize=True,
+                    suppress_health_check=[HealthCheck.too_slow])
+
+
+# ----------------------------------------------------------------------------- helpers
+def check(raw: dict | None = None, text: str | None = None) -> tuple[int, str]:
+    """``rspu check-config`` in-process on a file holding ``raw``: (exit code, stderr)."""
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / "site.toml"
+        p.write_text(config.dumps_toml(raw) if text is None else text)
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+            rc = cli.run(["check-config", str(p)])  # any exception escaping = a traceback
+        return rc, err.getvalue()
+
+
+def leaves(d: dict, prefix: tuple = ()) -> list[tuple[tuple, object]]:
+    out = []
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out += leaves(v, prefix + (k,))
+        else:
+            out.append((prefix + (k,), v))
+    return out
+
+
+def with_value(raw: dict, path: tuple, value) -> dict:
+    d = copy.deepcopy(raw)
+    cur = d
+    for k in path[:-1]:
+        cur = cur.setdefault(k, {})
+    cur[path[-1]] = value
+    return d
+
+
+def dotted(path: tuple) -> str:
+    return ".".join(path)
+
+
+def _struct_of(t):
+    return getattr(t, "cls", None)
+
+
+def schema_leaves(cls=None, prefix: tuple = ()) -> list[tuple[tuple, object]]:
+    """(path, msgspec type info) of every scalar/list key of the schema."""
+    cls = cls or config.Config
+    out = []
+    for f in mi.type_info(cls).fields:
+        t = f.type
+        if isinstance(t, mi.StructType):
+            out += schema_leaves(t.cls, prefix + (f.encode_name,))
+        else:
+            out.append((prefix + (f.encode_name,), t))
+    return out
+
+
+SCHEMA = schema_leaves()
+NUMERIC = [(p, t) for p, t in SCHEMA if isinstance(t, (mi.IntType, mi.FloatType))]
+BOUNDED = [(p, t) for p, t in NUMERIC if any(getattr(t, a) is not None for a in ("ge", "gt", "le", "lt"))]
+# every number in the base, including those inside lists (K, D, rvec, tvec, ...)
+NUMBER_SITES = []
+for _p, _v in leaves(BASE):
+    if isinstance(_v, (int, float)) and not isinstance(_v, bool):
+        NUMBER_SITES.append((_p, None))
+    elif isinstance(_v, list):
+        for _i, _x in enumerate(_v):
+            if isinstance(_x, list):
+                NUMBER_SITES += [(_p, (_i, _j)) for _j, _y in enumerate(_x) if isinstance(_y, (int, float))]
+            elif isinstance(_x, (int, float)) and not isinstance(_x, bool):
+                NUMBER_SITES.append((_p, (_i,)))
+for _p, _t in NUMERIC:  # numbers the example leaves at their default
+    if _p not in {q for q, _ in NUMBER_SITES}:
+        NUMBER_SITES.append((_p, None))
+
+
+def assert_rejected(rc: int, err: str, *keys: str) -> None:
+    assert rc == 2, f"exit {rc}, stderr: {err!r}"
+    assert "Traceback" not in err, err
+    assert any(k in err for k in keys), f"key path {keys} not in: {err!r}"
+
+
+def test_base_is_valid():
+    assert check(BASE)[0] == 0
+
+
+# ----------------------------------------------------------------------------- generated
+def wrong_type_for(v):
+    """Values whose TOML type differs from v's (numeric strings included: width = "960")."""
+    texts = st.one_of(st.text(st.characters(blacklist_categories=("Cc", "Cs")), max_size=8), st.sampled_from(["960", "1.5", "nan", "true", ""]))
+    tables = st.just({"x": 1})
+    if isinstance(v, bool):
+        return st.one_of(st.integers(-3, 3), texts, st.just([True]), tables)
+    if isinstance(v, int):
+        return st.one_of(texts, st.booleans(), st.floats(0.1, 99.9).filter(lambda x: x != int(x)),
+                         st.just([v]), tables)
+    if isinstance(v, float):
+        return st.one_of(texts, st.booleans(), st.just([v]), tables)
+    if isinstance(v, str):
+        return st.one_of(st.integers(), st.floats(allow_nan=False), st.booleans(),
+                         st.just([v]) if v else st.just([1]), tables)
+    if isinstance(v, list):
+        bad_item = st.one_of(st.text(st.characters(blacklist_categories=("Cc", "Cs")), max_size=4), st.booleans(), st.just({"x": 1}))
+        return st.one_of(st.integers(), texts, st.booleans(), tables,
+                         st.lists(bad_item, min_size=1, max_size=3))
+    return st.just(None)
+
+
+LEAVES = [(p, v) for p, v in leaves(BASE)]
+
+
+@st.composite
+def wrong_type_case(draw):
+    path, v = draw(st.sampled_from(LEAVES))
+    return path, draw(wrong_type_for(v))
+
+
+@SETTINGS
+@given(wrong_type_case())
+def test_wrong_type_exits_2_with_key_path(case):
+    path, bad = case
+    rc, err = check(with_value(BASE, path, bad))
+    assert_rejected(rc, err, dotted(path))
+
+
+def BASE_GET(path):
+    cur = BASE
+    for k in path:
+        cur = cur[k]
+    return cur
+
+
+@st.composite
+def out_of_bounds_case(draw):
+    path, t = draw(st.sampled_from(BOUNDED))
+    integer = isinstance(t, mi.IntType)
+    choices = []
+    if t.ge is not None:
+        choices.append(t.ge - (1 if integer else draw(st.floats(1e-3, 1e6))))
+    if t.gt is not None:
+        choices.append(t.gt - (0 if not integer else 0) - (0 if integer else draw(st.floats(0, 1e6))))
+    if t.le is not None:
+        choices.append(t.le + (1 if integer else draw(st.floats(1e-3, 1e12))))
+    if t.lt is not None:
+        choices.append(t.lt + (0 if integer else draw(st.floats(0, 1e6))))
+    choices.append(-1e300 if not integer else -(10 ** 12))
+    v = draw(st.sampled_from(choices))
+    if integer:
+        v = int(v)
+    in_bounds = ((t.ge is None or v >= t.ge) and (t.gt is None or v > t.gt)
+                 and (t.le is None or v <= t.le) and (t.lt is None or v < t.lt))
+    return path, v, in_bounds
+
+
+@SETTINGS
+@given(out_of_bounds_case())
+def test_out_of_bounds_exits_2_with_key_path(case):
+    path, v, in_bounds = case
+    if in_bounds:  # -1e300 on a field without a lower bound
+        return
+    rc, err = check(with_value(BASE, path, v))
+    assert_rejected(rc, err, dotted(path))
+
+
+@SETTINGS
+@given(st.sampled_from(NUMBER_SITES), st.sampled_from([math.nan, math.inf, -math.inf]))
+def test_nan_inf_anywhere_exits_2_with_key_path(site, bad):
+    path, idx = site
+    if idx is None:
+        raw = with_value(BASE, path, bad)
+    else:
+        lst = copy.deepcopy(BASE_GET(path))
+        if len(idx) == 1:
+            lst[idx[0]] = bad
+        else:
+            lst[idx[0]][idx[1]] = bad
+        raw = with_value(BASE, path, lst)
+    rc, err = check(raw)
+    assert_rejected(rc, err, dotted(path))
+
+
+SECTIONS = [k for k, v in BASE.items() if isinstance(v, dict)]
+
+
+@SETTINGS
+@given(st.sampled_from(SECTIONS + [None]),
+       st.from_regex(r"[a-z][a-z_]{0,12}", fullmatch=True),
+       st.one_of(st.integers(), st.text(st.characters(blacklist_categories=("Cc", "Cs")), max_size=5), st.booleans()))
+def test_unknown_key_exits_2_with_key_path(section, key, value):
+    known = set(BASE.get(section, BASE) if section else BASE) | {p[0] for p, _ in SCHEMA}
+    names = {p[-1] for p, _ in SCHEMA if (p[0] == section if section else len(p) == 1)}
+    if key in known or key in names or (section and key in {p[1] for p, _ in SCHEMA if p[0] == section and len(p) > 2}):
+        return
+    raw = copy.deepcopy(BASE)
+    (raw[section] if section else raw)[key] = value
+    rc, err = check(raw)
+    assert_rejected(rc, err, f"{section}.{key}" if section else key)
+
+
+@pytest.mark.parametrize("section", ["site", "camera"])
+def test_site_config_without_site_or_camera_exits_2(section):
+    """A config without [camera] or [site] would silently publish positions computed with a
+    built-in default camera and origin."""
+    raw = copy.deepcopy(BASE)
+    del raw[section]
+    rc, err = check(raw)
+    assert_rejected(rc, err, section)
+
+
+@SETTINGS
+@given(st.sets(st.sampled_from(SECTIONS), min_size=1))
+def test_missing_sections_only_site_and_camera_are_required(drop):
+    raw = {k: v for k, v in BASE.items() if k not in drop}
+    rc, err = check(raw)
+    if {"site", "camera"} & drop:
+        assert_rejected(rc, err, *({"site", "camera"} & drop))
+    else:
+        assert rc == 0, err
+
+
+# ----------------------------------------------------------------------------- the issue's list
+ISSUE_CASES = {
+    "K fx NaN": (("camera", "K"), [[math.nan, 0.0, 479.5], [0.0, 310.0, 479.5], [0.0, 0.0, 1.0]]),
+    "K cx NaN": (("camera", "K"), [[310.0, 0.0, math.nan], [0.0, 310.0, 479.5], [0.0, 0.0, 1.0]]),
+    "K cy inf": (("camera", "K"), [[310.0, 0.0, 479.5], [0.0, 310.0, math.inf], [0.0, 0.0, 1.0]]),
+    "rvec NaN": (("camera", "rvec"), [math.nan, 0.0, 0.0]),
+    "rvec inf": (("camera", "rvec"), [3.14, math.inf, 0.0]),
+    "tvec NaN": (("camera", "tvec"), [0.0, 0.0, math.nan]),
+    "tvec -inf": (("camera", "tvec"), [0.0, -math.inf, 9.5]),
+    "tvec zero (camera on the road)": (("camera", "tvec"), [0.0, 0.0, 0.0]),
+    "width string": (("camera", "width"), "960"),
+    "height float": (("camera", "height"), 960.5),
+    "max_range_m inf": (("roi", "max_range_m"), math.inf),
+    "fps NaN": (("fps",), math.nan),
+    "D too short": (("camera", "D"), [0.0, 0.0, 0.0]),
+    "latitude string": (("site", "latitude"), "33.9"),
+    "realtime string": (("source", "realtime"), "true"),
+}
+
+
+@pytest.mark.parametrize("name", list(ISSUE_CASES))
+def test_issue_cases_exit_2(name):
+    path, v = ISSUE_CASES[name]
+    rc, err = check(with_value(BASE, path, v))
+    assert_rejected(rc, err, dotted(path))
+
+
+def test_d_length_message_says_exactly_4():
+    rc, err = check(with_value(BASE, ("camera", "D"), [0.0, 0.0, 0.0]))
+    assert rc == 2 and "camera.D" in err and ">= 4" not in err and "4" in err
+
+
+# ----------------------------------------------------------------------------- files, real CLI
+def _rspu(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    return subprocess.run([sys.executable, "-m", "rspu", *args], capture_output=True, text=True,
+                          timeout=timeout, env=env, cwd=ROOT)
+
+
+def _bad_file(kind: str, tmp: Path) -> Path:
+    p = tmp / "site.toml"
+    if kind == "directory":
+        p.mkdir()
+    elif kind == "binary":
+        p.write_bytes(bytes(range(256)) * 8)
+    elif kind == "latin1":
+        p.write_bytes('[site]\nid = "caf\xe9"\n'.encode("latin-1"))
+    elif kind == "unreadable":
+        p.write_text(EXAMPLE.read_text())
+        p.chmod(0)
+    elif kind == "missing":
+        pass
+    elif kind == "empty":
+        p.write_text("")
+    elif kind == "invalid toml":
+        p.write_text("[site\nid = 1\n")
+    return p
+
+
+def _unreadable_applies() -> bool:
+    # root reads mode-0 files: emulate the unit's unprivileged user by dropping to nobody
+    return os.geteuid() != 0
+
+
+FILE_KINDS = ["directory", "binary", "latin1", "unreadable", "missing", "empty", "invalid toml"]
+
+
+@pytest.mark.parametrize("kind", FILE_KINDS)
+def test_bad_file_in_process(tmp_path, kind):
+    p = _bad_file(kind, tmp_path)
+    err = io.StringIO()
+    if kind == "unreadable" and os.geteuid() == 0:
+        pytest.skip("root reads mode-0 files; the subprocess test runs this as nobody")
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        rc = cli.run(["check-config", str(p)])
+    assert_rejected(rc, err.getvalue(), str(p))
+
+
+def _as_nobody():
+    if os.geteuid() == 0:
+        import pwd
+
+        nobody = pwd.getpwnam("nobody")
+        return lambda: (os.setgid(nobody.pw_gid), os.setuid(nobody.pw_uid))
+    return None
+
+
+@pytest.mark.parametrize("cmd", ["check-config", "run", "replay"])
+@pytest.mark.parametrize("kind", ["directory", "binary", "unreadable"])
+def test_bad_file_real_cli(tmp_path, cmd, kind):
+    tmp_path.chmod(0o755)
+    p = _bad_file(kind, tmp_path)
+    args = {"check-config": [str(p)], "run": ["--config", str(p)],
+            "replay": ["--config", str(p), "--out", str(tmp_path / "t.jsonl"), str(tmp_path / "none.mp4")]}[cmd]
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    r = subprocess.run([sys.executable, "-m", "rspu", cmd, *args], capture_output=True, text=True,
+                       timeout=120, env=env, cwd="/", preexec_fn=_as_nobody() if kind == "unreadable" else None)
+    assert_rejected(r.returncode, r.stderr, str(p))
+
+
+@pytest.mark.parametrize("cmd", ["run", "replay"])
+def test_site_config_without_camera_real_cli(tmp_path, cmd):
+    raw = copy.deepcopy(BASE)
+    del raw["camera"]
+    p = tmp_path / "site.toml"
+    p.write_text(config.dumps_toml(raw))
+    args = ["--config", str(p)] + (["--out", str(tmp_path / "t.jsonl"), str(tmp_path / "none.mp4")]
+                                   if cmd == "replay" else [])
+    r = _rspu(cmd, *args)
+    assert_rejected(r.returncode, r.stderr, "camera")
