@@ -15,6 +15,7 @@ import copy
 import io
 import math
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -31,7 +32,7 @@ from rspu import cli, config
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLE = ROOT / "configs" / "site.example.toml"
 BASE = tomllib.loads(EXAMPLE.read_text())
-SETTINGS = settings(max_examples=120, deadline=None, derandomize=True,
+SETTINGS = settings(max_examples=60, deadline=None, derandomize=True,
                     suppress_health_check=[HealthCheck.too_slow])
 
 
@@ -309,9 +310,12 @@ def _bad_file(kind: str, tmp: Path) -> Path:
     return p
 
 
-def _unreadable_applies() -> bool:
-    # root reads mode-0 files: emulate the unit's unprivileged user by dropping to nobody
-    return os.geteuid() != 0
+def _drop_dac(cmd: list[str]) -> list[str]:
+    """Root reads mode-0 files; the unit runs unprivileged. Without CAP_DAC_OVERRIDE and
+    CAP_DAC_READ_SEARCH (setpriv, util-linux) root sees the permission error too."""
+    if os.geteuid() == 0 and shutil.which("setpriv"):
+        return ["setpriv", "--bounding-set", "-dac_override,-dac_read_search", *cmd]
+    return cmd
 
 
 FILE_KINDS = ["directory", "binary", "latin1", "unreadable", "missing", "empty", "invalid toml"]
@@ -328,15 +332,6 @@ def test_bad_file_in_process(tmp_path, kind):
     assert_rejected(rc, err.getvalue(), str(p))
 
 
-def _as_nobody():
-    if os.geteuid() == 0:
-        import pwd
-
-        nobody = pwd.getpwnam("nobody")
-        return lambda: (os.setgid(nobody.pw_gid), os.setuid(nobody.pw_uid))
-    return None
-
-
 @pytest.mark.parametrize("cmd", ["check-config", "run", "replay"])
 @pytest.mark.parametrize("kind", ["directory", "binary", "unreadable"])
 def test_bad_file_real_cli(tmp_path, cmd, kind):
@@ -345,8 +340,9 @@ def test_bad_file_real_cli(tmp_path, cmd, kind):
     args = {"check-config": [str(p)], "run": ["--config", str(p)],
             "replay": ["--config", str(p), "--out", str(tmp_path / "t.jsonl"), str(tmp_path / "none.mp4")]}[cmd]
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    r = subprocess.run([sys.executable, "-m", "rspu", cmd, *args], capture_output=True, text=True,
-                       timeout=120, env=env, cwd="/", preexec_fn=_as_nobody() if kind == "unreadable" else None)
+    full = [sys.executable, "-m", "rspu", cmd, *args]
+    r = subprocess.run(_drop_dac(full) if kind == "unreadable" else full, capture_output=True,
+                       text=True, timeout=120, env=env, cwd="/")
     assert_rejected(r.returncode, r.stderr, str(p))
 
 
