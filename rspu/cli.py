@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "latency": ("rspu.latency", "measure the live service's capture->receive latency end to end"),
     "echo": ("rspu.echo", "subscribe to a site's tracks over Zenoh and print them"),
     "calibrate": ("rspu.calibrate", "estimate the camera pose/intrinsics and check it on a frame"),
+    "router": ("rspu.cmd.router", "run a Zenoh router session that units and vehicles connect to"),
     "check-config": ("rspu.cli", "validate a config file: exit 0 if good, 2 if not"),
 }
 
