@@ -34,6 +34,9 @@ def keys(site_id: str) -> dict[str, str]:
     return {"tracks": f"{base}/tracks", "status": f"{base}/status", "alive": f"{base}/alive"}
 
 
+RECONNECT_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
+
+
 def zenoh_config(zc: ZenohCfg, *, listen: bool = True) -> zenoh.Config:
     """Our section on top of an optional Zenoh config file (the file is applied first)."""
     conf = zenoh.Config.from_file(zc.config_file) if zc.config_file else zenoh.Config()
@@ -43,6 +46,15 @@ def zenoh_config(zc: ZenohCfg, *, listen: bool = True) -> zenoh.Config:
     if zc.connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(zc.connect)))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(zc.multicast_scouting)))
+    # Zenoh's default reconnect backoff grows to 4 s: after a router restart (or a cut link) the
+    # unit would publish into the void for up to 4 s. Retry every <= 1 s unless the config file
+    # chose its own backoff.
+    try:
+        unset = json.loads(conf.get_json("connect/retry")) is None
+    except Exception:  # noqa: BLE001 - key unknown to this Zenoh version
+        unset = False
+    if unset:
+        conf.insert_json5("connect/retry", json.dumps(RECONNECT_RETRY))
     return conf
 
 
