@@ -160,9 +160,9 @@ class Topology:
                                 *spec.split()], check=True, capture_output=True, timeout=10)
 
     def close(self) -> None:
-        for p in self.procs:
+        for p in reversed(self.procs):  # SIGTERM first: daemons clean up their shared memory
             try:
-                self.stop(p, signal.SIGKILL, timeout=5)
+                self.stop(p, signal.SIGTERM, timeout=8)
             except Exception:  # noqa: BLE001 - cleanup goes on
                 pass
         for ns in self.ns.values():

@@ -30,6 +30,7 @@ from test_daemon import make_video, write_config
 
 ROOT = Path(__file__).resolve().parent.parent
 SIZE, FPS = 160, 10
+ROUTER_DOWN_S = 6.0
 RESULTS: dict[str, object] = {}
 
 _reason = can_create_namespaces()
@@ -239,14 +240,13 @@ def test_vehicle_link_partition_10s_is_survived(net):
 
 def test_router_restart_is_survived(net):
     Topology.stop(net.router, signal.SIGKILL)
-    t_kill = time.time_ns()
-    time.sleep(3.0)
+    time.sleep(ROUTER_DOWN_S)  # longer than Zenoh's default 4 s reconnect backoff cap
     net.start_router()
     t_back = time.time_ns()
     ok = wait_until(lambda: all(_first_fresh_after(net, t_back, s) is not None
                                 for s in ("site-a", "site-b")), 20, 0.05)
     resume = {s: _first_fresh_after(net, t_back, s) for s in ("site-a", "site-b")}
-    RESULTS["router_restart"] = {"down_s": 3.0, "resume_s": {k: None if v is None else round(v, 2)
+    RESULTS["router_restart"] = {"down_s": ROUTER_DOWN_S, "resume_s": {k: None if v is None else round(v, 2)
                                                              for k, v in resume.items()}}
     assert ok, (resume, net.logs())
     assert max(resume.values()) <= 2.0, resume
