@@ -1,0 +1,230 @@
+"""Faults against the real daemon (``rspu run`` subprocesses, real Zenoh sessions), each with the
+recovery time it measured. Figures are printed (``-s``) and, with RSPU_RELIABILITY_JSON=path,
+stored for the README reliability table (tools/reliability.py)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from test_daemon import (REPO, Watcher, free_port, make_video, scrape, shm_segments, start_daemon,
+                         stop_daemon, wait_for, write_config)
+from zenoh_fixture import zconf
+
+FIGURES: dict[str, float] = {}
+
+
+def record(key: str, value: float) -> None:
+    FIGURES[key] = round(value, 3)
+    print(f"\nRELIABILITY {key} = {value:.3f}")
+    out = os.environ.get("RSPU_RELIABILITY_JSON")
+    if out:
+        try:
+            d = json.loads(Path(out).read_text())
+        except (OSError, ValueError):
+            d = {}
+        d.setdefault("faults", {})[key] = round(value, 3)
+        Path(out).write_text(json.dumps(d, indent=1))
+
+
+def _log(tmp: Path) -> str:
+    return (tmp / "daemon.log").read_text(errors="replace")
+
+
+class Unit:
+    """A daemon in peer mode on a looped clip, with a subscriber session."""
+
+    def __init__(self, tmp: Path, size: int = 320, site: str = "f", worker: dict | None = None,
+                 extra: dict | None = None, source: dict | None = None, env: dict | None = None):
+        self.tmp = tmp
+        self.ep = f"tcp/127.0.0.1:{free_port()}"
+        self.mport = free_port()
+        video = make_video(tmp / "v.mp4", size, 3.0)
+        ex = {"background": {"bootstrap_frames": 5}}
+        ex.update(extra or {})
+        self.cfg = write_config(tmp, video, size, metrics=f"127.0.0.1:{self.mport}", site=site,
+                                source={"loop": True, **(source or {})}, worker=worker or {},
+                                zenoh_sec={"mode": "peer", "listen": [self.ep], "connect": []},
+                                extra=ex)
+        self.site = site
+        self.proc = None
+        self.sess = None
+        self.w = None
+
+    def start(self, *args: str) -> "Unit":
+        self.proc = start_daemon(self.cfg, self.tmp / "daemon.log", *args)
+        self.sess = zenoh.open(zconf("peer", connect=[self.ep]))
+        self.w = Watcher(self.sess, self.site)
+        assert wait_for(lambda: len(self.w.samples) >= 10, 40), _log(self.tmp)
+        return self
+
+    def worker(self) -> dict:
+        return (self.w.status() or {}).get("worker", {})
+
+    def close(self) -> None:
+        if self.sess is not None:
+            self.sess.close()
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+
+
+def _first_batch_after(w: Watcher, t_ns: int, timeout: float) -> float | None:
+    """Seconds from t_ns to the first batch captured after t_ns (i.e. from a live worker)."""
+    def fresh():
+        return [t for t, b in w.batches() if b.capture_ns >= t_ns]
+    if not wait_for(lambda: fresh(), timeout, 0.01):
+        return None
+    return (min(fresh()) - t_ns) / 1e9
+
+
+def test_worker_sigkill_is_replaced_within_2s(tmp_path):
+    u = Unit(tmp_path, site="kill")
+    try:
+        u.start()
+        times = []
+        for _ in range(2):
+            pid = u.worker()["pid"]
+            t = time.time_ns()
+            os.kill(pid, signal.SIGKILL)
+            dt = _first_batch_after(u.w, t, 20)
+            assert dt is not None, _log(tmp_path)
+            times.append(dt)
+            assert u.worker()["pid"] != pid
+            time.sleep(1.0)
+        record("worker_sigkill_to_publishing_s", max(times))
+        assert max(times) <= 2.0, times
+        assert u.proc.poll() is None
+        m = scrape(u.mport)
+        assert m["rspu_worker_restarts_total"] == 2 and m["rspu_worker_healthy"] == 1
+        assert stop_daemon(u.proc) < 3.0 and u.proc.returncode == 0
+        assert shm_segments(u.proc.pid) == []
+    finally:
+        u.close()
+
+
+def test_worker_hang_shows_within_1s_and_is_replaced_within_2s(tmp_path):
+    u = Unit(tmp_path, site="hang")
+    try:
+        u.start()
+        pid = u.worker()["pid"]
+        t = time.time_ns()
+        os.kill(pid, signal.SIGSTOP)
+
+        def unhealthy():
+            try:
+                return scrape(u.mport)["rspu_worker_healthy"] == 0
+            except OSError:
+                return False
+
+        assert wait_for(unhealthy, 10, 0.02), _log(tmp_path)
+        t_seen = time.time_ns()
+        shown = (t_seen - t) / 1e9
+        dt = _first_batch_after(u.w, t_seen, 20)
+        try:
+            os.kill(pid, signal.SIGCONT)
+        except ProcessLookupError:
+            pass  # already killed by the daemon
+        assert dt is not None, _log(tmp_path)
+        record("worker_hang_visible_in_health_s", shown)
+        record("worker_hang_declared_to_publishing_s", dt)
+        assert shown <= 1.0, shown
+        assert dt <= 2.0, dt
+        assert u.proc.poll() is None
+        st = u.w.status()
+        assert st["worker"]["restarts"] == 1 and st["worker"]["pid"] != pid
+        assert stop_daemon(u.proc) < 3.0 and u.proc.returncode == 0
+    finally:
+        u.close()
+
+
+def _zenoh_shm_files() -> set[str]:
+    return {n for n in os.listdir("/dev/shm") if n.endswith(".zenoh")}
+
+
+def _in_use(names: set[str]) -> set[str]:
+    """Those still mapped or open by a live process (other programs on this machine use Zenoh
+    too: only files nobody holds are leftovers)."""
+    held = set()
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        for what in ("maps",):
+            try:
+                text = open(f"/proc/{pid}/{what}").read()
+            except OSError:
+                continue
+            held |= {n for n in names if n in text}
+        try:
+            for fd in os.listdir(f"/proc/{pid}/fd"):
+                try:
+                    t = os.readlink(f"/proc/{pid}/fd/{fd}")
+                except OSError:
+                    continue
+                if t.startswith("/dev/shm/"):
+                    held.add(t[len("/dev/shm/"):])
+        except OSError:
+            pass
+    return held & names
+
+
+def test_daemon_sigkill_then_restart_leaves_nothing_in_dev_shm(tmp_path):
+    before = _zenoh_shm_files()
+    u = Unit(tmp_path, site="dk")
+    try:
+        u.start()
+        pid = u.proc.pid
+        wpid = u.worker()["pid"]
+        assert shm_segments(pid)
+        u.proc.kill()
+        u.proc.wait()
+        # the orphaned worker notices and exits by itself
+        assert wait_for(lambda: not os.path.exists(f"/proc/{wpid}") or
+                        open(f"/proc/{wpid}/stat").read().split()[2] == "Z", 5), "worker orphaned"
+        u.sess.close()
+        u.sess = None
+        t0 = time.monotonic()
+        u.start()  # the same unit again (same config, same ports)
+        record("daemon_sigkill_restart_to_publishing_s", time.monotonic() - t0)
+        assert shm_segments(pid) == [], "the killed daemon's ring is still in /dev/shm"
+        new = u.proc.pid
+        assert stop_daemon(u.proc) < 3.0 and u.proc.returncode == 0
+        assert shm_segments(new) == []
+        u.sess.close()
+        u.sess = None
+        # `rspu echo` (a subscriber process) leaves no Zenoh files behind either
+        u2 = Unit(tmp_path / "e", site="echo") if (tmp_path / "e").mkdir() is None else None
+        u2.start()
+        r = subprocess.run([sys.executable, "-m", "rspu", "echo", "echo", "-e", u2.ep, "-n", "3",
+                            "--quiet"], capture_output=True, text=True, timeout=60, cwd=REPO)
+        assert r.returncode == 0, r.stderr
+        assert stop_daemon(u2.proc) < 3.0
+        u2.close()
+        time.sleep(0.5)
+        left = _zenoh_shm_files() - before
+        left -= _in_use(left)
+        assert not left, f"Zenoh shared-memory files left in /dev/shm: {left}"
+    finally:
+        u.close()
+
+
+def test_zenoh_port_in_use_at_start_exits_2_with_a_clear_message(tmp_path):
+    video = make_video(tmp_path / "v.mp4", 64, 0.5)
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen(1)
+        port = busy.getsockname()[1]
+        cfg = write_config(tmp_path, video, 64, metrics="",
+                           zenoh_sec={"mode": "peer", "listen": [f"tcp/127.0.0.1:{port}"]})
+        r = subprocess.run([sys.executable, "-m", "rspu", "run", "--config", str(cfg)],
+                           capture_output=True, text=True, timeout=30, cwd=REPO)
+    assert r.returncode == 2, r.stderr
+    assert f"127.0.0.1:{port}" in r.stderr and "in use" in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr
