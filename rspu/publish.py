@@ -55,7 +55,21 @@ def zenoh_config(zc: ZenohCfg, *, listen: bool = True) -> zenoh.Config:
         unset = False
     if unset:
         conf.insert_json5("connect/retry", json.dumps(RECONNECT_RETRY))
+    disable_shared_memory(conf, zc.config_file)
     return conf
+
+
+def disable_shared_memory(conf: zenoh.Config, config_file: str = "") -> None:
+    """Zenoh's shared-memory transport creates a ``/dev/shm/<n>.zenoh`` file per session that is
+    never removed (not on close, not at exit). Our batches are a few KB over the network anyway:
+    off, unless the operator's Zenoh config file configures ``shared_memory`` itself."""
+    if config_file:
+        try:
+            if "shared_memory" in open(config_file, encoding="utf-8", errors="replace").read():
+                return
+        except OSError:
+            pass
+    conf.insert_json5("transport/shared_memory/enabled", "false")
 
 
 class PublishError(Exception):

@@ -21,6 +21,7 @@ def main() -> int:
     c.insert_json5("mode", '"client"')
     c.insert_json5("connect/endpoints", json.dumps([ep]))
     c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("transport/shared_memory/enabled", "false")
     # a vehicle that loses its link retries often, so it is back soon after the link
     c.insert_json5("connect/timeout_ms", "-1")
     c.insert_json5("connect/exit_on_failure", "false")

@@ -151,28 +151,33 @@ def _zenoh_shm_files() -> set[str]:
     return {n for n in os.listdir("/dev/shm") if n.endswith(".zenoh")}
 
 
-def _in_use(names: set[str]) -> set[str]:
-    """Those still mapped or open by a live process (other programs on this machine use Zenoh
-    too: only files nobody holds are leftovers)."""
-    held = set()
+def _holders(names: set[str]) -> dict[str, set[int]]:
+    """Which live processes map or hold each file (other programs on this machine use Zenoh
+    too: a file is ours only if our process holds it, a leftover only if nobody does)."""
+    out: dict[str, set[int]] = {n: set() for n in names}
     for pid in filter(str.isdigit, os.listdir("/proc")):
-        for what in ("maps",):
-            try:
-                text = open(f"/proc/{pid}/{what}").read()
-            except OSError:
-                continue
-            held |= {n for n in names if n in text}
+        try:
+            text = open(f"/proc/{pid}/maps").read()
+        except OSError:
+            continue
+        for n in names:
+            if n in text:
+                out[n].add(int(pid))
         try:
             for fd in os.listdir(f"/proc/{pid}/fd"):
                 try:
                     t = os.readlink(f"/proc/{pid}/fd/{fd}")
                 except OSError:
                     continue
-                if t.startswith("/dev/shm/"):
-                    held.add(t[len("/dev/shm/"):])
+                if t.startswith("/dev/shm/") and t[9:] in out:
+                    out[t[9:]].add(int(pid))
         except OSError:
             pass
-    return held & names
+    return out
+
+
+def _created_by(pid: int, before: set[str]) -> set[str]:
+    return {n for n, h in _holders(_zenoh_shm_files() - before).items() if pid in h}
 
 
 def test_daemon_sigkill_then_restart_leaves_nothing_in_dev_shm(tmp_path):
@@ -183,6 +188,9 @@ def test_daemon_sigkill_then_restart_leaves_nothing_in_dev_shm(tmp_path):
         pid = u.proc.pid
         wpid = u.worker()["pid"]
         assert shm_segments(pid)
+        # Zenoh's shared-memory transport would leave a /dev/shm/<n>.zenoh per session, never
+        # removed after a SIGKILL: the daemon turns it off, so it creates none
+        assert not _created_by(pid, before), "the daemon's Zenoh session created a .zenoh file"
         u.proc.kill()
         u.proc.wait()
         # the orphaned worker notices and exits by itself
@@ -202,14 +210,17 @@ def test_daemon_sigkill_then_restart_leaves_nothing_in_dev_shm(tmp_path):
         # `rspu echo` (a subscriber process) leaves no Zenoh files behind either
         u2 = Unit(tmp_path / "e", site="echo") if (tmp_path / "e").mkdir() is None else None
         u2.start()
-        r = subprocess.run([sys.executable, "-m", "rspu", "echo", "echo", "-e", u2.ep, "-n", "3",
-                            "--quiet"], capture_output=True, text=True, timeout=60, cwd=REPO)
-        assert r.returncode == 0, r.stderr
+        echo = subprocess.Popen([sys.executable, "-m", "rspu", "echo", "echo", "-e", u2.ep, "-n",
+                                 "20", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True, cwd=REPO)
+        time.sleep(1.0)
+        assert not _created_by(echo.pid, before), "rspu echo created a .zenoh file"
+        out, err = echo.communicate(timeout=60)
+        assert echo.returncode == 0, err
         assert stop_daemon(u2.proc) < 3.0
         u2.close()
         time.sleep(0.5)
-        left = _zenoh_shm_files() - before
-        left -= _in_use(left)
+        left = {n for n, h in _holders(_zenoh_shm_files() - before).items() if not h}
         assert not left, f"Zenoh shared-memory files left in /dev/shm: {left}"
     finally:
         u.close()

@@ -55,6 +55,9 @@ def build_config(args: argparse.Namespace):
     if args.connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(args.connect)))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(args.multicast)))
+    from ..publish import disable_shared_memory
+
+    disable_shared_memory(conf, args.config)
     return conf, listen
 
 
