@@ -138,3 +138,47 @@ def test_systemd_analyze_catches_a_broken_unit(tmp_path):
     r = subprocess.run([tool, "verify", str(tmp_path / "rspu@x.service")], capture_output=True,
                        text=True, timeout=60)
     assert "Type" in (r.stdout + r.stderr) or "type" in (r.stdout + r.stderr)
+
+
+def test_flow_watchdog_policy(tmp_path):
+    from rspu.service.notify import FlowWatchdog
+
+    sd = FakeSystemd(path=str(tmp_path / "n"))
+    try:
+        wd = FlowWatchdog(Notifier(env={"NOTIFY_SOCKET": sd.env}), interval_s=0.5, stale_s=2.0)
+        t = 100.0
+        assert wd.tick(t, worker_ok=True, source_up=True, last_result_age=0.1)
+        assert sd.recv() == {"WATCHDOG": "1"}
+        assert not wd.tick(t + 0.2, worker_ok=True, source_up=True, last_result_age=0.1)  # rate
+        # hung worker: no pings however long
+        assert not any(wd.tick(t + 1 + i, worker_ok=False, source_up=True, last_result_age=0.1)
+                       for i in range(5))
+        # frames arrive but nothing is published (stuck pipeline): no pings
+        assert not wd.tick(t + 10, worker_ok=True, source_up=True, last_result_age=5.0)
+        # camera outage: reported elsewhere, pings go on
+        assert wd.tick(t + 11, worker_ok=True, source_up=False, last_result_age=60.0)
+        assert wd.pings == 2
+    finally:
+        sd.close()
+
+
+def test_sweep_stale_rings(tmp_path):
+    import subprocess
+    import sys
+
+    from rspu.service.shm import sweep_stale_rings
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True).stdout.strip()
+    (tmp_path / f"rspu-{dead}-deadbeef").write_bytes(b"x")
+    (tmp_path / f"rspu-{os.getpid()}-0123abcd").write_bytes(b"x")  # ours: kept
+    live = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    (tmp_path / f"rspu-{live.pid}-00ff").write_bytes(b"x")  # a live python: kept
+    (tmp_path / "other.zenoh").write_bytes(b"x")
+    try:
+        assert sweep_stale_rings(str(tmp_path)) == [f"rspu-{dead}-deadbeef"]
+    finally:
+        live.kill()
+        live.wait()
+    assert sorted(os.listdir(tmp_path)) == sorted([f"rspu-{os.getpid()}-0123abcd",
+                                                   f"rspu-{live.pid}-00ff", "other.zenoh"])

@@ -124,3 +124,62 @@ def notify(**fields: object) -> bool:
         return n.send(**fields)
     finally:
         n.close()
+
+
+class FlowWatchdog:
+    """When to send WATCHDOG=1: only while the path that proves frames flow is alive.
+
+    The daemon's loop calls ``tick(now, ...)`` every ~0.1 s (so a stuck loop stops the pings by
+    itself). It pings every ``interval_s`` (half of WATCHDOG_USEC) if
+
+    * the worker is ready and alive (heartbeat fresh, no frame in flight past the hang timeout),
+    * and either a batch was published within ``stale_s``, or the source is not delivering
+      frames (a camera outage is not ours to fix by a restart: it is reported in STATUS= and the
+      metrics, and the pings go on).
+
+    A hung worker, a worker that keeps failing to start, or a loop that no longer gets results
+    stops the pings; after WatchdogSec systemd restarts the unit.
+    """
+
+    def __init__(self, notifier: Notifier, interval_s: float | None = None,
+                 stale_s: float = 3.0) -> None:
+        self.n = notifier
+        self.interval_s = notifier.watchdog_s if interval_s is None else interval_s
+        self.stale_s = stale_s
+        self._last_ping = 0.0
+        self.pings = 0
+        self.withheld_since: float | None = None
+        self.reason = ""
+
+    @staticmethod
+    def flowing(*, worker_ok: bool, source_up: bool, last_result_age: float | None,
+                stale_s: float) -> tuple[bool, str]:
+        if not worker_ok:
+            return False, "worker not healthy"
+        if not source_up:
+            return True, "source down (reported, not a reason to restart)"
+        if last_result_age is None or last_result_age > stale_s:
+            return False, "frames arrive but no batch was published"
+        return True, "frames flowing"
+
+    def tick(self, now: float, *, worker_ok: bool, source_up: bool,
+             last_result_age: float | None) -> bool:
+        """True if a ping was sent now."""
+        if not self.interval_s or not self.n.enabled:
+            return False
+        ok, self.reason = self.flowing(worker_ok=worker_ok, source_up=source_up,
+                                       last_result_age=last_result_age, stale_s=self.stale_s)
+        if not ok:
+            if self.withheld_since is None:
+                self.withheld_since = now
+                log.warning("watchdog pings withheld: %s", self.reason)
+            return False
+        if self.withheld_since is not None:
+            log.info("watchdog pings resumed after %.1f s", now - self.withheld_since)
+            self.withheld_since = None
+        if now - self._last_ping >= self.interval_s:
+            self._last_ping = now
+            if self.n.watchdog():
+                self.pings += 1
+                return True
+        return False
