@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from rspu import config
-from rspu.service.state import StateStore, atomic_write, camera_fingerprint, decode, encode
+from rspu.io.state import StateStore, atomic_write, camera_fingerprint, decode, encode
 
 
 def _fp(**cam) -> str:

@@ -55,7 +55,7 @@ def build_config(args: argparse.Namespace):
     if args.connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(args.connect)))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(args.multicast)))
-    from ..publish import disable_shared_memory
+    from ..service.publish import disable_shared_memory
 
     disable_shared_memory(conf, args.config)
     return conf, listen
