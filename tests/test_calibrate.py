@@ -217,13 +217,13 @@ def test_toml_edit_multiline_and_missing():
             "  [0.0, 300.0, 479.5],\n  [0.0, 0.0, 1.0],\n]\nrvec = [1, 2, 3]  # old pose\n"
             "# trailing comment\n\n[roi]\nmax_range_m = 60.0\n")
     new = set_table_keys(text, "camera", {"K": [[301.0, 0.0, 480.0], [0.0, 302.0, 470.0],
-                                                [0.0, 0.0, 1.0]], "rvec": [0.1, 0.2, 0.3],
+                                                [0.0, 0.0, 1.0]], "rvec": [3.0, 0.1, 0.2],
                                           "tvec": [0.0, 0.0, 9.0]})
     d = tomllib.loads(new)
     assert d["camera"]["K"][1][1] == 302.0 and d["camera"]["tvec"] == [0.0, 0.0, 9.0]
     assert d["roi"]["max_range_m"] == 60.0 and "# old pose" in new and "# trailing comment" in new
     assert new.index("tvec") < new.index("[roi]")
-    assert config.from_dict(d).camera.rvec == [0.1, 0.2, 0.3]
+    assert config.from_dict(d).camera.rvec == [3.0, 0.1, 0.2]
     assert "[camera]\nrvec = [0.5" in set_table_keys("[site]\nid = \"a\"\n", "camera", {"rvec": [0.5, 0, 0]})
 
 

@@ -112,7 +112,7 @@ def test_cached_scene_with_an_old_site_toml_is_migrated_not_rendered_again(tmp_p
     (d / "gt.jsonl").write_text("")
     (d / "site.toml").write_text('fps = 12.0\n\n[site]\nid = "sim-default"\n')
     assert scenes.usable(d)
-    cfg = config.load(d / "site.toml")
+    cfg = config.load(d / "site.toml", site=False)  # a generated scene, not a site config
     assert cfg.source.fps == 12.0 and cfg.site.id == "sim-default"
     (d / "site.toml").write_text("[site]\nnosuchkey = 1\n")
     assert not scenes.usable(d)

@@ -81,6 +81,8 @@ def schema_leaves(cls=None, prefix: tuple = ()) -> list[tuple[tuple, object]]:
     out = []
     for f in mi.type_info(cls).fields:
         t = f.type
+        while isinstance(t, mi.Metadata):  # Annotated[..., doc(...)]
+            t = t.type
         if isinstance(t, mi.StructType):
             out += schema_leaves(t.cls, prefix + (f.encode_name,))
         else:

@@ -114,7 +114,7 @@ def format_table(rows: dict[str, dict]) -> str:
 
 def main(args: argparse.Namespace) -> int:
     scene = Path(args.scene) if args.scene else scenes.scene(args.preset, args.seconds, args.seed)
-    cfg = config_mod.load(scene / "site.toml")
+    cfg = config_mod.load(scene / "site.toml", site=False)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     for m in methods:
         if m not in VARIANTS:

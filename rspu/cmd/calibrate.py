@@ -106,7 +106,7 @@ def update_camera_keys(src: str | Path, values: dict, out: str | Path | None = N
         if not np.allclose(got, np.asarray(v, float), rtol=0, atol=1e-12):
             raise ValueError(f"internal error: camera.{k} did not round-trip; nothing written")
     _write_text(Path(out) if out else src, new)
-    config.load(out or src)  # what the rest of rspu will read
+    config.load(out or src, site=False)  # what the rest of rspu will read
     return cfg
 
 
@@ -116,7 +116,7 @@ def _pose(args: argparse.Namespace) -> int:
     from ..calib.pose import CHI2_2DOF_P001, ground_uncertainty, site_checks, solve_pose, yaw_deg
     from ..geo import LocalFrame
 
-    cfg = config.load(args.config)
+    cfg = config.load(args.config, site=False)
     g = read_gcps(args.gcps, cfg.site)
     c = cfg.camera
     res = solve_pose(c.K, c.D, g.enu, g.uv, c.width, c.height, names=g.names,
@@ -224,7 +224,7 @@ def _intrinsics(args: argparse.Namespace) -> int:
         print(f"warning: only {len(r.used)} views; 8-15 spread over the image are recommended",
               file=sys.stderr)
     if args.write:
-        cfg = config.load(args.config)
+        cfg = config.load(args.config, site=False)
         vals: dict = {"K": K, "D": D}
         if (cfg.camera.width, cfg.camera.height) != r.image_size:
             print(f"note: [camera] size {cfg.camera.width}x{cfg.camera.height} differs from the "
@@ -244,7 +244,7 @@ def _check(args: argparse.Namespace) -> int:
     from ..calib.pose import yaw_deg
     from ..camera import FisheyeCamera
 
-    cfg = config.load(args.config)
+    cfg = config.load(args.config, site=False)
     cam = FisheyeCamera.from_config(cfg.camera)
     img = cv2.imread(args.image, cv2.IMREAD_COLOR)
     if img is None:

@@ -34,7 +34,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def demo_config(scene: Path, zenoh_listen: str, metrics: str) -> config_mod.Config:
-    return config_mod.with_overrides(config_mod.load(scene / "site.toml"), {
+    return config_mod.with_overrides(config_mod.load(scene / "site.toml", site=False), {
         "source": {"url": str(scene / "video.mp4"), "realtime": True, "loop": True},
         "zenoh": {"mode": "peer", "listen": [zenoh_listen], "connect": []},
         "metrics": {"listen": metrics},

@@ -53,7 +53,7 @@ def _find_roi(src: Path, explicit: str | None) -> np.ndarray | None:
 
 
 def main(args: argparse.Namespace) -> int:
-    cfg = config.load(args.config).background if args.config else config.BackgroundConfig()
+    cfg = config.load(args.config, site=False).background if args.config else config.BackgroundConfig()
     if args.method:
         cfg = msgspec.structs.replace(cfg, method=args.method)
     src = Path(args.input)

@@ -28,7 +28,7 @@ def usable(d: Path) -> bool:
         return False
     site = d / "site.toml"
     try:
-        config.load(site)
+        config.load(site, site=False)  # written by rspu simulate
     except config.ConfigError as e:
         if not e.reason.startswith("moved to "):
             return False
