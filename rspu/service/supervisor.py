@@ -27,11 +27,13 @@ from .aio import bounded, sleep_or_stop
 from .health import Health, WorkerView
 from .metrics import Metrics
 from .source import Frame
-from .worker import Fatal, FrameRing, FromWorker, Ready, Result, Saved, WorkerProcess
+from .shm import sweep_stale_rings
+from .worker import (Fatal, FrameRing, FromWorker, Ready, Result, Saved, WorkerProcess,
+                     warm_up)
 
 log = logging.getLogger("rspu.daemon")
 
-FIRST_BACKOFF_S = 0.2  # restart delays double from this...
+FIRST_BACKOFF_S = 0.2  # restart delays (after an immediate first one) double from this...
 MAX_BACKOFF_S = 5.0  # ...up to this, while the budget lasts
 SAVE_FIRST_S = 5.0  # the first periodic background save comes this soon (or sooner)
 
@@ -86,6 +88,14 @@ class Supervisor:
         return WorkerView(self.state, self.restarts, self.worker.pid if self.worker else None,
                           self.error)
 
+    def beating(self, now: float) -> bool:
+        """Ready and its heartbeat is fresh (the watchdog's "worker ok")."""
+        wp = self.worker
+        return (self.state == "ready" and wp is not None and not self._restarting
+                and (not wp.last_beat or now - wp.last_beat <= self.cfg.worker.heartbeat_timeout_s)
+                and (self.in_flight is None
+                     or now - self.in_flight.t_mono <= self.cfg.worker.hang_timeout_s))
+
     @property
     def idle(self) -> bool:
         """Ready and nothing in flight: a frame can be dispatched now."""
@@ -113,7 +123,9 @@ class Supervisor:
         stop came first)."""
         self.loop = asyncio.get_running_loop()
         cam = self.cfg.camera
+        sweep_stale_rings()  # rings of a daemon that was SIGKILLed
         self.ring = FrameRing.create(self.cfg.worker.ring_slots, (cam.height, cam.width, 3))
+        await self.loop.run_in_executor(None, warm_up)
         task = self.loop.create_task(self._spawn())
         stop = self.loop.create_task(self._stop.wait())
         done, _ = await asyncio.wait({task, stop}, return_when=asyncio.FIRST_COMPLETED)
@@ -240,7 +252,10 @@ class Supervisor:
             log.error("worker restart budget spent (%d in %.0f s): service unhealthy, retrying "
                       "every %.0f s", len(self._restart_times), w.restart_window_s, w.slow_retry_s)
             return w.slow_retry_s
-        return min(FIRST_BACKOFF_S * 2 ** len(self._restart_times), MAX_BACKOFF_S)
+        n = len(self._restart_times)
+        # the first restart in the window is immediate (a replacement must publish within 2 s);
+        # repeated failures back off
+        return 0.0 if n == 0 else min(FIRST_BACKOFF_S * 2 ** (n - 1), MAX_BACKOFF_S)
 
     async def _restart(self) -> None:
         assert self.loop is not None
@@ -269,6 +284,11 @@ class Supervisor:
         inf = self.in_flight
         if inf is not None and now - inf.t_mono > w.hang_timeout_s and self.state == "ready":
             self.failed(f"worker hung (no result for seq {inf.seq} in {w.hang_timeout_s} s)")
+        wp = self.worker
+        if self.state == "ready" and wp is not None and wp.last_beat and not self._restarting \
+                and now - wp.last_beat > w.heartbeat_timeout_s:
+            self.failed(f"worker hung (no heartbeat for {now - wp.last_beat:.1f} s: stopped or "
+                        "deadlocked)")
         if self.state == "ready" and self.worker is not None and not self.worker.alive() \
                 and not self._restarting:
             self.failed(f"worker process died (code {self.worker.exitcode})")

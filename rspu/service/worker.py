@@ -80,7 +80,14 @@ class Fatal(msgspec.Struct, tag="fatal", array_like=True):
 
 
 ToWorker = Union[Job, Save, Stop]
-FromWorker = Union[Ready, Result, Saved, Fatal]
+class Beat(msgspec.Struct, tag="beat", array_like=True):
+    """Sent every HEARTBEAT_S by a thread of the worker: a stopped (SIGSTOP), deadlocked or
+    swapped-out worker stops beating at once, long before any frame timeout."""
+
+
+HEARTBEAT_S = 0.2
+
+FromWorker = Union[Ready, Result, Saved, Fatal, Beat]
 def _enc_hook(obj: object) -> object:
     """numpy scalars/arrays that slip into a batch become plain Python values on the wire."""
     if isinstance(obj, np.generic):
@@ -189,6 +196,16 @@ def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, 
         send(Fatal(f"{type(e).__name__}: {e}"))
         return
     send(Ready(os.getpid(), time.perf_counter() - t0, bg is not None))
+
+    def beat() -> None:
+        try:
+            while True:
+                time.sleep(HEARTBEAT_S)
+                send(Beat())
+        except (OSError, ValueError):  # the pipe is gone: the daemon stopped or died
+            return
+
+    threading.Thread(target=beat, name="rspu-heartbeat", daemon=True).start()
     preview, next_preview = cfg.output.preview_path, 0.0
     learn_s: float | None = None
     saver: threading.Thread | None = None
@@ -272,6 +289,32 @@ def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, 
 
 
 # --------------------------------------------------------------------------- daemon side
+# Workers are forked from a forkserver that has already imported the vision stack: a replacement
+# worker is ready in ~0.1 s instead of the ~1 s that importing numpy/OpenCV/scipy takes in a fresh
+# interpreter (a SIGKILLed worker is then replaced well within 2 s, even on a loaded box).
+PRELOAD = ["rspu.service.worker", "rspu.pipeline"]
+
+
+def _context():
+    try:
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(PRELOAD)
+        return ctx
+    except ValueError:  # no forkserver on this platform
+        return mp.get_context("spawn")
+
+
+def warm_up() -> None:
+    """Start the forkserver (and its imports) now, off the critical path of the first restart."""
+    try:
+        from multiprocessing import forkserver
+
+        if WorkerProcess._ctx.get_start_method() == "forkserver":
+            forkserver.ensure_running()
+    except Exception as e:  # noqa: BLE001 - a cold start is slower, not broken
+        log.debug("forkserver warm-up failed: %s", e)
+
+
 class WorkerProcess:
     """One spawned worker and the thread that reads its replies.
 
@@ -280,7 +323,7 @@ class WorkerProcess:
     Both must be thread-safe (the daemon hands them to its loop with call_soon_threadsafe).
     """
 
-    _ctx = mp.get_context("spawn")
+    _ctx = _context()
 
     def __init__(self, cfg_bytes: bytes, ring: FrameRing, background_path: str,
                  on_message: Callable[[object], None], on_exit: Callable[[int | None], None]) -> None:
@@ -294,6 +337,7 @@ class WorkerProcess:
         self._plock = threading.Lock()
         self._reader: threading.Thread | None = None
         self.started_at = 0.0
+        self.last_beat = 0.0  # monotonic time of the worker's last message (any kind)
 
     @property
     def pid(self) -> int | None:
@@ -318,7 +362,9 @@ class WorkerProcess:
             except msgspec.DecodeError as e:
                 log.error("undecodable message from worker: %s", e)
                 continue
-            self._on_message(msg)
+            self.last_beat = time.monotonic()
+            if not isinstance(msg, Beat):
+                self._on_message(msg)
         code = self._reap(2.0)
         self._close_pipe()
         self._on_exit(code)
