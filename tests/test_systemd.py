@@ -182,3 +182,94 @@ def test_sweep_stale_rings(tmp_path):
         live.wait()
     assert sorted(os.listdir(tmp_path)) == sorted([f"rspu-{os.getpid()}-0123abcd",
                                                    f"rspu-{live.pid}-00ff", "other.zenoh"])
+
+
+# ------------------------------------------------------------------ the real daemon under a fake systemd
+def test_daemon_notifies_ready_watchdog_status_stopping(tmp_path):
+    """systemd's side of NOTIFY_SOCKET against a real ``rspu run``: READY=1 after the first batch,
+    WATCHDOG=1 every WATCHDOG_USEC/2 while frames flow and also while the camera is gone (end of
+    file here), none once the worker hangs (SIGSTOP, no restart budget), STOPPING=1 at SIGTERM."""
+    import signal
+    import sys
+    import threading
+    import time
+
+    import zenoh
+
+    from test_daemon import REPO, Watcher, free_port, make_video, wait_for, write_config
+    from zenoh_fixture import zconf
+
+    sd = FakeSystemd(path=str(tmp_path / "notify.sock"))
+    sd.sock.settimeout(0.2)
+    got: list[tuple[float, dict]] = []
+    done = threading.Event()
+
+    def recv() -> None:
+        while not done.is_set():
+            try:
+                got.append((time.monotonic(), sd.recv()))
+            except (socket.timeout, OSError):
+                continue
+
+    threading.Thread(target=recv, daemon=True).start()
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    video = make_video(tmp_path / "v.mp4", 160, 4.0)
+    cfg = write_config(tmp_path, video, 160, metrics="", site="sd",
+                       source={"loop": False}, worker={"restart_budget": 0},
+                       zenoh_sec={"mode": "peer", "listen": [ep], "connect": []},
+                       extra={"background": {"bootstrap_frames": 3}})
+    env = dict(os.environ, NOTIFY_SOCKET=sd.env, WATCHDOG_USEC="1000000", PYTHONUNBUFFERED="1",
+               PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    log = open(tmp_path / "daemon.log", "wb")
+    proc = subprocess.Popen([sys.executable, "-m", "rspu", "run", "--config", str(cfg)],
+                            stdout=log, stderr=subprocess.STDOUT, env=env, cwd=REPO)
+
+    def kinds(since: float = 0.0) -> list[str]:
+        return [k for t, d in list(got) if t >= since for k in d]
+
+    def pings(a: float, b: float) -> int:
+        return sum(1 for t, d in list(got) if a <= t < b and "WATCHDOG" in d)
+
+    try:
+        with zenoh.open(zconf("peer", connect=[ep])) as sess:
+            w = Watcher(sess, "sd")
+            assert wait_for(lambda: "READY" in kinds(), 40), (tmp_path / "daemon.log").read_text()
+            t_ready = next(t for t, d in got if "READY" in d)
+            assert pings(0, t_ready) == 0  # no pings before READY
+            assert wait_for(lambda: len(w.samples) >= 1, 2)
+            # frames flowing: a ping every 0.5 s
+            t0 = time.monotonic()
+            time.sleep(2.0)
+            assert pings(t0, t0 + 2.0) >= 3, got
+            assert any("fps" in d.get("STATUS", "") for _, d in got)
+            # the clip ends (the "camera" is gone): reported, and the pings go on
+            assert wait_for(lambda: (w.status() or {}).get("source", {}).get("state") == "eof", 15)
+            t1 = time.monotonic()
+            time.sleep(2.0)
+            assert pings(t1, t1 + 2.0) >= 3, "pings stopped during a camera outage"
+            assert any("source eof" in d.get("STATUS", "") for t, d in got if t >= t1)
+            # the worker hangs and cannot be replaced (budget 0): the pings stop
+            wpid = w.status()["worker"]["pid"]
+            os.kill(wpid, signal.SIGSTOP)
+            t2 = time.monotonic()
+            time.sleep(1.2)  # heartbeat timeout 0.7 s + a watchdog tick
+            t3 = time.monotonic()
+            time.sleep(3.0)
+            assert pings(t3, t3 + 3.0) == 0, "a hung worker must stop the watchdog pings"
+            assert proc.poll() is None  # the daemon itself stays up (systemd decides)
+            print(f"\nsd_notify: READY {t_ready - t0 + 2.0:.1f} s before measurement, last ping "
+                  f"{max(t for t, d in got if 'WATCHDOG' in d) - t2:.2f} s after SIGSTOP")
+            try:
+                os.kill(wpid, signal.SIGCONT)
+            except ProcessLookupError:
+                pass
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(timeout=10)
+            assert wait_for(lambda: "STOPPING" in kinds(t3), 2)
+            assert proc.returncode == 0
+    finally:
+        done.set()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        sd.close()

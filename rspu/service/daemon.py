@@ -31,6 +31,7 @@ from .health import Health
 from .ingest import Ingest
 from .logs import redact
 from .metrics import Metrics, MetricsError
+from .notify import FlowWatchdog, Notifier
 from .publish import PublishError, TrackPublisher
 from .source import Frame, open_source
 from .supervisor import Supervisor
@@ -42,6 +43,8 @@ WATCHDOG_S = 0.1  # supervisor checks (hang, death, periodic save)
 REFRESH_S = 1.0  # status snapshot, source counters, status line
 DRAIN_S = 0.5  # longest wait for the in-flight frame at shutdown
 ZENOH_RETRY_MAX_S = 5.0  # client mode: a router not up yet is retried with backoff up to this
+READY_WITHOUT_CAMERA_S = 30.0  # READY=1 anyway after this long with the camera down (see below)
+STALE_RESULT_S = 3.0  # frames arrive but no batch this long: the watchdog pings stop
 
 
 class Daemon:
@@ -57,6 +60,13 @@ class Daemon:
         self.supervisor = Supervisor(cfg, self.metrics, self.health, self._stop,
                                      on_result=self._on_result, on_idle=self._on_idle)
         self.publisher = TrackPublisher(cfg.zenoh, cfg.site.id, self.status)
+        # systemd (Type=notify): READY=1 at the first published batch, WATCHDOG=1 while frames
+        # flow, STATUS= every second, STOPPING=1 at shutdown; no-ops outside systemd
+        self.notifier = Notifier()
+        self.watchdog_pings = FlowWatchdog(self.notifier, stale_s=max(STALE_RESULT_S,
+                                                                      3.0 / cfg.source.fps))
+        self._last_publish = 0.0  # monotonic
+        self._t_started = time.monotonic()
 
     def status(self) -> dict:
         """Health JSON (the status queryable calls this on a Zenoh thread: reads only)."""
@@ -118,6 +128,10 @@ class Daemon:
         m.stage.labels(stage="encode").observe(enc_s)
         m.stage.labels(stage="publish").observe(put_s)
         self.health.published((publish_ns - r.capture_ns) / 1e9, len(r.batch.objects))
+        self._last_publish = time.monotonic()
+        if not self.notifier.ready_sent:
+            self.notifier.ready(f"publishing on rspu/{self.cfg.site.id}/tracks")
+            log.info("first batch published (systemd READY=1 sent: %s)", self.notifier.enabled)
 
     # ================================================================ lifecycle
     def request_stop(self) -> None:
@@ -196,9 +210,33 @@ class Daemon:
             await asyncio.sleep(WATCHDOG_S)
             now = time.monotonic()
             self.supervisor.check(now)
+            st = self.ingest.stats()
+            source_up = st is not None and st.state == "up"
+            self.watchdog_pings.tick(
+                now, worker_ok=self.supervisor.beating(now), source_up=source_up,
+                last_result_age=(now - self._last_publish) if self._last_publish else None)
             if now >= next_refresh:
-                self.health.refresh(self.ingest.stats(), self.supervisor.view())
+                self.health.refresh(st, self.supervisor.view())
                 next_refresh = now + REFRESH_S
+                self._notify_status(now, source_up)
+
+    def _notify_status(self, now: float, source_up: bool) -> None:
+        """STATUS= for `systemctl status`; READY=1 also when the camera is the only thing missing
+        (a service waiting for its camera is up: without this systemd would kill it at
+        TimeoutStartSec and start it again, forever, while the camera is unplugged)."""
+        if not self.notifier.enabled:
+            return
+        if not self.notifier.ready_sent and not source_up and self.supervisor.state == "ready" \
+                and now - self._t_started > READY_WITHOUT_CAMERA_S:
+            self.notifier.ready("up, waiting for the camera")
+        s = self.status()
+        lat = s.get("latency_ms", {})
+        text = (f"fps {s.get('fps', 0.0):.1f}, latency p50 {lat.get('p50') or '-'} ms p99 "
+                f"{lat.get('p99') or '-'} ms, tracks {s['tracks_active']}, source "
+                f"{s['source'].get('state')}, worker {s['worker']['state']}")
+        if s.get("problems"):
+            text += " | " + "; ".join(s["problems"])
+        self.notifier.status(text)
 
     async def _open_zenoh(self) -> bool:
         loop = asyncio.get_running_loop()
@@ -217,6 +255,7 @@ class Daemon:
             delay = min(delay * 2, ZENOH_RETRY_MAX_S)
 
     async def _shutdown(self, watchdog: asyncio.Task | None) -> None:
+        self.notifier.stopping()
         self.ingest.stop()
         if self.ingest.src is not None:
             await bounded(self.ingest.src.stop, 0.5)
@@ -229,6 +268,7 @@ class Daemon:
         await bounded(self.publisher.close, 0.5)
         await self.supervisor.stop()
         self.metrics.close()
+        self.notifier.close()
 
 
 def _loop_factory():
