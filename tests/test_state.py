@@ -147,3 +147,83 @@ def test_disk_full_is_survived_and_retried(tiny_fs, caplog):
     filler.unlink()  # space comes back: the next flush writes it
     assert s.flush()
     assert np.array_equal(StateStore(tiny_fs / "state", "fp").get("background"), big)
+
+
+# ------------------------------------------------------------------ `rspu run --state DIR`
+def test_run_with_state_dir_restores_and_sets_aside(tmp_path):
+    import signal
+    import sys
+    import time
+
+    import msgspec
+
+    from test_daemon import REPO, free_port, make_video, wait_for, write_config
+
+    state = tmp_path / "state"
+    video = make_video(tmp_path / "v.mp4", 160, 3.0)
+
+    def cfg_for(fx_scale: float = 1.0):
+        p = write_config(tmp_path, video, 160, metrics="", site="st", source={"loop": True},
+                         worker={"background_save_s": 1.0},
+                         zenoh_sec={"mode": "peer", "listen": [f"tcp/127.0.0.1:{free_port()}"]},
+                         extra={"background": {"bootstrap_frames": 3}})
+        if fx_scale != 1.0:
+            raw = msgspec.to_builtins(config.load(p))
+            raw["camera"]["K"][0][0] *= fx_scale
+            p.write_text(config.to_toml(config.from_dict(raw)))
+        return p
+
+    def run_once(cfg, until, timeout=40.0) -> str:
+        log = tmp_path / f"run-{time.monotonic_ns()}.log"
+        proc = subprocess.Popen([sys.executable, "-m", "rspu", "run", "--config", str(cfg),
+                                 "--state", str(state)], stdout=open(log, "wb"),
+                                stderr=subprocess.STDOUT, cwd=REPO)
+        try:
+            assert wait_for(lambda: until(log.read_text()), timeout), log.read_text()
+            proc.send_signal(signal.SIGTERM)
+            assert proc.wait(timeout=10) == 0, log.read_text()
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        return log.read_text()
+
+    cfg = cfg_for()
+    run_once(cfg, lambda _: (state / "background.png").exists() and (state / "background.state").exists())
+    # restart: the saved background is used, no bootstrap
+    out = run_once(cfg, lambda t: "worker ready" in t)
+    assert "background restored" in out, out
+    # the camera changed (recalibrated): the old background is set aside, never fatal
+    out = run_once(cfg_for(1.1), lambda t: "worker ready" in t)
+    assert "another camera config" in out and "background bootstrapping" in out, out
+    assert list(state.glob("background.state.bad-*")) and list(state.glob("background.png.bad-*"))
+    # a truncated image (power cut on a non-journalled card): set aside too
+    run_once(cfg, lambda _: (state / "background.png").exists())
+    data = (state / "background.png").read_bytes()
+    (state / "background.png").write_bytes(data[: len(data) // 3])
+    out = run_once(cfg, lambda t: "worker ready" in t)
+    assert "unreadable" in out and "background bootstrapping" in out, out
+    # a state "directory" that is a file: clear message, exit 2
+    bad = tmp_path / "afile"
+    bad.write_text("x")
+    r = subprocess.run([sys.executable, "-m", "rspu", "run", "--config", str(cfg), "--state",
+                        str(bad)], capture_output=True, text=True, timeout=30, cwd=REPO)
+    assert r.returncode == 2 and "--state" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_replay_with_state_dir(tmp_path):
+    import sys
+
+    from test_daemon import REPO, make_video, write_config
+
+    video = make_video(tmp_path / "v.mp4", 160, 1.5)
+    cfg = write_config(tmp_path, video, 160, metrics="", zenoh_sec={})
+    state = tmp_path / "state"
+    for _ in range(2):
+        r = subprocess.run([sys.executable, "-m", "rspu", "replay", str(video), "--config", str(cfg),
+                            "--out", str(tmp_path / "t.jsonl"), "--state", str(state), "--quiet"],
+                           capture_output=True, text=True, timeout=120, cwd=REPO)
+        assert r.returncode == 0, r.stderr
+    assert (state / "background.png").exists() and (state / "background.state").exists()
+    assert StateStore(state, _fp(width=160, height=160, K=config.load(cfg).camera.K)).get(
+        "background")["width"] == 160

@@ -30,6 +30,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--background",
                    help="start from this saved background image (default: background.image)")
     p.add_argument("--save-background", help="write the final background image here")
+    p.add_argument("--state", metavar="DIR", default="",
+                   help="state directory shared with `rspu run --state`: start from its "
+                        "background (if it fits this camera) and save the final one there")
     p.add_argument("--max-frames", type=int, default=0, help="stop after N frames (0 = all)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
 
@@ -61,6 +64,19 @@ def run_replay(cfg: Config, video: str, out: str, masks: str | None = None,
 
 def main(args: argparse.Namespace) -> int:
     cfg = config_mod.load(args.config)
+    unit_state = None
+    if args.state:
+        from ..io.state import UnitState
+
+        try:
+            Path(args.state).mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise config_mod.ConfigError("--state", f"cannot create {args.state}: "
+                                                    f"{e.strerror or e}") from None
+        unit_state = UnitState(args.state, cfg)
+        if unit_state.check_at_start() and not args.background:
+            args.background = unit_state.background_path
+        args.save_background = args.save_background or unit_state.background_path
     # an explicit --background must be readable; background.image is used as the service uses
     # it (a missing file means bootstrapping)
     bg = start_background(cfg.background, args.background or "")
@@ -74,6 +90,8 @@ def main(args: argparse.Namespace) -> int:
                                args.quiet)
     if args.save_background:
         pipe.save_background(args.save_background)
+        if unit_state is not None and args.save_background == unit_state.background_path:
+            unit_state.saved()
     st = "  ".join(f"{k} {v} ms" for k, v in summary["stage_ms_median"].items())
     print(f"replay: {summary['frames']} frames in {summary['seconds']} s = {summary['fps']} FPS "
           f"(median per stage: {st}) -> {args.out}")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 
 from .. import config
 
@@ -11,6 +12,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", "-c", required=True, help="site TOML config")
     p.add_argument("--status-line", action="store_true",
                    help="print a one-line status (fps, latency, tracks, drops) every second to stderr")
+    p.add_argument("--state", metavar="DIR", default="",
+                   help="state directory: everything the unit learns (background, ...) is kept "
+                        "there, checked at start (systemd: ${STATE_DIRECTORY}); overrides "
+                        "[background] save_path")
     p.add_argument("--log-format", choices=("text", "json"), help="override [log] format")
     p.add_argument("--log-level", choices=("debug", "info", "warning", "error"),
                    help="override [log] level")
@@ -24,4 +29,13 @@ def main(args: argparse.Namespace) -> int:
     logs.setup(args.log_format or cfg.log.format, args.log_level or cfg.log.level)
     if not cfg.source.url:
         raise config.ConfigError("source.url", "required for `rspu run`", args.config)
-    return serve(cfg, status_line=args.status_line)
+    if args.state:
+        try:
+            os.makedirs(args.state, exist_ok=True)
+        except OSError as e:
+            raise config.ConfigError("--state", f"cannot create {args.state}: {e.strerror or e}",
+                                     args.config) from None
+        if not os.access(args.state, os.W_OK):
+            raise config.ConfigError("--state", f"{args.state} is not writable by this user",
+                                     args.config)
+    return serve(cfg, status_line=args.status_line, state_dir=args.state)

@@ -285,3 +285,64 @@ class StateStore:
             self.path(name).unlink()
         except OSError:
             pass
+
+
+# --------------------------------------------------------------------------- the unit's directory
+BACKGROUND = "background.png"
+
+
+class UnitState:
+    """``--state DIR`` of ``rspu run`` / ``rspu replay``: the background image the worker saves
+    (``DIR/background.png``, written atomically by the worker) plus its record in the store
+    (camera fingerprint, image size), and any other named entry (``store``).
+
+    At start a background learned under another camera config, of another size or unreadable is
+    set aside (``background.png.bad-<ts>``) with one WARNING: the unit bootstraps instead."""
+
+    def __init__(self, directory: str | Path, cfg: Any) -> None:
+        self.dir = Path(directory)
+        self.cfg = cfg
+        self.store = StateStore(self.dir, camera_fingerprint(cfg))
+        self.background_path = str(self.dir / BACKGROUND)
+
+    def check_at_start(self) -> bool:
+        """True if a usable background is there (kept for the worker to start from)."""
+        p = Path(self.background_path)
+        meta = self.store.get("background")  # a mismatched record is set aside by the store
+        if not p.exists():
+            return False
+        cam = self.cfg.camera
+        why = ""
+        if meta is None and self.store.set_aside:
+            why = "its record was learned under another camera config"
+        else:
+            from .images import read_image
+
+            try:
+                img = read_image(str(p))
+            except Exception as e:  # noqa: BLE001 - any decoder failure = unusable
+                img, why = None, f"unreadable ({e})"
+            if img is None:
+                why = why or "unreadable (truncated or not an image)"
+            elif img.shape[:2] != (cam.height, cam.width):
+                why = f"it is {img.shape[1]}x{img.shape[0]}, the camera {cam.width}x{cam.height}"
+        if why:
+            ts = time.strftime("%Y%m%dT%H%M%S", time.gmtime())
+            bad = p.with_name(f"{p.name}.bad-{ts}")
+            try:
+                os.replace(p, bad)
+                log.warning("state %s set aside as %s: %s; bootstrapping the background", p.name,
+                            bad.name, why)
+            except OSError as e:
+                log.warning("state %s unusable (%s) and cannot be set aside (%s)", p.name, why, e)
+            self.store.delete("background")
+            return False
+        if meta is None:  # a background from before the state record existed: adopt it
+            self.saved()
+        return True
+
+    def saved(self) -> None:
+        """The worker wrote background.png: record what it belongs to."""
+        cam = self.cfg.camera
+        self.store.put("background", {"file": BACKGROUND, "width": cam.width,
+                                      "height": cam.height, "saved_ns": time.time_ns()})

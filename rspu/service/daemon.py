@@ -25,7 +25,9 @@ import signal
 import threading
 import time
 
-from ..config import Config
+from pathlib import Path
+
+from ..config import Config, with_overrides
 from .aio import bounded, sleep_or_stop
 from .health import Health
 from .ingest import Ingest
@@ -49,7 +51,15 @@ STALE_RESULT_S = 3.0  # frames arrive but no batch this long: the watchdog pings
 
 class Daemon:
     def __init__(self, cfg: Config, *, status_line: bool = False,
-                 external_stop: threading.Event | None = None) -> None:
+                 external_stop: threading.Event | None = None, state_dir: str = "") -> None:
+        self.state = None
+        if state_dir:  # everything the unit learns lives there (systemd StateDirectory, a volume)
+            from ..io.state import UnitState
+
+            cfg = with_overrides(cfg, {"background": {"save_path": str(Path(state_dir) /
+                                                                       "background.png")}})
+            self.state = UnitState(state_dir, cfg)
+            self.state.check_at_start()
         self.cfg = cfg
         self._external_stop = external_stop
         self.metrics = Metrics()
@@ -58,7 +68,8 @@ class Daemon:
         self.health = Health(cfg.site.id, cfg.source.url, self.metrics, status_line)
         self.ingest = Ingest(cfg.source)
         self.supervisor = Supervisor(cfg, self.metrics, self.health, self._stop,
-                                     on_result=self._on_result, on_idle=self._on_idle)
+                                     on_result=self._on_result, on_idle=self._on_idle,
+                                     on_saved=self._on_saved)
         self.publisher = TrackPublisher(cfg.zenoh, cfg.site.id, self.status)
         # systemd (Type=notify): READY=1 at the first published batch, WATCHDOG=1 while frames
         # flow, STATUS= every second, STOPPING=1 at shutdown; no-ops outside systemd
@@ -114,6 +125,10 @@ class Daemon:
             if p is not None:
                 self._dispatch(*p)
         self._want_more()
+
+    def _on_saved(self, path: str) -> None:
+        if self.state is not None and path == self.state.background_path:
+            self.state.saved()
 
     def _on_result(self, r: Result) -> None:
         if r.batch is None or r.error:
@@ -280,7 +295,8 @@ def _loop_factory():
         return None
 
 
-def serve(cfg: Config, *, status_line: bool = False, stop: threading.Event | None = None) -> int:
+def serve(cfg: Config, *, status_line: bool = False, stop: threading.Event | None = None,
+          state_dir: str = "") -> int:
     """Run the live service until SIGTERM/SIGINT (or ``stop`` is set, for callers that run it in
     a thread, where signal handlers cannot be installed). Returns the exit code (0, or 2 for a
     startup error such as the metrics port in use)."""
@@ -293,7 +309,8 @@ def serve(cfg: Config, *, status_line: bool = False, stop: threading.Event | Non
     prometheus_client.disable_created_metrics()
 
     async def main() -> int:
-        return await Daemon(cfg, status_line=status_line, external_stop=stop).run()
+        return await Daemon(cfg, status_line=status_line, external_stop=stop,
+                            state_dir=state_dir).run()
 
     with asyncio.Runner(loop_factory=_loop_factory()) as runner:
         return runner.run(main())

@@ -51,12 +51,13 @@ class InFlight:
 
 class Supervisor:
     def __init__(self, cfg: Config, metrics: Metrics, health: Health, stop: asyncio.Event,
-                 on_result: Callable[[Result], None], on_idle: Callable[[], None]) -> None:
+                 on_result: Callable[[Result], None], on_idle: Callable[[], None],
+                 on_saved: Callable[[str], None] | None = None) -> None:
         """``on_result``: a frame's result (on the loop); ``on_idle``: the worker can take a
         frame (it became ready, or finished one)."""
         self.cfg = cfg
         self.metrics, self.health, self._stop = metrics, health, stop
-        self._on_result, self._on_idle = on_result, on_idle
+        self._on_result, self._on_idle, self._on_saved = on_result, on_idle, on_saved
         self._cfg_bytes = msgspec.msgpack.encode(cfg)
         self.loop: asyncio.AbstractEventLoop | None = None
         self.ring: FrameRing | None = None
@@ -74,6 +75,7 @@ class Supervisor:
         self._drain_fut: asyncio.Future[bool] | None = None
         self._frames = 0  # frames the current worker processed
         self._bg_loaded = False
+        self._save_failing = False
         self._next_save: float | None = None  # set by the first check()
         # where the background is saved for restarts: the configured place or a temp file
         self._tmpdir = ""
@@ -190,8 +192,15 @@ class Supervisor:
         elif isinstance(msg, Saved):
             if msg.ok:
                 log.debug("background saved to %s", msg.path)
-            else:
-                log.warning("background save to %s failed: %s", msg.path, msg.error)
+                if self._save_failing:
+                    self._save_failing = False
+                    log.warning("background saved to %s again", msg.path)
+                if self._on_saved is not None:
+                    self._on_saved(msg.path)
+            elif not self._save_failing:  # one WARNING per episode (a full disk retries quietly)
+                self._save_failing = True
+                log.warning("background save to %s failed: %s; retrying every %.0f s", msg.path,
+                            msg.error, self.cfg.worker.background_save_s)
             _resolve(self._saved_fut, msg.ok)
         elif isinstance(msg, Fatal):
             self.error = msg.error
