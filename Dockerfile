@@ -18,4 +18,5 @@ EXPOSE 9108 7447
 STOPSIGNAL SIGTERM
 HEALTHCHECK --interval=30s --timeout=5s CMD python -c "import urllib.request,sys; urllib.request.urlopen('http://127.0.0.1:9108/metrics', timeout=3)" || exit 1
 ENTRYPOINT ["rspu"]
-CMD ["run", "--config", "/etc/rspu/site.toml"]
+VOLUME ["/var/lib/rspu"]
+CMD ["run", "--config", "/etc/rspu/site.toml", "--state", "/var/lib/rspu"]

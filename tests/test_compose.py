@@ -98,7 +98,7 @@ def test_rspu_config_paths_and_state_volume():
 
 def test_ports_agree_with_configs_and_defaults():
     from rspu.cmd import router as router_cmd
-    from rspu import echo
+    from rspu.cmd import echo
 
     cfg = config.load(DEPLOY / _mounts(SVC["rspu"])[_arg(SVC["rspu"]["command"], "--config")])
     # router: published port = its --listen port = the unit's connect endpoint = defaults
@@ -110,7 +110,7 @@ def test_ports_agree_with_configs_and_defaults():
     assert echo.DEFAULT_CONNECT.endswith(f":{lport}")
     # metrics: container port = the config's metrics port = the default port = prometheus target
     mport = int(cfg.metrics.listen.rsplit(":", 1)[1])
-    assert mport == int(config.Metrics().listen.rsplit(":", 1)[1])
+    assert mport == int(config.MetricsConfig().listen.rsplit(":", 1)[1])
     assert cfg.metrics.listen.startswith("0.0.0.0:")  # reachable from the prometheus container
     ((ip, host, cont),) = _ports(SVC["rspu"])
     assert ip == "127.0.0.1" and host == cont == mport  # host side stays on loopback
