@@ -239,3 +239,81 @@ def test_zenoh_port_in_use_at_start_exits_2_with_a_clear_message(tmp_path):
     assert r.returncode == 2, r.stderr
     assert f"127.0.0.1:{port}" in r.stderr and "in use" in r.stderr, r.stderr
     assert "Traceback" not in r.stderr
+
+
+# ------------------------------------------------------------------ camera faults
+from rtsp_fixture import RtspServer, requires_rtsp  # noqa: E402
+
+
+def _live_unit(tmp: Path, url: str, site: str, size: int = 320) -> tuple:
+    mport = free_port()
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    cfg = write_config(tmp, Path("unused.mp4"), size, metrics=f"127.0.0.1:{mport}", site=site,
+                       source={"url": url, "reconnect_min_s": 0.2, "reconnect_max_s": 0.5,
+                               "stall_timeout_s": 1.0, "open_timeout_s": 1.0},
+                       zenoh_sec={"mode": "peer", "listen": [ep], "connect": []},
+                       extra={"background": {"bootstrap_frames": 5}})
+    return cfg, ep, mport
+
+
+@requires_rtsp
+def test_camera_restarting_at_another_resolution_and_rate(tmp_path):
+    """The camera comes back at 480x360 / 5 FPS: frames rejected (counted, skipped), the source
+    is reported down with the reason, the daemon stays up; back at 320x320: publishing again."""
+    port = free_port()
+    good = RtspServer(port, width=320, height=320, fps=10)
+    other = RtspServer(port, width=480, height=360, fps=5)
+    cfg, ep, mport = _live_unit(tmp_path, good.url, "res")
+    proc = None
+    try:
+        good.start()
+        proc = start_daemon(cfg, tmp_path / "daemon.log")
+        with zenoh.open(zconf("peer", connect=[ep])) as sess:
+            w = Watcher(sess, "res")
+            assert wait_for(lambda: len(w.samples) >= 10, 40), _log(tmp_path)
+            good.kill()
+            other.start()
+            assert wait_for(lambda: scrape(mport).get('rspu_frames_total{outcome="rejected"}', 0) >= 5,
+                            20), _log(tmp_path)
+            st = w.status()
+            assert st["source"]["state"] == "bad_input" and not st["healthy"], st
+            assert "480x360" in st["source"]["problem"] and "320x320" in st["source"]["problem"]
+            assert scrape(mport)["rspu_source_up"] == 0
+            assert proc.poll() is None
+            other.kill()
+            t = time.time_ns()
+            good.start()
+            dt = _first_batch_after(w, t, 30)
+            assert dt is not None, _log(tmp_path)
+            record("camera_back_at_configured_size_to_publishing_s", dt)
+            assert wait_for(lambda: (w.status() or {}).get("healthy") is True, 10), w.status()
+            log = _log(tmp_path)
+            assert log.count("camera frames rejected") == 1  # one WARNING for the episode
+            assert "usable again" in log
+            assert stop_daemon(proc) < 3.0 and proc.returncode == 0
+    finally:
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        good.kill()
+        other.kill()
+
+
+def test_camera_down_logs_once_not_every_attempt(tmp_path):
+    url = f"rtsp://127.0.0.1:{free_port()}/cam"  # nothing listens there
+    cfg, ep, mport = _live_unit(tmp_path, url, "down")
+    proc = start_daemon(cfg, tmp_path / "daemon.log")
+    try:
+        assert wait_for(lambda: "camera unreachable" in _log(tmp_path), 30), _log(tmp_path)
+        t0 = len(_log(tmp_path).splitlines())
+        time.sleep(5.0)  # ~10 reconnect attempts at 0.2-0.5 s backoff
+        new = _log(tmp_path).splitlines()[t0:]
+        source_lines = [ln for ln in new if "source" in ln or "camera" in ln]
+        assert len(source_lines) <= 1, source_lines
+        assert _log(tmp_path).count("camera unreachable") == 1
+        assert scrape(mport)["rspu_source_reconnects_total"] >= 5  # it kept trying
+        assert stop_daemon(proc) < 3.0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()

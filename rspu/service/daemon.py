@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import asyncio
 import logging
+
+import numpy as np
 import signal
 import threading
 import time
@@ -97,9 +99,14 @@ class Daemon:
             return
         self.metrics.stage.labels(stage="read").observe(max(arrive_ns - frame.capture_ns, 0) / 1e9)
         ring = self.supervisor.ring
-        if ring is not None and frame.image.shape != ring.shape:
-            self.health.failed(f"frame is {frame.image.shape}, camera config says {ring.shape}")
+        img = frame.image
+        if ring is not None and (img.shape != ring.shape or img.dtype != np.uint8):
+            h, w = ring.shape[:2]
+            got = "x".join(map(str, img.shape[1::-1])) + (f"x{img.shape[2]}" if img.ndim == 3 else "")
+            self.health.rejected(f"frames are {got} {img.dtype}, [camera] says {w}x{h}x3 uint8 "
+                                 "(camera reconfigured? recalibrate or fix width/height)")
             return
+        self.health.accepted()
         if self.supervisor.idle:
             self._dispatch(frame, arrive_ns)
         elif self.ingest.hold(frame, arrive_ns):
@@ -226,7 +233,8 @@ class Daemon:
             now = time.monotonic()
             self.supervisor.check(now)
             st = self.ingest.stats()
-            source_up = st is not None and st.state == "up"
+            # frames the camera sends at the wrong size are a camera problem too (reported)
+            source_up = st is not None and st.state == "up" and not self.health.bad_input
             self.watchdog_pings.tick(
                 now, worker_ok=self.supervisor.beating(now), source_up=source_up,
                 last_result_age=(now - self._last_publish) if self._last_publish else None)

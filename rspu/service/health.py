@@ -22,6 +22,7 @@ log = logging.getLogger("rspu.daemon")
 LATENCY_WINDOW = 300  # frames in the status p50/p99
 FPS_WINDOW_S = 5.0  # published frames of this recent span give the status fps
 FAILED_UNHEALTHY = 10  # this many consecutive failed frames make the service unhealthy
+SUMMARY_S = 60.0  # a continuing problem is summarised in the log at most this often
 
 
 @dataclass
@@ -29,6 +30,7 @@ class Counts:
     processed: int = 0
     dropped: int = 0
     failed: int = 0
+    rejected: int = 0  # bad input from the camera (wrong size): counted and skipped
     stalls: int = 0
     overruns: int = 0
 
@@ -65,6 +67,10 @@ class Health:
         self._src_dropped_seen = 0
         self._src_reconnects_seen = 0
         self._eof_logged = False
+        self.bad_input = ""  # why frames are being rejected now ("" = they are not)
+        self._bad_since = 0.0
+        self._bad_n = 0
+        self._bad_summary = 0.0
 
     # ------------------------------------------------------------------ frames
     def dropped(self, worker_state: str, k: int = 1) -> None:
@@ -84,6 +90,33 @@ class Health:
         n = self._failed_rl.hit()
         if n is not None:
             log.error("frame failed (%d since last report): %s", n, why)
+
+    def rejected(self, why: str) -> None:
+        """A frame the camera sent that cannot be processed (size/format unlike the camera
+        config): counted, skipped, reported as a source problem; never fatal."""
+        self.n.rejected += 1
+        self.metrics.frames.labels(outcome="rejected").inc()
+        self.metrics.source_up.set(0)
+        now = time.monotonic()
+        self._bad_n += 1
+        if not self.bad_input:
+            self._bad_since = self._bad_summary = now
+            self._bad_n = 1
+            log.warning("camera frames rejected: %s; skipping them (counted in "
+                        "rspu_frames_total{outcome=\"rejected\"}; summary every %.0f s)", why,
+                        SUMMARY_S)
+        elif now - self._bad_summary >= SUMMARY_S:
+            self._bad_summary = now
+            log.warning("camera frames still rejected for %.0f s (%d frames): %s",
+                        now - self._bad_since, self._bad_n, why)
+        self.bad_input = why
+
+    def accepted(self) -> None:
+        """A frame of the right kind arrived (clears a bad-input episode)."""
+        if self.bad_input:
+            log.info("camera frames usable again after %.1f s (%d rejected)",
+                     time.monotonic() - self._bad_since, self._bad_n)
+            self.bad_input = ""
 
     def result_failed(self, why: str) -> None:
         """The worker returned no batch for a frame."""
@@ -136,7 +169,7 @@ class Health:
         if st.reconnects > self._src_reconnects_seen:
             self.metrics.source_reconnects.inc(st.reconnects - self._src_reconnects_seen)
             self._src_reconnects_seen = st.reconnects
-        self.metrics.source_up.set(1 if st.state == "up" else 0)
+        self.metrics.source_up.set(1 if st.state == "up" and not self.bad_input else 0)
         if st.state == "eof" and not self._eof_logged:
             self._eof_logged = True
             log.info("source reached end of file; serving status until stopped")
@@ -168,7 +201,8 @@ class Health:
             "site": self.site_id,
             "version": __version__,
             "uptime_s": round(time.monotonic() - self.t0, 3),
-            "frames": {"processed": n.processed, "dropped": n.dropped, "failed": n.failed},
+            "frames": {"processed": n.processed, "dropped": n.dropped, "failed": n.failed,
+                       "rejected": n.rejected},
             "budget_overruns": n.overruns,
             "worker": {"state": worker.state, "restarts": worker.restarts, "pid": worker.pid,
                        "error": worker.error},
@@ -182,11 +216,15 @@ class Health:
             }
         else:
             snap["source"] = {"state": "connecting", "url": redact(self.source_url)}
+        if self.bad_input and snap["source"]["state"] == "up":
+            snap["source"]["state"] = "bad_input"
+            snap["source"]["problem"] = self.bad_input
         problems = []
         if worker.state != "ready":
             problems.append(f"worker {worker.state}")
         if snap["source"]["state"] != "up":
-            problems.append(f"source {snap['source']['state']}")
+            problems.append(f"source {snap['source']['state']}"
+                            + (f": {self.bad_input}" if snap["source"]["state"] == "bad_input" else ""))
         if self.consecutive_failed >= FAILED_UNHEALTHY:
             problems.append(f"last {self.consecutive_failed} frames failed")
         snap["healthy"] = not problems

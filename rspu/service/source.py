@@ -53,6 +53,7 @@ _env_lock = threading.Lock()
 _env_user_value = os.environ.get(_ENV)  # a user's own setting wins over ours
 _POLL_S = 0.05  # watchdog resolution
 _EMA_ALPHA = 0.1
+SUMMARY_S = 60.0  # a camera that stays down is summarised in the log at most this often
 
 
 @dataclass
@@ -417,6 +418,11 @@ class LiveSource(Source):
         self._ordered = False
         self._abandoned: list[_Session] = []
         self._rng = random.Random()
+        # a camera that is down is logged once (WARNING) with the reason, then summarised at most
+        # every SUMMARY_S; the attempts themselves are DEBUG (4 lines a second otherwise)
+        self._down_since: float | None = None
+        self._down_attempts = 0
+        self._down_summary = 0.0
 
     # FFmpeg options ------------------------------------------------------------------------
     def ffmpeg_options(self) -> str:
@@ -450,7 +456,8 @@ class LiveSource(Source):
             try:
                 cap = self._open_capture()
             except cv2.error as e:
-                log.warning("source %s: open error: %s", self.url, redact_text(str(e)))
+                (log.debug if self._down_since is not None else log.warning)(
+                    "source %s: open error: %s", self.url, redact_text(str(e)))
                 cap = None
             if cap is None or not cap.isOpened() or s.abandoned or self._stop.is_set():
                 s.result = "open_failed" if not (s.abandoned or self._stop.is_set()) else "stopped"
@@ -459,7 +466,14 @@ class LiveSource(Source):
             s.phase = "reading"
             w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
             fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
-            log.info("source %s: connected (%dx%d, %.3g fps, attempt %d)", self.url, w, h, fps, s.n)
+            if self._down_since is not None:
+                log.info("source %s: connected (%dx%d, %.3g fps) after %.1f s down, %d attempts",
+                         self.url, w, h, fps, time.monotonic() - self._down_since,
+                         self._down_attempts)
+                self._down_since = None
+            else:
+                log.info("source %s: connected (%dx%d, %.3g fps, attempt %d)", self.url, w, h,
+                         fps, s.n)
             self._reset_rate()
             self._event("connected", width=w, height=h, fps=fps, session=s.n)
             while not (s.abandoned or self._stop.is_set()):
@@ -530,7 +544,21 @@ class LiveSource(Source):
                             outcome, s.frames)
                 self._event("disconnected", reason=outcome, frames=s.frames)
             else:
-                log.info("source %s: cannot connect (%s)", self.url, outcome)
+                now = time.monotonic()
+                if self._down_since is None:
+                    self._down_since = self._down_summary = now
+                    self._down_attempts = 0
+                    log.warning("source %s: camera unreachable (%s); retrying every <= %.1f s "
+                                "(summary every %.0f s)", self.url, outcome, cfg.reconnect_max_s,
+                                SUMMARY_S)
+                elif now - self._down_summary >= SUMMARY_S:
+                    self._down_summary = now
+                    log.warning("source %s: camera still unreachable after %.0f s, %d attempts "
+                                "(last: %s)", self.url, now - self._down_since,
+                                self._down_attempts + 1, outcome)
+                else:
+                    log.debug("source %s: cannot connect (%s)", self.url, outcome)
+                self._down_attempts += 1
             if not stalled:
                 self._set_state("down")
             attempt += 1
@@ -538,7 +566,7 @@ class LiveSource(Source):
             delay = base * (1.0 + 0.1 * self._rng.random())  # jitter: 0..10 %
             with self._cond:
                 self._stats.reconnects += 1
-            log.info("source %s: reconnecting in %.2f s (attempt %d)", self.url, delay, attempt)
+            log.debug("source %s: reconnecting in %.2f s (attempt %d)", self.url, delay, attempt)
             self._event("reconnecting", attempt=attempt, delay_s=round(delay, 3))
             if self._stop.wait(delay):
                 break
