@@ -317,3 +317,109 @@ def test_camera_down_logs_once_not_every_attempt(tmp_path):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+# ------------------------------------------------------------------ bad files: one policy
+def _truncated(src: Path, dst: Path, keep: float) -> Path:
+    data = src.read_bytes()
+    dst.write_bytes(data[: int(len(data) * keep)])
+    return dst
+
+
+def _corrupted(src: Path, dst: Path) -> Path:
+    """Every ~4 KB of the stream's middle half overwritten with garbage (damaged frames)."""
+    data = bytearray(src.read_bytes())
+    import random
+
+    rng = random.Random(3)
+    for off in range(len(data) // 4, 3 * len(data) // 4, 4096):
+        for k in range(64):
+            data[off + k] = rng.randrange(256)
+    dst.write_bytes(bytes(data))
+    return dst
+
+
+def _h264(src: Path, dst: Path) -> Path:
+    """What cameras record: H.264, index first (faststart), so a cut file still opens."""
+    import shutil
+
+    if shutil.which("ffmpeg") is None:
+        pytest.skip("ffmpeg not installed (Debian package ffmpeg)")
+    subprocess.run(["ffmpeg", "-loglevel", "error", "-y", "-i", str(src), "-c:v", "libx264",
+                    "-preset", "ultrafast", "-g", "10", "-pix_fmt", "yuv420p", "-movflags",
+                    "+faststart", str(dst)], check=True, timeout=120)
+    return dst
+
+
+def test_corrupt_and_truncated_video_run_survives_and_replay_agrees(tmp_path):
+    clip = _h264(make_video(tmp_path / "raw.mp4", 160, 4.0), tmp_path / "clip.mp4")
+    bad = _corrupted(clip, tmp_path / "corrupt.mp4")
+    cut = _truncated(clip, tmp_path / "cut.mp4", 0.6)
+    junk = tmp_path / "junk.mp4"
+    junk.write_bytes(os.urandom(20000))
+    cfg = write_config(tmp_path, bad, 160, metrics="", zenoh_sec={})
+    rep = lambda v: subprocess.run(  # noqa: E731
+        [sys.executable, "-m", "rspu", "replay", str(v), "--config", str(cfg), "--out",
+         str(tmp_path / "t.jsonl"), "--quiet"], capture_output=True, text=True, timeout=120,
+        cwd=REPO)
+    for v in (bad, cut):
+        r = rep(v)
+        assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+        assert sum(1 for _ in open(tmp_path / "t.jsonl")) > 5
+    r = rep(junk)
+    assert r.returncode == 2 and "cannot open video" in r.stderr and "Traceback" not in r.stderr
+    # the live service on the same inputs: corrupt/truncated files loop and publish; the junk
+    # file is "source down, retrying" (not end of file), the daemon stays up
+    published = {}
+    for name, v in (("corrupt", bad), ("cut", cut), ("junk", junk)):
+        d = tmp_path / name
+        d.mkdir()
+        mport = free_port()
+        ep = f"tcp/127.0.0.1:{free_port()}"
+        c = write_config(d, v, 160, metrics=f"127.0.0.1:{mport}", site=name, source={"loop": True},
+                         zenoh_sec={"mode": "peer", "listen": [ep], "connect": []},
+                         extra={"background": {"bootstrap_frames": 3}})
+        proc = start_daemon(c, d / "daemon.log")
+        try:
+            with zenoh.open(zconf("peer", connect=[ep])) as sess:
+                w = Watcher(sess, name)
+                if name == "junk":
+                    assert wait_for(lambda: "cannot open" in _log(d), 30), _log(d)
+                    time.sleep(2.0)
+                    st = w.status()
+                    assert st["source"]["state"] == "down" and not st["healthy"], st
+                    assert st["source"]["reconnects"] >= 1
+                    assert _log(d).count("cannot open") == 1
+                else:
+                    assert wait_for(lambda: len(w.samples) >= 45, 40), _log(d)  # > one pass
+                    published[name] = len(w.samples)
+                assert proc.poll() is None
+                assert stop_daemon(proc) < 3.0 and proc.returncode == 0
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    record("corrupt_file_batches_published", published["corrupt"])
+
+
+def test_replay_bad_inputs_exit_2_with_the_reason(tmp_path):
+    clip = make_video(tmp_path / "clip.mp4", 160, 1.0)
+    cfg = write_config(tmp_path, clip, 200, metrics="", zenoh_sec={})  # config says 200x200
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    mixed = tmp_path / "mixed"
+    mixed.mkdir()
+    import cv2
+    import numpy as np
+
+    for i in range(1, 6):
+        cv2.imwrite(str(mixed / f"in{i:06d}.png"), np.full((200, 200, 3), 90, np.uint8))
+    (mixed / "in000003.png").write_bytes(b"not a png")
+    cases = {"wrong size": (clip, 2, "160x160"), "empty folder": (empty, 2, "no readable frame"),
+             "folder with a non-image": (mixed, 0, "skipped")}
+    for what, (inp, code, text) in cases.items():
+        r = subprocess.run([sys.executable, "-m", "rspu", "replay", str(inp), "--config", str(cfg),
+                            "--out", str(tmp_path / "t.jsonl"), "--quiet"], capture_output=True,
+                           text=True, timeout=120, cwd=REPO)
+        assert r.returncode == code and text in r.stderr and "Traceback" not in r.stderr, \
+            (what, r.returncode, r.stderr)

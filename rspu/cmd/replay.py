@@ -51,12 +51,28 @@ def run_replay(cfg: Config, video: str, out: str, masks: str | None = None,
         if prog:
             prog.update(1, f"{len(res.batch.objects)} tracks")
 
-    run = process_frames(pipe, iter_frames(video), Path(out), Path(masks) if masks else None,
-                         max_frames, tick)
+    rejected = {"n": 0, "what": ""}
+    want = (cfg.camera.height, cfg.camera.width)
+
+    def checked(frames):
+        """Frames unlike the camera config: counted and skipped, as the live service does."""
+        for num, img in frames:
+            if img.shape[:2] != want or img.dtype != np.uint8:
+                if not rejected["n"]:
+                    rejected["what"] = (f"frames are {img.shape[1]}x{img.shape[0]} {img.dtype}, "
+                                        f"[camera] says {want[1]}x{want[0]} uint8")
+                    print(f"rspu replay: {rejected['what']}: skipping them", file=sys.stderr)
+                rejected["n"] += 1
+                continue
+            yield num, img
+
+    run = process_frames(pipe, checked(iter_frames(video)), Path(out),
+                         Path(masks) if masks else None, max_frames, tick)
     if prog:
         prog.close(f"{run.last_objects} tracks")
     el, n = run.seconds, run.frames
-    summary = {"frames": n, "seconds": round(el, 3), "fps": round(n / el, 2) if el > 0 else 0.0,
+    summary = {"frames": n, "rejected": rejected["n"], "rejected_why": rejected["what"],
+               "seconds": round(el, 3), "fps": round(n / el, 2) if el > 0 else 0.0,
                "stage_ms_median": {k: round(1000 * float(np.median(v)), 2)
                                    for k, v in run.stages.items()}}
     return summary, pipe
@@ -86,8 +102,20 @@ def main(args: argparse.Namespace) -> int:
     if not Path(args.video).exists():
         print(f"rspu replay: no such video or folder: {args.video}", file=sys.stderr)
         return 2
-    summary, pipe = run_replay(cfg, args.video, args.out, args.masks, bg, args.max_frames,
-                               args.quiet)
+    try:
+        summary, pipe = run_replay(cfg, args.video, args.out, args.masks, bg, args.max_frames,
+                                   args.quiet)
+    except OSError as e:  # the input cannot be opened: same classification as `rspu run`
+        print(f"rspu replay: {e}", file=sys.stderr)
+        return 2
+    if summary["frames"] == 0:
+        why = (f"all {summary['rejected']} frames rejected ({summary['rejected_why']})"
+               if summary["rejected"] else "the input holds no readable frame")
+        print(f"rspu replay: nothing processed: {why}", file=sys.stderr)
+        return 2
+    if summary["rejected"]:
+        print(f"rspu replay: {summary['rejected']} frame(s) rejected: {summary['rejected_why']}",
+              file=sys.stderr)
     if args.save_background:
         pipe.save_background(args.save_background)
         if unit_state is not None and args.save_background == unit_state.background_path:

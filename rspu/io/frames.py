@@ -7,6 +7,7 @@ GIL inside OpenCV, so prefetching overlaps it with processing on the second core
 from __future__ import annotations
 
 import queue
+import sys
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -58,14 +59,16 @@ def _produce(path: Path, q: queue.Queue, stop: threading.Event) -> None:
         if path.is_dir():
             for num, p in numbered_images(path):
                 img = cv2.imread(str(p), cv2.IMREAD_COLOR)
-                if img is None:
-                    raise IOError(f"cannot read image {p}")
+                if img is None:  # the same policy as the live service: skipped, said so
+                    print(f"rspu: unreadable image {p} skipped", file=sys.stderr)
+                    continue
                 if not _put(q, (num, img), stop):
                     return
         else:
             cap = cv2.VideoCapture(str(path))
             if not cap.isOpened():
-                raise IOError(f"cannot open video {path}")
+                raise IOError(f"cannot open video {path} (not a video, or truncated before "
+                              "its first frame)")
             num = 1
             try:
                 while True:

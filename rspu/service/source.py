@@ -328,10 +328,24 @@ class FileSource(Source):
     def _run(self) -> None:
         r, cfg = self._reader, self.cfg
         try:
-            if not r.open():
-                log.error("source %s: cannot open", self.url)
-                self._finish()
-                return
+            # a file that cannot be opened (not a video, truncated before its first frame, being
+            # copied in) is treated like a camera that is down: reported, retried, never "end
+            # of file" (replay gives the same verdict: exit 2 with the reason)
+            attempts = 0
+            while not r.open():
+                if attempts == 0:
+                    log.warning("source %s: cannot open (not a video/image, or truncated before "
+                                "its first frame); retrying every %.1f s", self.url,
+                                cfg.reconnect_max_s)
+                    self._set_state("down")
+                    self._event("disconnected", reason="open_failed", frames=0)
+                attempts += 1
+                with self._cond:
+                    self._stats.reconnects += 1
+                if self._stop.wait(cfg.reconnect_max_s):
+                    return
+            if attempts:
+                log.info("source %s: opened after %d failed attempts", self.url, attempts)
             fps = r.fps or cfg.fps
             period = 1.0 / fps
             self._set_state("up")
