@@ -1,7 +1,11 @@
 """``rspu echo SITE``: the vehicle side. Subscribe to a site's tracks and print them.
 
 Also watches the site's liveliness token, so the operator sees at once when the roadside unit
-goes away (``publisher gone``) or comes back. Exits 0 on Ctrl-C / SIGTERM or after ``--count``.
+goes away (``publisher gone``) or comes back. ``SITE`` may be ``*`` (every site: ``rspu/*/...``).
+Until the first batch it says what it is waiting for, and repeats that every 5 s.
+
+Exit codes: 0 on Ctrl-C / SIGTERM or after ``--count`` batches; 1 if no Zenoh session could be
+opened; 3 if ``--timeout`` passed without the batches asked for.
 """
 
 from __future__ import annotations
@@ -17,8 +21,14 @@ import time
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
 
+EXIT_TIMEOUT = 3
+WAIT_NOTE_S = 5.0
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("site", metavar="SITE_ID", help="site id (the [site] id of the publisher)")
+    p.formatter_class = argparse.ArgumentDefaultsHelpFormatter
+    p.add_argument("site", metavar="SITE_ID",
+                   help="site id (the [site] id of the publisher), or '*' for every site")
     p.add_argument("--connect", "-e", action="append", default=None,
                    help=f"Zenoh endpoint to connect to (repeatable; default {DEFAULT_CONNECT})")
     p.add_argument("--mode", choices=("peer", "client"), default="peer", help="Zenoh session mode")
@@ -27,6 +37,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="print each batch as one JSON line (plus recv_ns, latency_ms)")
     p.add_argument("--multicast", action="store_true", help="enable multicast scouting")
     p.add_argument("--quiet", "-q", action="store_true", help="only the per-batch summary line")
+    p.add_argument("--timeout", "-t", type=float, default=0.0,
+                   help="give up (exit 3) if --count batches (or, without --count, the first "
+                        "one) have not arrived after this many seconds (0 = wait forever)")
+    p.add_argument("--zenoh-config", default="",
+                   help="Zenoh JSON5 file applied first (TLS certificates, e.g. "
+                        "deploy/zenoh/vehicle.json5)")
 
 
 def _fmt_batch(b, lat_ms: float, quiet: bool) -> str:
@@ -48,9 +64,12 @@ def main(args: argparse.Namespace) -> int:
     from ..messages import from_msgpack
     from ..service.publish import keys, zenoh_config
 
-    endpoints = args.connect or [DEFAULT_CONNECT]
+    # with a Zenoh config file its own connect endpoints apply unless -e is given
+    endpoints = args.connect or ([] if args.zenoh_config else [DEFAULT_CONNECT])
+    if args.zenoh_config and not args.connect and args.mode == "peer":
+        args.mode = "client"  # the shipped vehicle.json5 is a client of the site router
     zc = ZenohConfig(mode=args.mode, listen=[], connect=endpoints,
-                  multicast_scouting=bool(args.multicast))
+                     multicast_scouting=bool(args.multicast), config_file=args.zenoh_config)
     k = keys(args.site)
     q: queue.Queue = queue.Queue(maxsize=1000)
     stop = threading.Event()
@@ -67,19 +86,39 @@ def main(args: argparse.Namespace) -> int:
     prev = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGTERM, signal.SIGINT)}
     n = 0
     out = sys.stdout
+    rc = 0
+    alive_seen: set[str] = set()
     try:
         with zenoh.open(zenoh_config(zc, listen=False)) as session:
             sub = session.declare_subscriber(k["tracks"], on_sample)
             live = session.liveliness().declare_subscriber(k["alive"], on_alive, history=True)
             print(f"rspu echo: {k['tracks']} via {args.mode} {','.join(endpoints)}", file=sys.stderr,
                   flush=True)
+            t0 = time.monotonic()
+            next_note = t0 + WAIT_NOTE_S
+            want = args.count or 1
             while not stop.is_set():
+                now = time.monotonic()
+                if args.timeout and n < want and now - t0 >= args.timeout:
+                    print(f"rspu echo: timeout: {n} of {want} batch(es) on {k['tracks']} in "
+                          f"{args.timeout:g} s ({'publisher alive' if alive_seen else 'no publisher seen'})",
+                          file=sys.stderr, flush=True)
+                    rc = EXIT_TIMEOUT
+                    break
+                if n == 0 and now >= next_note:
+                    next_note = now + WAIT_NOTE_S
+                    who = (f"publisher alive ({', '.join(sorted(alive_seen))}) but no batch yet"
+                           if alive_seen else f"no publisher on {k['alive']} yet")
+                    print(f"rspu echo: waiting {now - t0:.0f} s for {k['tracks']}: {who} "
+                          f"(endpoint {','.join(endpoints)}, mode {args.mode}; is `rspu run` up "
+                          "and reachable?)", file=sys.stderr, flush=True)
                 try:
                     item = q.get(timeout=0.1)
                 except queue.Empty:
                     continue
                 if item[0] == "alive":
                     state = "alive" if item[1] else "gone"
+                    (alive_seen.add if item[1] else alive_seen.discard)(item[2])
                     print(f"publisher {state} ({item[2]})", file=sys.stderr, flush=True)
                     continue
                 _, recv_ns, data = item
@@ -112,4 +151,4 @@ def main(args: argparse.Namespace) -> int:
     finally:
         for sig, h in prev.items():
             signal.signal(sig, h)
-    return 0
+    return rc
