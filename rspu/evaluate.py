@@ -530,6 +530,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    if args.plot:  # check before the (long) scoring, not after it
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            print("rspu eval: --plot needs matplotlib, which is an optional extra: "
+                  "pip install 'rspu[eval]' (or pip install matplotlib)", file=sys.stderr)
+            return 2
     try:
         res = run_eval(args)
     except EvalError as e:

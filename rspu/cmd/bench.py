@@ -154,7 +154,13 @@ def main(args: argparse.Namespace) -> int:
             tmp.cleanup()
     print()
     print(format_table(rows))
-    print(f"\nbackground apply alone, same frames (ms): {json.dumps(rows_bg)}")
+    print("\nbackground apply alone, same frames (times in ms):")
+    if "error" in rows_bg:
+        print(f"  (not measured: {rows_bg['error']})")
+    else:
+        for name, v in rows_bg.items():
+            val = f"{v:8.2f}" if isinstance(v, float) else f"{v!s:>8}"
+            print(f"  {name:<24} {val}")
     if args.json:
         Path(args.json).write_text(json.dumps({"scene": str(scene), "frames": len(frames),
                                                "methods": rows, "background": rows_bg}, indent=1,

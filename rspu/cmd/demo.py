@@ -21,14 +21,19 @@ from . import scenes
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.formatter_class = argparse.ArgumentDefaultsHelpFormatter
     p.add_argument("--preset", default="default", help="simulator preset (rspu simulate --help)")
     p.add_argument("--seconds", type=float, default=60.0, help="length of the generated clip")
-    p.add_argument("--seed", type=int, default=7)
+    p.add_argument("--seed", type=int, default=7,
+                   help="random seed of the generated scene (same seed = same clip)")
     p.add_argument("--duration", type=float, default=0.0,
                    help="stop after this many seconds (0 = until Ctrl-C)")
-    p.add_argument("--zenoh-listen", default="tcp/127.0.0.1:7447")
+    p.add_argument("--zenoh-listen", default="tcp/127.0.0.1:7447",
+                   help="Zenoh endpoint the demo listens on (`rspu echo demo-...` connects here)")
     p.add_argument("--metrics", default="127.0.0.1:9108", help="HOST:PORT, empty to disable")
-    p.add_argument("--cache", default=str(scenes.cache_root()))
+    p.add_argument("--cache", default=str(scenes.cache_root()),
+                   help="where generated scenes are kept and reused (clip, ground truth, "
+                        "site.toml, learned background); delete a folder to render it again")
     p.add_argument("--replay", action="store_true",
                    help="process the clip once as fast as possible instead of running live")
 

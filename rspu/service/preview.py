@@ -46,16 +46,36 @@ def annotate(frame: np.ndarray, batch: TrackBatch, cam: FisheyeCamera,
         cv2.polylines(img, [np.round(uv).astype(np.int32)], True, col, 2, cv2.LINE_AA)
         x, y, w, h = o.bbox_px
         label = f"{o.track_id} {o.speed_mps * 3.6:.0f}km/h" + (" STOP" if o.stopped else "")
-        cv2.putText(img, label, (int(x), max(int(y) - 4, 10)), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
-                    (0, 0, 0), 3, cv2.LINE_AA)
-        cv2.putText(img, label, (int(x), max(int(y) - 4, 10)), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
-                    col, 1, cv2.LINE_AA)
+        _label(img, label, (int(x), max(int(y) - 4, 12)), col)
     pf = cam.world_to_pixel(np.array([[*cam.pole_foot, 0.0]]))[0]
     cv2.drawMarker(img, (int(pf[0]), int(pf[1])), (255, 0, 255), cv2.MARKER_CROSS, 14, 2)
     head = f"{batch.site}  frame {batch.seq}  {len(batch.objects)} vehicles"
-    cv2.putText(img, head, (10, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (0, 0, 0), 4, cv2.LINE_AA)
-    cv2.putText(img, head, (10, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (255, 255, 255), 1, cv2.LINE_AA)
+    _label(img, head, (10, 24), (255, 255, 255), scale=0.6)
+    _legend(img, mask is not None)
     return img
+
+
+def _label(img: np.ndarray, text: str, org: tuple[int, int], col: tuple[int, int, int],
+           scale: float = 0.4) -> None:
+    """Text drawn once on a dark box (an outline drawn as a second, thicker text looked doubled
+    and misaligned at small sizes)."""
+    (w, h), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
+    x, y = org
+    cv2.rectangle(img, (x - 2, y - h - 3), (x + w + 2, y + base), (0, 0, 0), -1)
+    cv2.putText(img, text, (x, y), cv2.FONT_HERSHEY_SIMPLEX, scale, col, 1, cv2.LINE_AA)
+
+
+def _legend(img: np.ndarray, with_mask: bool) -> None:
+    """What the colours mean, bottom left."""
+    rows = [((0, 255, 255), "moving vehicle: id speed"), ((0, 0, 255), "stopped vehicle"),
+            ((255, 0, 255), "+ pole foot (ENU origin)")]
+    if with_mask:
+        rows.append(((0, 160, 0), "green tint: foreground"))
+    y = img.shape[0] - 10 - 16 * (len(rows) - 1)
+    for col, text in rows:
+        cv2.rectangle(img, (10, y - 9), (20, y + 1), col, -1)
+        _label(img, text, (26, y), (255, 255, 255))
+        y += 16
 
 
 def write_preview(path: str, frame: np.ndarray, batch: TrackBatch, cam: FisheyeCamera,
