@@ -423,3 +423,48 @@ def test_replay_bad_inputs_exit_2_with_the_reason(tmp_path):
                            text=True, timeout=120, cwd=REPO)
         assert r.returncode == code and text in r.stderr and "Traceback" not in r.stderr, \
             (what, r.returncode, r.stderr)
+
+
+# ------------------------------------------------------------------ wall clock
+FAKETIME_LIB = "/usr/lib/x86_64-linux-gnu/faketime/libfaketime.so.1"
+
+
+def test_wall_clock_jump_forward_and_back(tmp_path):
+    """The unit's wall clock jumps +1 h, then -2 h (NTP after a dead RTC battery, an operator's
+    `date -s`): publishing goes on, the status latency stays sane. The jump is made with
+    libfaketime (Debian package faketime) for the daemon and its worker only, not for the box."""
+    if not os.path.exists(FAKETIME_LIB):
+        pytest.skip("libfaketime not installed (Debian package faketime)")
+    clock = tmp_path / "clock"
+    clock.write_text("+0\n")
+    env = dict(os.environ, LD_PRELOAD=FAKETIME_LIB, FAKETIME_TIMESTAMP_FILE=str(clock),
+               FAKETIME_CACHE_DURATION="1", FAKETIME_DONT_FAKE_MONOTONIC="1",
+               PYTHONUNBUFFERED="1")
+    u = Unit(tmp_path, site="clk")
+    log = open(tmp_path / "daemon.log", "wb")
+    u.proc = subprocess.Popen([sys.executable, "-m", "rspu", "run", "--config", str(u.cfg)],
+                              stdout=log, stderr=subprocess.STDOUT, env=env, cwd=REPO)
+    try:
+        u.sess = zenoh.open(zconf("peer", connect=[u.ep]))
+        u.w = Watcher(u.sess, "clk")
+        assert wait_for(lambda: len(u.w.samples) >= 10, 40), _log(tmp_path)
+        gaps = []
+        for offset in ("+3600", "-3600"):
+            n0 = len(u.w.samples)
+            t_jump = time.time_ns()
+            clock.write_text(offset + "\n")
+            assert wait_for(lambda: len(u.w.samples) >= n0 + 30, 20), (offset, _log(tmp_path))
+            recv = sorted(t for t, _ in u.w.samples[n0 - 1:])
+            gaps.append(max(b - a for a, b in zip(recv, recv[1:])) / 1e9)
+            # the unit's own clock did jump (its capture stamps moved by about the offset)
+            cap = u.w.batches()[-1][1].capture_ns
+            assert abs((cap - time.time_ns()) / 1e9 - int(offset)) < 60, (offset, cap)
+            st = u.w.status()
+            assert st["healthy"] and st["latency_ms"]["p99"] < 2000, st
+            assert u.proc.poll() is None
+            del t_jump
+        record("wall_clock_jump_publishing_gap_s", max(gaps))
+        assert max(gaps) < 2.0, gaps  # no stall (10 FPS: 0.1 s apart; a loaded box adds jitter)
+        assert stop_daemon(u.proc) < 3.0 and u.proc.returncode == 0
+    finally:
+        u.close()

@@ -79,6 +79,7 @@ class Daemon:
         self.watchdog_pings = FlowWatchdog(self.notifier, stale_s=max(STALE_RESULT_S,
                                                                       3.0 / cfg.source.fps))
         self._last_publish = 0.0  # monotonic
+        self._capture_mono: dict[int, float] = {}  # seq -> monotonic capture time (in flight)
         self._t_started = time.monotonic()
 
     def status(self) -> dict:
@@ -117,6 +118,11 @@ class Daemon:
             self.health.dropped(self.supervisor.state)
             return
         ok = self.supervisor.submit(frame)
+        if ok and frame.capture_mono:
+            self._capture_mono[frame.seq] = frame.capture_mono
+            if len(self._capture_mono) > 64:  # results that never came (worker restarts)
+                for k in sorted(self._capture_mono)[:-8]:
+                    del self._capture_mono[k]
         self.metrics.stage.labels(stage="queue").observe((time.time_ns() - arrive_ns) / 1e9)
         if not ok:
             self.health.failed("worker pipe closed")
@@ -149,7 +155,9 @@ class Daemon:
         publish_ns, enc_s, put_s = self.publisher.publish(r.batch)
         m.stage.labels(stage="encode").observe(enc_s)
         m.stage.labels(stage="publish").observe(put_s)
-        self.health.published((publish_ns - r.capture_ns) / 1e9, len(r.batch.objects))
+        cap = self._capture_mono.pop(r.seq, None)
+        lat = time.monotonic() - cap if cap else (publish_ns - r.capture_ns) / 1e9
+        self.health.published(max(lat, 0.0), len(r.batch.objects))
         self._last_publish = time.monotonic()
         if not self.notifier.ready_sent:
             self.notifier.ready(f"publishing on rspu/{self.cfg.site.id}/tracks")

@@ -63,6 +63,9 @@ class Frame:
     seq: int  # 0-based index of frames produced by this source since start (monotonic)
     capture_ns: int  # time.time_ns() when the decoded frame arrived (after paced release for files)
     image: np.ndarray  # BGR uint8 HxWx3
+    # time.monotonic() at the same instant: latency is measured on it, so a wall-clock jump
+    # (NTP step, `date -s`) never shows up as an hour of latency
+    capture_mono: float = 0.0
 
 
 @dataclass
@@ -230,7 +233,7 @@ class Source:
                     self._cond.wait(0.1)
                 if self._stop.is_set():
                     return False
-            frame = Frame(self._seq, capture_ns, image)
+            frame = Frame(self._seq, capture_ns, image, now)
             self._seq += 1
             if self._ordered:
                 self._fifo.append(frame)
