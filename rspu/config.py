@@ -463,8 +463,9 @@ class WorkerConfig(_S):
     hang_timeout_s: Annotated[Pos, doc("no result for an in-flight frame this long = worker "
                                        "hung")] = 5.0
     heartbeat_timeout_s: Annotated[Annotated[float, Meta(ge=0.3, le=30.0)],
-                                   doc("no heartbeat (sent every 0.2 s) this long = worker hung "
-                                       "(stopped, deadlocked)")] = 0.7
+                                   doc("no heartbeat (sent every 0.2 s) this long and the process "
+                                       "stopped = worker hung (silent but running: after "
+                                       "hang_timeout_s)")] = 0.7
     ring_slots: Annotated[int, Meta(ge=2, le=64), doc("shared-memory frame slots")] = 4
     startup_timeout_s: Annotated[Pos, doc("a new worker must report ready within this")] = 60.0
     slow_retry_s: Annotated[Pos, doc("restart interval once the restart budget is spent")] = 60.0

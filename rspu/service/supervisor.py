@@ -94,7 +94,9 @@ class Supervisor:
         """Ready and its heartbeat is fresh (the watchdog's "worker ok")."""
         wp = self.worker
         return (self.state == "ready" and wp is not None and not self._restarting
-                and (not wp.last_beat or now - wp.last_beat <= self.cfg.worker.heartbeat_timeout_s)
+                and (not wp.last_beat or now - wp.last_beat <= self.cfg.worker.hang_timeout_s)
+                and (not wp.last_beat or now - wp.last_beat <= self.cfg.worker.heartbeat_timeout_s
+                     or _proc_state(wp.pid) not in ("T", "t", "Z", "X", "?"))
                 and (self.in_flight is None
                      or now - self.in_flight.t_mono <= self.cfg.worker.hang_timeout_s))
 
@@ -294,10 +296,16 @@ class Supervisor:
         if inf is not None and now - inf.t_mono > w.hang_timeout_s and self.state == "ready":
             self.failed(f"worker hung (no result for seq {inf.seq} in {w.hang_timeout_s} s)")
         wp = self.worker
-        if self.state == "ready" and wp is not None and wp.last_beat and not self._restarting \
-                and now - wp.last_beat > w.heartbeat_timeout_s:
-            self.failed(f"worker hung (no heartbeat for {now - wp.last_beat:.1f} s: stopped or "
-                        "deadlocked)")
+        if self.state == "ready" and wp is not None and wp.last_beat and not self._restarting:
+            silent = now - wp.last_beat
+            if silent > w.heartbeat_timeout_s:
+                st = _proc_state(wp.pid)
+                # stopped (SIGSTOP, a debugger), or gone: hung now. Running or sleeping but
+                # silent (a starved CPU, a deadlock): only after hang_timeout_s, so a busy box
+                # does not restart a worker that is merely slow
+                if st in ("T", "t", "Z", "X", "?") or silent > w.hang_timeout_s:
+                    self.failed(f"worker hung (no heartbeat for {silent:.1f} s, process state "
+                                f"{st}: {'stopped' if st in ('T', 't') else 'not responding'})")
         if self.state == "ready" and self.worker is not None and not self.worker.alive() \
                 and not self._restarting:
             self.failed(f"worker process died (code {self.worker.exitcode})")
@@ -345,6 +353,17 @@ class Supervisor:
     def cleanup(self) -> None:
         if self._tmpdir:
             shutil.rmtree(self._tmpdir, ignore_errors=True)
+
+
+def _proc_state(pid: int | None) -> str:
+    """One-letter state from /proc/<pid>/stat (R, S, D, T, t, Z, ...); "?" if unknown/gone."""
+    if not pid:
+        return "?"
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            return f.read().rsplit(b")", 1)[1].split()[0].decode()
+    except (OSError, IndexError):
+        return "?"
 
 
 def _resolve(fut: asyncio.Future[bool] | None, value: bool) -> None:
