@@ -50,9 +50,9 @@ def table(d: dict) -> str:
         ("Hang declared -> replacement publishing", _v(f.get("worker_hang_declared_to_publishing_s"), " s"), "<= 2 s"),
         ("Daemon SIGKILL -> restarted unit publishing", _v(f.get("daemon_sigkill_restart_to_publishing_s"), " s"), "nothing left in /dev/shm"),
     ]
-    for k, label in (("camera_resolution_change_recovery_s", "Camera back at the configured size -> publishing"),
-                     ("corrupt_file_frames_published", "Corrupt/truncated file: batches published"),
-                     ("wall_clock_jump_publishing_gap_s", "Wall-clock jump: publishing gap")):
+    for k, label in (("camera_back_at_configured_size_to_publishing_s", "Camera back at the configured size -> publishing (s)"),
+                     ("corrupt_file_batches_published", "Corrupt H.264 file, looped: batches published (daemon up)"),
+                     ("wall_clock_jump_publishing_gap_s", "Wall-clock jump +1 h / -2 h: largest gap between batches (s)")):
         if k in f:
             rows.append((label, _v(f[k], "", "{:g}"), ""))
     if mh:
