@@ -468,3 +468,27 @@ def test_wall_clock_jump_forward_and_back(tmp_path):
         assert stop_daemon(u.proc) < 3.0 and u.proc.returncode == 0
     finally:
         u.close()
+
+
+def test_save_path_whose_parent_is_a_file_exits_2_and_missing_dir_is_created(tmp_path):
+    video = make_video(tmp_path / "v.mp4", 64, 0.5)
+    (tmp_path / "afile").write_text("x")
+    for save, code in ((tmp_path / "afile" / "bg.png", 2), (tmp_path / "new" / "dir" / "bg.png", None)):
+        cfg = write_config(tmp_path, video, 64, metrics="",
+                           zenoh_sec={"mode": "peer", "listen": [f"tcp/127.0.0.1:{free_port()}"]},
+                           extra={"background": {"save_path": str(save)}})
+        if code == 2:
+            r = subprocess.run([sys.executable, "-m", "rspu", "run", "--config", str(cfg)],
+                               capture_output=True, text=True, timeout=30, cwd=REPO)
+            assert r.returncode == 2 and "background.save_path" in r.stderr and "is a file" in r.stderr
+            assert "Traceback" not in r.stderr
+        else:
+            proc = start_daemon(cfg, tmp_path / "daemon.log")
+            try:
+                assert wait_for(lambda: "created" in _log(tmp_path), 20), _log(tmp_path)
+                assert save.parent.is_dir()
+                assert stop_daemon(proc) < 3.0
+            finally:
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait()

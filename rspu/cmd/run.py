@@ -38,4 +38,24 @@ def main(args: argparse.Namespace) -> int:
         if not os.access(args.state, os.W_OK):
             raise config.ConfigError("--state", f"{args.state} is not writable by this user",
                                      args.config)
+    if cfg.background.save_path and not args.state:
+        _check_save_path(cfg.background.save_path, args.config)
     return serve(cfg, status_line=args.status_line, state_dir=args.state)
+
+
+def _check_save_path(path: str, cfg_file: str) -> None:
+    """The background is saved there every few seconds: a parent that is a file is a config
+    error now, not a "save failed" every 30 s; a missing directory is created, and said so."""
+    import logging
+
+    parent = os.path.dirname(os.path.abspath(path))
+    if os.path.exists(parent) and not os.path.isdir(parent):
+        raise config.ConfigError("background.save_path", f"{parent} is a file, not a directory",
+                                 cfg_file)
+    if not os.path.isdir(parent):
+        try:
+            os.makedirs(parent, exist_ok=True)
+        except OSError as e:
+            raise config.ConfigError("background.save_path", f"cannot create {parent}: "
+                                     f"{e.strerror or e}", cfg_file) from None
+        logging.getLogger("rspu.daemon").info("created %s for background.save_path", parent)

@@ -51,7 +51,8 @@ TABLE: tuple[MetricDef, ...] = (
               "went out (not part of the latency)", labels=("stage",), buckets=STAGE_BUCKETS),
     MetricDef("frames", "counter", "rspu_frames",
               "Frames by outcome: processed (published), dropped (pipeline behind: the worker was "
-              "busy and a newer frame replaced this one), failed (worker error or crash)",
+              "busy and a newer frame replaced this one), failed (worker error or crash), rejected "
+              "(bad input: frame size/format unlike [camera], counted and skipped)",
               labels=("outcome",)),
     MetricDef("budget_overruns", "counter", "rspu_budget_overruns",
               f"Published batches whose capture to publish latency exceeded {BUDGET_S} s"),

@@ -338,11 +338,12 @@ class Supervisor:
                 save = self.bg_path if self.cfg.background.save_path and self.can_save() else ""
                 if wp.stop(save) and save:
                     try:
-                        await asyncio.wait_for(self._saved_fut, 0.6)
+                        ok = await asyncio.wait_for(self._saved_fut, 0.6)
                     except asyncio.TimeoutError:
                         log.warning("background save on shutdown did not finish within 0.6 s")
                     else:
-                        log.info("background saved to %s", save)
+                        if ok:  # a failure was logged when the worker reported it
+                            log.info("background saved to %s", save)
                 await bounded(lambda: wp.join(0.3), 0.4)
             await bounded(wp.kill, 0.5)
         if self.ring is not None:
