@@ -194,3 +194,39 @@ def test_acl_rejects_unknown_message_names(pki, tmp_path):
                         f"tls/127.0.0.1:{free_port()}"], capture_output=True, text=True, timeout=30,
                        env=_env(), cwd=ROOT)
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+
+
+def test_real_unit_and_echo_over_tls_through_rspu_router(pki, router, tmp_path):
+    """The shipped files with the real programs: `rspu run` (config_file = unit.json5) publishes
+    through the TLS router, `rspu echo --zenoh-config vehicle.json5` receives; echo with the
+    intruder's certificate cannot even open its session."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    from test_daemon import make_video, write_config
+
+    video = make_video(tmp_path / "v.mp4", 160, 3.0)
+    unit_file = local_copy("unit.json5", pki / "good", tmp_path)
+    cfg = write_config(tmp_path, video, 160, metrics="", site="tls", source={"loop": True},
+                       zenoh_sec={"mode": "client", "listen": [], "connect": [router["ep"]],
+                                  "config_file": str(unit_file)},
+                       extra={"background": {"bootstrap_frames": 3}})
+    proc = subprocess.Popen([sys.executable, "-m", "rspu", "run", "--config", str(cfg)],
+                            stdout=open(tmp_path / "daemon.log", "wb"), stderr=subprocess.STDOUT,
+                            env=_env(), cwd=ROOT)
+    try:
+        veh = local_copy("vehicle.json5", pki / "good", tmp_path)
+        r = subprocess.run([sys.executable, "-m", "rspu", "echo", "tls", "--zenoh-config", str(veh),
+                            "-e", router["ep"], "-n", "5", "--quiet", "--timeout", "60"],
+                           capture_output=True, text=True, timeout=90, env=_env(), cwd=ROOT)
+        assert r.returncode == 0, r.stderr + (tmp_path / "daemon.log").read_text()
+        assert r.stdout.count("seq ") == 5
+        evil = local_copy("vehicle.json5", pki / "evil", tmp_path).read_text().replace(
+            str(pki / "evil" / "ca.pem"), str(pki / "good" / "ca.pem"))
+        (tmp_path / "evil-vehicle.json5").write_text(evil)
+        r = subprocess.run([sys.executable, "-m", "rspu", "echo", "tls", "--zenoh-config",
+                            str(tmp_path / "evil-vehicle.json5"), "-e", router["ep"], "-n", "1",
+                            "--timeout", "10"], capture_output=True, text=True, timeout=60,
+                           env=_env(), cwd=ROOT)
+        assert r.returncode == 1 and "cannot open a Zenoh" in r.stderr, r.stderr
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)

@@ -31,7 +31,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="site id (the [site] id of the publisher), or '*' for every site")
     p.add_argument("--connect", "-e", action="append", default=None,
                    help=f"Zenoh endpoint to connect to (repeatable; default {DEFAULT_CONNECT})")
-    p.add_argument("--mode", choices=("peer", "client"), default="peer", help="Zenoh session mode")
+    p.add_argument("--mode", choices=("peer", "client"), default=None,
+                   help="Zenoh session mode (default: peer; client with --zenoh-config)")
     p.add_argument("--count", "-n", type=int, default=0, help="exit after N batches (0 = run forever)")
     p.add_argument("--json", action="store_true",
                    help="print each batch as one JSON line (plus recv_ns, latency_ms)")
@@ -66,8 +67,8 @@ def main(args: argparse.Namespace) -> int:
 
     # with a Zenoh config file its own connect endpoints apply unless -e is given
     endpoints = args.connect or ([] if args.zenoh_config else [DEFAULT_CONNECT])
-    if args.zenoh_config and not args.connect and args.mode == "peer":
-        args.mode = "client"  # the shipped vehicle.json5 is a client of the site router
+    if args.mode is None:  # the shipped vehicle.json5 is a client of the site router
+        args.mode = "client" if args.zenoh_config else "peer"
     zc = ZenohConfig(mode=args.mode, listen=[], connect=endpoints,
                      multicast_scouting=bool(args.multicast), config_file=args.zenoh_config)
     k = keys(args.site)
