@@ -227,3 +227,56 @@ def test_replay_with_state_dir(tmp_path):
     assert (state / "background.png").exists() and (state / "background.state").exists()
     assert StateStore(state, _fp(width=160, height=160, K=config.load(cfg).camera.K)).get(
         "background")["width"] == 160
+
+
+def test_pipeline_learned_state_survives_a_restart(tmp_path):
+    """A pipeline with ``state()`` / ``load_state(dict)`` (the interpreter's lane field and sun
+    vector): the daemon stores what it reports with every save and hands it to the next worker.
+    The methods are grafted on here by a sitecustomize (the real ones come with the interpreter)."""
+    import json
+    import signal
+    import sys
+    import time
+
+    from test_daemon import REPO, free_port, make_video, wait_for, write_config
+
+    hook = tmp_path / "hook"
+    hook.mkdir()
+    marker = tmp_path / "loaded.json"
+    (hook / "sitecustomize.py").write_text(f'''
+import numpy as np
+import rspu.pipeline as P
+def state(self):
+    return {{"lane_field": np.arange(6, dtype=np.float32).reshape(2, 3), "sun": [0.1, 0.2, 0.97]}}
+def load_state(self, d):
+    import json
+    json.dump({{"lane_field": d["lane_field"].tolist(), "dtype": str(d["lane_field"].dtype),
+               "sun": d["sun"]}}, open({str(marker)!r}, "w"))
+P.Pipeline.state = state
+P.Pipeline.load_state = load_state
+''')
+    env = dict(os.environ, PYTHONPATH=f"{hook}{os.pathsep}{REPO}")
+    state = tmp_path / "state"
+    video = make_video(tmp_path / "v.mp4", 160, 3.0)
+    cfg = write_config(tmp_path, video, 160, metrics="", site="ls", source={"loop": True},
+                       worker={"background_save_s": 1.0},
+                       zenoh_sec={"mode": "peer", "listen": [f"tcp/127.0.0.1:{free_port()}"]},
+                       extra={"background": {"bootstrap_frames": 3}})
+    for i in range(2):
+        log = tmp_path / f"run{i}.log"
+        proc = subprocess.Popen([sys.executable, "-m", "rspu", "run", "--config", str(cfg),
+                                 "--state", str(state)], stdout=open(log, "wb"),
+                                stderr=subprocess.STDOUT, env=env, cwd=REPO)
+        try:
+            if i == 0:
+                assert wait_for(lambda: (state / "pipeline.state").exists(), 40), log.read_text()
+            else:
+                assert wait_for(marker.exists, 40), log.read_text()
+            proc.send_signal(signal.SIGTERM)
+            assert proc.wait(timeout=10) == 0
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    got = json.loads(marker.read_text())
+    assert got == {"lane_field": [[0, 1, 2], [3, 4, 5]], "dtype": "float32", "sun": [0.1, 0.2, 0.97]}

@@ -74,6 +74,15 @@ def _decode_arrays(v: Any) -> Any:
 _ENC = msgspec.msgpack.Encoder(enc_hook=_enc_hook)
 
 
+def encode_value(value: Any) -> bytes:
+    """msgpack with numpy arrays kept (dtype, shape): for passing state between processes."""
+    return _ENC.encode(value)
+
+
+def decode_value(data: bytes) -> Any:
+    return _decode_arrays(msgspec.msgpack.decode(data))
+
+
 def fingerprint(obj: Any) -> str:
     """A short stable hash of a config section (``cfg.camera``) or any msgpack-able value."""
     canon = msgspec.json.encode(msgspec.to_builtins(obj, enc_hook=_enc_hook), order="sorted")

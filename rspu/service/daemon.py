@@ -72,6 +72,13 @@ class Daemon:
         self.supervisor = Supervisor(cfg, self.metrics, self.health, self._stop,
                                      on_result=self._on_result, on_idle=self._on_idle,
                                      on_saved=self._on_saved)
+        if self.state is not None:  # the pipeline's learned state survives restarts and reboots
+            from ..io.state import encode_value
+
+            learned = self.state.store.get("pipeline")
+            if learned is not None:
+                self.supervisor.learned = encode_value(learned)
+            self.supervisor.on_learned = self._on_learned
         self.publisher = TrackPublisher(cfg.zenoh, cfg.site.id, self.status)
         # systemd (Type=notify): READY=1 at the first published batch, WATCHDOG=1 while frames
         # flow, STATUS= every second, STOPPING=1 at shutdown; no-ops outside systemd
@@ -138,6 +145,14 @@ class Daemon:
             if p is not None:
                 self._dispatch(*p)
         self._want_more()
+
+    def _on_learned(self, data: bytes) -> None:
+        from ..io.state import decode_value
+
+        try:
+            self.state.store.put("pipeline", decode_value(data))  # atomic; ENOSPC survived
+        except Exception as e:  # noqa: BLE001 - never fatal
+            log.warning("learned state not stored: %s", e)
 
     def _on_saved(self, path: str) -> None:
         if self.state is not None and path == self.state.background_path:

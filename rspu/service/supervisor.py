@@ -28,8 +28,8 @@ from .health import Health, WorkerView
 from .metrics import Metrics
 from .source import Frame
 from .shm import sweep_stale_rings
-from .worker import (Fatal, FrameRing, FromWorker, Ready, Result, Saved, WorkerProcess,
-                     warm_up)
+from .worker import (Fatal, FrameRing, FromWorker, LearnedState, Ready, Result, Saved,
+                     WorkerProcess, warm_up)
 
 log = logging.getLogger("rspu.daemon")
 
@@ -58,6 +58,8 @@ class Supervisor:
         self.cfg = cfg
         self.metrics, self.health, self._stop = metrics, health, stop
         self._on_result, self._on_idle, self._on_saved = on_result, on_idle, on_saved
+        self.learned = b""  # the pipeline's learned state (LearnedState), for the next worker
+        self.on_learned: Callable[[bytes], None] | None = None
         self._cfg_bytes = msgspec.msgpack.encode(cfg)
         self.loop: asyncio.AbstractEventLoop | None = None
         self.ring: FrameRing | None = None
@@ -158,7 +160,7 @@ class Supervisor:
             except RuntimeError:
                 pass
 
-        wp = WorkerProcess(self._cfg_bytes, self.ring, bg, on_message, on_exit)
+        wp = WorkerProcess(self._cfg_bytes, self.ring, bg, on_message, on_exit, self.learned)
         self.worker = wp
         self.state = "starting" if self.state != "unhealthy" else "unhealthy"
         self._ready_fut = loop.create_future()
@@ -204,6 +206,10 @@ class Supervisor:
                 log.warning("background save to %s failed: %s; retrying every %.0f s", msg.path,
                             msg.error, self.cfg.worker.background_save_s)
             _resolve(self._saved_fut, msg.ok)
+        elif isinstance(msg, LearnedState):
+            self.learned = msg.data
+            if self.on_learned is not None:
+                self.on_learned(msg.data)
         elif isinstance(msg, Fatal):
             self.error = msg.error
             log.error("worker cannot start: %s", msg.error)

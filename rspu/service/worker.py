@@ -87,7 +87,17 @@ class Beat(msgspec.Struct, tag="beat", array_like=True):
 
 HEARTBEAT_S = 0.2
 
-FromWorker = Union[Ready, Result, Saved, Fatal, Beat]
+
+class LearnedState(msgspec.Struct, tag="learned", array_like=True):
+    """What the pipeline learned beyond the background (``Pipeline.state()`` when it has one:
+    the interpreter's lane field, sun vector, ...), encoded by rspu.io.state (numpy arrays
+    kept). Sent with every periodic save; the daemon keeps it in the state directory and hands
+    it to the next worker (``Pipeline.load_state(dict)``)."""
+
+    data: bytes
+
+
+FromWorker = Union[Ready, Result, Saved, Fatal, Beat, LearnedState]
 def _enc_hook(obj: object) -> object:
     """numpy scalars/arrays that slip into a batch become plain Python values on the wire."""
     if isinstance(obj, np.generic):
@@ -173,7 +183,7 @@ def _save_background(img: np.ndarray, path: str) -> None:
 
 
 def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, int, int],
-                background_path: str, conn: Connection) -> None:
+                background_path: str, conn: Connection, learned: bytes = b"") -> None:
     """Entry point of the spawned worker: build the Pipeline, then serve jobs until Stop/EOF."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C goes to the daemon, which stops us
     t0 = time.perf_counter()
@@ -195,6 +205,15 @@ def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, 
     except Exception as e:  # noqa: BLE001 - report why we cannot start, then exit
         send(Fatal(f"{type(e).__name__}: {e}"))
         return
+    load_state = getattr(pipe, "load_state", None)
+    if learned and callable(load_state):
+        try:  # never fatal: a state that no longer fits is simply relearned
+            from ..io.state import decode_value
+
+            load_state(decode_value(learned))
+        except Exception as e:  # noqa: BLE001
+            print(f"rspu worker: learned state not restored: {type(e).__name__}: {e}",
+                  file=sys.stderr)
     send(Ready(os.getpid(), time.perf_counter() - t0, bg is not None))
 
     def beat() -> None:
@@ -270,6 +289,15 @@ def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, 
                 except Exception as e:  # noqa: BLE001
                     print(f"rspu worker: preview failed: {e}", file=sys.stderr)
         elif isinstance(msg, Save):
+            get_state = getattr(pipe, "state", None)
+            if callable(get_state):
+                try:
+                    from ..io.state import encode_value
+
+                    send(LearnedState(encode_value(get_state())))
+                except Exception as e:  # noqa: BLE001
+                    print(f"rspu worker: learned state not saved: {type(e).__name__}: {e}",
+                          file=sys.stderr)
             try:
                 saver = save_async(msg.path)
             except Exception as e:  # noqa: BLE001
@@ -326,11 +354,12 @@ class WorkerProcess:
     _ctx = _context()
 
     def __init__(self, cfg_bytes: bytes, ring: FrameRing, background_path: str,
-                 on_message: Callable[[object], None], on_exit: Callable[[int | None], None]) -> None:
+                 on_message: Callable[[object], None], on_exit: Callable[[int | None], None],
+                 learned: bytes = b"") -> None:
         self._parent, child = self._ctx.Pipe(duplex=True)
         self.proc = self._ctx.Process(
             target=worker_main, name="rspu-worker", daemon=True,
-            args=(cfg_bytes, ring.name, ring.slots, ring.shape, background_path, child))
+            args=(cfg_bytes, ring.name, ring.slots, ring.shape, background_path, child, learned))
         self._child = child
         self._on_message, self._on_exit = on_message, on_exit
         self._send_lock = threading.Lock()
