@@ -70,12 +70,18 @@ def main(args: argparse.Namespace) -> int:
         try:
             conf, listen = build_config(args)
         except (zenoh.ZError, OSError, ValueError) as e:
-            print(f"rspu router: config error: {args.config or '<arguments>'}: {e}", file=sys.stderr)
+            from ..service.publish import zenoh_error_text
+
+            print(f"rspu router: config error: {args.config or '<arguments>'}: "
+                  f"{zenoh_error_text(e)}", file=sys.stderr)
             return EXIT_CONFIG
         try:
             session = zenoh.open(conf)
         except zenoh.ZError as e:
-            print(f"rspu router: cannot listen on {listen or 'the config file endpoints'}: {e}\n"
+            from ..service.publish import zenoh_error_text
+
+            print(f"rspu router: cannot listen on {listen or 'the config file endpoints'}: "
+                  f"{zenoh_error_text(e)}\n"
                   "  (port already in use? another router running? address not on this host?)",
                   file=sys.stderr)
             return EXIT_CONFIG

@@ -72,6 +72,13 @@ def disable_shared_memory(conf: zenoh.Config, config_file: str = "") -> None:
     conf.insert_json5("transport/shared_memory/enabled", "false")
 
 
+def zenoh_error_text(e: Exception) -> str:
+    """A ZError's text without the Rust source locations (`at /root/.cargo/...rs:61.`)."""
+    import re
+
+    return re.sub(r"\s*at /\S+?\.rs:\d+\.?", "", str(e)).strip()
+
+
 class PublishError(Exception):
     """The Zenoh session cannot be opened (bad endpoint, port in use, bad config file)."""
 
@@ -95,8 +102,12 @@ class TrackPublisher:
             conf = zenoh_config(self.zc)
             self.session = zenoh.open(conf)
         except zenoh.ZError as e:
+            msg = zenoh_error_text(e)
+            if "Address already in use" in msg:
+                msg += " (another rspu or Zenoh router already listens there: stop it or change " \
+                       "[zenoh] listen)"
             raise PublishError(f"zenoh: cannot open session (mode {self.zc.mode}, listen "
-                               f"{list(self.zc.listen)}, connect {list(self.zc.connect)}): {e}") from None
+                               f"{list(self.zc.listen)}, connect {list(self.zc.connect)}): {msg}") from None
         s = self.session
         self._pub = s.declare_publisher(
             self.keys["tracks"], encoding=TRACKS_ENCODING,
