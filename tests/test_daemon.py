@@ -430,7 +430,8 @@ def test_unreachable_camera_is_retried_and_credentials_never_logged(tmp_path: Pa
     recs = [json.loads(ln) for ln in log.splitlines() if ln.startswith("{")]
     assert recs and all({"ts", "level", "logger", "msg"} <= set(r) for r in recs)
     assert any(r["logger"] == "rspu.daemon" and "stopped in" in r["msg"] for r in recs)
-    assert any(r["logger"] == "rspu.source" and "reconnecting" in r["msg"] for r in recs)
+    # a camera that is down: one WARNING with the reason (attempts are DEBUG, summary every 60 s)
+    assert sum(r["logger"] == "rspu.source" and "camera unreachable" in r["msg"] for r in recs) == 1
     assert not (tmp_path / "bg.png").exists()  # nothing seen: no background worth saving
 
 
@@ -466,7 +467,7 @@ def test_rtsp_camera_late_then_stalled_then_back(tmp_path: Path) -> None:
     try:
         with zenoh.open(zconf("peer", connect=[ep])) as sub:
             w = Watcher(sub, "rtsp")
-            assert wait_for(lambda: "reconnecting" in log(), 25), log()  # camera not there yet
+            assert wait_for(lambda: "camera unreachable" in log(), 25), log()  # not there yet
             srv.start()
             assert wait_for(lambda: len(w.samples) >= 10, 20), log()
             m0 = scrape(mport)
@@ -517,7 +518,7 @@ def test_realtime_false_processes_every_frame(tmp_path: Path) -> None:
             seqs = [b.seq for _, b in w.batches()]
             assert seqs == list(range(seqs[0], 60)) and seqs[0] < 30, seqs
             st = w.status()
-            assert st["frames"] == {"processed": 60, "dropped": 0, "failed": 0}
+            assert st["frames"] == {"processed": 60, "dropped": 0, "failed": 0, "rejected": 0}
             dt = stop_daemon(proc)
             assert proc.returncode == 0 and dt < 3.0
     finally:
