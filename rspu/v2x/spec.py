@@ -69,9 +69,7 @@ def _parsed(paths: list[Path]) -> dict:
 
 
 def _walk_types(obj, seen: set[int]):
-    """Every asn1tools codec Type reachable from ``obj`` (members, element types, alternatives)."""
-    from asn1tools.codecs import per
-
+    """Every asn1tools codec object reachable from ``obj`` (codec and constraint-checker trees)."""
     if id(obj) in seen:
         return
     seen.add(id(obj))
@@ -83,11 +81,11 @@ def _walk_types(obj, seen: set[int]):
         for x in obj.values():
             yield from _walk_types(x, seen)
         return
-    if not isinstance(obj, per.Type):
+    if not type(obj).__module__.startswith("asn1tools.codecs") or not hasattr(obj, "__dict__"):
         return
     yield obj
     for v in vars(obj).values():
-        if isinstance(v, (list, tuple, dict, per.Type)):
+        if isinstance(v, (list, tuple, dict)) or type(v).__module__.startswith("asn1tools.codecs"):
             yield from _walk_types(v, seen)
 
 
@@ -98,13 +96,17 @@ def fix_vehicle_subclass(compiled) -> int:
     agricultural)``. X.691 makes a union of single values and ranges PER-visible with the
     smallest covering range as effective constraint, here 0..14 (4 bits); pycrate encodes it so.
     asn1tools 0.169 keeps only the first alternative (0..0, 0 bits) and then ORs the value into
-    the preceding bits, corrupting the message. The compiled integers are re-constrained here.
+    the preceding bits, corrupting the message (and its constraint checker rejects 5). Both the
+    codec and the constraint-checker integers are re-constrained here.
     """
     n = 0
-    for t in _walk_types([getattr(c, "_type", None) for c in compiled.types.values()], set()):
-        if (type(t).__name__ == "Integer" and getattr(t, "type_name", "") == "TrafficParticipantType"
-                and t.minimum == 0 and t.maximum == 0):
-            t.set_restricted_to_range(0, 14, False)
+    for t in _walk_types(list(compiled.types.values()), set()):
+        if (type(t).__name__ == "Integer" and getattr(t, "name", "") == "vehicleSubClass"
+                and getattr(t, "minimum", None) == 0 and getattr(t, "maximum", None) == 0):
+            if hasattr(t, "number_of_bits"):
+                t.set_restricted_to_range(0, 14, False)
+            else:
+                t.set_range(0, 14, False)
             n += 1
     return n
 

@@ -1,0 +1,48 @@
+"""One CPM stream: generation rules + encoder, fed one TrackBatch per frame."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..messages import TrackBatch
+from .cpm import CpmEncoder, CpmMessage
+from .rules import CpmGenerator, GenerationRules
+
+
+@dataclass
+class CpmStats:
+    messages: int = 0
+    objects: int = 0
+    bytes: int = 0
+    events: int = 0
+
+
+class CpmStream:
+    def __init__(self, encoder: CpmEncoder, rules: GenerationRules = GenerationRules()) -> None:
+        self.encoder = encoder
+        self.generator = CpmGenerator(rules)
+        self.stats = CpmStats()
+
+    @classmethod
+    def for_site(cls, site, station_id: int, max_message_bytes: int = 1100,
+                 region_radius_m: float = 60.0, reference_confidence_m: float | None = None,
+                 rules: GenerationRules = GenerationRules()) -> "CpmStream":
+        enc = CpmEncoder(station_id=station_id, latitude=site.latitude, longitude=site.longitude,
+                         altitude_m=site.altitude_m, max_message_bytes=max_message_bytes,
+                         region_radius_m=region_radius_m,
+                         reference_confidence_m=reference_confidence_m)
+        return cls(enc, rules)
+
+    def feed(self, batch: TrackBatch) -> list[CpmMessage]:
+        """The CPMs (segments of one generation event) for this frame; [] when none is due."""
+        sel = self.generator.select(batch.capture_ns / 1e9, batch.objects)
+        if sel is None:
+            return []
+        msgs = self.encoder.encode(batch.capture_ns, sel.objects, total_objects=sel.total,
+                                   sensor_info=sel.sensor_info)
+        if msgs:
+            self.stats.events += 1
+            self.stats.messages += len(msgs)
+            self.stats.objects += sum(m.objects for m in msgs)
+            self.stats.bytes += sum(len(m.data) for m in msgs)
+        return msgs
