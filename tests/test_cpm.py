@@ -305,3 +305,47 @@ def test_benchmark_runs():
     rows = bench_run(counts=(1, 50), repeat=3)
     assert [r["objects"] for r in rows[:-1]] == [1, 50]
     assert rows[1]["bytes"] > rows[0]["bytes"] and rows[1]["encode_ms"] < 50.0
+
+
+# ------------------------------------------------------------------ publisher thread
+
+
+def test_publisher_thread_puts_cpms_on_zenoh():
+    import socket
+    import time
+
+    import zenoh
+    from zenoh_fixture import zconf
+
+    from rspu.v2x.publisher import ENCODING_NAME, CpmPublisher
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        ep = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    got, sent = [], []
+    site = type("S", (), {"latitude": LAT, "longitude": LON, "altitude_m": ALT})()
+    with zenoh.open(zconf("peer", listen=[ep])) as a, zenoh.open(zconf("peer", connect=[ep])) as b:
+        sub = b.declare_subscriber("rspu/s1/cpm", lambda smp: got.append(
+            (str(smp.encoding), smp.payload.to_bytes())))
+        pub = CpmPublisher(lambda: CpmStream.for_site(site, station_id=5), "s1",
+                           on_sent=lambda msgs, s: sent.extend(msgs))
+        pub.start(a)
+        assert pub.ready.wait(10)
+        time.sleep(0.5)  # the peers' interest handshake
+        t0 = time.perf_counter()
+        for i in range(12):
+            pub.submit(TrackBatch(site="s1", seq=i, capture_ns=NS + i * 100_000_000, publish_ns=0,
+                                  objects=[track(1, speed_mps=0.0)]))
+            time.sleep(0.01)
+        submit_s = time.perf_counter() - t0
+        deadline = time.monotonic() + 5
+        while len(got) < len(sent) or not sent:
+            if time.monotonic() > deadline:
+                break
+            time.sleep(0.05)
+        pub.close()
+        sub.undeclare()
+    assert submit_s < 0.12 + 0.5  # submit never waits for the encoder
+    assert len(sent) == 2 and [d for _, d in got] == [m.data for m in sent]  # t=0 and t=0.9 s
+    assert got[0][0].startswith(ENCODING_NAME)
+    assert pub.errors == 0 and decode(got[1][1]).objects[0].object_id == 1

@@ -14,8 +14,10 @@ without clocks.
 - Generation events are at least ``min_interval_s`` (100 ms) apart; an object that became due
   during the wait is included at the next event (its state is only updated when included).
 - The sensor information container is added when ``sensor_info_interval_s`` (1 s) has passed
-  since it was last sent; when no object is due (or nothing is perceived) a message with only the
-  station and sensor information goes out at that rate, the lowest the standard allows.
+  since it was last sent, or to a message with objects when that time would pass before the next
+  opportunity (rather than a message of its own 100 ms later). When no object is due (or nothing
+  is perceived) a message with only the station and sensor information goes out every 1 s, the
+  lowest rate the standard allows.
 """
 
 from __future__ import annotations
@@ -126,7 +128,10 @@ class CpmGenerator:
             if why is not None:
                 chosen.append(o)
                 reasons[o.track_id] = why
-        sic = self._last_sic is None or t - self._last_sic >= r.sensor_info_interval_s - 1e-3
+        since = math.inf if self._last_sic is None else t - self._last_sic
+        sic = since >= r.sensor_info_interval_s - 1e-3
+        if chosen and since + horizon > r.sensor_info_interval_s + 1e-6:
+            sic = True  # rides along now rather than in a message of its own 0.1 s later
         if not chosen and not sic:
             return None
         self._last_event = t
