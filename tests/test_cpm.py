@@ -140,6 +140,7 @@ tracks = st.builds(
 @given(st.lists(tracks, max_size=6))
 def test_strange_tracks_never_raise_and_stay_in_range(enc, objs):
     fields = enc.quantise(objs)
+    assert fields == [f for o in objs if (f := cpm.quantise_checked(o, 1, enc._dx, enc._dy))]
     assert len(fields) == sum(1 for o in objs if math.isfinite(o.x_m) and math.isfinite(o.y_m))
     # asn1tools with constraint checks accepts every value, and the packer agrees bit for bit
     ref = spec().encode("PerceivedObjectContainer", cpm.container_dict(fields, len(objs)),
@@ -153,6 +154,20 @@ def test_strange_tracks_never_raise_and_stay_in_range(enc, objs):
         assert -131072 <= f.x <= 131071 and -131072 <= f.y <= 131071
         assert 1 <= f.x_conf <= 4096 and 0 <= f.angle <= 3601 and f.angle != 3600
         assert -16383 <= f.vx <= 16383 and 1 <= f.length <= 256 and 1 <= f.width <= 256
+
+
+ordinary = st.builds(
+    TrackObject, track_id=st.integers(min_value=0, max_value=2**31), lat=st.just(0.0),
+    lon=st.just(0.0), x_m=st.floats(-1400, 1400), y_m=st.floats(-1400, 1400),
+    speed_mps=st.floats(0, 200), heading_deg=st.floats(-720, 720), length_m=st.floats(0, 30),
+    width_m=st.floats(0, 30), stopped=st.booleans(), age_s=st.floats(0, 100),
+    pos_sigma_m=st.floats(0, 25), bbox_px=st.just([0, 0, 1, 1]))
+
+
+@settings(max_examples=300, deadline=None)
+@given(ordinary)
+def test_fast_quantiser_equals_the_checked_one(o):
+    assert cpm.quantise(o, 3, 0.004, -0.002) == cpm.quantise_checked(o, 3, 0.004, -0.002)
 
 
 def test_out_of_range_codes():

@@ -32,7 +32,7 @@ represented is set to the type's ``outOfRange`` / ``unavailable`` code, never an
   <= 5.0 m passengerCar (70 %), <= 6.5 m lightTruck (60 %), longer heavyTruck 50 % + bus 50 %;
   shorter than 2.5 m or unknown: unknown (confidence unavailable).
 
-Speed: asn1tools encodes a 50-object container in ~3 ms, above the 1 ms budget, so the perceived
+Speed: asn1tools encodes a 50-object container in ~2-4 ms, above the 1 ms budget, so the perceived
 object container (the only part that grows with the object count) is packed by a small UPER bit
 writer below, written for exactly the fields above; the tests check it byte-for-byte against
 asn1tools and decode it with pycrate. The constant containers (RSU, sensor information) are
@@ -201,9 +201,41 @@ class ObjectFields:
     track_id: int = 0
 
 
+_CAR, _VAN, _LONG = [(PASSENGER_CAR, 70)], [(LIGHT_TRUCK, 60)], [(HEAVY_TRUCK, 50), (BUS, 50)]
+
+
 def quantise(o: TrackObject, sensor_id: int, dx_m: float = 0.0, dy_m: float = 0.0
              ) -> ObjectFields | None:
-    """Track -> quantised CPM fields; None when its position is not finite."""
+    """Track -> quantised CPM fields; None when its position is not finite.
+
+    Fast path for ordinary tracks (every value inside its type's range, nothing to clamp); any
+    other track goes through :func:`quantise_checked`, which handles NaN, inf, huge, negative and
+    wrongly typed values. The tests check both paths give the same fields.
+    """
+    try:
+        x, y, sg, age = o.x_m + dx_m, o.y_m + dy_m, o.pos_sigma_m, o.age_s
+        sp, hd, ln, wd, tid = o.speed_mps, o.heading_deg, o.length_m, o.width_m, o.track_id
+        if not (-1310.0 < x < 1310.0 and -1310.0 < y < 1310.0 and 0.0 <= sg < 20.0
+                and 0.0 <= age < 1e6 and 0.0 <= sp < 150.0 and -1e4 < hd < 1e4
+                and 2.5 <= ln < 25.0 and 0.0 < wd < 25.0 and type(tid) is int):
+            raise ValueError
+    except (AttributeError, TypeError, ValueError):
+        return quantise_checked(o, sensor_id, dx_m, dy_m)
+    conf = max(1, math.ceil(196.0 * sg - 1e-9))
+    h = math.radians(hd)
+    q = 15.0 * (age if age < 1.0 else 1.0) * (1.0 - sg / 2.0 if sg < 2.0 else 0.0)
+    return ObjectFields(
+        tid % 65536, int(round(x * 100.0)), int(round(y * 100.0)), conf, conf,
+        int(round(sp * math.sin(h) * 100.0)), int(round(sp * math.cos(h) * 100.0)), 127,
+        int(round(((90.0 - hd) % 360.0) * 10.0)) % 3600, 127,
+        int(round(ln * 10.0)), max(1, int(round(wd * 10.0))), 32,
+        2047 if age >= 2.0465 else int(round(age * 1000.0)), int(round(q)), sensor_id & 0xFF,
+        _CAR if ln <= 5.0 else (_VAN if ln <= 6.5 else _LONG), tid)
+
+
+def quantise_checked(o: TrackObject, sensor_id: int, dx_m: float = 0.0, dy_m: float = 0.0
+                     ) -> ObjectFields | None:
+    """:func:`quantise` for any track: every value checked, clamped or set to its CDD code."""
     x, y = _fin(getattr(o, "x_m", None)), _fin(getattr(o, "y_m", None))
     if x is None or y is None:
         return None

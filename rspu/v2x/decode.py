@@ -119,3 +119,35 @@ def add_wgs84(cpm: DecodedCpm) -> None:
     lat, lon, _ = frame.to_wgs84(e, n, np.zeros_like(e))
     for o, la, lo in zip(cpm.objects, np.atleast_1d(lat), np.atleast_1d(lon)):
         o.lat, o.lon = float(la), float(lo)
+
+
+CLASS_NAMES = {0: "unknown", 5: "car", 6: "bus", 7: "lightTruck", 8: "heavyTruck", -1: "other"}
+
+
+def format_cpm(d: DecodedCpm, latency_ms: float | None = None, quiet: bool = False) -> str:
+    """Human-readable lines: one per message, one per object (WGS84 = reference + offsets)."""
+    seg = f"  segment {d.segment[0]}/{d.segment[1]}" if d.segment else ""
+    lat = f"  latency {latency_ms:7.1f} ms" if latency_ms is not None else ""
+    sic = "  +sensor" if d.sensors else ""
+    lines = [f"cpm station {d.station_id}  time {d.reference_time}  objects {len(d.objects):3d}"
+             f"/{d.total_objects if d.total_objects is not None else 0}{seg}{sic}{lat}"]
+    if not quiet:
+        for o in d.objects:
+            sp = "  n/a" if o.speed_mps is None else f"{o.speed_mps:5.1f}"
+            hd = "  n/a" if o.heading_deg is None else f"{o.heading_deg:5.1f}"
+            cls = "/".join(CLASS_NAMES.get(c, str(c)) for c, _ in o.classes)
+            lines.append(f"  id {o.object_id:5d}  lat {o.lat:.7f}  lon {o.lon:.7f}  "
+                         f"x {o.x_m:8.2f} y {o.y_m:8.2f} m  speed {sp} m/s  heading {hd} deg  "
+                         f"{cls}")
+    return "\n".join(lines)
+
+
+def to_dict(d: DecodedCpm) -> dict:
+    """JSON-friendly view (for ``rspu echo --cpm --json``)."""
+    from dataclasses import asdict
+
+    out = asdict(d)
+    out.pop("raw")
+    for o in out["objects"]:
+        o["classes"] = [list(c) for c in o["classes"]]
+    return out

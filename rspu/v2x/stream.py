@@ -46,3 +46,31 @@ class CpmStream:
             self.stats.objects += sum(m.objects for m in msgs)
             self.stats.bytes += sum(len(m.data) for m in msgs)
         return msgs
+
+
+class CpmHexWriter:
+    """``rspu replay --cpm FILE``: the CPMs of a processed video, one hex line per message.
+
+    Replay runs faster (or slower) than the camera, so the generation rules and referenceTime use
+    the video's clock: the first frame's capture time + seq / fps. The bytes are what ``rspu run``
+    would publish for frames arriving at that rate.
+    """
+
+    def __init__(self, path: str, stream: CpmStream, fps: float) -> None:
+        self.stream, self.fps = stream, float(fps)
+        self._f = open(path, "w")
+        self._t0: int | None = None
+
+    def feed(self, batch: TrackBatch) -> int:
+        if self._t0 is None:
+            self._t0 = batch.capture_ns - int(round(batch.seq * 1e9 / self.fps))
+        clocked = TrackBatch(schema=batch.schema, site=batch.site, seq=batch.seq,
+                             capture_ns=self._t0 + int(round(batch.seq * 1e9 / self.fps)),
+                             publish_ns=batch.publish_ns, objects=batch.objects)
+        msgs = self.stream.feed(clocked)
+        for m in msgs:
+            self._f.write(m.data.hex() + "\n")
+        return len(msgs)
+
+    def close(self) -> None:
+        self._f.close()
