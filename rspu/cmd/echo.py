@@ -1,5 +1,9 @@
 """``rspu echo SITE``: the vehicle side. Subscribe to a site's tracks and print them.
 
+With ``--cpm`` it subscribes to ``rspu/SITE/cpm`` instead, decodes each ETSI CPM (UPER) and
+prints its objects in WGS84 (the message's reference position + each object's East/North offset),
+which is what a vehicle's V2X stack receives.
+
 Also watches the site's liveliness token, so the operator sees at once when the roadside unit
 goes away (``publisher gone``) or comes back. Exits 0 on Ctrl-C / SIGTERM or after ``--count``.
 """
@@ -27,6 +31,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="print each batch as one JSON line (plus recv_ns, latency_ms)")
     p.add_argument("--multicast", action="store_true", help="enable multicast scouting")
     p.add_argument("--quiet", "-q", action="store_true", help="only the per-batch summary line")
+    p.add_argument("--cpm", action="store_true",
+                   help="the site's ETSI CPMs (rspu/SITE/cpm, needs [v2x] cpm = true) instead of "
+                        "its tracks: decoded, objects in WGS84")
 
 
 def _fmt_batch(b, lat_ms: float, quiet: bool) -> str:
@@ -52,6 +59,12 @@ def main(args: argparse.Namespace) -> int:
     zc = ZenohConfig(mode=args.mode, listen=[], connect=endpoints,
                   multicast_scouting=bool(args.multicast))
     k = keys(args.site)
+    topic = k["tracks"]
+    if args.cpm:
+        from ..v2x.decode import decode as decode_cpm, format_cpm, to_dict
+        from ..v2x.publisher import cpm_key
+
+        topic = cpm_key(args.site)
     q: queue.Queue = queue.Queue(maxsize=1000)
     stop = threading.Event()
 
@@ -69,9 +82,9 @@ def main(args: argparse.Namespace) -> int:
     out = sys.stdout
     try:
         with zenoh.open(zenoh_config(zc, listen=False)) as session:
-            sub = session.declare_subscriber(k["tracks"], on_sample)
+            sub = session.declare_subscriber(topic, on_sample)
             live = session.liveliness().declare_subscriber(k["alive"], on_alive, history=True)
-            print(f"rspu echo: {k['tracks']} via {args.mode} {','.join(endpoints)}", file=sys.stderr,
+            print(f"rspu echo: {topic} via {args.mode} {','.join(endpoints)}", file=sys.stderr,
                   flush=True)
             while not stop.is_set():
                 try:
@@ -83,6 +96,24 @@ def main(args: argparse.Namespace) -> int:
                     print(f"publisher {state} ({item[2]})", file=sys.stderr, flush=True)
                     continue
                 _, recv_ns, data = item
+                if args.cpm:
+                    try:
+                        c = decode_cpm(data, wgs84=True)
+                    except Exception as e:  # noqa: BLE001 - a foreign payload must not end it
+                        print(f"undecodable CPM: {e}", file=sys.stderr)
+                        continue
+                    lat_ms = (recv_ns - c.capture_ns) / 1e6
+                    if args.json:
+                        d = to_dict(c)
+                        d.update(recv_ns=recv_ns, latency_ms=round(lat_ms, 3), bytes=len(data))
+                        out.write(json.dumps(d) + "\n")
+                    else:
+                        out.write(format_cpm(c, lat_ms, args.quiet) + "\n")
+                    out.flush()
+                    n += 1
+                    if args.count and n >= args.count:
+                        break
+                    continue
                 try:
                     b = from_msgpack(data)
                 except Exception as e:  # noqa: BLE001 - a foreign payload must not end the client

@@ -2,7 +2,9 @@
 
 Writes one ``rspu.tracks/1`` JSON object per frame (the daemon's message) and, with ``--masks``,
 the final foreground mask of each frame as ``bin%06d.png``. Decoding runs ahead on one thread and
-PNG writing on another, so the core has the main thread to itself.
+PNG writing on another, so the core has the main thread to itself. With ``--cpm FILE`` it also
+writes the ETSI CPMs ``rspu run`` would publish (``[v2x]`` settings), one hex line per message,
+timed on the video's clock (first frame + seq / source.fps; see rspu.v2x.stream.CpmHexWriter).
 """
 
 from __future__ import annotations
@@ -31,31 +33,51 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="start from this saved background image (default: background.image)")
     p.add_argument("--save-background", help="write the final background image here")
     p.add_argument("--max-frames", type=int, default=0, help="stop after N frames (0 = all)")
+    p.add_argument("--cpm", metavar="FILE",
+                   help="also write the ETSI CPMs (UPER, one hex line per message) to FILE")
     p.add_argument("--quiet", action="store_true", help="no progress line")
 
 
 def run_replay(cfg: Config, video: str, out: str, masks: str | None = None,
                background: np.ndarray | None = None, max_frames: int = 0,
-               quiet: bool = False) -> tuple[dict, Pipeline]:
+               quiet: bool = False, cpm: str | None = None) -> tuple[dict, Pipeline]:
     """Process ``video``; returns (summary dict: frames, seconds, fps, stage medians; pipeline)."""
     pipe = Pipeline(cfg, background=background)
+    hexw = None
+    if cpm:
+        from ..v2x.stream import CpmHexWriter, CpmStream
+
+        v = cfg.v2x
+        hexw = CpmHexWriter(cpm, CpmStream.for_site(
+            cfg.site, v.station_id, max_message_bytes=v.max_message_bytes,
+            region_radius_m=v.region_radius_m,
+            reference_confidence_m=v.reference_confidence_m or None), cfg.source.fps)
     total = frame_count(video)
     if max_frames:
         total = min(total, max_frames) if total else max_frames
     prog = Progress(total, "replay") if not quiet else None
 
     def tick(res) -> None:
+        if hexw is not None:
+            hexw.feed(res.batch)
         if prog:
             prog.update(1, f"{len(res.batch.objects)} tracks")
 
-    run = process_frames(pipe, iter_frames(video), Path(out), Path(masks) if masks else None,
-                         max_frames, tick)
+    try:
+        run = process_frames(pipe, iter_frames(video), Path(out), Path(masks) if masks else None,
+                             max_frames, tick)
+    finally:
+        if hexw is not None:
+            hexw.close()
     if prog:
         prog.close(f"{run.last_objects} tracks")
     el, n = run.seconds, run.frames
     summary = {"frames": n, "seconds": round(el, 3), "fps": round(n / el, 2) if el > 0 else 0.0,
                "stage_ms_median": {k: round(1000 * float(np.median(v)), 2)
                                    for k, v in run.stages.items()}}
+    if hexw is not None:
+        st = hexw.stream.stats
+        summary["cpm"] = {"messages": st.messages, "objects": st.objects, "bytes": st.bytes}
     return summary, pipe
 
 
@@ -71,10 +93,14 @@ def main(args: argparse.Namespace) -> int:
         print(f"rspu replay: no such video or folder: {args.video}", file=sys.stderr)
         return 2
     summary, pipe = run_replay(cfg, args.video, args.out, args.masks, bg, args.max_frames,
-                               args.quiet)
+                               args.quiet, args.cpm)
     if args.save_background:
         pipe.save_background(args.save_background)
     st = "  ".join(f"{k} {v} ms" for k, v in summary["stage_ms_median"].items())
     print(f"replay: {summary['frames']} frames in {summary['seconds']} s = {summary['fps']} FPS "
           f"(median per stage: {st}) -> {args.out}")
+    if "cpm" in summary:
+        c = summary["cpm"]
+        print(f"cpm: {c['messages']} messages, {c['objects']} objects, {c['bytes']} bytes "
+              f"-> {args.cpm}")
     return 0

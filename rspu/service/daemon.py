@@ -6,6 +6,8 @@ This module is wiring only; each unit has one job:
 * :class:`~rspu.service.supervisor.Supervisor`: the vision worker, its restarts and saves,
 * :class:`~rspu.service.health.Health`: counters, the health JSON and the status line,
 * :class:`~rspu.service.publish.TrackPublisher`: Zenoh.
+* :class:`~rspu.v2x.publisher.CpmPublisher`: ETSI CPMs on ``rspu/<site>/cpm`` (``[v2x] cpm``),
+  on a thread of its own, fed each batch after the tracks batch was put.
 
 The asyncio loop (uvloop) only does bookkeeping: it never waits on vision work or on a blocking
 read. A frame arrives from the ingest thread, goes to the worker when it is idle (else it waits,
@@ -57,6 +59,7 @@ class Daemon:
         self.supervisor = Supervisor(cfg, self.metrics, self.health, self._stop,
                                      on_result=self._on_result, on_idle=self._on_idle)
         self.publisher = TrackPublisher(cfg.zenoh, cfg.site.id, self.status)
+        self.cpm = _cpm_publisher(cfg, self.metrics) if cfg.v2x.cpm else None
 
     def status(self) -> dict:
         """Health JSON (the status queryable calls this on a Zenoh thread: reads only)."""
@@ -118,6 +121,8 @@ class Daemon:
         m.stage.labels(stage="encode").observe(enc_s)
         m.stage.labels(stage="publish").observe(put_s)
         self.health.published((publish_ns - r.capture_ns) / 1e9, len(r.batch.objects))
+        if self.cpm is not None:
+            self.cpm.submit(r.batch)  # after the put; a deque append, the CPM thread does the rest
 
     # ================================================================ lifecycle
     def request_stop(self) -> None:
@@ -206,6 +211,8 @@ class Daemon:
         while True:
             try:
                 await loop.run_in_executor(None, self.publisher.open)
+                if self.cpm is not None:
+                    await loop.run_in_executor(None, self.cpm.start, self.publisher.session)
                 return True
             except PublishError as e:
                 if "Unable to connect" not in str(e):
@@ -226,9 +233,32 @@ class Daemon:
         if watchdog is not None:
             watchdog.cancel()
         self.publisher.undeclare_token()  # liveliness first: watchers see us go at once
+        if self.cpm is not None:
+            await bounded(self.cpm.close, 0.5)
         await bounded(self.publisher.close, 0.5)
         await self.supervisor.stop()
         self.metrics.close()
+
+
+def _cpm_publisher(cfg: Config, metrics: Metrics):
+    from ..v2x.publisher import CpmPublisher
+    from ..v2x.stream import CpmStream
+
+    v = cfg.v2x
+
+    def make_stream() -> CpmStream:
+        return CpmStream.for_site(cfg.site, v.station_id, max_message_bytes=v.max_message_bytes,
+                                  region_radius_m=v.region_radius_m,
+                                  reference_confidence_m=v.reference_confidence_m or None)
+
+    def on_sent(msgs, encode_s: float) -> None:  # CPM thread; prometheus_client is thread-safe
+        metrics.cpm_messages.inc(len(msgs))
+        metrics.cpm_objects.inc(sum(m.objects for m in msgs))
+        metrics.cpm_bytes.inc(sum(len(m.data) for m in msgs))
+        metrics.cpm_encode.observe(encode_s)
+
+    return CpmPublisher(make_stream, cfg.site.id, on_sent=on_sent,
+                        on_dropped=metrics.cpm_dropped.inc)
 
 
 def _loop_factory():

@@ -69,6 +69,17 @@ TABLE: tuple[MetricDef, ...] = (
               "Objects in the last published batch"),
     MetricDef("build_info", "gauge", "rspu_build_info", "Build information (value 1)",
               labels=("version",)),
+    MetricDef("cpm_messages", "counter", "rspu_cpm_messages",
+              "ETSI CPMs put on rspu/<site>/cpm (segments counted one each); [v2x] cpm = true"),
+    MetricDef("cpm_objects", "counter", "rspu_cpm_objects",
+              "Perceived objects carried by the published CPMs"),
+    MetricDef("cpm_bytes", "counter", "rspu_cpm_bytes",
+              "UPER bytes of the published CPMs"),
+    MetricDef("cpm_dropped", "counter", "rspu_cpm_dropped",
+              "Track batches the CPM thread skipped because it was behind (none expected)"),
+    MetricDef("cpm_encode", "histogram", "rspu_cpm_encode_seconds",
+              "Generation rules + encoding of one CPM event on the CPM thread (off the tracks path)",
+              buckets=STAGE_BUCKETS),
 )
 
 
