@@ -364,3 +364,17 @@ def test_publisher_thread_puts_cpms_on_zenoh():
     assert len(sent) == 2 and [d for _, d in got] == [m.data for m in sent]  # t=0 and t=0.9 s
     assert got[0][0].startswith(ENCODING_NAME)
     assert pub.errors == 0 and decode(got[1][1]).objects[0].object_id == 1
+
+
+def test_v2x_config_section():
+    from rspu import config
+
+    c = config.Config()
+    assert (c.v2x.cpm, c.v2x.station_id, c.v2x.max_message_bytes) == (False, 0, 1100)
+    c = config.from_dict({"v2x": {"cpm": True, "station_id": 4294967295,
+                                  "max_message_bytes": 300}})
+    assert c.v2x.cpm and c.v2x.station_id == 2**32 - 1
+    for bad in ({"station_id": -1}, {"station_id": 2**32}, {"max_message_bytes": 10},
+                {"region_radius_m": 0}, {"bogus": 1}):
+        with pytest.raises(config.ConfigError, match=r"^v2x\."):
+            config.from_dict({"v2x": bad})

@@ -174,3 +174,26 @@ def test_live_cpm_agrees_with_tracks(tmp_path: Path) -> None:
     assert m["rspu_cpm_objects_total"] == n_obj
     assert m["rspu_cpm_bytes_total"] == sum(len(p) for _, _, p in cpms)
     assert m["rspu_cpm_dropped_total"] == 0
+
+
+def test_replay_writes_the_cpms_as_hex_lines(tmp_path: Path) -> None:
+    from rspu import config
+    from rspu.cmd.replay import run_replay
+
+    video = make_video(tmp_path / "v.mp4", 320, 4.0)
+    cfg_path = write_config(tmp_path, video, 320, metrics="", zenoh_sec={"mode": "peer"},
+                            extra={"background": {"bootstrap_frames": 5},
+                                   "v2x": {"station_id": 9}})
+    cfg = config.load(cfg_path)
+    summary, _ = run_replay(cfg, str(video), str(tmp_path / "t.jsonl"), quiet=True,
+                            cpm=str(tmp_path / "cpm.hex"))
+    lines = (tmp_path / "cpm.hex").read_text().split()
+    assert len(lines) == summary["cpm"]["messages"] > 0
+    msgs = [decode(bytes.fromhex(x)) for x in lines]
+    assert all(m.station_id == 9 for m in msgs)
+    times = [m.reference_time for m in msgs]
+    # the video's clock: events on the 100 ms frame grid, at least 100 ms apart, sensor info 1 Hz
+    assert all((b - a) % 100 == 0 and b - a >= 100 for a, b in zip(times, times[1:]))
+    sic = [m.reference_time for m in msgs if m.sensors]
+    assert all(b - a >= 900 for a, b in zip(sic, sic[1:]))  # 1 s, or 0.9 s riding along
+    assert sum(len(m.objects) for m in msgs) == summary["cpm"]["objects"] > 0
