@@ -212,7 +212,11 @@ class Daemon:
             try:
                 await loop.run_in_executor(None, self.publisher.open)
                 if self.cpm is not None:
-                    await loop.run_in_executor(None, self.cpm.start, self.publisher.session)
+                    try:
+                        await loop.run_in_executor(None, self.cpm.start, self.publisher.session)
+                    except Exception as e:  # noqa: BLE001 - CPMs are optional; tracks go on
+                        log.error("v2x: cannot publish CPMs: %s", e)
+                        self.cpm = None
                 return True
             except PublishError as e:
                 if "Unable to connect" not in str(e):
