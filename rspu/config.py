@@ -465,6 +465,9 @@ class V2xConfig(_S):
                                    "circle of this radius around the pole (m)")] = 60.0
     reference_confidence_m: Annotated[NonNeg, doc("95 % horizontal accuracy of the site origin "
                                                   "(m); 0 = unknown (sent as unavailable)")] = 0.0
+    classification: Annotated[bool, doc("send each object's vehicle class (from its length); "
+                                        "false for receivers on asn1tools <= 0.169, which "
+                                        "misdecodes it")] = True
 
 
 class Config(_S):

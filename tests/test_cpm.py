@@ -378,3 +378,32 @@ def test_v2x_config_section():
                 {"region_radius_m": 0}, {"bogus": 1}):
         with pytest.raises(config.ConfigError, match=r"^v2x\."):
             config.from_dict({"v2x": bad})
+
+
+def test_classification_can_be_left_out_for_stock_asn1tools():
+    """Stock asn1tools (no fix_vehicle_subclass) misreads vehicleSubClass; without the
+    classification it decodes our messages like every other decoder."""
+    import asn1tools
+
+    from rspu.v2x.spec import module_paths
+
+    stock = asn1tools.compile_files([str(p) for p in module_paths()], "uper")
+    e = cpm.CpmEncoder(station_id=1, latitude=LAT, longitude=LON, max_message_bytes=1 << 20)
+    objs = random_tracks(10, seed=7)
+    with_cls = e.encode(NS, objs)[0].data
+    e.classification = False
+    without = e.encode(NS, objs)[0].data
+    assert len(without) < len(with_cls)
+
+    def poc(s, data):
+        m = s.decode("CollectivePerceptionMessage", data)
+        return s.decode("PerceivedObjectContainer", m["payload"]["cpmContainers"][-1]["containerData"])
+
+    ref = poc(spec(), without)
+    assert poc(stock, without) == ref and all("classification" not in o
+                                              for o in ref["perceivedObjects"])
+    with pytest.raises(Exception):  # the asn1tools bug this works around
+        assert poc(stock, with_cls) == poc(spec(), with_cls)
+    fields = e.quantise(objs)
+    assert cpm.pack_container(fields, 10) == spec().encode(
+        "PerceivedObjectContainer", cpm.container_dict(fields, 10), check_constraints=True)

@@ -47,11 +47,7 @@ def run_replay(cfg: Config, video: str, out: str, masks: str | None = None,
     if cpm:
         from ..v2x.stream import CpmHexWriter, CpmStream
 
-        v = cfg.v2x
-        hexw = CpmHexWriter(cpm, CpmStream.for_site(
-            cfg.site, v.station_id, max_message_bytes=v.max_message_bytes,
-            region_radius_m=v.region_radius_m,
-            reference_confidence_m=v.reference_confidence_m or None), cfg.source.fps)
+        hexw = CpmHexWriter(cpm, CpmStream.from_config(cfg.site, cfg.v2x), cfg.source.fps)
     total = frame_count(video)
     if max_frames:
         total = min(total, max_frames) if total else max_frames

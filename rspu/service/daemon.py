@@ -248,12 +248,8 @@ def _cpm_publisher(cfg: Config, metrics: Metrics):
     from ..v2x.publisher import CpmPublisher
     from ..v2x.stream import CpmStream
 
-    v = cfg.v2x
-
     def make_stream() -> CpmStream:
-        return CpmStream.for_site(cfg.site, v.station_id, max_message_bytes=v.max_message_bytes,
-                                  region_radius_m=v.region_radius_m,
-                                  reference_confidence_m=v.reference_confidence_m or None)
+        return CpmStream.from_config(cfg.site, cfg.v2x)
 
     def on_sent(msgs, encode_s: float) -> None:  # CPM thread; prometheus_client is thread-safe
         metrics.cpm_messages.inc(len(msgs))

@@ -269,7 +269,8 @@ def pack_object(f: ObjectFields) -> tuple[int, int]:
     # extension bit, then the 14 OPTIONAL-presence bits in declaration order: objectId, velocity,
     # acceleration, angles, zAngularVelocity, lowerTriangularCorrelationMatrices, dimZ, dimY,
     # dimX, objectAge, objectPerceptionQuality, sensorIdList, classification, mapPosition
-    pre = 0b0_1_1_0_1_0_0_0_1_1_0_1_1_1_0 | (has_age << 4)
+    cls = f.classes[:8]
+    pre = 0b0_1_1_0_1_0_0_0_1_1_0_1_1_0_0 | (has_age << 4) | (bool(cls) << 1)
     v, n = pre, 15
     v = (v << 16) | f.object_id
     v = (v << 12) | 2048  # measurementDeltaTime 0 (offset from -2048)
@@ -305,12 +306,12 @@ def pack_object(f: ObjectFields) -> tuple[int, int]:
     n += 4 + 16
     # classification: size-1 in 3 bits; each: ObjectClass CHOICE (ext bit + 2-bit index 0 =
     # vehicleSubClass, TrafficParticipantType constrained to 0..14 -> 4 bits), confidence 7 bits
-    cls = f.classes[:8]
-    v = (v << 3) | (len(cls) - 1)
-    n += 3
-    for c, conf in cls:
-        v = (v << 14) | (c << 7) | (conf - 1)
-        n += 14
+    if cls:
+        v = (v << 3) | (len(cls) - 1)
+        n += 3
+        for c, conf in cls:
+            v = (v << 14) | (c << 7) | (conf - 1)
+            n += 14
     return v, n
 
 
@@ -341,9 +342,10 @@ def object_dict(f: ObjectFields) -> dict:
         "objectDimensionX": {"value": f.length, "confidence": f.dim_conf},
         "objectPerceptionQuality": f.quality,
         "sensorIdList": [f.sensor_id],
-        "classification": [{"objectClass": ("vehicleSubClass", c), "confidence": k}
-                           for c, k in f.classes[:8]],
     }
+    if f.classes:
+        d["classification"] = [{"objectClass": ("vehicleSubClass", c), "confidence": k}
+                               for c, k in f.classes[:8]]
     if f.age_ms is not None:
         d["objectAge"] = f.age_ms
     return d
@@ -422,6 +424,7 @@ class CpmEncoder:
     reference_confidence_m: float | None = None  # 95 % semi-axis of the site origin; None = n/a
     region_radius_m: float = 60.0  # perception region: circle around the pole
     sensor_id: int = 1
+    classification: bool = True  # False: leave it out (for consumers on stock asn1tools, see spec)
     max_message_bytes: int = 1100
     dropped: int = field(default=0, init=False)  # objects left out (non-finite or > 8 segments)
 
@@ -454,6 +457,8 @@ class CpmEncoder:
             if f is None:
                 self.dropped += 1
             else:
+                if not self.classification:
+                    f.classes = []
                 out.append(f)
         return out
 

@@ -33,6 +33,15 @@ class CpmStream:
                          reference_confidence_m=reference_confidence_m)
         return cls(enc, rules)
 
+    @classmethod
+    def from_config(cls, site, v2x) -> "CpmStream":
+        """From ``[site]`` and ``[v2x]`` (rspu.config.SiteConfig, V2xConfig)."""
+        stream = cls.for_site(site, v2x.station_id, max_message_bytes=v2x.max_message_bytes,
+                              region_radius_m=v2x.region_radius_m,
+                              reference_confidence_m=v2x.reference_confidence_m or None)
+        stream.encoder.classification = v2x.classification
+        return stream
+
     def feed(self, batch: TrackBatch) -> list[CpmMessage]:
         """The CPMs (segments of one generation event) for this frame; [] when none is due."""
         sel = self.generator.select(batch.capture_ns / 1e9, batch.objects)
