@@ -407,3 +407,17 @@ def test_classification_can_be_left_out_for_stock_asn1tools():
     fields = e.quantise(objs)
     assert cpm.pack_container(fields, 10) == spec().encode(
         "PerceivedObjectContainer", cpm.container_dict(fields, 10), check_constraints=True)
+
+
+def test_echo_formatting_and_json(enc):
+    import json
+
+    from rspu.v2x.decode import format_cpm, to_dict
+
+    objs = [track(5), track(6, heading_deg=float("nan"), speed_mps=float("nan"))]
+    d = decode(enc.encode(NS, objs)[0].data, wgs84=True)
+    text = format_cpm(d, latency_ms=12.5)
+    assert text.startswith("cpm station 4242") and "+sensor" in text and "latency" in text
+    assert "id     5  lat 33.97" in text and "speed   n/a" in text and "car" in text
+    j = json.loads(json.dumps(to_dict(d)))
+    assert j["objects"][0]["object_id"] == 5 and abs(j["objects"][0]["lat"] - LAT) < 1e-3
