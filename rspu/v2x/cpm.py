@@ -8,9 +8,10 @@ generation rules ask for it) and perceived objects (5). UPER, as the standard re
 Field mapping (every value is quantised as the ETSI-ITS-CDD defines it; a value that cannot be
 represented is set to the type's ``outOfRange`` / ``unavailable`` code, never an exception):
 
-- ``objectId`` = ``track_id mod 65536`` (Identifier2B). Stable while the track lives; two live
-  tracks collide only if their ids differ by a multiple of 65536, which the tracker's increasing
-  ids never reach within one scene.
+- ``objectId`` = ``track_id mod 65536`` (Identifier2B). Stable while the track lives. The
+  tracker's ids increase and are never reused in a run, so two live tracks share an objectId
+  only if one of them is still tracked after 65536 newer tracks were created (a vehicle parked
+  in view for hours at a busy junction); a receiver then sees two objects with one id.
 - ``measurementDeltaTime`` = 0 ms: every object is the tracker's state at the frame's capture time,
   which is the referenceTime.
 - ``position`` x/y = East/North of the *transmitted* reference position, in cm, rounded to the
