@@ -29,6 +29,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--zenoh-listen", default="tcp/127.0.0.1:7447")
     p.add_argument("--metrics", default="127.0.0.1:9108", help="HOST:PORT, empty to disable")
     p.add_argument("--cache", default=str(scenes.cache_root()))
+    p.add_argument("--cpm", action="store_true",
+                   help="also publish ETSI CPMs on rspu/<site>/cpm ([v2x] cpm = true)")
     p.add_argument("--replay", action="store_true",
                    help="process the clip once as fast as possible instead of running live")
 
@@ -47,6 +49,8 @@ def main(args: argparse.Namespace) -> int:
     scene = scenes.scene(args.preset, args.seconds, args.seed, prefix="demo",
                          root=Path(args.cache), announce="demo")
     cfg = demo_config(scene, args.zenoh_listen, args.metrics)
+    if args.cpm:
+        cfg = config_mod.with_overrides(cfg, {"v2x": {"cpm": True, "station_id": 1}})
     if args.replay:
         from .replay import run_replay
 
@@ -65,6 +69,8 @@ def main(args: argparse.Namespace) -> int:
         f"  tracks     Zenoh key rspu/{site}/tracks (peer, listening on {args.zenoh_listen})",
         f"  subscribe  rspu echo {site} --connect {args.zenoh_listen}",
         f"  status     Zenoh get rspu/{site}/status",
+        *([f"  cpm        rspu echo {site} --cpm --connect {args.zenoh_listen}"] if args.cpm
+          else []),
         f"  metrics    http://{args.metrics}/metrics" if args.metrics else "  metrics    disabled",
         f"  preview    {cfg.output.preview_path} (annotated frame, refreshed every "
         f"{cfg.output.preview_every_s:g} s)",
