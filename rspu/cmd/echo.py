@@ -1,5 +1,9 @@
 """``rspu echo SITE``: the vehicle side. Subscribe to a site's tracks and print them.
 
+With ``--cpm`` it subscribes to ``rspu/SITE/cpm`` instead, decodes each ETSI CPM (UPER) and
+prints its objects in WGS84 (the message's reference position + each object's East/North offset),
+which is what a vehicle's V2X stack receives.
+
 Also watches the site's liveliness token, so the operator sees at once when the roadside unit
 goes away (``publisher gone``) or comes back. ``SITE`` may be ``*`` (every site: ``rspu/*/...``).
 Until the first batch it says what it is waiting for, and repeats that every 5 s.
@@ -38,12 +42,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="print each batch as one JSON line (plus recv_ns, latency_ms)")
     p.add_argument("--multicast", action="store_true", help="enable multicast scouting")
     p.add_argument("--quiet", "-q", action="store_true", help="only the per-batch summary line")
+<<<<<<< HEAD
     p.add_argument("--timeout", "-t", type=float, default=0.0,
                    help="give up (exit 3) if --count batches (or, without --count, the first "
                         "one) have not arrived after this many seconds (0 = wait forever)")
     p.add_argument("--zenoh-config", default="",
                    help="Zenoh JSON5 file applied first (TLS certificates, e.g. "
                         "deploy/zenoh/vehicle.json5)")
+=======
+    p.add_argument("--cpm", action="store_true",
+                   help="the site's ETSI CPMs (rspu/SITE/cpm, needs [v2x] cpm = true) instead of "
+                        "its tracks: decoded, objects in WGS84")
+>>>>>>> main
 
 
 def _fmt_batch(b, lat_ms: float, quiet: bool) -> str:
@@ -72,6 +82,12 @@ def main(args: argparse.Namespace) -> int:
     zc = ZenohConfig(mode=args.mode, listen=[], connect=endpoints,
                      multicast_scouting=bool(args.multicast), config_file=args.zenoh_config)
     k = keys(args.site)
+    topic = k["tracks"]
+    if args.cpm:
+        from ..v2x.decode import decode as decode_cpm, format_cpm, to_dict
+        from ..v2x.publisher import cpm_key
+
+        topic = cpm_key(args.site)
     q: queue.Queue = queue.Queue(maxsize=1000)
     stop = threading.Event()
 
@@ -91,9 +107,9 @@ def main(args: argparse.Namespace) -> int:
     alive_seen: set[str] = set()
     try:
         with zenoh.open(zenoh_config(zc, listen=False)) as session:
-            sub = session.declare_subscriber(k["tracks"], on_sample)
+            sub = session.declare_subscriber(topic, on_sample)
             live = session.liveliness().declare_subscriber(k["alive"], on_alive, history=True)
-            print(f"rspu echo: {k['tracks']} via {args.mode} {','.join(endpoints)}", file=sys.stderr,
+            print(f"rspu echo: {topic} via {args.mode} {','.join(endpoints)}", file=sys.stderr,
                   flush=True)
             t0 = time.monotonic()
             next_note = t0 + WAIT_NOTE_S
@@ -123,6 +139,24 @@ def main(args: argparse.Namespace) -> int:
                     print(f"publisher {state} ({item[2]})", file=sys.stderr, flush=True)
                     continue
                 _, recv_ns, data = item
+                if args.cpm:
+                    try:
+                        c = decode_cpm(data, wgs84=True)
+                    except Exception as e:  # noqa: BLE001 - a foreign payload must not end it
+                        print(f"undecodable CPM: {e}", file=sys.stderr)
+                        continue
+                    lat_ms = (recv_ns - c.capture_ns) / 1e6
+                    if args.json:
+                        d = to_dict(c)
+                        d.update(recv_ns=recv_ns, latency_ms=round(lat_ms, 3), bytes=len(data))
+                        out.write(json.dumps(d) + "\n")
+                    else:
+                        out.write(format_cpm(c, lat_ms, args.quiet) + "\n")
+                    out.flush()
+                    n += 1
+                    if args.count and n >= args.count:
+                        break
+                    continue
                 try:
                     b = from_msgpack(data)
                 except Exception as e:  # noqa: BLE001 - a foreign payload must not end the client

@@ -6,6 +6,8 @@ This module is wiring only; each unit has one job:
 * :class:`~rspu.service.supervisor.Supervisor`: the vision worker, its restarts and saves,
 * :class:`~rspu.service.health.Health`: counters, the health JSON and the status line,
 * :class:`~rspu.service.publish.TrackPublisher`: Zenoh.
+* :class:`~rspu.v2x.publisher.CpmPublisher`: ETSI CPMs on ``rspu/<site>/cpm`` (``[v2x] cpm``),
+  on a thread of its own, fed each batch after the tracks batch was put.
 
 The asyncio loop (uvloop) only does bookkeeping: it never waits on vision work or on a blocking
 read. A frame arrives from the ingest thread, goes to the worker when it is idle (else it waits,
@@ -88,6 +90,7 @@ class Daemon:
         self._last_publish = 0.0  # monotonic
         self._capture_mono: dict[int, float] = {}  # seq -> monotonic capture time (in flight)
         self._t_started = time.monotonic()
+        self.cpm = _cpm_publisher(cfg, self.metrics) if cfg.v2x.cpm else None
 
     def status(self) -> dict:
         """Health JSON (the status queryable calls this on a Zenoh thread: reads only)."""
@@ -173,6 +176,8 @@ class Daemon:
         cap = self._capture_mono.pop(r.seq, None)
         lat = time.monotonic() - cap if cap else (publish_ns - r.capture_ns) / 1e9
         self.health.published(max(lat, 0.0), len(r.batch.objects))
+        if self.cpm is not None:
+            self.cpm.submit(r.batch)  # after the put; a deque append, the CPM thread does the rest
         self._last_publish = time.monotonic()
         if not self.notifier.ready_sent:
             self.notifier.ready(f"publishing on rspu/{self.cfg.site.id}/tracks")
@@ -290,6 +295,12 @@ class Daemon:
         while True:
             try:
                 await loop.run_in_executor(None, self.publisher.open)
+                if self.cpm is not None:
+                    try:
+                        await loop.run_in_executor(None, self.cpm.start, self.publisher.session)
+                    except Exception as e:  # noqa: BLE001 - CPMs are optional; tracks go on
+                        log.error("v2x: cannot publish CPMs: %s", e)
+                        self.cpm = None
                 return True
             except PublishError as e:
                 if "Unable to connect" not in str(e):
@@ -311,10 +322,29 @@ class Daemon:
         if watchdog is not None:
             watchdog.cancel()
         self.publisher.undeclare_token()  # liveliness first: watchers see us go at once
+        if self.cpm is not None:
+            await bounded(self.cpm.close, 0.5)
         await bounded(self.publisher.close, 0.5)
         await self.supervisor.stop()
         self.metrics.close()
         self.notifier.close()
+
+
+def _cpm_publisher(cfg: Config, metrics: Metrics):
+    from ..v2x.publisher import CpmPublisher
+    from ..v2x.stream import CpmStream
+
+    def make_stream() -> CpmStream:
+        return CpmStream.from_config(cfg.site, cfg.v2x)
+
+    def on_sent(msgs, encode_s: float) -> None:  # CPM thread; prometheus_client is thread-safe
+        metrics.cpm_messages.inc(len(msgs))
+        metrics.cpm_objects.inc(sum(m.objects for m in msgs))
+        metrics.cpm_bytes.inc(sum(len(m.data) for m in msgs))
+        metrics.cpm_encode.observe(encode_s)
+
+    return CpmPublisher(make_stream, cfg.site.id, on_sent=on_sent,
+                        on_dropped=metrics.cpm_dropped.inc)
 
 
 def _loop_factory():
