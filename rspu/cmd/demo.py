@@ -31,15 +31,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--zenoh-listen", default="tcp/127.0.0.1:7447",
                    help="Zenoh endpoint the demo listens on (`rspu echo demo-...` connects here)")
     p.add_argument("--metrics", default="127.0.0.1:9108", help="HOST:PORT, empty to disable")
-<<<<<<< HEAD
     p.add_argument("--cache", default=str(scenes.cache_root()),
                    help="where generated scenes are kept and reused (clip, ground truth, "
                         "site.toml, learned background); delete a folder to render it again")
-=======
-    p.add_argument("--cache", default=str(scenes.cache_root()))
     p.add_argument("--cpm", action="store_true",
                    help="also publish ETSI CPMs on rspu/<site>/cpm ([v2x] cpm = true)")
->>>>>>> main
     p.add_argument("--replay", action="store_true",
                    help="process the clip once as fast as possible instead of running live")
 

@@ -42,18 +42,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="print each batch as one JSON line (plus recv_ns, latency_ms)")
     p.add_argument("--multicast", action="store_true", help="enable multicast scouting")
     p.add_argument("--quiet", "-q", action="store_true", help="only the per-batch summary line")
-<<<<<<< HEAD
     p.add_argument("--timeout", "-t", type=float, default=0.0,
                    help="give up (exit 3) if --count batches (or, without --count, the first "
                         "one) have not arrived after this many seconds (0 = wait forever)")
     p.add_argument("--zenoh-config", default="",
                    help="Zenoh JSON5 file applied first (TLS certificates, e.g. "
                         "deploy/zenoh/vehicle.json5)")
-=======
     p.add_argument("--cpm", action="store_true",
                    help="the site's ETSI CPMs (rspu/SITE/cpm, needs [v2x] cpm = true) instead of "
                         "its tracks: decoded, objects in WGS84")
->>>>>>> main
 
 
 def _fmt_batch(b, lat_ms: float, quiet: bool) -> str:

@@ -62,7 +62,6 @@ def run_replay(cfg: Config, video: str, out: str, masks: str | None = None,
         if prog:
             prog.update(1, f"{len(res.batch.objects)} tracks")
 
-<<<<<<< HEAD
     rejected = {"n": 0, "what": ""}
     want = (cfg.camera.height, cfg.camera.width)
 
@@ -78,16 +77,12 @@ def run_replay(cfg: Config, video: str, out: str, masks: str | None = None,
                 continue
             yield num, img
 
-    run = process_frames(pipe, checked(iter_frames(video)), Path(out),
-                         Path(masks) if masks else None, max_frames, tick)
-=======
     try:
-        run = process_frames(pipe, iter_frames(video), Path(out), Path(masks) if masks else None,
-                             max_frames, tick)
+        run = process_frames(pipe, checked(iter_frames(video)), Path(out),
+                             Path(masks) if masks else None, max_frames, tick)
     finally:
         if hexw is not None:
             hexw.close()
->>>>>>> main
     if prog:
         prog.close(f"{run.last_objects} tracks")
     el, n = run.seconds, run.frames
@@ -125,10 +120,9 @@ def main(args: argparse.Namespace) -> int:
     if not Path(args.video).exists():
         print(f"rspu replay: no such video or folder: {args.video}", file=sys.stderr)
         return 2
-<<<<<<< HEAD
     try:
         summary, pipe = run_replay(cfg, args.video, args.out, args.masks, bg, args.max_frames,
-                                   args.quiet)
+                                   args.quiet, args.cpm)
     except OSError as e:  # the input cannot be opened: same classification as `rspu run`
         print(f"rspu replay: {e}", file=sys.stderr)
         return 2
@@ -140,10 +134,6 @@ def main(args: argparse.Namespace) -> int:
     if summary["rejected"]:
         print(f"rspu replay: {summary['rejected']} frame(s) rejected: {summary['rejected_why']}",
               file=sys.stderr)
-=======
-    summary, pipe = run_replay(cfg, args.video, args.out, args.masks, bg, args.max_frames,
-                               args.quiet, args.cpm)
->>>>>>> main
     if args.save_background:
         pipe.save_background(args.save_background)
         if unit_state is not None and args.save_background == unit_state.background_path:
