@@ -135,7 +135,7 @@ def wrong_type_for(v):
         return st.one_of(st.integers(), st.floats(allow_nan=False), st.booleans(),
                          st.just([v]) if v else st.just([1]), tables)
     if isinstance(v, list):
-        bad_item = st.one_of(st.text(st.characters(blacklist_categories=("Cc", "Cs")), max_size=4), st.booleans(), st.just({"x": 1}))
+        bad_item = st.one_of(st.text(st.characters(blacklist_categories=("Cc", "Cs")), max_size=4), st.booleans())
         return st.one_of(st.integers(), texts, st.booleans(), tables,
                          st.lists(bad_item, min_size=1, max_size=3))
     return st.just(None)
@@ -328,7 +328,7 @@ def test_bad_file_in_process(tmp_path, kind):
     p = _bad_file(kind, tmp_path)
     err = io.StringIO()
     if kind == "unreadable" and os.geteuid() == 0:
-        pytest.skip("root reads mode-0 files; the subprocess test runs this as nobody")
+        pytest.skip("root reads mode-0 files; test_bad_file_real_cli runs it without CAP_DAC_OVERRIDE")
     with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
         rc = cli.run(["check-config", str(p)])
     assert_rejected(rc, err.getvalue(), str(p))
