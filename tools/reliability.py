@@ -3,7 +3,9 @@
 
     python tools/reliability.py            # fault + multi-host tests (~3 min), table to stdout
     python tools/reliability.py --soak     # + the 36,000-frame soak (~15 min at 320x320)
-    python tools/reliability.py --write    # also replace the table in README.md
+    python tools/reliability.py --write    # also replace the table in README.md (and
+                                           # docs/reliability.json; figures not re-measured stay)
+    python tools/reliability.py --from-json docs/reliability.json   # render stored figures
 
 Runs the tests that measure (tests/test_faults.py, tests/test_multihost.py, tests/test_soak.py)
 with RSPU_RELIABILITY_JSON set, then renders what they stored. Figures measured on a loaded
@@ -22,6 +24,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 BEGIN, END = "<!-- reliability:begin -->", "<!-- reliability:end -->"
+STORE = ROOT / "docs" / "reliability.json"  # the figures behind the README table
 
 
 def run(soak: bool, out: Path) -> int:
@@ -107,7 +110,12 @@ def main() -> int:
     else:
         out = Path(tempfile.mkdtemp(prefix="rspu-rel-")) / "reliability.json"
         rc = run(a.soak, out)
-        d = json.loads(out.read_text()) if out.exists() else {}
+        new = json.loads(out.read_text()) if out.exists() else {}
+        # keep the figures not measured this time (the soak, without --soak)
+        d = json.loads(STORE.read_text()) if STORE.exists() else {}
+        d.update(new)
+        if a.write:
+            STORE.write_text(json.dumps(d, indent=1) + "\n")
         print(f"figures: {out}", file=sys.stderr)
     t = table(d)
     print(t)
