@@ -439,7 +439,8 @@ def test_wall_clock_jump_forward_and_back(tmp_path):
     clock.write_text("+0\n")
     env = dict(os.environ, LD_PRELOAD=FAKETIME_LIB, FAKETIME_TIMESTAMP_FILE=str(clock),
                FAKETIME_CACHE_DURATION="1", FAKETIME_DONT_FAKE_MONOTONIC="1",
-               PYTHONUNBUFFERED="1")
+               FAKETIME_DISABLE_SHM="1", PYTHONUNBUFFERED="1")
+    shm_before = set(os.listdir("/dev/shm"))
     u = Unit(tmp_path, site="clk")
     log = open(tmp_path / "daemon.log", "wb")
     u.proc = subprocess.Popen([sys.executable, "-m", "rspu", "run", "--config", str(u.cfg)],
@@ -468,6 +469,12 @@ def test_wall_clock_jump_forward_and_back(tmp_path):
         assert stop_daemon(u.proc) < 3.0 and u.proc.returncode == 0
     finally:
         u.close()
+        for n in set(os.listdir("/dev/shm")) - shm_before:  # libfaketime's own, if any
+            if "faketime" in n:
+                try:
+                    os.unlink(f"/dev/shm/{n}")
+                except OSError:
+                    pass
 
 
 def test_save_path_whose_parent_is_a_file_exits_2_and_missing_dir_is_created(tmp_path):
