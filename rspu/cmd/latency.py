@@ -50,6 +50,7 @@ def _zconf(listen: list[str]):
     c.insert_json5("mode", json.dumps("peer"))
     c.insert_json5("listen/endpoints", json.dumps(listen))
     c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("transport/shared_memory/enabled", "false")  # no /dev/shm/*.zenoh left
     return c
 
 
