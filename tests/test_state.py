@@ -280,3 +280,55 @@ P.Pipeline.load_state = load_state
                 proc.wait()
     got = json.loads(marker.read_text())
     assert got == {"lane_field": [[0, 1, 2], [3, 4, 5]], "dtype": "float32", "sun": [0.1, 0.2, 0.97]}
+
+
+def test_run_survives_a_full_state_disk(tiny_fs, tmp_path):
+    """`rspu run --state` on a 256 KiB tmpfs that fills up: the background saves fail with one
+    warning, publishing goes on, and once space is back the save succeeds again."""
+    import signal
+    import sys
+    import time
+
+    import zenoh
+
+    from test_daemon import REPO, Watcher, free_port, make_video, wait_for, write_config
+    from zenoh_fixture import zconf
+
+    state = tiny_fs / "state"
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    video = make_video(tmp_path / "v.mp4", 160, 3.0)
+    cfg = write_config(tmp_path, video, 160, metrics="", site="full", source={"loop": True},
+                       worker={"background_save_s": 1.0},
+                       zenoh_sec={"mode": "peer", "listen": [ep], "connect": []},
+                       extra={"background": {"bootstrap_frames": 3}})
+    log = tmp_path / "daemon.log"
+    proc = subprocess.Popen([sys.executable, "-m", "rspu", "run", "--config", str(cfg), "--state",
+                             str(state)], stdout=open(log, "wb"), stderr=subprocess.STDOUT, cwd=REPO)
+    filler = tiny_fs / "filler"
+    try:
+        with zenoh.open(zconf("peer", connect=[ep])) as sess:
+            w = Watcher(sess, "full")
+            assert wait_for(lambda: (state / "background.png").exists(), 40), log.read_text()
+            with open(filler, "wb", buffering=0) as f:  # the disk fills up
+                try:
+                    while True:
+                        f.write(b"\0" * 4096)
+                except OSError:
+                    pass
+            (state / "background.png").unlink()  # the next save must write a whole new file
+            assert wait_for(lambda: "background save" in log.read_text() and
+                            "failed" in log.read_text(), 15), log.read_text()
+            n = len(w.samples)
+            time.sleep(3.0)  # three more save periods, all failing
+            assert len(w.samples) >= n + 15 and proc.poll() is None  # still publishing
+            assert log.read_text().count("failed") == 1, log.read_text()  # one warning
+            filler.unlink()  # space is back
+            assert wait_for(lambda: "again" in log.read_text(), 10), log.read_text()
+            assert (state / "background.png").exists() and "libpng" not in log.read_text()
+            assert not list(state.glob("*.tmp*"))  # no partial temporaries left on the disk
+            proc.send_signal(signal.SIGTERM)
+            assert proc.wait(timeout=10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()

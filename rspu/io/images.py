@@ -65,14 +65,46 @@ def fit_image(img: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return np.ascontiguousarray(img, dtype=np.uint8)
 
 
-def write_image_atomic(path: str | Path, img: np.ndarray, params: list[int] | None = None) -> None:
-    """Encode to a temporary file next to ``path``, then rename over it."""
+def write_image_atomic(path: str | Path, img: np.ndarray, params: list[int] | None = None,
+                       durable: bool = False) -> None:
+    """Encode in memory, write a temporary file next to ``path``, rename it over ``path``.
+
+    A full disk raises OSError (ENOSPC) from the write, not a libpng message on stderr, and
+    leaves no partial temporary behind. ``durable``: fsync the file and its directory (state
+    that must survive a power cut, e.g. the background)."""
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(p.stem + ".tmp" + (p.suffix or ".png"))
-    if not cv2.imwrite(str(tmp), img, params or []):
-        raise OSError(f"could not write {tmp}")
-    os.replace(tmp, p)
+    suffix = p.suffix or ".png"
+    ok, buf = cv2.imencode(suffix, img, params or [])
+    if not ok:
+        raise OSError(f"could not encode {p.name} as {suffix}")
+    tmp = p.with_name(p.stem + ".tmp" + suffix)
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o644)
+        try:
+            view = memoryview(buf.tobytes())
+            while view:
+                view = view[os.write(fd, view):]
+            if durable:
+                os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, p)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    if durable:
+        try:
+            dfd = os.open(p.parent, os.O_RDONLY | os.O_DIRECTORY)
+            try:
+                os.fsync(dfd)
+            finally:
+                os.close(dfd)
+        except OSError:
+            pass
 
 
 def write_text_atomic(path: str | Path, text: str) -> None:

@@ -183,7 +183,7 @@ class FrameRing:
 # --------------------------------------------------------------------------- worker side
 def _save_background(img: np.ndarray, path: str) -> None:
     """PNG, lightly compressed (it is written every few seconds), replaced atomically."""
-    write_image_atomic(path, img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    write_image_atomic(path, img, [cv2.IMWRITE_PNG_COMPRESSION, 1], durable=True)
 
 
 def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, int, int],
