@@ -3,7 +3,9 @@
 #  - a real RTSP server for tests/rtsp_server.py (GStreamer + gst-rtsp-server, run with Debian's
 #    /usr/bin/python3, which is the only interpreter with `gi`),
 #  - ffmpeg (libx264) to make H.264 test clips like real cameras send,
-#  - prometheus (Debian package) for the metrics scrape test.
+#  - prometheus (Debian package) for the metrics scrape test,
+#  - systemd (systemd-analyze verify), iproute2 (network namespaces), openssl (test
+#    certificates), faketime (wall-clock jump test).
 # Idempotent and quiet: does nothing when every package is already installed.
 set -euo pipefail
 export DEBIAN_FRONTEND=noninteractive
@@ -18,6 +20,10 @@ PKGS=(
   gstreamer1.0-rtsp
   ffmpeg
   prometheus
+  systemd
+  iproute2
+  openssl
+  faketime
 )
 
 missing=()
