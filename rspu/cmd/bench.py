@@ -178,7 +178,7 @@ def main(args: argparse.Namespace) -> int:
     if args.suite:
         return main_suite(args, methods)
     scene = Path(args.scene) if args.scene else scenes.scene(args.preset, args.seconds, args.seed)
-    cfg = config_mod.load(scene / "site.toml")
+    cfg = config_mod.load(scene / "site.toml", site=False)
     frames, dec = decode_all(scene / "video.mp4", args.max_frames)
     if not frames:
         print(f"rspu bench: no frames in {scene / 'video.mp4'}")
@@ -213,7 +213,13 @@ def main(args: argparse.Namespace) -> int:
     st = format_steady_table(rows, args.steady_from)
     if st:
         print("\n" + st)
-    print(f"\nbackground apply alone, same frames (ms): {json.dumps(rows_bg)}")
+    print("\nbackground apply alone, same frames (times in ms):")
+    if "error" in rows_bg:
+        print(f"  (not measured: {rows_bg['error']})")
+    else:
+        for name, v in rows_bg.items():
+            val = f"{v:8.2f}" if isinstance(v, float) else f"{v!s:>8}"
+            print(f"  {name:<24} {val}")
     if args.json:
         Path(args.json).write_text(json.dumps({"scene": str(scene), "frames": len(frames),
                                                "methods": rows, "background": rows_bg}, indent=1,

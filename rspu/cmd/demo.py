@@ -21,20 +21,27 @@ from . import scenes
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.formatter_class = argparse.ArgumentDefaultsHelpFormatter
     p.add_argument("--preset", default="default", help="simulator preset (rspu simulate --help)")
     p.add_argument("--seconds", type=float, default=60.0, help="length of the generated clip")
-    p.add_argument("--seed", type=int, default=7)
+    p.add_argument("--seed", type=int, default=7,
+                   help="random seed of the generated scene (same seed = same clip)")
     p.add_argument("--duration", type=float, default=0.0,
                    help="stop after this many seconds (0 = until Ctrl-C)")
-    p.add_argument("--zenoh-listen", default="tcp/127.0.0.1:7447")
+    p.add_argument("--zenoh-listen", default="tcp/127.0.0.1:7447",
+                   help="Zenoh endpoint the demo listens on (`rspu echo demo-...` connects here)")
     p.add_argument("--metrics", default="127.0.0.1:9108", help="HOST:PORT, empty to disable")
-    p.add_argument("--cache", default=str(scenes.cache_root()))
+    p.add_argument("--cache", default=str(scenes.cache_root()),
+                   help="where generated scenes are kept and reused (clip, ground truth, "
+                        "site.toml, learned background); delete a folder to render it again")
+    p.add_argument("--cpm", action="store_true",
+                   help="also publish ETSI CPMs on rspu/<site>/cpm ([v2x] cpm = true)")
     p.add_argument("--replay", action="store_true",
                    help="process the clip once as fast as possible instead of running live")
 
 
 def demo_config(scene: Path, zenoh_listen: str, metrics: str) -> config_mod.Config:
-    return config_mod.with_overrides(config_mod.load(scene / "site.toml"), {
+    return config_mod.with_overrides(config_mod.load(scene / "site.toml", site=False), {
         "source": {"url": str(scene / "video.mp4"), "realtime": True, "loop": True},
         "zenoh": {"mode": "peer", "listen": [zenoh_listen], "connect": []},
         "metrics": {"listen": metrics},
@@ -47,6 +54,8 @@ def main(args: argparse.Namespace) -> int:
     scene = scenes.scene(args.preset, args.seconds, args.seed, prefix="demo",
                          root=Path(args.cache), announce="demo")
     cfg = demo_config(scene, args.zenoh_listen, args.metrics)
+    if args.cpm:
+        cfg = config_mod.with_overrides(cfg, {"v2x": {"cpm": True, "station_id": 1}})
     if args.replay:
         from .replay import run_replay
 
@@ -65,6 +74,8 @@ def main(args: argparse.Namespace) -> int:
         f"  tracks     Zenoh key rspu/{site}/tracks (peer, listening on {args.zenoh_listen})",
         f"  subscribe  rspu echo {site} --connect {args.zenoh_listen}",
         f"  status     Zenoh get rspu/{site}/status",
+        *([f"  cpm        rspu echo {site} --cpm --connect {args.zenoh_listen}"] if args.cpm
+          else []),
         f"  metrics    http://{args.metrics}/metrics" if args.metrics else "  metrics    disabled",
         f"  preview    {cfg.output.preview_path} (annotated frame, refreshed every "
         f"{cfg.output.preview_every_s:g} s)",
