@@ -1,31 +1,26 @@
 """Read every frame of a video file or an image folder, decoding ahead on a thread.
 
-For offline commands (replay, masks, bench, eval): no pacing, no drops. Decoding releases the
+For offline commands (replay, masks, bench): no pacing, no drops. Decoding releases the
 GIL inside OpenCV, so prefetching overlaps it with processing on the second core.
 """
 
 from __future__ import annotations
 
 import queue
-import re
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-_IMG_EXT = {".jpg", ".jpeg", ".png", ".bmp"}
+from .images import frame_number, list_images
 
 
-def list_images(folder: Path) -> list[tuple[int, Path]]:
+def numbered_images(folder: Path) -> list[tuple[int, Path]]:
     """(number, path) of the frames in a folder; CDnet's in%06d.jpg keep their own numbering."""
-    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in _IMG_EXT)
-    out = []
-    for i, p in enumerate(files, 1):
-        m = re.search(r"(\d+)$", p.stem)
-        out.append((int(m.group(1)) if m else i, p))
-    return out
+    return [(frame_number(p, i), p) for i, p in enumerate(list_images(folder), 1)]
 
 
 def frame_count(path: str | Path) -> int:
@@ -38,14 +33,23 @@ def frame_count(path: str | Path) -> int:
     return n
 
 
-def video_fps(path: str | Path, default: float = 10.0) -> float:
-    p = Path(path)
-    if p.is_dir():
-        return default
-    cap = cv2.VideoCapture(str(p))
-    f = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
-    cap.release()
-    return f if 0 < f < 1000 else default
+def decode_all(path: str | Path, max_frames: int = 0) -> tuple[list[np.ndarray], list[float]]:
+    """Every frame of a video decoded into memory (``bench``: all methods see the same frames),
+    with each frame's decode time in seconds."""
+    frames: list[np.ndarray] = []
+    dec: list[float] = []
+    cap = cv2.VideoCapture(str(path))
+    try:
+        while True:
+            t0 = time.perf_counter()
+            ok, img = cap.read()
+            if not ok or (max_frames and len(frames) >= max_frames):
+                break
+            dec.append(time.perf_counter() - t0)
+            frames.append(img)
+    finally:
+        cap.release()
+    return frames, dec
 
 
 def _put(q: queue.Queue, item, stop: threading.Event) -> bool:
@@ -62,7 +66,7 @@ def _put(q: queue.Queue, item, stop: threading.Event) -> bool:
 def _produce(path: Path, q: queue.Queue, stop: threading.Event) -> None:
     try:
         if path.is_dir():
-            for num, p in list_images(path):
+            for num, p in numbered_images(path):
                 img = cv2.imread(str(p), cv2.IMREAD_COLOR)
                 if img is None:
                     raise IOError(f"cannot read image {p}")

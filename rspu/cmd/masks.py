@@ -18,7 +18,11 @@ import cv2
 import msgspec
 import numpy as np
 
-from .frames import iter_frames
+from .. import config
+from ..io.frames import iter_frames
+from ..io.images import MaskWriter, read_image
+from ..io.start import start_background
+from ..vision.background import make_background
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -40,7 +44,7 @@ def _find_roi(src: Path, explicit: str | None) -> np.ndarray | None:
         cands += [src.parent / "ROI.bmp"]
     for c in cands:
         if c.is_file():
-            roi = cv2.imread(str(c), cv2.IMREAD_GRAYSCALE)
+            roi = read_image(c, grey=True)
             if roi is not None:
                 return roi
         elif explicit and c == Path(explicit):
@@ -49,10 +53,7 @@ def _find_roi(src: Path, explicit: str | None) -> np.ndarray | None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from . import config
-    from .vision.background import make_background
-
-    cfg = config.load(args.config).background if args.config else config.Background()
+    cfg = config.load(args.config).background if args.config else config.BackgroundConfig()
     if args.method:
         cfg = msgspec.structs.replace(cfg, method=args.method)
     src = Path(args.input)
@@ -62,6 +63,7 @@ def main(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     roi = _find_roi(src, args.roi)
+    writer = MaskWriter(out)
     model = None
     n = 0
     t_model = 0.0
@@ -71,22 +73,20 @@ def main(args: argparse.Namespace) -> int:
             h, w = frame.shape[:2]
             if roi is not None and roi.shape[:2] != (h, w):
                 roi = cv2.resize(roi, (w, h), interpolation=cv2.INTER_NEAREST)
-            initial = None
-            if cfg.image and Path(cfg.image).is_file():
-                initial = cv2.imread(cfg.image, cv2.IMREAD_COLOR)
-            model = make_background(cfg, (h, w), roi=roi, initial=initial)
+            model = make_background(cfg, (h, w), roi=roi, initial=start_background(cfg))
             print(f"rspu masks: {src} {w}x{h}, method {cfg.method}"
                   f"{', ROI' if roi is not None else ''} -> {out}", flush=True)
         ta = time.perf_counter()
         mask = model.apply(frame)
         t_model += time.perf_counter() - ta
-        cv2.imwrite(str(out / f"bin{num:06d}.png"), mask)
+        writer.put(num, mask)
         n += 1
         if n % 200 == 0:
             el = time.perf_counter() - t0
             print(f"  {n} frames, {n / el:.1f} FPS", flush=True)
         if args.max_frames and n >= args.max_frames:
             break
+    writer.close()
     if model is None:
         print(f"rspu masks: no frames in {src}", file=sys.stderr)
         return 1
