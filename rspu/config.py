@@ -20,6 +20,8 @@ from typing import Annotated, Literal
 import msgspec
 from msgspec import Meta, Struct, field
 
+from .interpret.config import InterpretConfig
+
 
 def doc(text: str) -> Meta:
     """The one-line description of a config field (shown by ``rspu check-config --explain``)."""
@@ -466,6 +468,7 @@ class Config(_S):
     output: OutputConfig = OutputConfig()
     worker: WorkerConfig = WorkerConfig()
     log: LogConfig = LogConfig()
+    interpret: InterpretConfig = InterpretConfig()
 
 
 # ==================================================================== keys that moved

@@ -34,6 +34,7 @@ class Detection:
     area_px: float = 0.0
     blob: Blob | None = None
     height: float = 1.5  # vehicle height the localiser assumed (m)
+    track_id: int = -1  # the track a seeded scene-interpreter hypothesis came from
 
 
 @dataclass

@@ -10,7 +10,6 @@ import numpy as np
 
 from rspu import config as config_mod
 from rspu.camera import FisheyeCamera
-from rspu.interpret.hypothesis import Hyp
 from rspu.interpret.interpreter import Interpreter
 from rspu.interpret.lanes import LaneField
 from rspu.interpret.raster import SHADOW, VEHICLE, rect_corners
@@ -18,10 +17,11 @@ from rspu.interpret.sun import SunEstimator
 from rspu.objects import Track
 
 
-def _cfg(budget_ms: float = 500.0) -> config_mod.Config:
+def _cfg(budget_ms: float = 500.0, **interp) -> config_mod.Config:
     """The default scene's camera; a generous search budget (these tests check results, not
     time: a loaded test machine must not change them)."""
-    return config_mod.from_dict({"interpret": {"budget_ms": budget_ms, "budget_evals": 20000}, "camera": {
+    return config_mod.from_dict({"interpret": {"budget_ms": budget_ms, "budget_evals": 20000,
+                                               **interp}, "camera": {
         "K": [[295.0, 0.0, 479.5], [0.0, 295.0, 479.5], [0.0, 0.0, 1.0]],
         "D": [0.01, -0.002, 0.001, -0.0002],
         "rvec": [-3.1071187956081254, 0.3265713448920017, 0.0028499449511234223],
@@ -68,7 +68,8 @@ def _match(found, truth, tol):
 
 
 def test_queue_of_boxes_is_explained_by_as_many_vehicles():
-    cfg = _cfg()
+    # the lane (a config polyline: queues are filled only along lanes the field knows)
+    cfg = _cfg(chains=True, lanes=[[[-5.0, 12.0], [45.0, 12.0]]])
     cam = FisheyeCamera.from_config(cfg.camera)
     it = Interpreter(cfg, cam)
     # a queue of 6 cars, bumper to bumper (0.8-1.2 m gaps) along an eastbound lane 12 m north
@@ -87,6 +88,9 @@ def test_queue_of_boxes_is_explained_by_as_many_vehicles():
     assert len(found) == 6, found
     assert _match(found, truth, 0.3) >= 5, (found, dt)
     assert _match(found, truth, 0.5) == 6, (found, dt)
+    # without a lane there, the same silhouette is not filled with a chain
+    it2 = Interpreter(_cfg(chains=True), cam)
+    assert len(it2.interpret(mask, None, [big], [], 0.0).detections) == 0
 
 
 def test_seeded_queue_keeps_track_ids():

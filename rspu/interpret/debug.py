@@ -23,7 +23,8 @@ import msgspec
 import numpy as np
 
 from .. import config as config_mod
-from ..bench import scene_dir, score
+from ..cmd.bench import score
+from ..cmd.scenes import scene as scene_dir
 from ..messages import to_json
 from ..pipeline import Pipeline
 from .raster import rect_corners

@@ -44,6 +44,9 @@ class InterpretResult:
     hyps: list[Hyp] = field(default_factory=list)  # searched regions' hypotheses (debug draws)
 
 
+LANE_MIN_VOTES = 5.0  # a lane cell is known once this many moving tracks voted (decayed)
+
+
 class Interpreter:
     def __init__(self, cfg: Config, camera: FisheyeCamera) -> None:
         self.cfg = cfg
@@ -192,7 +195,7 @@ class Interpreter:
         ic = self.icfg
 
         def axis(px: float, py: float, near: float | None = None) -> float | None:
-            return self.lanes.axis(px, py, near)
+            return self.lanes.axis(px, py, near, min_w=LANE_MIN_VOTES)
 
         sc = RegionScene(rs, lab, box, self.tables[sun_d is not None], sun_d, ic.vehicle_cost, ic.overlap_cost,
                          ic.yaw_cost, lane_yaw=lambda px, py: None, member=member)

@@ -103,9 +103,9 @@ def chain_proposals(sc: RegionScene, resid: np.ndarray, axis_yaw: Callable[[floa
     c = np.average(pts, axis=0, weights=np.maximum(wts, 1e-3))
     yaw = axis_yaw(float(c[0]), float(c[1]))
     if yaw is None:
-        (_, _), (rw, rh), ang = cv2.minAreaRect(pts.astype(np.float32))
-        a = ang if rw >= rh else ang + 90.0
-        yaw = (90.0 - a) % 180.0
+        # no lane learned here (no traffic seen): not a place where queues form (a lit-up
+        # ring at the lens' edge, a cloud's shadow on the verge)
+        return []
     hr = math.radians(yaw)
     u = np.array([math.sin(hr), math.cos(hr)])
     v = np.array([u[1], -u[0]])
@@ -133,7 +133,10 @@ def chain_proposals(sc: RegionScene, resid: np.ndarray, axis_yaw: Callable[[floa
             in_seg = (a >= lo + s0 * bin_m) & (a < lo + s1 * bin_m)
             cb = float(np.median(b[in_seg])) if in_seg.any() else float(np.median(b))
             p = c + ca * u + cb * v
-            out.append(Hyp.of_class(float(p[0]), float(p[1]), yaw, name))
+            ly = axis_yaw(float(p[0]), float(p[1]))
+            if ly is None or abs(_axdiff(ly, yaw)) > 25.0:
+                continue  # off the lanes
+            out.append(Hyp.of_class(float(p[0]), float(p[1]), float(ly), name))
     return out
 
 

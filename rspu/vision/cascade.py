@@ -147,6 +147,7 @@ class CascadeBackground:
         self._sh_spread = 0.0
         self._pending: tuple | None = None  # (x, raw, hold_s) of a classified frame
         self.detect_mask: np.ndarray | None = None  # this frame's mask for detection, if different
+        self.shadow_mask: np.ndarray | None = None  # model-scale shadow-like pixels, if tested
         if initial is not None:
             self._start(self._small(initial).astype(np.float32))
 
@@ -283,9 +284,11 @@ class CascadeBackground:
         if self.roi_s is not None:
             raw = cv2.bitwise_and(raw, self.roi_s)
         self.detect_mask = None
+        self.shadow_mask = None  # model-scale shadow-like pixels (the scene interpreter's label)
         loose = None
         if cfg.shadow.enabled and cv2.countNonZero(raw):
             sh, loose = self._shadows(xs, bg, raw)
+            self.shadow_mask = sh if loose is None else loose
             if cv2.countNonZero(sh):
                 raw = cv2.bitwise_and(raw, cv2.bitwise_not(sh))
                 score = cv2.bitwise_and(score, score, mask=raw)
