@@ -174,6 +174,12 @@ class Tracker:
         self._cache: tuple | None = None  # (t, n, xp, pp, c)
         self._last: list[Track] = []
         self._report_list: list[Track] = []
+        self._forget: set[int] = set()  # ids to drop at the next update unless matched
+
+    def forget(self, ids) -> None:
+        """Drop these tracks at the next update unless a detection is associated with them
+        (the scene interpreter saw no vehicle where they are predicted)."""
+        self._forget |= set(ids)
 
     # ------------------------------------------------------------------ prediction
     def _predicted(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -211,7 +217,7 @@ class Tracker:
         xp, pp, c = self._predicted(t)
         z = _Measurements.of(dets, self.cfg.measurement, self._rscale)
         xc, pc = kalman.combine(xp, pp, c)
-        pairs, free = self._associate(xc, pc, z, t)
+        pairs, free = self._associate(xc, pc, z, t, [d.track_id for d in dets])
         if pairs and self.cfg.measurement.meas_cov_adapt_max > 1.0:
             self._adapt_rscale(pairs, xc, pc, z.z, z.r0)
         est = self._correct(pairs, xp, pp, c, z, dets, t)
@@ -221,20 +227,31 @@ class Tracker:
         self._prune(est, meta, t)
         return self._report(dets, t)
 
-    def _associate(self, xc: np.ndarray, pc: np.ndarray, z: _Measurements, t: float
-                   ) -> tuple[list[tuple[int, int]], list[int]]:
-        """Cascaded Hungarian: confirmed/lost tracks first (with the size term), then tentative
-        ones (tighter chi^2 gate, speed gate). Returns (track, detection) pairs and the
-        detections left over."""
+    def _associate(self, xc: np.ndarray, pc: np.ndarray, z: _Measurements, t: float,
+                   track_ids: list[int] | None = None) -> tuple[list[tuple[int, int]], list[int]]:
+        """Seeded detections first (the scene interpreter fitted them from a track's own
+        prediction: a vehicle inside a merged queue keeps its id), then cascaded Hungarian:
+        confirmed/lost tracks (with the size term), then tentative ones (tighter chi^2 gate,
+        speed gate). Returns (track, detection) pairs and the detections left over."""
         g = self.cfg.gates
         n = len(self._meta)
         sig_pos = np.sqrt(np.maximum(np.linalg.eigvalsh(pc[:, :2, :2])[:, -1], 0.0)) if n else np.zeros(0)
         egate = g.gate_m + np.minimum(3.0 * sig_pos, g.gate_growth_max_m)
         st = np.array([[m.length, m.width] for m in self._meta], float).reshape(n, 2)
-        conf_idx = [i for i, m in enumerate(self._meta) if m.confirmed]
-        tent_idx = [i for i, m in enumerate(self._meta) if not m.confirmed]
-        det_free = list(range(len(z.z)))
         pairs: list[tuple[int, int]] = []
+        if track_ids and any(k >= 0 for k in track_ids):
+            by_id = {m.id: i for i, m in enumerate(self._meta)}
+            taken: set[int] = set()
+            for j, k in enumerate(track_ids):
+                i = by_id.get(k, -1)
+                if i >= 0 and i not in taken and math.hypot(*(z.z[j] - xc[i, :2])) <= egate[i]:
+                    pairs.append((i, j))
+                    taken.add(i)
+        pre_t = {i for i, _ in pairs}
+        pre_d = {j for _, j in pairs}
+        conf_idx = [i for i, m in enumerate(self._meta) if m.confirmed and i not in pre_t]
+        tent_idx = [i for i, m in enumerate(self._meta) if not m.confirmed and i not in pre_t]
+        det_free = [j for j in range(len(z.z)) if j not in pre_d]
         for idx, size_w in ((conf_idx, max(g.size_cost, 1e-9)), (tent_idx, 0.0)):
             if not idx or not det_free:
                 continue
@@ -379,8 +396,8 @@ class Tracker:
         vv = (est.mu[:, None, :] @ est.x[:, :, 2:4])[:, 0] if len(meta) else np.zeros((0, 2))
         spd_all = np.hypot(vv[:, 0], vv[:, 1]).tolist()
         for i, m in enumerate(meta):
-            if i in dup:
-                keep.append(False)
+            if i in dup or (m.id in self._forget and m.last_t != t):
+                keep.append(False)  # (forgotten: the interpreter saw no vehicle where it is)
                 continue
             if max_speed > 0.0 and spd_all[i] > DIVERGED_SPEED_FACTOR * max_speed:
                 keep.append(False)  # diverged / implausible
@@ -401,6 +418,7 @@ class Tracker:
             est.x, est.p, est.mu = est.x[k], est.p[k], est.mu[k]
             meta = [m for m, a in zip(meta, keep) if a]
         self._x, self._p, self._mu, self._meta = est.x, est.p, est.mu, meta
+        self._forget = set()
         self._t = t
         self._cache = None
 
