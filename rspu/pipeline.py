@@ -5,7 +5,8 @@ model, tracks) lives in the instance; nothing here does I/O except ``save_backgr
 
 Order per frame: background (with the previous frame's confirmed vehicles held out of learning)
 -> blobs (split by the tracker's predictions) -> footprints on the road (heading prior from the
-matching predicted track) -> tracker update -> WGS84.
+matching predicted track) -> scene interpreter (a region one footprint does not explain -> the
+vehicles that do, seeded by the predicted tracks, whose ids they carry) -> tracker update -> WGS84.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import numpy as np
 from .camera import FisheyeCamera
 from .config import Config
 from .geo import LocalFrame
+from .interpret.interpreter import Interpreter
 from .messages import TrackBatch, TrackObject
 from .objects import Blob, Detection, Track
 from .roi import build_roi
@@ -68,6 +70,7 @@ class Pipeline:
         self.detector = BlobDetector(cfg.detection, self.cam.pixel_area_map, self.roi)
         self.localiser = Localiser(cfg.localisation, self.cam)
         self.tracker = Tracker(cfg.tracking)
+        self.interp = Interpreter(cfg, self.cam) if cfg.interpret.enabled else None
         self.travel = TravelLog(cfg.background.hold)
         self._hold: np.ndarray | None = None
         self._shape = shape
@@ -106,18 +109,31 @@ class Pipeline:
         det_mask = self.bg.detect_mask
         blobs, clean = self.detector.detect(mask if det_mask is None else det_mask, priors)
         dets = []
+        every = []  # all footprints, also those too big for one vehicle (the interpreter's input)
         dc = self.cfg.detection
         for b in blobs:
             for d in self.localiser.locate_all(b, self._heading_prior(b, pred, priors)):
+                every.append(d)
                 # a footprint no vehicle has (a ghost region, a whole merged queue) is not
                 # reported as one vehicle somewhere in its middle
                 if d.length <= dc.max_length_m and d.width <= dc.max_width_m:
                     dets.append(d)
         t2 = time.perf_counter()
         tm["detection"] = t2 - t1
+        if self.interp is not None:  # merged regions -> the vehicles that explain them
+            ir = self.interp.interpret(clean, getattr(self.bg, "shadow_mask", None), every,
+                                       pred, t)
+            dets = ir.detections
+            if ir.gone:
+                self.tracker.forget(ir.gone)
+            t2b = time.perf_counter()
+            tm["interpret"] = t2b - t2
+            t2 = t2b
 
         self.tracker.update(dets, t)
         out = self.tracker.reportable()
+        if self.interp is not None:
+            self.interp.after_tracking(out)
         t3 = time.perf_counter()
         tm["tracking"] = t3 - t2
 

@@ -25,7 +25,8 @@ from . import scenes
 from .offline import process_frames
 from .progress import Progress
 
-STAGES = ("decode", "background", "detection", "tracking", "geo", "learn", "encode")
+STAGES = ("decode", "background", "detection", "interpret", "tracking", "geo", "learn",
+          "encode")
 
 # name -> config overrides (section -> fields)
 VARIANTS: dict[str, dict[str, dict]] = {

@@ -26,8 +26,8 @@ LATENCY_BUCKETS = (0.005, 0.01, 0.02, 0.03, 0.05, 0.07, 0.09, 0.1, 0.15, 0.25, 0
 STAGE_BUCKETS = (0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.03, 0.05, 0.07, 0.09, 0.15, 0.25, 0.5, 1.0)
 BUDGET_S = 0.09  # capture -> publish budget; a frame above it counts in rspu_budget_overruns_total
 
-STAGES = ("read", "queue", "ipc", "background", "detection", "tracking", "geo", "encode", "publish",
-          "learn")
+STAGES = ("read", "queue", "ipc", "background", "detection", "interpret", "tracking", "geo",
+          "encode", "publish", "learn")
 OUTCOMES = ("processed", "dropped", "failed")
 
 
