@@ -35,8 +35,11 @@ VARIANTS: dict[str, dict[str, dict]] = {
     "knn": {"background": {"method": "knn"}},
     # what a stock OpenCV pipeline does: MOG2, blob centroid ray-cast, no splitting
     "stock": {"background": {"method": "mog2"}, "localisation": {"method": "centroid"},
-              "detection": {"split_merged": False}},
-    "thesis": {"background": {"method": "cascade"}, "localisation": {"method": "chassis"}},
+              "detection": {"split_merged": False}, "interpret": {"enabled": False}},
+    "thesis": {"background": {"method": "cascade"}, "localisation": {"method": "chassis"},
+               "interpret": {"enabled": False}},
+    # the cascade without the scene interpreter (before/after in one run)
+    "nointerp": {"background": {"method": "cascade"}, "interpret": {"enabled": False}},
 }
 
 

@@ -65,12 +65,11 @@ class Interpreter:
 
     # ------------------------------------------------------------------ per frame
     def labels_for(self, vehicle_mask: np.ndarray, shadow_mask: np.ndarray | None) -> np.ndarray:
-        veh = self.rs.remap(vehicle_mask) > 0
-        lab = np.where(veh, VEHICLE, 0).astype(np.uint8)
-        if shadow_mask is not None:
-            sh = self.rs.remap(shadow_mask) > 0
-            lab[sh & ~veh] = SHADOW
-        return lab
+        """The grid's labels (BG / SHADOW / VEHICLE) from 0/255 masks (OpenCV ops only)."""
+        veh = cv2.bitwise_and(self.rs.remap(vehicle_mask), VEHICLE)
+        if shadow_mask is None:
+            return veh
+        return cv2.max(veh, cv2.bitwise_and(self.rs.remap(shadow_mask), SHADOW))
 
     def interpret(self, vehicle_mask: np.ndarray, shadow_mask: np.ndarray | None,
                   dets: list[Detection], pred: list[Track], t: float) -> InterpretResult:
@@ -81,7 +80,7 @@ class Interpreter:
         lab = self.labels_for(vehicle_mask, shadow_mask)
         deadline = Budget(ic.budget_evals, time.perf_counter() + ic.budget_ms / 1000.0)
         self.labels = lab
-        veh = (lab == VEHICLE).astype(np.uint8)
+        veh = cv2.compare(lab, VEHICLE, cv2.CMP_EQ)
         # labels without stats, boxes from the outer contours: ~5x cheaper than WithStats
         nreg, reg = cv2.connectedComponents(veh, connectivity=8)
         stats = np.zeros((nreg, 5), np.int32)
