@@ -45,7 +45,8 @@ class InterpretConfig(Struct, forbid_unknown_fields=True, frozen=True, kw_only=T
     chain_support: Annotated[Unit, doc("a proposed chain vehicle's silhouette must be this much "
                                        "vehicle")] = 0.8
     dark_vehicles: Annotated[bool, doc("fit tracks predicted onto shadow-only pixels (dark "
-                                       "vehicles taken for shadow)")] = True
+                                       "vehicles taken for shadow; off: it kept tracks alive "
+                                       "on cast shadows)")] = False
     evidence_horizon_s: Annotated[NonNeg, doc("a moving track with no vehicle pixels where it is "
                                               "predicted is dropped after this (s)")] = 0.5
     sun_enu: Annotated[list[float], doc("fixed unit vector to the sun (ENU); empty: learn it "
