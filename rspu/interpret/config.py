@@ -30,7 +30,8 @@ class InterpretConfig(Struct, forbid_unknown_fields=True, frozen=True, kw_only=T
                                 "margin, m)")] = 62.0
     budget_evals: Annotated[PosInt, doc("hypothesis-set evaluations per frame (a deterministic "
                                         "search budget)")] = 60
-    budget_ms: Annotated[Pos, doc("safety net on the search's wall time per frame (ms)")] = 40.0
+    budget_ms: Annotated[Pos, doc("safety net on the search's wall time per frame (ms); far "
+                                  "above budget_evals' cost so results stay deterministic")] = 1000.0
     vehicle_cost: Annotated[NonNeg, doc("each new vehicle pays this fraction of its footprint's "
                                         "raster weight")] = 0.5
     overlap_cost: Annotated[NonNeg, doc("cost of footprints overlapping on the ground (per "
