@@ -32,6 +32,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--background",
                    help="start from this saved background image (default: background.image)")
     p.add_argument("--save-background", help="write the final background image here")
+    p.add_argument("--state", metavar="DIR", default="",
+                   help="state directory shared with `rspu run --state`: start from its "
+                        "background (if it fits this camera) and save the final one there")
     p.add_argument("--max-frames", type=int, default=0, help="stop after N frames (0 = all)")
     p.add_argument("--cpm", metavar="FILE",
                    help="also write the ETSI CPMs (UPER, one hex line per message) to FILE")
@@ -59,16 +62,32 @@ def run_replay(cfg: Config, video: str, out: str, masks: str | None = None,
         if prog:
             prog.update(1, f"{len(res.batch.objects)} tracks")
 
+    rejected = {"n": 0, "what": ""}
+    want = (cfg.camera.height, cfg.camera.width)
+
+    def checked(frames):
+        """Frames unlike the camera config: counted and skipped, as the live service does."""
+        for num, img in frames:
+            if img.shape[:2] != want or img.dtype != np.uint8:
+                if not rejected["n"]:
+                    rejected["what"] = (f"frames are {img.shape[1]}x{img.shape[0]} {img.dtype}, "
+                                        f"[camera] says {want[1]}x{want[0]} uint8")
+                    print(f"rspu replay: {rejected['what']}: skipping them", file=sys.stderr)
+                rejected["n"] += 1
+                continue
+            yield num, img
+
     try:
-        run = process_frames(pipe, iter_frames(video), Path(out), Path(masks) if masks else None,
-                             max_frames, tick)
+        run = process_frames(pipe, checked(iter_frames(video)), Path(out),
+                             Path(masks) if masks else None, max_frames, tick)
     finally:
         if hexw is not None:
             hexw.close()
     if prog:
         prog.close(f"{run.last_objects} tracks")
     el, n = run.seconds, run.frames
-    summary = {"frames": n, "seconds": round(el, 3), "fps": round(n / el, 2) if el > 0 else 0.0,
+    summary = {"frames": n, "rejected": rejected["n"], "rejected_why": rejected["what"],
+               "seconds": round(el, 3), "fps": round(n / el, 2) if el > 0 else 0.0,
                "stage_ms_median": {k: round(1000 * float(np.median(v)), 2)
                                    for k, v in run.stages.items()}}
     if hexw is not None:
@@ -79,6 +98,19 @@ def run_replay(cfg: Config, video: str, out: str, masks: str | None = None,
 
 def main(args: argparse.Namespace) -> int:
     cfg = config_mod.load(args.config)
+    unit_state = None
+    if args.state:
+        from ..io.state import UnitState
+
+        try:
+            Path(args.state).mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise config_mod.ConfigError("--state", f"cannot create {args.state}: "
+                                                    f"{e.strerror or e}") from None
+        unit_state = UnitState(args.state, cfg)
+        if unit_state.check_at_start() and not args.background:
+            args.background = unit_state.background_path
+        args.save_background = args.save_background or unit_state.background_path
     # an explicit --background must be readable; background.image is used as the service uses
     # it (a missing file means bootstrapping)
     bg = start_background(cfg.background, args.background or "")
@@ -88,10 +120,24 @@ def main(args: argparse.Namespace) -> int:
     if not Path(args.video).exists():
         print(f"rspu replay: no such video or folder: {args.video}", file=sys.stderr)
         return 2
-    summary, pipe = run_replay(cfg, args.video, args.out, args.masks, bg, args.max_frames,
-                               args.quiet, args.cpm)
+    try:
+        summary, pipe = run_replay(cfg, args.video, args.out, args.masks, bg, args.max_frames,
+                                   args.quiet, args.cpm)
+    except OSError as e:  # the input cannot be opened: same classification as `rspu run`
+        print(f"rspu replay: {e}", file=sys.stderr)
+        return 2
+    if summary["frames"] == 0:
+        why = (f"all {summary['rejected']} frames rejected ({summary['rejected_why']})"
+               if summary["rejected"] else "the input holds no readable frame")
+        print(f"rspu replay: nothing processed: {why}", file=sys.stderr)
+        return 2
+    if summary["rejected"]:
+        print(f"rspu replay: {summary['rejected']} frame(s) rejected: {summary['rejected_why']}",
+              file=sys.stderr)
     if args.save_background:
         pipe.save_background(args.save_background)
+        if unit_state is not None and args.save_background == unit_state.background_path:
+            unit_state.saved()
     st = "  ".join(f"{k} {v} ms" for k, v in summary["stage_ms_median"].items())
     print(f"replay: {summary['frames']} frames in {summary['seconds']} s = {summary['fps']} FPS "
           f"(median per stage: {st}) -> {args.out}")

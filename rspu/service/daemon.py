@@ -23,16 +23,21 @@ from __future__ import annotations
 
 import asyncio
 import logging
+
+import numpy as np
 import signal
 import threading
 import time
 
-from ..config import Config
+from pathlib import Path
+
+from ..config import Config, with_overrides
 from .aio import bounded, sleep_or_stop
 from .health import Health
 from .ingest import Ingest
 from .logs import redact
 from .metrics import Metrics, MetricsError
+from .notify import FlowWatchdog, Notifier
 from .publish import PublishError, TrackPublisher
 from .source import Frame, open_source
 from .supervisor import Supervisor
@@ -44,11 +49,21 @@ WATCHDOG_S = 0.1  # supervisor checks (hang, death, periodic save)
 REFRESH_S = 1.0  # status snapshot, source counters, status line
 DRAIN_S = 0.5  # longest wait for the in-flight frame at shutdown
 ZENOH_RETRY_MAX_S = 5.0  # client mode: a router not up yet is retried with backoff up to this
+READY_WITHOUT_CAMERA_S = 30.0  # READY=1 anyway after this long with the camera down (see below)
+STALE_RESULT_S = 3.0  # frames arrive but no batch this long: the watchdog pings stop
 
 
 class Daemon:
     def __init__(self, cfg: Config, *, status_line: bool = False,
-                 external_stop: threading.Event | None = None) -> None:
+                 external_stop: threading.Event | None = None, state_dir: str = "") -> None:
+        self.state = None
+        if state_dir:  # everything the unit learns lives there (systemd StateDirectory, a volume)
+            from ..io.state import UnitState
+
+            cfg = with_overrides(cfg, {"background": {"save_path": str(Path(state_dir) /
+                                                                       "background.png")}})
+            self.state = UnitState(state_dir, cfg)
+            self.state.check_at_start()
         self.cfg = cfg
         self._external_stop = external_stop
         self.metrics = Metrics()
@@ -57,8 +72,24 @@ class Daemon:
         self.health = Health(cfg.site.id, cfg.source.url, self.metrics, status_line)
         self.ingest = Ingest(cfg.source)
         self.supervisor = Supervisor(cfg, self.metrics, self.health, self._stop,
-                                     on_result=self._on_result, on_idle=self._on_idle)
+                                     on_result=self._on_result, on_idle=self._on_idle,
+                                     on_saved=self._on_saved)
+        if self.state is not None:  # the pipeline's learned state survives restarts and reboots
+            from ..io.state import encode_value
+
+            learned = self.state.store.get("pipeline")
+            if learned is not None:
+                self.supervisor.learned = encode_value(learned)
+            self.supervisor.on_learned = self._on_learned
         self.publisher = TrackPublisher(cfg.zenoh, cfg.site.id, self.status)
+        # systemd (Type=notify): READY=1 at the first published batch, WATCHDOG=1 while frames
+        # flow, STATUS= every second, STOPPING=1 at shutdown; no-ops outside systemd
+        self.notifier = Notifier()
+        self.watchdog_pings = FlowWatchdog(self.notifier, stale_s=max(STALE_RESULT_S,
+                                                                      3.0 / cfg.source.fps))
+        self._last_publish = 0.0  # monotonic
+        self._capture_mono: dict[int, float] = {}  # seq -> monotonic capture time (in flight)
+        self._t_started = time.monotonic()
         self.cpm = _cpm_publisher(cfg, self.metrics) if cfg.v2x.cpm else None
 
     def status(self) -> dict:
@@ -79,9 +110,14 @@ class Daemon:
             return
         self.metrics.stage.labels(stage="read").observe(max(arrive_ns - frame.capture_ns, 0) / 1e9)
         ring = self.supervisor.ring
-        if ring is not None and frame.image.shape != ring.shape:
-            self.health.failed(f"frame is {frame.image.shape}, camera config says {ring.shape}")
+        img = frame.image
+        if ring is not None and (img.shape != ring.shape or img.dtype != np.uint8):
+            h, w = ring.shape[:2]
+            got = "x".join(map(str, img.shape[1::-1])) + (f"x{img.shape[2]}" if img.ndim == 3 else "")
+            self.health.rejected(f"frames are {got} {img.dtype}, [camera] says {w}x{h}x3 uint8 "
+                                 "(camera reconfigured? recalibrate or fix width/height)")
             return
+        self.health.accepted()
         if self.supervisor.idle:
             self._dispatch(frame, arrive_ns)
         elif self.ingest.hold(frame, arrive_ns):
@@ -92,6 +128,11 @@ class Daemon:
             self.health.dropped(self.supervisor.state)
             return
         ok = self.supervisor.submit(frame)
+        if ok and frame.capture_mono:
+            self._capture_mono[frame.seq] = frame.capture_mono
+            if len(self._capture_mono) > 64:  # results that never came (worker restarts)
+                for k in sorted(self._capture_mono)[:-8]:
+                    del self._capture_mono[k]
         self.metrics.stage.labels(stage="queue").observe((time.time_ns() - arrive_ns) / 1e9)
         if not ok:
             self.health.failed("worker pipe closed")
@@ -108,6 +149,18 @@ class Daemon:
                 self._dispatch(*p)
         self._want_more()
 
+    def _on_learned(self, data: bytes) -> None:
+        from ..io.state import decode_value
+
+        try:
+            self.state.store.put("pipeline", decode_value(data))  # atomic; ENOSPC survived
+        except Exception as e:  # noqa: BLE001 - never fatal
+            log.warning("learned state not stored: %s", e)
+
+    def _on_saved(self, path: str) -> None:
+        if self.state is not None and path == self.state.background_path:
+            self.state.saved()
+
     def _on_result(self, r: Result) -> None:
         if r.batch is None or r.error:
             self.health.result_failed(r.error or "no batch")
@@ -120,9 +173,15 @@ class Daemon:
         publish_ns, enc_s, put_s = self.publisher.publish(r.batch)
         m.stage.labels(stage="encode").observe(enc_s)
         m.stage.labels(stage="publish").observe(put_s)
-        self.health.published((publish_ns - r.capture_ns) / 1e9, len(r.batch.objects))
+        cap = self._capture_mono.pop(r.seq, None)
+        lat = time.monotonic() - cap if cap else (publish_ns - r.capture_ns) / 1e9
+        self.health.published(max(lat, 0.0), len(r.batch.objects))
         if self.cpm is not None:
             self.cpm.submit(r.batch)  # after the put; a deque append, the CPM thread does the rest
+        self._last_publish = time.monotonic()
+        if not self.notifier.ready_sent:
+            self.notifier.ready(f"publishing on rspu/{self.cfg.site.id}/tracks")
+            log.info("first batch published (systemd READY=1 sent: %s)", self.notifier.enabled)
 
     # ================================================================ lifecycle
     def request_stop(self) -> None:
@@ -201,9 +260,34 @@ class Daemon:
             await asyncio.sleep(WATCHDOG_S)
             now = time.monotonic()
             self.supervisor.check(now)
+            st = self.ingest.stats()
+            # frames the camera sends at the wrong size are a camera problem too (reported)
+            source_up = st is not None and st.state == "up" and not self.health.bad_input
+            self.watchdog_pings.tick(
+                now, worker_ok=self.supervisor.beating(now), source_up=source_up,
+                last_result_age=(now - self._last_publish) if self._last_publish else None)
             if now >= next_refresh:
-                self.health.refresh(self.ingest.stats(), self.supervisor.view())
+                self.health.refresh(st, self.supervisor.view())
                 next_refresh = now + REFRESH_S
+                self._notify_status(now, source_up)
+
+    def _notify_status(self, now: float, source_up: bool) -> None:
+        """STATUS= for `systemctl status`; READY=1 also when the camera is the only thing missing
+        (a service waiting for its camera is up: without this systemd would kill it at
+        TimeoutStartSec and start it again, forever, while the camera is unplugged)."""
+        if not self.notifier.enabled:
+            return
+        if not self.notifier.ready_sent and not source_up and self.supervisor.state == "ready" \
+                and now - self._t_started > READY_WITHOUT_CAMERA_S:
+            self.notifier.ready("up, waiting for the camera")
+        s = self.status()
+        lat = s.get("latency_ms", {})
+        text = (f"fps {s.get('fps', 0.0):.1f}, latency p50 {lat.get('p50') or '-'} ms p99 "
+                f"{lat.get('p99') or '-'} ms, tracks {s['tracks_active']}, source "
+                f"{s['source'].get('state')}, worker {s['worker']['state']}")
+        if s.get("problems"):
+            text += " | " + "; ".join(s["problems"])
+        self.notifier.status(text)
 
     async def _open_zenoh(self) -> bool:
         loop = asyncio.get_running_loop()
@@ -228,6 +312,7 @@ class Daemon:
             delay = min(delay * 2, ZENOH_RETRY_MAX_S)
 
     async def _shutdown(self, watchdog: asyncio.Task | None) -> None:
+        self.notifier.stopping()
         self.ingest.stop()
         if self.ingest.src is not None:
             await bounded(self.ingest.src.stop, 0.5)
@@ -242,6 +327,7 @@ class Daemon:
         await bounded(self.publisher.close, 0.5)
         await self.supervisor.stop()
         self.metrics.close()
+        self.notifier.close()
 
 
 def _cpm_publisher(cfg: Config, metrics: Metrics):
@@ -270,7 +356,8 @@ def _loop_factory():
         return None
 
 
-def serve(cfg: Config, *, status_line: bool = False, stop: threading.Event | None = None) -> int:
+def serve(cfg: Config, *, status_line: bool = False, stop: threading.Event | None = None,
+          state_dir: str = "") -> int:
     """Run the live service until SIGTERM/SIGINT (or ``stop`` is set, for callers that run it in
     a thread, where signal handlers cannot be installed). Returns the exit code (0, or 2 for a
     startup error such as the metrics port in use)."""
@@ -283,7 +370,8 @@ def serve(cfg: Config, *, status_line: bool = False, stop: threading.Event | Non
     prometheus_client.disable_created_metrics()
 
     async def main() -> int:
-        return await Daemon(cfg, status_line=status_line, external_stop=stop).run()
+        return await Daemon(cfg, status_line=status_line, external_stop=stop,
+                            state_dir=state_dir).run()
 
     with asyncio.Runner(loop_factory=_loop_factory()) as runner:
         return runner.run(main())

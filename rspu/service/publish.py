@@ -34,6 +34,9 @@ def keys(site_id: str) -> dict[str, str]:
     return {"tracks": f"{base}/tracks", "status": f"{base}/status", "alive": f"{base}/alive"}
 
 
+RECONNECT_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
+
+
 def zenoh_config(zc: ZenohConfig, *, listen: bool = True) -> zenoh.Config:
     """Our section on top of an optional Zenoh config file (the file is applied first)."""
     conf = zenoh.Config.from_file(zc.config_file) if zc.config_file else zenoh.Config()
@@ -43,7 +46,37 @@ def zenoh_config(zc: ZenohConfig, *, listen: bool = True) -> zenoh.Config:
     if zc.connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(zc.connect)))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(zc.multicast_scouting)))
+    # Zenoh's default reconnect backoff grows to 4 s: after a router restart (or a cut link) the
+    # unit would publish into the void for up to 4 s. Retry every <= 1 s unless the config file
+    # chose its own backoff.
+    try:
+        unset = json.loads(conf.get_json("connect/retry")) is None
+    except Exception:  # noqa: BLE001 - key unknown to this Zenoh version
+        unset = False
+    if unset:
+        conf.insert_json5("connect/retry", json.dumps(RECONNECT_RETRY))
+    disable_shared_memory(conf, zc.config_file)
     return conf
+
+
+def disable_shared_memory(conf: zenoh.Config, config_file: str = "") -> None:
+    """Zenoh's shared-memory transport creates a ``/dev/shm/<n>.zenoh`` file per session that is
+    never removed (not on close, not at exit). Our batches are a few KB over the network anyway:
+    off, unless the operator's Zenoh config file configures ``shared_memory`` itself."""
+    if config_file:
+        try:
+            if "shared_memory" in open(config_file, encoding="utf-8", errors="replace").read():
+                return
+        except OSError:
+            pass
+    conf.insert_json5("transport/shared_memory/enabled", "false")
+
+
+def zenoh_error_text(e: Exception) -> str:
+    """A ZError's text without the Rust source locations (`at /root/.cargo/...rs:61.`)."""
+    import re
+
+    return re.sub(r"\s*at /\S+?\.rs:\d+\.?", "", str(e)).strip()
 
 
 class PublishError(Exception):
@@ -69,8 +102,12 @@ class TrackPublisher:
             conf = zenoh_config(self.zc)
             self.session = zenoh.open(conf)
         except zenoh.ZError as e:
+            msg = zenoh_error_text(e)
+            if "Address already in use" in msg:
+                msg += " (another rspu or Zenoh router already listens there: stop it or change " \
+                       "[zenoh] listen)"
             raise PublishError(f"zenoh: cannot open session (mode {self.zc.mode}, listen "
-                               f"{list(self.zc.listen)}, connect {list(self.zc.connect)}): {e}") from None
+                               f"{list(self.zc.listen)}, connect {list(self.zc.connect)}): {msg}") from None
         s = self.session
         self._pub = s.declare_publisher(
             self.keys["tracks"], encoding=TRACKS_ENCODING,

@@ -27,11 +27,13 @@ from .aio import bounded, sleep_or_stop
 from .health import Health, WorkerView
 from .metrics import Metrics
 from .source import Frame
-from .worker import Fatal, FrameRing, FromWorker, Ready, Result, Saved, WorkerProcess
+from .shm import sweep_stale_rings
+from .worker import (Fatal, FrameRing, FromWorker, LearnedState, Ready, Result, Saved,
+                     WorkerProcess, warm_up)
 
 log = logging.getLogger("rspu.daemon")
 
-FIRST_BACKOFF_S = 0.2  # restart delays double from this...
+FIRST_BACKOFF_S = 0.2  # restart delays (after an immediate first one) double from this...
 MAX_BACKOFF_S = 5.0  # ...up to this, while the budget lasts
 SAVE_FIRST_S = 5.0  # the first periodic background save comes this soon (or sooner)
 
@@ -49,12 +51,15 @@ class InFlight:
 
 class Supervisor:
     def __init__(self, cfg: Config, metrics: Metrics, health: Health, stop: asyncio.Event,
-                 on_result: Callable[[Result], None], on_idle: Callable[[], None]) -> None:
+                 on_result: Callable[[Result], None], on_idle: Callable[[], None],
+                 on_saved: Callable[[str], None] | None = None) -> None:
         """``on_result``: a frame's result (on the loop); ``on_idle``: the worker can take a
         frame (it became ready, or finished one)."""
         self.cfg = cfg
         self.metrics, self.health, self._stop = metrics, health, stop
-        self._on_result, self._on_idle = on_result, on_idle
+        self._on_result, self._on_idle, self._on_saved = on_result, on_idle, on_saved
+        self.learned = b""  # the pipeline's learned state (LearnedState), for the next worker
+        self.on_learned: Callable[[bytes], None] | None = None
         self._cfg_bytes = msgspec.msgpack.encode(cfg)
         self.loop: asyncio.AbstractEventLoop | None = None
         self.ring: FrameRing | None = None
@@ -72,6 +77,7 @@ class Supervisor:
         self._drain_fut: asyncio.Future[bool] | None = None
         self._frames = 0  # frames the current worker processed
         self._bg_loaded = False
+        self._save_failing = False
         self._next_save: float | None = None  # set by the first check()
         # where the background is saved for restarts: the configured place or a temp file
         self._tmpdir = ""
@@ -85,6 +91,16 @@ class Supervisor:
     def view(self) -> WorkerView:
         return WorkerView(self.state, self.restarts, self.worker.pid if self.worker else None,
                           self.error)
+
+    def beating(self, now: float) -> bool:
+        """Ready and its heartbeat is fresh (the watchdog's "worker ok")."""
+        wp = self.worker
+        return (self.state == "ready" and wp is not None and not self._restarting
+                and (not wp.last_beat or now - wp.last_beat <= self.cfg.worker.hang_timeout_s)
+                and (not wp.last_beat or now - wp.last_beat <= self.cfg.worker.heartbeat_timeout_s
+                     or _proc_state(wp.pid) not in ("T", "t", "Z", "X", "?"))
+                and (self.in_flight is None
+                     or now - self.in_flight.t_mono <= self.cfg.worker.hang_timeout_s))
 
     @property
     def idle(self) -> bool:
@@ -113,7 +129,9 @@ class Supervisor:
         stop came first)."""
         self.loop = asyncio.get_running_loop()
         cam = self.cfg.camera
+        sweep_stale_rings()  # rings of a daemon that was SIGKILLed
         self.ring = FrameRing.create(self.cfg.worker.ring_slots, (cam.height, cam.width, 3))
+        await self.loop.run_in_executor(None, warm_up)
         task = self.loop.create_task(self._spawn())
         stop = self.loop.create_task(self._stop.wait())
         done, _ = await asyncio.wait({task, stop}, return_when=asyncio.FIRST_COMPLETED)
@@ -142,7 +160,7 @@ class Supervisor:
             except RuntimeError:
                 pass
 
-        wp = WorkerProcess(self._cfg_bytes, self.ring, bg, on_message, on_exit)
+        wp = WorkerProcess(self._cfg_bytes, self.ring, bg, on_message, on_exit, self.learned)
         self.worker = wp
         self.state = "starting" if self.state != "unhealthy" else "unhealthy"
         self._ready_fut = loop.create_future()
@@ -178,9 +196,20 @@ class Supervisor:
         elif isinstance(msg, Saved):
             if msg.ok:
                 log.debug("background saved to %s", msg.path)
-            else:
-                log.warning("background save to %s failed: %s", msg.path, msg.error)
+                if self._save_failing:
+                    self._save_failing = False
+                    log.warning("background saved to %s again", msg.path)
+                if self._on_saved is not None:
+                    self._on_saved(msg.path)
+            elif not self._save_failing:  # one WARNING per episode (a full disk retries quietly)
+                self._save_failing = True
+                log.warning("background save to %s failed: %s; retrying every %.0f s", msg.path,
+                            msg.error, self.cfg.worker.background_save_s)
             _resolve(self._saved_fut, msg.ok)
+        elif isinstance(msg, LearnedState):
+            self.learned = msg.data
+            if self.on_learned is not None:
+                self.on_learned(msg.data)
         elif isinstance(msg, Fatal):
             self.error = msg.error
             log.error("worker cannot start: %s", msg.error)
@@ -240,7 +269,10 @@ class Supervisor:
             log.error("worker restart budget spent (%d in %.0f s): service unhealthy, retrying "
                       "every %.0f s", len(self._restart_times), w.restart_window_s, w.slow_retry_s)
             return w.slow_retry_s
-        return min(FIRST_BACKOFF_S * 2 ** len(self._restart_times), MAX_BACKOFF_S)
+        n = len(self._restart_times)
+        # the first restart in the window is immediate (a replacement must publish within 2 s);
+        # repeated failures back off
+        return 0.0 if n == 0 else min(FIRST_BACKOFF_S * 2 ** (n - 1), MAX_BACKOFF_S)
 
     async def _restart(self) -> None:
         assert self.loop is not None
@@ -269,6 +301,17 @@ class Supervisor:
         inf = self.in_flight
         if inf is not None and now - inf.t_mono > w.hang_timeout_s and self.state == "ready":
             self.failed(f"worker hung (no result for seq {inf.seq} in {w.hang_timeout_s} s)")
+        wp = self.worker
+        if self.state == "ready" and wp is not None and wp.last_beat and not self._restarting:
+            silent = now - wp.last_beat
+            if silent > w.heartbeat_timeout_s:
+                st = _proc_state(wp.pid)
+                # stopped (SIGSTOP, a debugger), or gone: hung now. Running or sleeping but
+                # silent (a starved CPU, a deadlock): only after hang_timeout_s, so a busy box
+                # does not restart a worker that is merely slow
+                if st in ("T", "t", "Z", "X", "?") or silent > w.hang_timeout_s:
+                    self.failed(f"worker hung (no heartbeat for {silent:.1f} s, process state "
+                                f"{st}: {'stopped' if st in ('T', 't') else 'not responding'})")
         if self.state == "ready" and self.worker is not None and not self.worker.alive() \
                 and not self._restarting:
             self.failed(f"worker process died (code {self.worker.exitcode})")
@@ -301,11 +344,12 @@ class Supervisor:
                 save = self.bg_path if self.cfg.background.save_path and self.can_save() else ""
                 if wp.stop(save) and save:
                     try:
-                        await asyncio.wait_for(self._saved_fut, 0.6)
+                        ok = await asyncio.wait_for(self._saved_fut, 0.6)
                     except asyncio.TimeoutError:
                         log.warning("background save on shutdown did not finish within 0.6 s")
                     else:
-                        log.info("background saved to %s", save)
+                        if ok:  # a failure was logged when the worker reported it
+                            log.info("background saved to %s", save)
                 await bounded(lambda: wp.join(0.3), 0.4)
             await bounded(wp.kill, 0.5)
         if self.ring is not None:
@@ -316,6 +360,17 @@ class Supervisor:
     def cleanup(self) -> None:
         if self._tmpdir:
             shutil.rmtree(self._tmpdir, ignore_errors=True)
+
+
+def _proc_state(pid: int | None) -> str:
+    """One-letter state from /proc/<pid>/stat (R, S, D, T, t, Z, ...); "?" if unknown/gone."""
+    if not pid:
+        return "?"
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            return f.read().rsplit(b")", 1)[1].split()[0].decode()
+    except (OSError, IndexError):
+        return "?"
 
 
 def _resolve(fut: asyncio.Future[bool] | None, value: bool) -> None:

@@ -80,7 +80,26 @@ class Fatal(msgspec.Struct, tag="fatal", array_like=True):
 
 
 ToWorker = Union[Job, Save, Stop]
-FromWorker = Union[Ready, Result, Saved, Fatal]
+
+
+class Beat(msgspec.Struct, tag="beat", array_like=True):
+    """Sent every HEARTBEAT_S by a thread of the worker: a stopped (SIGSTOP), deadlocked or
+    swapped-out worker stops beating at once, long before any frame timeout."""
+
+
+HEARTBEAT_S = 0.2
+
+
+class LearnedState(msgspec.Struct, tag="learned", array_like=True):
+    """What the pipeline learned beyond the background (``Pipeline.state()`` when it has one:
+    the interpreter's lane field, sun vector, ...), encoded by rspu.io.state (numpy arrays
+    kept). Sent with every periodic save; the daemon keeps it in the state directory and hands
+    it to the next worker (``Pipeline.load_state(dict)``)."""
+
+    data: bytes
+
+
+FromWorker = Union[Ready, Result, Saved, Fatal, Beat, LearnedState]
 
 
 def _enc_hook(obj: object) -> object:
@@ -164,11 +183,11 @@ class FrameRing:
 # --------------------------------------------------------------------------- worker side
 def _save_background(img: np.ndarray, path: str) -> None:
     """PNG, lightly compressed (it is written every few seconds), replaced atomically."""
-    write_image_atomic(path, img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    write_image_atomic(path, img, [cv2.IMWRITE_PNG_COMPRESSION, 1], durable=True)
 
 
 def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, int, int],
-                background_path: str, conn: Connection) -> None:
+                background_path: str, conn: Connection, learned: bytes = b"") -> None:
     """Entry point of the spawned worker: build the Pipeline, then serve jobs until Stop/EOF."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C goes to the daemon, which stops us
     t0 = time.perf_counter()
@@ -190,7 +209,26 @@ def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, 
     except Exception as e:  # noqa: BLE001 - report why we cannot start, then exit
         send(Fatal(f"{type(e).__name__}: {e}"))
         return
+    load_state = getattr(pipe, "load_state", None)
+    if learned and callable(load_state):
+        try:  # never fatal: a state that no longer fits is simply relearned
+            from ..io.state import decode_value
+
+            load_state(decode_value(learned))
+        except Exception as e:  # noqa: BLE001
+            print(f"rspu worker: learned state not restored: {type(e).__name__}: {e}",
+                  file=sys.stderr)
     send(Ready(os.getpid(), time.perf_counter() - t0, bg is not None))
+
+    def beat() -> None:
+        try:
+            while True:
+                time.sleep(HEARTBEAT_S)
+                send(Beat())
+        except (OSError, ValueError):  # the pipe is gone: the daemon stopped or died
+            return
+
+    threading.Thread(target=beat, name="rspu-heartbeat", daemon=True).start()
     preview, next_preview = cfg.output.preview_path, 0.0
     learn_s: float | None = None
     saver: threading.Thread | None = None
@@ -255,6 +293,15 @@ def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, 
                 except Exception as e:  # noqa: BLE001
                     print(f"rspu worker: preview failed: {e}", file=sys.stderr)
         elif isinstance(msg, Save):
+            get_state = getattr(pipe, "state", None)
+            if callable(get_state):
+                try:
+                    from ..io.state import encode_value
+
+                    send(LearnedState(encode_value(get_state())))
+                except Exception as e:  # noqa: BLE001
+                    print(f"rspu worker: learned state not saved: {type(e).__name__}: {e}",
+                          file=sys.stderr)
             try:
                 saver = save_async(msg.path)
             except Exception as e:  # noqa: BLE001
@@ -274,6 +321,32 @@ def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, 
 
 
 # --------------------------------------------------------------------------- daemon side
+# Workers are forked from a forkserver that has already imported the vision stack: a replacement
+# worker is ready in ~0.1 s instead of the ~1 s that importing numpy/OpenCV/scipy takes in a fresh
+# interpreter (a SIGKILLed worker is then replaced well within 2 s, even on a loaded box).
+PRELOAD = ["rspu.service.worker", "rspu.pipeline"]
+
+
+def _context():
+    try:
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(PRELOAD)
+        return ctx
+    except ValueError:  # no forkserver on this platform
+        return mp.get_context("spawn")
+
+
+def warm_up() -> None:
+    """Start the forkserver (and its imports) now, off the critical path of the first restart."""
+    try:
+        from multiprocessing import forkserver
+
+        if WorkerProcess._ctx.get_start_method() == "forkserver":
+            forkserver.ensure_running()
+    except Exception as e:  # noqa: BLE001 - a cold start is slower, not broken
+        log.debug("forkserver warm-up failed: %s", e)
+
+
 class WorkerProcess:
     """One spawned worker and the thread that reads its replies.
 
@@ -282,21 +355,22 @@ class WorkerProcess:
     Both must be thread-safe (the daemon hands them to its loop with call_soon_threadsafe).
     """
 
-    _ctx = mp.get_context("spawn")
+    _ctx = _context()
 
     def __init__(self, cfg_bytes: bytes, ring: FrameRing, background_path: str,
                  on_message: Callable[[FromWorker], None],
-                 on_exit: Callable[[int | None], None]) -> None:
+                 on_exit: Callable[[int | None], None], learned: bytes = b"") -> None:
         self._parent, child = self._ctx.Pipe(duplex=True)
         self.proc = self._ctx.Process(
             target=worker_main, name="rspu-worker", daemon=True,
-            args=(cfg_bytes, ring.name, ring.slots, ring.shape, background_path, child))
+            args=(cfg_bytes, ring.name, ring.slots, ring.shape, background_path, child, learned))
         self._child = child
         self._on_message, self._on_exit = on_message, on_exit
         self._send_lock = threading.Lock()
         self._plock = threading.Lock()
         self._reader: threading.Thread | None = None
         self.started_at = 0.0
+        self.last_beat = 0.0  # monotonic time of the worker's last message (any kind)
 
     @property
     def pid(self) -> int | None:
@@ -321,7 +395,9 @@ class WorkerProcess:
             except msgspec.DecodeError as e:
                 log.error("undecodable message from worker: %s", e)
                 continue
-            self._on_message(msg)
+            self.last_beat = time.monotonic()
+            if not isinstance(msg, Beat):
+                self._on_message(msg)
         code = self._reap(2.0)
         self._close_pipe()
         self._on_exit(code)
