@@ -22,6 +22,8 @@ import msgspec
 import msgspec.inspect
 from msgspec import Meta, Struct, field
 
+from .interpret.config import InterpretConfig
+
 
 def doc(text: str) -> Meta:
     """The one-line description of a config field (shown by ``rspu check-config --explain``)."""
@@ -514,6 +516,7 @@ class Config(_S):
     worker: WorkerConfig = WorkerConfig()
     log: LogConfig = LogConfig()
     v2x: V2xConfig = V2xConfig()
+    interpret: InterpretConfig = InterpretConfig()
 
 
 # ==================================================================== keys that moved

@@ -32,7 +32,8 @@ from . import scenes
 from .offline import process_frames
 from .progress import Progress
 
-STAGES = ("decode", "background", "detection", "tracking", "geo", "learn", "encode")
+STAGES = ("decode", "background", "detection", "interpret", "tracking", "geo", "learn",
+          "encode")
 
 # name -> config overrides (section -> fields)
 VARIANTS: dict[str, dict[str, dict]] = {
@@ -43,6 +44,8 @@ VARIANTS: dict[str, dict[str, dict]] = {
     "stock": {"background": {"method": "mog2"}, "localisation": {"method": "centroid"},
               "detection": {"split_merged": False}},
     "thesis": {"background": {"method": "cascade"}, "localisation": {"method": "chassis"}},
+    # the cascade with the scene interpreter (off by default; before/after in one run)
+    "interp": {"background": {"method": "cascade"}, "interpret": {"enabled": True}},
 }
 
 
