@@ -32,8 +32,8 @@ What the thesis does not have and we add:
 * Classify, then learn: the final mask tests the frame against ``y_{t-1}`` (the background
   before this frame's update), so the cascade's update for the frame (:meth:`learn`: blink rate,
   steps 4-14, ghosts; about half the cost) is off the latency path: a live worker runs it after
-  the frame's tracks went out. Measured on the default scene this order is also more accurate
-  (MOTA 0.21 vs 0.18 with the mask against ``y_t``).
+  the frame's tracks went out. Testing against the background before the frame's own update
+  also keeps a slow vehicle's newest pixels from being half-learned before they are tested.
 * Final mask: ``|frame - y_{t-1} * L|^2`` compared with the per-pixel threshold at the model scale,
   shadow pixels removed (:mod:`rspu.vision.shadow`), the normalised distance upsampled
   bilinearly to full resolution and thresholded (sub-pixel edges), then a small opening.
@@ -44,7 +44,8 @@ What the thesis does not have and we add:
   pixels blink).
 * Ghosts: a vehicle in the bootstrap median that drives off leaves a "ghost" AFD would never
   update (``ghost_held_ratio`` > 0 also resets held components on stronger evidence: the
-  tracker can hold a ghost merged with the vehicle that left it; off by default, it cost F).
+  tracker can hold a ghost merged with the vehicle that left it; off by default: a held vehicle
+  is far more often a real one than a ghost).
   Every ``ghost_every`` frames, static foreground components whose outline is an edge of the
   background but not of the frame are reset to the frame; static un-held foreground older than
   ``fade_frames`` is learned (parked cars). By default ``hold`` pixels are never touched.
@@ -303,8 +304,8 @@ class CascadeBackground:
     def learn(self) -> None:
         """Run the pending frame's model update: blink rate, Algorithm 1 steps 4-14, ghosts.
 
-        It uses the hold ``classify`` was given (the previous frame's vehicles; holding this
-        frame's own vehicles instead measured worse: MOTA 0.12 vs 0.21 on the default scene).
+        It uses the hold ``classify`` was given (the previous frame's vehicles), so the update
+        needs nothing the frame's detection produces and can run after the result went out.
         No-op if nothing is pending.
         """
         if self._pending is None:

@@ -212,9 +212,8 @@ def _rect_corners(c: np.ndarray, yaw_deg: float, L: float, W: float) -> np.ndarr
 
 # (height, length range, width range) of the vehicle classes a height hypothesis stands for
 # and how common the class is (prior weight): a merged pair of cars, or a car with a shadow
-# remnant, must not pass for a van or a bus - a too-tall fit pulls the footprint toward the pole
-# (measured: -0.85 m radial bias on sunny scenes with equal weights; 0.7/0.6 raised MOTA on all
-# four synthetic scenes, 0.5/0.45 lowered it again)
+# remnant, must not pass for a van or a bus - a too-tall fit pulls the footprint toward the pole,
+# so the weights favour cars
 _CLASSES = ((1.5, (3.0, 5.6), (1.4, 2.1), 1.0), (2.2, (4.3, 7.0), (1.7, 2.3), 0.7),
             (3.1, (6.5, 13.5), (2.2, 2.8), 0.6))
 
