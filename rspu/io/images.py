@@ -13,6 +13,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .atomic import write_bytes_atomic
+
 IMAGE_EXT = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 
 
@@ -78,41 +80,12 @@ def write_image_atomic(path: str | Path, img: np.ndarray, params: list[int] | No
     ok, buf = cv2.imencode(suffix, img, params or [])
     if not ok:
         raise OSError(f"could not encode {p.name} as {suffix}")
-    tmp = p.with_name(p.stem + ".tmp" + suffix)
-    try:
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o644)
-        try:
-            view = memoryview(buf.tobytes())
-            while view:
-                view = view[os.write(fd, view):]
-            if durable:
-                os.fsync(fd)
-        finally:
-            os.close(fd)
-        os.replace(tmp, p)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-    if durable:
-        try:
-            dfd = os.open(p.parent, os.O_RDONLY | os.O_DIRECTORY)
-            try:
-                os.fsync(dfd)
-            finally:
-                os.close(dfd)
-        except OSError:
-            pass
+    write_bytes_atomic(p, buf.tobytes(), durable=durable)
 
 
 def write_text_atomic(path: str | Path, text: str) -> None:
     """Write ``text`` to a temporary file next to ``path``, then rename over it."""
-    p = Path(path)
-    tmp = p.with_name(p.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, p)
+    write_bytes_atomic(path, text.encode())
 
 
 MASK_QUEUE = 8  # masks waiting for the writer thread (bounds memory)

@@ -34,6 +34,8 @@ from typing import Any
 import msgspec
 import numpy as np
 
+from .atomic import write_bytes_atomic
+
 log = logging.getLogger("rspu.state")
 
 MAGIC = b"RSPUSTATE1\n"
@@ -133,33 +135,7 @@ def decode(data: bytes) -> tuple[_Header, Any]:
 
 def atomic_write(path: Path, data: bytes) -> None:
     """tmp + fsync + rename + fsync(dir). Raises OSError; leaves no temporary behind."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o640)
-        try:
-            view = memoryview(data)
-            while view:
-                k = os.write(fd, view)
-                view = view[k:]
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-    try:
-        dfd = os.open(path.parent, os.O_RDONLY | os.O_DIRECTORY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
-    except OSError:
-        pass
+    write_bytes_atomic(path, data, durable=True, mode=0o640)
 
 
 class StateStore:
