@@ -60,7 +60,7 @@ class RoadRaster:
         self._k = np.array([1.0 / self.cell, -1.0 / self.cell])
         self._kinv = 1.0 / self._k
         self._maps: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {
-            image_shape: (self.map_u, self.map_v)}
+            image_shape: self._fixed(self.map_u, self.map_v)}
 
     # ------------------------------------------------------------------ frame -> grid
     def remap(self, img: np.ndarray) -> np.ndarray:
@@ -70,10 +70,17 @@ class RoadRaster:
         if key not in self._maps:
             sx = img.shape[1] / self.image_shape[1]
             sy = img.shape[0] / self.image_shape[0]
-            self._maps[key] = ((self.map_u + 0.5) * sx - 0.5, (self.map_v + 0.5) * sy - 0.5)
+            self._maps[key] = self._fixed((self.map_u + 0.5) * sx - 0.5,
+                                          (self.map_v + 0.5) * sy - 0.5)
         mu, mv = self._maps[key]
         return cv2.remap(img, mu, mv, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
                          borderValue=0)
+
+    @staticmethod
+    def _fixed(mu: np.ndarray, mv: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """Float maps -> integer (CV_16SC2) ones: for nearest-neighbour both round the same
+        way (cvRound), but remap reads integer maps several times faster."""
+        return cv2.convertMaps(mu, mv, cv2.CV_16SC2, nninterpolation=True)
 
     # ------------------------------------------------------------------ coordinates
     def to_cell(self, xy: np.ndarray) -> np.ndarray:
@@ -106,11 +113,11 @@ def rect_corners(x: float, y: float, yaw_deg: float, L: float, W: float) -> np.n
 def silhouette(F: np.ndarray, pole: np.ndarray, Hc: float, h: float) -> np.ndarray:
     """G0 = hull(F u T(F)): the box as the camera sees it, ray-cast to the road."""
     s = Hc / max(Hc - h, 0.5)
-    pts = np.vstack([F, pole + (F - pole) * s]).astype(np.float32)
+    pts = np.concatenate([F, pole + (F - pole) * s]).astype(np.float32)
     return cv2.convexHull(pts).reshape(-1, 2).astype(np.float64)
 
 
 def cast_shadow(F: np.ndarray, h: float, d: np.ndarray) -> np.ndarray:
     """S = hull(F u (F + h d)): the box's shadow on the road, d = -(u_x, u_y) / u_z."""
-    pts = np.vstack([F, F + h * np.asarray(d, np.float64)[None, :]]).astype(np.float32)
+    pts = np.concatenate([F, F + h * np.asarray(d, np.float64)[None, :]]).astype(np.float32)
     return cv2.convexHull(pts).reshape(-1, 2).astype(np.float64)

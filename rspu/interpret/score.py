@@ -71,7 +71,6 @@ class RegionScene:
         self.lane_yaw = lane_yaw  # callable (x, y) -> yaw deg or None
         self._veh = np.zeros(self.obs.shape, np.uint8)
         self._sh = np.zeros(self.obs.shape, np.uint8)
-        self._one = np.zeros(self.obs.shape, np.uint8)
         self.evals = 0
         self.budget = None  # the frame's search.Budget, counting evaluations
 
@@ -90,14 +89,35 @@ class RegionScene:
     def own_weight(self, h: Hyp) -> float:
         """Weight of the cells the hypothesis' footprint covers (its size on the grid; the
         silhouette would make vehicles of a radial queue, whose roofs hide each other, too
-        dear to keep)."""
+        dear to keep). Rendered in the footprint's own window, not the whole crop: the same
+        cells in the same order, so the same sum."""
         w = h._cache.get("w")
         if w is None:
-            one = self._one
-            one[:] = 0
-            self.rs.fill(one, h.footprint(), 1, self.off)
-            w = h._cache["w"] = max(float(self.w_raw[one.view(bool)].sum()), 1.0)
+            F = h.footprint()
+            box = self.window(F)
+            tot = 0.0
+            if box is not None:
+                c0, r0, c1, r1 = box
+                one = np.zeros((r1 - r0, c1 - c0), np.uint8)
+                self.rs.fill(one, F, 1, (self.off[0] + c0, self.off[1] + r0))
+                tot = float(self.w_raw[r0:r1, c0:c1][one.view(bool)].sum())
+            w = h._cache["w"] = max(tot, 1.0)
         return w
+
+    def window(self, poly: np.ndarray) -> tuple[int, int, int, int] | None:
+        """Crop cells (c0, r0, c1, r1) holding everything a fill of ``poly`` can touch."""
+        lo = poly.min(0)
+        hi = poly.max(0)
+        rs = self.rs
+        k = 1.0 / rs.cell
+        h, w = self.obs.shape
+        c0 = max(int((lo[0] - rs.x0) * k) - 1 - self.off[0], 0)
+        c1 = min(int((hi[0] - rs.x0) * k) + 2 - self.off[0], w)
+        r0 = max(int((rs.y0 - hi[1]) * k) - 1 - self.off[1], 0)
+        r1 = min(int((rs.y0 - lo[1]) * k) + 2 - self.off[1], h)
+        if c1 <= c0 or r1 <= r0:
+            return None
+        return c0, r0, c1, r1
 
     def support(self, h: Hyp, vehicle_only: bool = False) -> float:
         """Fraction of the hypothesis' silhouette weight observed as vehicle (or shadow)."""
@@ -157,6 +177,14 @@ class RegionScene:
         return (self.obs == VEHICLE) & (veh == 0) & (self.w > 0)
 
 
+def _f32(h: Hyp) -> np.ndarray:
+    """The footprint as float32 (what intersectConvexConvex takes), converted once per hyp."""
+    f = h._cache.get("F32")
+    if f is None:
+        f = h._cache["F32"] = h.footprint().astype(np.float32)
+    return f
+
+
 def _axis_diff(a: float, b: float) -> float:
     """Difference of two axes (mod 180) in (-90, 90]."""
     d = math.fmod(a - b, 180.0)
@@ -181,25 +209,15 @@ class Explanation:
         self.cv = np.zeros(shp, np.int16)
         self.cs = np.zeros(shp, np.int16)
         self.cost = scene.base
+        self._ver = 0  # bumped by every apply: keys the cached member prior
+        self._pc: tuple[int, Hyp, float] | None = None
         for h in hyps or []:
             d = self.delta(None, h)
             self.apply(None, h, d)
 
     # ------------------------------------------------------------------ pieces
     def _win(self, polys: list[np.ndarray]) -> tuple[int, int, int, int] | None:
-        allp = np.vstack(polys) if len(polys) > 1 else polys[0]
-        lo = allp.min(0)
-        hi = allp.max(0)
-        rs = self.sc.rs
-        k = 1.0 / rs.cell
-        h, w = self.cv.shape
-        c0 = max(int((lo[0] - rs.x0) * k) - 1 - self.sc.off[0], 0)
-        c1 = min(int((hi[0] - rs.x0) * k) + 2 - self.sc.off[0], w)
-        r0 = max(int((rs.y0 - hi[1]) * k) - 1 - self.sc.off[1], 0)
-        r1 = min(int((rs.y0 - lo[1]) * k) + 2 - self.sc.off[1], h)
-        if c1 <= c0 or r1 <= r0:
-            return None
-        return c0, r0, c1, r1
+        return self.sc.window(np.vstack(polys) if len(polys) > 1 else polys[0])
 
     def _polys(self, h: Hyp) -> list[np.ndarray]:
         out = [h.silhouette(self.sc.rs.P, self.sc.rs.Hc)]
@@ -218,6 +236,57 @@ class Explanation:
             ms = np.zeros_like(mv)
             self.sc.rs.fill(ms, polys[1], 1, off)
         return mv, ms
+
+    def _masks(self, h: Hyp) -> tuple[tuple[int, int, int, int], np.ndarray, np.ndarray | None]:
+        """``h``'s silhouette and shadow counts (int16), rendered once in their own window.
+
+        Why: a refine round prices ten moves of one member, each re-rendering the member;
+        cached, a move renders only the new candidate and pastes the rest. Filling at an
+        integer cell offset is translation-exact, so the pasted cells equal a fresh fill.
+        """
+        c = h._cache.get("M")
+        if c is not None and c[0] is self.sc:
+            return c[1]
+        polys = self._polys(h)
+        win = self._win(polys)
+        if win is None:
+            out = None
+        else:
+            mv, ms = self._render(h, win)
+            out = (win, mv.astype(np.int16), None if ms is None else ms.astype(np.int16))
+        h._cache["M"] = (self.sc, out)
+        return out
+
+    def _union(self, old: Hyp | None, new: Hyp | None) -> tuple[int, int, int, int] | None:
+        """The window a move touches: the union of the members' cached windows (what
+        ``_win`` of all their polygons gives, without stacking them again)."""
+        hs = [h for h in (old, new) if h is not None]
+        if not hs:
+            return None
+        ms = [self._masks(h) for h in hs]
+        if any(m is None for m in ms):  # a polygon off the crop: the exact window as before
+            return self._win([p for h in hs for p in self._polys(h)])
+        if len(ms) == 1:
+            return ms[0][0]
+        a, b = ms[0][0], ms[1][0]
+        return min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])
+
+    def _add(self, cv: np.ndarray, cs: np.ndarray, win, h: Hyp, sgn: int) -> None:
+        """Add ``sgn`` times ``h``'s cached coverage to the counts ``cv``/``cs`` of ``win``."""
+        m = self._masks(h)
+        if m is None:
+            return
+        (a0, b0, a1, b1), mv, ms = m
+        c0, r0 = win[0], win[1]
+        sl = (slice(b0 - r0, b1 - r0), slice(a0 - c0, a1 - c0))
+        if sgn > 0:
+            cv[sl] += mv
+            if ms is not None:
+                cs[sl] += ms
+        else:
+            cv[sl] -= mv
+            if ms is not None:
+                cs[sl] -= ms
 
     def _pix(self, cv: np.ndarray, cs: np.ndarray, win) -> float:
         c0, r0, c1, r1 = win
@@ -238,7 +307,7 @@ class Explanation:
                 pen += sc.lam_y * math.radians(abs(_axis_diff(h.yaw, ly)))
         c = ow * pen
         if sc.lam_o > 0 and others:
-            Fi = h.footprint().astype(np.float32)
+            Fi = _f32(h)
             ai = h.L * h.W
             r = 0.5 * h.L + 7.0  # half the longest vehicle + margin
             for g in others:
@@ -246,10 +315,20 @@ class Explanation:
                     continue
                 if abs(g.x - h.x) + abs(g.y - h.y) > 0.5 * (h.L + g.L) + 0.5 * (h.W + g.W):
                     continue
-                a, _ = cv2.intersectConvexConvex(Fi, g.footprint().astype(np.float32))
+                a, _ = cv2.intersectConvexConvex(Fi, _f32(g))
                 if a > 0:
                     c += sc.lam_o * a / max(min(ai, g.L * g.W), 1e-3) * min(ow, sc.own_weight(g))
         return c
+
+    def _member_prior(self, h: Hyp, others: list[Hyp]) -> float:
+        """``_prior`` of a member against the rest, kept until the set changes: a refine
+        round prices ten moves of the same member against the same others."""
+        c = self._pc
+        if c is not None and c[0] == self._ver and c[1] is h:
+            return c[2]
+        p = self._prior(h, others)
+        self._pc = (self._ver, h, p)
+        return p
 
     # ------------------------------------------------------------------ moves
     def delta(self, old: Hyp | None, new: Hyp | None) -> float:
@@ -257,9 +336,7 @@ class Explanation:
         self.sc.evals += 1
         if self.sc.budget is not None:
             self.sc.budget.used += 1
-        polys = (self._polys(old) if old is not None else []) + (
-            self._polys(new) if new is not None else [])
-        win = self._win(polys) if polys else None
+        win = self._union(old, new)
         d = 0.0
         if win is not None:
             c0, r0, c1, r1 = win
@@ -267,16 +344,12 @@ class Explanation:
             cs = self.cs[r0:r1, c0:c1].copy()
             before = self._pix(cv, cs, win)
             for h, sgn in ((old, -1), (new, 1)):
-                if h is None:
-                    continue
-                mv, ms = self._render(h, win)
-                cv += sgn * mv.astype(np.int16)
-                if ms is not None:
-                    cs += sgn * ms.astype(np.int16)
+                if h is not None:
+                    self._add(cv, cs, win, h, sgn)
             d += self._pix(cv, cs, win) - before
         others = [g for g in self.hyps if g is not old]
         if old is not None:
-            d -= self._prior(old, others)
+            d -= self._member_prior(old, others)
         if new is not None:
             d += self._prior(new, others)
         return d
@@ -287,18 +360,14 @@ class Explanation:
         self.apply(None, h, 0.0)
 
     def apply(self, old: Hyp | None, new: Hyp | None, d: float) -> None:
-        polys = (self._polys(old) if old is not None else []) + (
-            self._polys(new) if new is not None else [])
-        win = self._win(polys) if polys else None
+        self._ver += 1
+        win = self._union(old, new)
         if win is not None:
             c0, r0, c1, r1 = win
+            cv, cs = self.cv[r0:r1, c0:c1], self.cs[r0:r1, c0:c1]
             for h, sgn in ((old, -1), (new, 1)):
-                if h is None:
-                    continue
-                mv, ms = self._render(h, win)
-                self.cv[r0:r1, c0:c1] += sgn * mv.astype(np.int16)
-                if ms is not None:
-                    self.cs[r0:r1, c0:c1] += sgn * ms.astype(np.int16)
+                if h is not None:
+                    self._add(cv, cs, win, h, sgn)
         if old is not None:
             i = next(k for k, g in enumerate(self.hyps) if g is old)
             if new is not None:

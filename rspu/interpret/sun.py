@@ -60,12 +60,9 @@ class SunEstimator:
         if ow < 20.0:
             return
         val[own > 0] = 0.0
-        m = np.zeros(obs.shape, np.uint8)
         sc = np.empty(len(self.cand))
         for k, d in enumerate(self.cand):
-            m[:] = 0
-            rs.fill(m, cast_shadow(F, h, d), 1, (c0, r0))
-            sc[k] = float(val[m > 0].sum()) / ow
+            sc[k] = _masked_sum(rs, val, cast_shadow(F, h, d), (c0, r0)) / ow
         self.acc = self.acc * self.decay + sc
         self.n = self.n * self.decay + 1.0
 
@@ -102,3 +99,21 @@ class SunEstimator:
         self.acc = np.asarray(acc, np.float64)
         self.n = float(st.get("n", 0.0))
         return True
+
+
+def _masked_sum(rs: RoadRaster, val: np.ndarray, poly: np.ndarray, off: tuple[int, int]) -> float:
+    """Sum of ``val`` (a crop whose (0, 0) is grid cell ``off``) over the cells ``poly``
+    fills, rendered in the polygon's own window: a shadow covers a small part of the crop, and
+    the selected cells (so the sum) are those of a fill of the whole crop."""
+    k = 1.0 / rs.cell
+    lo, hi = poly.min(0), poly.max(0)
+    h, w = val.shape
+    a0 = max(int((lo[0] - rs.x0) * k) - 1 - off[0], 0)
+    a1 = min(int((hi[0] - rs.x0) * k) + 2 - off[0], w)
+    b0 = max(int((rs.y0 - hi[1]) * k) - 1 - off[1], 0)
+    b1 = min(int((rs.y0 - lo[1]) * k) + 2 - off[1], h)
+    if a1 <= a0 or b1 <= b0:
+        return 0.0
+    m = np.zeros((b1 - b0, a1 - a0), np.uint8)
+    rs.fill(m, poly, 1, (off[0] + a0, off[1] + b0))
+    return float(val[b0:b1, a0:a1][m > 0].sum())
