@@ -309,13 +309,14 @@ def test_run_survives_a_full_state_disk(tiny_fs, tmp_path):
         with zenoh.open(zconf("peer", connect=[ep])) as sess:
             w = Watcher(sess, "full")
             assert wait_for(lambda: (state / "background.png").exists(), 40), log.read_text()
+            # the old file goes first: unlinked after the fill it would free room for a save
+            (state / "background.png").unlink()
             with open(filler, "wb", buffering=0) as f:  # the disk fills up
                 try:
                     while True:
                         f.write(b"\0" * 4096)
                 except OSError:
                     pass
-            (state / "background.png").unlink()  # the next save must write a whole new file
             assert wait_for(lambda: "background save" in log.read_text() and
                             "failed" in log.read_text(), 15), log.read_text()
             n = len(w.samples)
