@@ -102,6 +102,12 @@ def main(args: argparse.Namespace) -> int:
     out = sys.stdout
     rc = 0
     alive_seen: set[str] = set()
+    # what arrives and how it is shown: CPMs (decoded to WGS84) or rspu.tracks/1 batches
+    if args.cpm:
+        what, decode, as_dict, fmt = ("CPM", lambda data: decode_cpm(data, wgs84=True), to_dict,
+                                      format_cpm)
+    else:
+        what, decode, as_dict, fmt = "batch", from_msgpack, msgspec.to_builtins, _fmt_batch
     try:
         with zenoh.open(zenoh_config(zc, listen=False)) as session:
             sub = session.declare_subscriber(topic, on_sample)
@@ -136,36 +142,20 @@ def main(args: argparse.Namespace) -> int:
                     print(f"publisher {state} ({item[2]})", file=sys.stderr, flush=True)
                     continue
                 _, recv_ns, data = item
-                if args.cpm:
-                    try:
-                        c = decode_cpm(data, wgs84=True)
-                    except Exception as e:  # noqa: BLE001 - a foreign payload must not end it
-                        print(f"undecodable CPM: {e}", file=sys.stderr)
-                        continue
-                    lat_ms = (recv_ns - c.capture_ns) / 1e6
-                    if args.json:
-                        d = to_dict(c)
-                        d.update(recv_ns=recv_ns, latency_ms=round(lat_ms, 3), bytes=len(data))
-                        out.write(json.dumps(d) + "\n")
-                    else:
-                        out.write(format_cpm(c, lat_ms, args.quiet) + "\n")
-                    out.flush()
-                    n += 1
-                    if args.count and n >= args.count:
-                        break
-                    continue
                 try:
-                    b = from_msgpack(data)
+                    msg = decode(data)
                 except Exception as e:  # noqa: BLE001 - a foreign payload must not end the client
-                    print(f"undecodable batch: {e}", file=sys.stderr)
+                    print(f"undecodable {what}: {e}", file=sys.stderr)
                     continue
-                lat_ms = (recv_ns - b.capture_ns) / 1e6
+                lat_ms = (recv_ns - msg.capture_ns) / 1e6
                 if args.json:
-                    d = msgspec.to_builtins(b)
+                    d = as_dict(msg)
                     d.update(recv_ns=recv_ns, latency_ms=round(lat_ms, 3))
+                    if args.cpm:
+                        d.update(bytes=len(data))
                     out.write(json.dumps(d) + "\n")
                 else:
-                    out.write(_fmt_batch(b, lat_ms, args.quiet) + "\n")
+                    out.write(fmt(msg, lat_ms, args.quiet) + "\n")
                 out.flush()
                 n += 1
                 if args.count and n >= args.count:
