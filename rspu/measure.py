@@ -40,6 +40,7 @@ class GtMaskBackground:
     """
 
     detect_mask = None
+    shadow_mask = None
 
     def __init__(self, scene: str | Path, shape: tuple[int, int],
                  degrade: Callable[[np.ndarray, int], np.ndarray] | None = None,

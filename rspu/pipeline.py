@@ -121,7 +121,7 @@ class Pipeline:
         t2 = time.perf_counter()
         tm["detection"] = t2 - t1
         if self.interp is not None:  # merged regions -> the vehicles that explain them
-            ir = self.interp.interpret(clean, getattr(self.bg, "shadow_mask", None), every,
+            ir = self.interp.interpret(clean, self.bg.shadow_mask, every,
                                        pred, t)
             dets = ir.detections
             if ir.gone:

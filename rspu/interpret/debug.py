@@ -138,7 +138,7 @@ def draw(scene: Path, frames: list[int], out: Path, truth_masks: bool = False) -
         vis = img.copy()
         m = res.mask > 0
         vis[m] = (0.5 * vis[m] + 0.5 * np.array([0, 0, 255])).astype(np.uint8)
-        sm = getattr(pipe.bg, "shadow_mask", None)
+        sm = pipe.bg.shadow_mask
         if sm is not None:
             s = cv2.resize(sm, (img.shape[1], img.shape[0]), interpolation=cv2.INTER_NEAREST) > 0
             vis[s & ~m] = (0.5 * vis[s & ~m] + 0.5 * np.array([255, 0, 0])).astype(np.uint8)

@@ -44,6 +44,12 @@ class BackgroundModel(Protocol):
         (the cascade removes shadows more aggressively for footprints); None = the output mask."""
         ...
 
+    @property
+    def shadow_mask(self) -> np.ndarray | None:
+        """The last classified frame's shadow-like pixels at the model's scale (the scene
+        interpreter's shadow label); None when the model does not test for shadows."""
+        ...
+
     def classify(self, frame_bgr: np.ndarray, hold: np.ndarray | None = None) -> np.ndarray:
         """The frame's foreground mask. ``hold``: pixels (0/255) the update must not learn."""
         ...

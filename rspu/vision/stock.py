@@ -51,6 +51,11 @@ class StockBackground:
         """OpenCV's models give one mask: detection uses the output mask."""
         return None
 
+    @property
+    def shadow_mask(self) -> None:
+        """OpenCV's shadow labels are not passed on: no shadow label for the interpreter."""
+        return None
+
     def apply(self, frame_bgr: np.ndarray, hold: np.ndarray | None = None) -> np.ndarray:
         m = self.sub.apply(frame_bgr)
         self.n += 1
