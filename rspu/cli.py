@@ -3,7 +3,8 @@
 Each command lives in its own module under ``rspu.cmd`` exposing ``add_arguments(parser)`` and
 ``main(args) -> int``; only the chosen module is imported, so ``rspu echo`` starts without
 loading OpenCV's whole stack.
-A ConfigError anywhere exits 2 with the key path and reason.
+A ConfigError anywhere exits 2 with the key path and reason; an OutputError (an output path that
+is an input or cannot be written, rspu.io.outputs) exits 2 naming the option and the path.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import importlib
 import sys
 
 from .config import ConfigError
+from .io.outputs import OutputError
 
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -33,11 +35,27 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+class HelpFormatter(argparse.HelpFormatter):
+    """Every option shows its default, once: "(default: X)" unless its help already says what
+    the default is, or it has none worth showing (None, False, "", [])."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        h = action.help or ""
+        if "default" in h.lower() or action.help == argparse.SUPPRESS:
+            return h
+        d = action.default
+        if d is None or d is False or d == "" or d == [] or d is argparse.SUPPRESS \
+                or not action.option_strings:
+            return h
+        return f"{h} (default: %(default)s)"
+
+
 def _top_help() -> str:
     w = max(map(len, COMMANDS))
     lines = ["usage: rspu <command> [options]", "", "commands:"]
     lines += [f"  {n:<{w}}  {h}" for n, (_, h) in COMMANDS.items()]
-    lines += ["", "rspu <command> --help for a command's options."]
+    lines += ["", "rspu <command> --help for a command's options; rspu --version for the "
+              "version."]
     return "\n".join(lines)
 
 
@@ -46,7 +64,7 @@ def run(argv: list[str] | None = None) -> int:
     if not argv or argv[0] in ("-h", "--help"):
         print(_top_help())
         return 0 if argv else 2
-    if argv[0] == "--version":
+    if argv[0] in ("--version", "-V"):
         from . import __version__
 
         print(__version__)
@@ -57,16 +75,27 @@ def run(argv: list[str] | None = None) -> int:
         return 2
     modname, helptext = COMMANDS[name]
     mod = importlib.import_module(modname)
-    parser = argparse.ArgumentParser(prog=f"rspu {name}", description=helptext)
+    parser = argparse.ArgumentParser(prog=f"rspu {name}", description=helptext,
+                                     formatter_class=HelpFormatter)
     mod.add_arguments(parser)
     args = parser.parse_args(rest)
     try:
         return int(mod.main(args) or 0)
     except ConfigError as e:
-        print(f"rspu {name}: config error: {e}", file=sys.stderr)
+        print(f"rspu {name}: config error: {_redact(str(e))}", file=sys.stderr)
+        return 2
+    except OutputError as e:
+        print(f"rspu {name}: {_redact(str(e))}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130
+
+
+def _redact(text: str) -> str:
+    """Errors can quote a config value (a camera URL): never its password."""
+    from .service.redact import redact_text
+
+    return redact_text(text)
 
 
 def main_entry() -> None:

@@ -61,8 +61,14 @@ def plot(res: dict, gt_dir: Path, out: str | Path) -> None:
         axi.axis("off")
         _pixel_table(fig.add_subplot(gs[0, 1]), px)
     fig.tight_layout()
-    fig.savefig(str(out))
+    import io as _io
+
+    from .io.atomic import write_bytes_atomic
+
+    buf = _io.BytesIO()  # rendered in memory, then renamed into place: never a torn figure
+    fig.savefig(buf, format=Path(out).suffix.lstrip(".").lower() or "png")
     plt.close(fig)
+    write_bytes_atomic(out, buf.getvalue())
 
 
 def _trajectories(ax, t: dict, gt_dir: Path) -> None:

@@ -117,7 +117,16 @@ def load_gt(path: str | Path) -> dict[int, GtFrame]:
                 t_s = float(d.get("t_s", math.nan))
             except (KeyError, ValueError, TypeError) as e:
                 raise EvalError(f"{path}:{ln}: bad ground-truth line ({e})") from e
+            for what, a in (("position x_m/y_m", xy), ("speed_mps", spd), ("stopped_s", stp)):
+                bad = ~np.isfinite(a).reshape(len(ids), -1).all(axis=1) if len(ids) else []
+                if np.any(bad):
+                    raise EvalError(f"{path}:{ln}: ground-truth vehicle {int(ids[np.argmax(bad)])}"
+                                    f" has a non-finite {what}: a score over it cannot be right")
+            if np.isnan(vis).any():
+                raise EvalError(f"{path}:{ln}: ground-truth visible_px is NaN")
             frames[seq] = GtFrame(seq, ids, xy, vis, spd, stp, t_s, **extra)
+    if not frames:
+        raise EvalError(f"{path}: no ground-truth frames (empty file)")
     return frames
 
 
@@ -136,8 +145,13 @@ def load_tracks(path: str | Path) -> dict[int, HypFrame]:
                 raise EvalError(f"{path}:{ln}: not an rspu.tracks/1 batch ({e})") from e
             ids = np.array([o.track_id for o in b.objects], np.int64)
             xy = np.array([[o.x_m, o.y_m] for o in b.objects], float).reshape(-1, 2)
-            ok = np.isfinite(xy).all(axis=1)
-            frames[b.seq] = HypFrame(b.seq, ids[ok], xy[ok])
+            bad = ~np.isfinite(xy).all(axis=1)
+            if bad.any():
+                raise EvalError(f"{path}:{ln}: track {int(ids[np.argmax(bad)])} has a non-finite "
+                                "position x_m/y_m: a score over it cannot be right")
+            frames[b.seq] = HypFrame(b.seq, ids, xy)
+    if not frames:
+        raise EvalError(f"{path}: no track batches (empty file): nothing to score")
     return frames
 
 
@@ -487,7 +501,14 @@ def temporal_roi(gt_dir: Path) -> tuple[int, int] | None:
     if not f.exists():
         return None
     a = f.read_text().split()
-    return int(a[0]), int(a[1])
+    try:
+        first, last = int(a[0]), int(a[1])
+    except (IndexError, ValueError):
+        raise EvalError(f"{f}: expected two frame numbers 'FIRST LAST', got {' '.join(a)!r}") \
+            from None
+    if not 1 <= first <= last:
+        raise EvalError(f"{f}: frames {first}-{last}: need 1 <= FIRST <= LAST")
+    return first, last
 
 
 def pixel_metrics(gt_dir: str | Path, mask_dir: str | Path, frames: tuple[int, int] | None = None,
@@ -647,6 +668,8 @@ def format_report(res: dict) -> str:
                        f"{_f(b['p95']):>7} {_f(b['max']):>7}")
         if t["track_batches_ignored"]:
             out.append(f"  ({t['track_batches_ignored']} track batches had no GT frame; ignored)")
+        if t.get("scored_note"):
+            out.append(f"  ({t['scored_note']})")
     px = res.get("pixels")
     if px:
         if out:
@@ -700,13 +723,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    formats = None
     if args.plot:  # check before the (long) scoring, not after it
         try:
             import matplotlib  # noqa: F401
+            from matplotlib.figure import Figure
         except ImportError:
             print("rspu eval: --plot needs matplotlib, which is an optional extra: "
                   "pip install 'rspu[eval]' (or pip install matplotlib)", file=sys.stderr)
             return 2
+        formats = tuple(f".{k}" for k in Figure().canvas.get_supported_filetypes())
+    from .io.outputs import OutputPlan
+
+    (OutputPlan().read(args.gt, "--gt").read(args.tracks, "--tracks").read(args.masks, "--masks")
+     .read(args.site, "--site").write(getattr(args, "json", None), "--json")
+     .write(args.plot, "--plot", formats=formats).check())
     try:
         res = run_eval(args)
     except EvalError as e:
@@ -717,7 +748,9 @@ def main(args: argparse.Namespace) -> int:
     if ws:
         print("\n" + ws)
     if args.json:
-        Path(args.json).write_text(json.dumps(_public(res), indent=2) + "\n")
+        from .io.atomic import write_bytes_atomic
+
+        write_bytes_atomic(args.json, (json.dumps(_public(res), indent=2) + "\n").encode())
     if args.plot:
         from .eval_plot import plot
 
@@ -725,7 +758,48 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
+# option -> (attribute, lower bound, bound excluded): a gate of -1 is squared into a valid one,
+# a range of 0 scores nothing; each would print a score that cannot be right
+PARAM_BOUNDS = {"--range": ("range_m", 0.0, True), "--gate": ("gate_m", 0.0, True),
+                "--min-visible-px": ("min_visible_px", 0.0, False),
+                "--stopped-s": ("stopped_s", 0.0, True), "--moving-mps": ("moving_mps", 0.0, False),
+                "--first-seq": ("first_seq", 0, False), "--steady-from": ("steady_from", 0.0, False),
+                "--dark-luma": ("dark_luma", 0.0, False),
+                "--long-shadow-m": ("long_shadow_m", 0.0, False), "--far-m": ("far_m", 0.0, True)}
+
+
+def check_params(args: argparse.Namespace) -> None:
+    """EvalError naming the first option whose value no score can use."""
+    for opt, (attr, lo, strict) in PARAM_BOUNDS.items():
+        v = getattr(args, attr, None)
+        if v is None:
+            continue
+        if not math.isfinite(v) or (v <= lo if strict else v < lo):
+            raise EvalError(f"{opt} {v:g}: must be {'>' if strict else '>='} {lo:g} and finite")
+
+
+def scored_overlap(gt: dict[int, GtFrame], hyp: dict[int, HypFrame], gt_file: str | Path,
+                   tracks_file: str | Path, first_seq: int = 0) -> str:
+    """A note saying how many of the scored ground-truth frames have a track batch ("" when all
+    do). EvalError if none does: the tracks are of another clip (or seq numbering) and every
+    vehicle would count as missed."""
+    g = sorted(s for s in gt if s >= first_seq)
+    if not g:
+        raise EvalError(f"{gt_file}: no ground-truth frame at or after --first-seq {first_seq}")
+    h = sorted(hyp)
+    both = [s for s in g if s in hyp]
+    if not both:
+        raise EvalError(f"{tracks_file} (frames {h[0]}-{h[-1]}) and {gt_file} (frames "
+                        f"{g[0]}-{g[-1]}) share no frame: tracks of another clip?")
+    if len(both) == len(g):
+        return ""
+    return (f"scored {len(g)} ground-truth frames ({g[0]}-{g[-1]}); {len(both)} of them have a "
+            f"track batch in {tracks_file} (its frames {h[0]}-{h[-1]}): in the other "
+            f"{len(g) - len(both)} every vehicle counts as missed")
+
+
 def run_eval(args: argparse.Namespace) -> dict:
+    check_params(args)
     gt_dir = Path(args.gt)
     if not gt_dir.is_dir():
         raise EvalError(f"--gt {gt_dir}: not a directory")
@@ -758,9 +832,13 @@ def run_eval(args: argparse.Namespace) -> dict:
             from . import config
 
             fps = float(config.load(site).source.fps)
-        ws = evaluate_whole_and_steady(load_gt(gt_file), load_tracks(args.tracks), params,
-                                       getattr(args, "steady_from", 0.0), fps)
+        hyp = load_tracks(args.tracks)
+        gt = load_gt(gt_file)
+        note = scored_overlap(gt, hyp, gt_file, args.tracks, args.first_seq)
+        ws = evaluate_whole_and_steady(gt, hyp, params, getattr(args, "steady_from", 0.0), fps)
         res["tracking"] = ws["whole"]
+        if note:
+            res["tracking"]["scored_note"] = note
         if ws["steady_from_s"] > 0:
             res["steady"] = {"from_s": ws["steady_from_s"], "first_seq": ws["steady_first_seq"],
                              "tracking": ws["steady"]}

@@ -26,9 +26,11 @@ from .. import config as config_mod
 from .. import measure
 from ..config import BackgroundConfig, Config
 from ..io.frames import decode_all
+from ..io.images import write_text_atomic
 from ..pipeline import Pipeline
 from ..vision.background import make_background
 from . import scenes
+from .argtypes import non_negative, non_negative_int, positive, positive_int
 from .offline import process_frames
 from .progress import Progress
 
@@ -49,14 +51,22 @@ VARIANTS: dict[str, dict[str, dict]] = {
 }
 
 
+def _presets() -> list[str]:
+    from ..sim.presets import CHOICES
+
+    return list(CHOICES)
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--scene", help="a scene folder written by `rspu simulate`")
-    g.add_argument("--preset", default="default", help="simulate this preset (cached)")
-    p.add_argument("--seconds", type=float, default=120.0,
+    g.add_argument("--preset", default="default", choices=_presets(),
+                   help="simulate this preset (cached in ~/.cache/rspu or $RSPU_CACHE)")
+    p.add_argument("--seconds", type=positive, default=120.0,
                    help="length of a simulated scene (default 120: the steady state is scored "
                         "from 60 s on)")
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=non_negative_int, default=1,
+                   help="random seed of the simulated scene (same seed = same scene)")
     p.add_argument("--methods", default=None,
                    help=f"comma list of {', '.join(VARIANTS)} (default cascade,mog2,knn,stock; "
                         "with --suite cascade)")
@@ -69,14 +79,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="score a set of scenes in one table instead of one scene: unseen = "
                         "random sites (seeds --first-seed..), standard = the README's four, "
                         "hard = queues and dusk-low")
-    p.add_argument("--n", type=int, default=3, help="--suite unseen: how many sites (default 3)")
-    p.add_argument("--first-seed", type=int, default=101,
+    p.add_argument("--n", type=positive_int, default=3, help="--suite unseen: how many sites (default 3)")
+    p.add_argument("--first-seed", type=non_negative_int, default=101,
                    help="--suite unseen: seed of the first site (default 101)")
-    p.add_argument("--steady-from", type=float, default=measure.STEADY_FROM_S, metavar="S",
+    p.add_argument("--steady-from", type=non_negative, default=measure.STEADY_FROM_S, metavar="S",
                    help="steady state scored from S seconds on (default 60)")
-    p.add_argument("--max-frames", type=int, default=0)
-    p.add_argument("--json", help="write all numbers here")
-    p.add_argument("--keep", help="keep tracks and masks of each method under this folder")
+    p.add_argument("--max-frames", type=non_negative_int, default=0,
+                   help="process only the first N frames (0 = all; then nothing is scored)")
+    p.add_argument("--json", metavar="FILE", help="write all numbers here")
+    p.add_argument("--keep", metavar="DIR",
+                   help="keep tracks and masks of each method under this folder")
 
 
 def _stats(v: list[float]) -> tuple[float, float]:
@@ -167,7 +179,7 @@ def main_suite(args: argparse.Namespace, methods: list[str]) -> int:
         print(f"{label}: {r['description']}")
     print(measure.format_suite(res))
     if args.json:
-        Path(args.json).write_text(json.dumps(res, indent=1, default=float) + "\n")
+        write_text_atomic(args.json, json.dumps(res, indent=1, default=float) + "\n")
     return 0
 
 
@@ -178,6 +190,10 @@ def main(args: argparse.Namespace) -> int:
         if m not in VARIANTS:
             print(f"rspu bench: unknown method {m!r} (choose from {', '.join(VARIANTS)})")
             return 2
+    from ..io.outputs import OutputPlan
+
+    (OutputPlan().read(args.scene, "--scene").write(args.json, "--json")
+     .write(args.keep, "--keep", kind="dir").check())
     if args.suite:
         return main_suite(args, methods)
     scene = Path(args.scene) if args.scene else scenes.scene(args.preset, args.seconds, args.seed)
@@ -224,9 +240,9 @@ def main(args: argparse.Namespace) -> int:
             val = f"{v:8.2f}" if isinstance(v, float) else f"{v!s:>8}"
             print(f"  {name:<24} {val}")
     if args.json:
-        Path(args.json).write_text(json.dumps({"scene": str(scene), "frames": len(frames),
-                                               "methods": rows, "background": rows_bg}, indent=1,
-                                              default=float))
+        write_text_atomic(args.json, json.dumps({"scene": str(scene), "frames": len(frames),
+                                                 "methods": rows, "background": rows_bg},
+                                                indent=1, default=float))
     return 0
 
 

@@ -23,12 +23,16 @@ from pathlib import Path
 import numpy as np
 
 from .. import config
+from ..io.images import write_image_atomic, write_text_atomic
+from ..io.outputs import OutputPlan
+from .argtypes import positive
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="action", metavar="{pose,intrinsics,check}")
+    fmt = {"formatter_class": parser.formatter_class}
     sub.required = True
-    p = sub.add_parser("pose", help="camera rvec/tvec from ground control points (CSV)",
+    p = sub.add_parser("pose", **fmt, help="camera rvec/tvec from ground control points (CSV)",
                        description="Estimate [camera] rvec/tvec from GCPs: CSV u,v,lat,lon[,alt_m]"
                        "[,name] with a header row; alt_m missing = [site] altitude_m.")
     p.add_argument("--config", required=True, help="site TOML (intrinsics K, D and [site] are used)")
@@ -36,29 +40,33 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--write", action="store_true", help="update [camera] rvec/tvec in --config in place")
     g.add_argument("--out", help="write the updated config text to this file instead")
-    p.add_argument("--sigma-px", type=float, default=1.0,
+    p.add_argument("--sigma-px", type=positive, default=1.0,
                    help="expected pixel noise of the GCP clicks (floor of the noise estimate; 1.0)")
-    p.add_argument("--outlier-k", type=float, default=None,
+    p.add_argument("--outlier-k", type=positive, default=None,
                    help="studentised leave-one-out threshold in sigmas (default 3.72: p=0.001)")
     p.add_argument("--json", help="also write the result (per point and pose) as JSON here")
     p.set_defaults(func=_pose)
 
-    p = sub.add_parser("intrinsics", help="fisheye K, D from checkerboard photos",
+    p = sub.add_parser("intrinsics", **fmt, help="fisheye K, D from checkerboard photos",
                        description="cv2.fisheye.calibrate from photos of a checkerboard with "
                        "COLSxROWS inner corners.")
     p.add_argument("--images", required=True, help="directory of checkerboard photos")
     p.add_argument("--board", required=True, help="inner corners COLSxROWS, e.g. 9x6")
-    p.add_argument("--square", required=True, type=float, help="square size in metres")
+    p.add_argument("--square", required=True, type=positive, help="square size in metres")
     p.add_argument("--config", help="site TOML to update with --write")
     p.add_argument("--write", action="store_true", help="write K, D into [camera] of --config in place")
     p.set_defaults(func=_intrinsics)
 
-    p = sub.add_parser("check", help="draw the ENU grid, ROI and GCPs over a frame")
-    p.add_argument("--config", required=True)
+    p = sub.add_parser("check", **fmt, help="draw the ENU grid, ROI and GCPs over a frame",
+                       description="Draw the road-plane grid (every 5 m), the ROI and, with "
+                       "--gcps, the ground control points over a camera frame, to see at a glance "
+                       "whether [camera] is right.")
+    p.add_argument("--config", required=True,
+                   help="site TOML whose [camera] (K, D, rvec, tvec) and [roi] are drawn")
     p.add_argument("--image", required=True, help="a frame from the camera (same size as [camera])")
     p.add_argument("--out", required=True, help="overlay PNG to write")
     p.add_argument("--gcps", help="CSV u,v,lat,lon[,alt_m][,name] to show")
-    p.add_argument("--range-m", type=float, default=None,
+    p.add_argument("--range-m", type=positive, default=None,
                    help="grid radius around the pole foot (default: [roi] max_range_m, at most 60)")
     p.set_defaults(func=_check)
 
@@ -117,6 +125,8 @@ def _pose(args: argparse.Namespace) -> int:
     from ..geo import LocalFrame
 
     cfg = config.load(args.config, site=False)
+    (OutputPlan().read(args.config, "--config").read(args.gcps, "--gcps")
+     .write(args.out, "--out").write(args.json, "--json").check())
     g = read_gcps(args.gcps, cfg.site)
     c = cfg.camera
     res = solve_pose(c.K, c.D, g.enu, g.uv, c.width, c.height, names=g.names,
@@ -161,7 +171,7 @@ def _pose(args: argparse.Namespace) -> int:
     for msg in site_checks(res, frame):
         print(f"origin check: {msg}")
     if args.json:
-        Path(args.json).write_text(json.dumps({
+        write_text_atomic(args.json, json.dumps({
             "rvec": rv, "tvec": tv, "height_m": cam.height_m, "tilt_deg": cam.tilt_deg,
             "yaw_deg": yaw_deg(cam), "pole_foot_enu": [float(x) for x in foot],
             "rms_px": res.rms_px, "sigma_px": res.sigma_px, "outliers": res.outliers,
@@ -245,6 +255,8 @@ def _check(args: argparse.Namespace) -> int:
     from ..camera import FisheyeCamera
 
     cfg = config.load(args.config, site=False)
+    (OutputPlan().read(args.config, "--config").read(args.image, "--image").read(args.gcps, "--gcps")
+     .write(args.out, "--out", image=True).check())
     cam = FisheyeCamera.from_config(cfg.camera)
     img = cv2.imread(args.image, cv2.IMREAD_COLOR)
     if img is None:
@@ -255,8 +267,7 @@ def _check(args: argparse.Namespace) -> int:
     gcps = read_gcps(args.gcps, cfg.site) if args.gcps else None
     rng = args.range_m if args.range_m else min(cfg.roi.max_range_m, 60.0)
     out, s = draw_overlay(img, cam, rng, cfg.roi, gcps, max_range_m=cfg.roi.max_range_m)
-    if not cv2.imwrite(args.out, out):
-        raise ValueError(f"{args.out}: cannot write")
+    write_image_atomic(args.out, out)
     foot = cam.pole_foot
     print(f"camera: height {cam.height_m:.2f} m, tilt {cam.tilt_deg:.2f} deg, yaw "
           f"{yaw_deg(cam):.2f} deg, pole foot E {foot[0]:+.2f} N {foot[1]:+.2f} m")

@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import argparse
 
+from .argtypes import bounded, positive_int
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--repeat", type=int, default=200, help="encodes per object count (median)")
-    p.add_argument("--max-message-bytes", type=int, default=1100,
+    p.add_argument("--repeat", type=positive_int, default=200,
+                   help="encodes per object count (median)")
+    p.add_argument("--max-message-bytes", type=bounded(int, 64, 65535), default=1100,
                    help="segmentation limit for the 'segments' column ([v2x] max_message_bytes)")
 
 

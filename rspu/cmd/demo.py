@@ -18,15 +18,18 @@ from pathlib import Path
 
 from .. import config as config_mod
 from . import scenes
+from .argtypes import non_negative, non_negative_int, positive
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.formatter_class = argparse.ArgumentDefaultsHelpFormatter
-    p.add_argument("--preset", default="default", help="simulator preset (rspu simulate --help)")
-    p.add_argument("--seconds", type=float, default=60.0, help="length of the generated clip")
-    p.add_argument("--seed", type=int, default=7,
+    from ..sim.presets import CHOICES
+
+    p.add_argument("--preset", default="default", choices=CHOICES,
+                   help="simulator preset ('random': an unseen site drawn from --seed)")
+    p.add_argument("--seconds", type=positive, default=60.0, help="length of the generated clip")
+    p.add_argument("--seed", type=non_negative_int, default=7,
                    help="random seed of the generated scene (same seed = same clip)")
-    p.add_argument("--duration", type=float, default=0.0,
+    p.add_argument("--duration", type=non_negative, default=0.0,
                    help="stop after this many seconds (0 = until Ctrl-C)")
     p.add_argument("--zenoh-listen", default="tcp/127.0.0.1:7447",
                    help="Zenoh endpoint the demo listens on (`rspu echo demo-...` connects here)")

@@ -22,6 +22,8 @@ import sys
 import threading
 import time
 
+from .argtypes import non_negative, non_negative_int
+
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
 
@@ -30,19 +32,20 @@ WAIT_NOTE_S = 5.0
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.formatter_class = argparse.ArgumentDefaultsHelpFormatter
     p.add_argument("site", metavar="SITE_ID",
                    help="site id (the [site] id of the publisher), or '*' for every site")
     p.add_argument("--connect", "-e", action="append", default=None,
-                   help=f"Zenoh endpoint to connect to (repeatable; default {DEFAULT_CONNECT})")
+                   help=f"Zenoh endpoint to connect to, repeatable (default: {DEFAULT_CONNECT}, or "
+                        "the --zenoh-config file's)")
     p.add_argument("--mode", choices=("peer", "client"), default=None,
                    help="Zenoh session mode (default: peer; client with --zenoh-config)")
-    p.add_argument("--count", "-n", type=int, default=0, help="exit after N batches (0 = run forever)")
+    p.add_argument("--count", "-n", type=non_negative_int, default=0,
+                   help="exit after N batches (0 = run forever)")
     p.add_argument("--json", action="store_true",
                    help="print each batch as one JSON line (plus recv_ns, latency_ms)")
     p.add_argument("--multicast", action="store_true", help="enable multicast scouting")
     p.add_argument("--quiet", "-q", action="store_true", help="only the per-batch summary line")
-    p.add_argument("--timeout", "-t", type=float, default=0.0,
+    p.add_argument("--timeout", "-t", type=non_negative, default=0.0,
                    help="give up (exit 3) if --count batches (or, without --count, the first "
                         "one) have not arrived after this many seconds (0 = wait forever)")
     p.add_argument("--zenoh-config", default="",

@@ -25,16 +25,20 @@ import numpy as np
 
 from .. import config as config_mod
 from . import scenes
+from .argtypes import non_negative_int, positive
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("video", nargs="?", help="video file (default: a cached simulated scene)")
     p.add_argument("--config", help="site config (default: the scene's site.toml)")
-    p.add_argument("--preset", default="default", help="simulated scene when no video is given")
-    p.add_argument("--seconds", type=float, default=30.0, help="how long to measure")
-    p.add_argument("--skip", type=int, default=0,
+    from ..sim.presets import CHOICES
+
+    p.add_argument("--preset", default="default", choices=CHOICES,
+                   help="simulated scene when no video is given")
+    p.add_argument("--seconds", type=positive, default=30.0, help="how long to measure")
+    p.add_argument("--skip", type=non_negative_int, default=0,
                    help="ignore batches with seq below this (default: bootstrap + 10 frames)")
-    p.add_argument("--json", help="write the numbers here")
+    p.add_argument("--json", metavar="FILE", help="write the numbers here")
 
 
 def _free_port() -> int:
@@ -156,6 +160,9 @@ def main(args: argparse.Namespace) -> int:
         print(f"rspu latency: {video}: no such file", file=sys.stderr)
         return 2
     cfg = config_mod.load(cfg_path)
+    from ..io.outputs import OutputPlan
+
+    OutputPlan().read(video, "VIDEO").read(cfg_path, "--config").write(args.json, "--json").check()
     skip = args.skip or (cfg.background.bootstrap_frames + 10)
     with tempfile.TemporaryDirectory(prefix="rspu-latency-") as tmp:
         r = measure(video, cfg, args.seconds, skip, Path(tmp))
@@ -170,5 +177,7 @@ def main(args: argparse.Namespace) -> int:
     print("worker/daemon stage means (ms): " + ", ".join(f"{k} {v:.2f}" for k, v in
                                                           r["stage_mean_ms"].items()))
     if args.json:
-        Path(args.json).write_text(json.dumps(r, indent=2))
+        from ..io.images import write_text_atomic
+
+        write_text_atomic(args.json, json.dumps(r, indent=2))
     return 0

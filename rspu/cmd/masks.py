@@ -21,8 +21,10 @@ import numpy as np
 from .. import config
 from ..io.frames import iter_frames
 from ..io.images import MaskWriter, read_image
+from ..io.outputs import OutputPlan
 from ..io.start import start_background
 from ..vision.background import make_background
+from .argtypes import non_negative_int
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -33,7 +35,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="override background.method")
     p.add_argument("--roi", help="0/255 ROI image (default: CDnet ROI.bmp if present)")
     p.add_argument("--save-background", help="write the final background image (PNG) here")
-    p.add_argument("--max-frames", type=int, default=0, help="stop after this many frames")
+    p.add_argument("--max-frames", type=non_negative_int, default=0,
+                   help="stop after this many frames (0 = all)")
 
 
 def _find_roi(src: Path, explicit: str | None) -> np.ndarray | None:
@@ -60,8 +63,11 @@ def main(args: argparse.Namespace) -> int:
     if not src.exists():
         print(f"rspu masks: {src}: no such file or folder", file=sys.stderr)
         return 2
+    (OutputPlan().read(src, "INPUT").read(args.roi, "--roi").read(args.config, "--config")
+     .read(cfg.image, "background.image")
+     .write(args.out, "--out", kind="dir")
+     .write(args.save_background, "--save-background", image=True).check())
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     roi = _find_roi(src, args.roi)
     writer = MaskWriter(out)
     model = None
@@ -89,7 +95,7 @@ def main(args: argparse.Namespace) -> int:
     writer.close()
     if model is None:
         print(f"rspu masks: no frames in {src}", file=sys.stderr)
-        return 1
+        return 2
     if args.save_background:
         model.save(args.save_background)
     el = time.perf_counter() - t0

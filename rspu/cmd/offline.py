@@ -1,5 +1,9 @@
 """The offline loop ``replay`` and ``bench`` share: every frame through the core, stamped and
-written like the live service would publish it, masks written off the main thread."""
+written like the live service would publish it, masks written off the main thread.
+
+The tracks file is written beside its target and renamed over it only when at least one frame
+was processed: a run that fails, is interrupted or rejects every frame leaves an earlier file as
+it was."""
 
 from __future__ import annotations
 
@@ -10,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..io.atomic import AtomicFile
 from ..io.images import MaskWriter
 from ..messages import to_json, to_msgpack
 from ..pipeline import FrameResult, Pipeline
@@ -35,29 +40,35 @@ def process_frames(pipe: Pipeline, frames: Iterable[tuple[int, np.ndarray]], tra
     run = OfflineRun()
     writer = MaskWriter(masks) if masks is not None else None
     t_start = time.perf_counter()
+    f = AtomicFile(tracks)
     try:
-        with open(tracks, "wb") as f:
-            for seq, (num, img) in enumerate(frames):
-                if max_frames and seq >= max_frames:
-                    break
-                t0 = time.perf_counter()
-                res = pipe.process(img, seq, time.time_ns())
-                t1 = time.perf_counter()
-                res.batch.publish_ns = time.time_ns()
-                to_msgpack(res.batch)
-                t2 = time.perf_counter()
-                run.core_s += t2 - t0
-                for k, v in res.timings.items():
-                    run.stages.setdefault(k, []).append(v)
-                run.stages.setdefault("encode", []).append(t2 - t1)
-                f.write(to_json(res.batch) + b"\n")
-                if writer is not None:
-                    writer.put(num, res.mask)
-                run.frames += 1
-                run.last_objects = len(res.batch.objects)
-                if on_frame is not None:
-                    on_frame(res)
+        for seq, (num, img) in enumerate(frames):
+            if max_frames and seq >= max_frames:
+                break
+            t0 = time.perf_counter()
+            res = pipe.process(img, seq, time.time_ns())
+            t1 = time.perf_counter()
+            res.batch.publish_ns = time.time_ns()
+            to_msgpack(res.batch)
+            t2 = time.perf_counter()
+            run.core_s += t2 - t0
+            for k, v in res.timings.items():
+                run.stages.setdefault(k, []).append(v)
+            run.stages.setdefault("encode", []).append(t2 - t1)
+            f.write(to_json(res.batch) + b"\n")
+            if writer is not None:
+                writer.put(num, res.mask)
+            run.frames += 1
+            run.last_objects = len(res.batch.objects)
+            if on_frame is not None:
+                on_frame(res)
+        if writer is not None:
+            w, writer = writer, None
+            w.close()  # raises a mask write error: the tracks are then not committed either
+        if run.frames:
+            f.commit()
     finally:
+        f.discard()
         if writer is not None:
             writer.close()
     run.seconds = time.perf_counter() - t_start

@@ -18,8 +18,10 @@ import numpy as np
 from .. import config as config_mod
 from ..config import Config
 from ..io.frames import frame_count, iter_frames
+from ..io.outputs import OutputPlan
 from ..io.start import start_background
 from ..pipeline import Pipeline
+from .argtypes import non_negative_int
 from .offline import process_frames
 from .progress import Progress
 
@@ -35,7 +37,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--state", metavar="DIR", default="",
                    help="state directory shared with `rspu run --state`: start from its "
                         "background (if it fits this camera) and save the final one there")
-    p.add_argument("--max-frames", type=int, default=0, help="stop after N frames (0 = all)")
+    p.add_argument("--max-frames", type=non_negative_int, default=0,
+                   help="stop after N frames (0 = all)")
     p.add_argument("--cpm", metavar="FILE",
                    help="also write the ETSI CPMs (UPER, one hex line per message) to FILE")
     p.add_argument("--quiet", action="store_true", help="no progress line")
@@ -77,12 +80,13 @@ def run_replay(cfg: Config, video: str, out: str, masks: str | None = None,
                 continue
             yield num, img
 
+    run = None
     try:
         run = process_frames(pipe, checked(iter_frames(video)), Path(out),
                              Path(masks) if masks else None, max_frames, tick)
     finally:
-        if hexw is not None:
-            hexw.close()
+        if hexw is not None:  # the same verdict as the tracks: nothing processed, nothing replaced
+            hexw.close(commit=run is not None and run.frames > 0)
     if prog:
         prog.close(f"{run.last_objects} tracks")
     el, n = run.seconds, run.frames
@@ -96,8 +100,24 @@ def run_replay(cfg: Config, video: str, out: str, masks: str | None = None,
     return summary, pipe
 
 
+def output_plan(args: argparse.Namespace, cfg: Config, state_bg: str = "") -> OutputPlan:
+    """What replay reads and writes: checked before the first frame (rspu.io.outputs)."""
+    # the state directory's background is read at start and replaced at the end on purpose
+    bg_in = args.background if not state_bg or args.background != state_bg else ""
+    plan = (OutputPlan().read(args.video, "VIDEO").read(args.config, "--config")
+            .read(bg_in, "--background").read(cfg.background.image, "background.image")
+            .read(cfg.roi.png, "roi.png"))
+    plan.write(args.out, "--out").write(args.cpm, "--cpm").write(args.masks, "--masks", kind="dir")
+    if args.save_background:
+        plan.write(args.save_background, "--save-background", image=True)
+    return plan
+
+
 def main(args: argparse.Namespace) -> int:
     cfg = config_mod.load(args.config)
+    if not Path(args.video).exists():
+        print(f"rspu replay: no such video or folder: {args.video}", file=sys.stderr)
+        return 2
     unit_state = None
     if args.state:
         from ..io.state import UnitState
@@ -111,14 +131,12 @@ def main(args: argparse.Namespace) -> int:
         if unit_state.check_at_start() and not args.background:
             args.background = unit_state.background_path
         args.save_background = args.save_background or unit_state.background_path
+    output_plan(args, cfg, unit_state.background_path if unit_state else "").check()
     # an explicit --background must be readable; background.image is used as the service uses
     # it (a missing file means bootstrapping)
     bg = start_background(cfg.background, args.background or "")
     if args.background and (bg is None or not Path(args.background).is_file()):
         print(f"rspu replay: cannot read background image {args.background}", file=sys.stderr)
-        return 2
-    if not Path(args.video).exists():
-        print(f"rspu replay: no such video or folder: {args.video}", file=sys.stderr)
         return 2
     try:
         summary, pipe = run_replay(cfg, args.video, args.out, args.masks, bg, args.max_frames,

@@ -25,9 +25,8 @@ EXIT_CONFIG = 2
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.formatter_class = argparse.ArgumentDefaultsHelpFormatter
     p.add_argument("--listen", "-l", action="append", default=None, metavar="ENDPOINT",
-                   help=f"endpoint to listen on, repeatable (default {DEFAULT_LISTEN}, or the "
+                   help=f"endpoint to listen on, repeatable (default: {DEFAULT_LISTEN}, or the "
                         "config file's)")
     p.add_argument("--connect", "-e", action="append", default=[], metavar="ENDPOINT",
                    help="another router to connect to, repeatable")

@@ -8,12 +8,18 @@ from pathlib import Path
 
 from ..sim import presets
 from ..sim.export import write_scene
+from .argtypes import non_negative_int, positive
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", required=True, help="output directory (created)")
-    p.add_argument("--seconds", type=float, default=120.0, help="clip length (default 120)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (same seed = same scene)")
+    p.add_argument("--out", required=True,
+                   help="output directory (created; an existing scene there is only replaced "
+                        "with --overwrite)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the scene already in --out (its ground truth, video, site.toml)")
+    p.add_argument("--seconds", type=positive, default=120.0, help="clip length")
+    p.add_argument("--seed", type=non_negative_int, default=0,
+                   help="random seed (same seed = same scene)")
     p.add_argument("--preset", default="default", choices=presets.CHOICES,
                    help="scene preset; 'random' draws an unseen site from --seed (pole 8-11 m, "
                         "yaw, tilt 0-4 deg, lens, lanes, traffic, time of day, clouds)")
@@ -24,6 +30,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from ..io.outputs import OutputError, OutputPlan, is_scene_dir
+
+    out = Path(args.out)
+    if out.is_dir() and any(out.iterdir()) and not args.overwrite:
+        what = "a scene" if is_scene_dir(out) else "files"
+        raise OutputError("--out", out, f"already holds {what}; rendering would replace them "
+                          "(choose a new folder, or --overwrite)")
+    (OutputPlan().write(out, "--out", kind="dir")
+     .write(args.sample_png or None, "--sample-png", image=True).check())
     write_scene(Path(args.out), args.preset, args.seconds, args.seed, sample_png=args.sample_png,
                 codec=args.codec, quiet=args.quiet)
     return 0

@@ -41,3 +41,48 @@ def write_bytes_atomic(path: str | Path, data: bytes, *, durable: bool = False,
                 os.close(dfd)
         except OSError:  # some filesystems cannot fsync a directory
             pass
+
+
+class AtomicFile:
+    """A file written beside ``path`` and renamed over it only by ``commit()``.
+
+    For outputs that stream (tracks, CPM lines): a run that fails, is interrupted or produced
+    nothing calls ``discard()`` (or leaves the ``with`` block by an exception) and the file that
+    was there before is untouched."""
+
+    def __init__(self, path: str | Path, mode: str = "wb") -> None:
+        self.path = Path(path)
+        self.tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
+        self.file = open(self.tmp, mode)
+        self.done = False
+
+    def write(self, data) -> int:
+        return self.file.write(data)
+
+    def commit(self) -> None:
+        if self.done:
+            return
+        self.done = True
+        self.file.close()
+        os.replace(self.tmp, self.path)
+
+    def discard(self) -> None:
+        if self.done:
+            return
+        self.done = True
+        try:
+            self.file.close()
+        finally:
+            try:
+                os.unlink(self.tmp)
+            except OSError:
+                pass
+
+    def __enter__(self) -> "AtomicFile":
+        return self
+
+    def __exit__(self, exc_type, *_: object) -> None:
+        if exc_type is None:
+            self.commit()
+        else:
+            self.discard()

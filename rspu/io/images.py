@@ -92,7 +92,8 @@ MASK_QUEUE = 8  # masks waiting for the writer thread (bounds memory)
 
 
 class MaskWriter:
-    """``bin%06d.png`` masks encoded on a thread (OpenCV drops the GIL), bounded queue."""
+    """``bin%06d.png`` masks encoded on a thread (OpenCV drops the GIL), bounded queue; the first
+    write error is raised by ``close()``."""
 
     def __init__(self, folder: Path) -> None:
         folder.mkdir(parents=True, exist_ok=True)
@@ -105,10 +106,10 @@ class MaskWriter:
     def _run(self) -> None:
         while (item := self.q.get()) is not None:
             num, mask = item
-            try:
-                cv2.imwrite(str(self.folder / f"bin{num:06d}.png"), mask,
-                            [cv2.IMWRITE_PNG_COMPRESSION, 1])
-            except Exception as e:  # pragma: no cover - disk errors
+            try:  # atomic: an interrupted run leaves whole masks (old or new), never torn ones
+                write_image_atomic(self.folder / f"bin{num:06d}.png", mask,
+                                   [cv2.IMWRITE_PNG_COMPRESSION, 1])
+            except Exception as e:  # noqa: BLE001 - disk errors, raised by close()
                 self.err = e
 
     def put(self, num: int, mask: np.ndarray) -> None:

@@ -35,7 +35,7 @@ from ..config import Config, with_overrides
 from .aio import bounded, sleep_or_stop
 from .health import Health
 from .ingest import Ingest
-from .logs import redact
+from .redact import redact_text as redact
 from .metrics import Metrics, MetricsError
 from .notify import FlowWatchdog, Notifier
 from .publish import PublishError, TrackPublisher

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import __version__
-from .logs import RateLimit, redact
+from .logs import RateLimit
+from .redact import redact_text as redact
 from .metrics import BUDGET_S, Metrics
 from .source import SourceStats
 

@@ -9,25 +9,12 @@ from __future__ import annotations
 
 import json
 import logging
-import re
 import sys
 import threading
 import time
 from typing import TextIO
 
-_CRED_RE = re.compile(r"(?P<scheme>[A-Za-z][A-Za-z0-9+.\-]*://)(?P<cred>[^/@\s:]+(?::[^/@\s]*)?)@")
-
-
-def redact(text: str) -> str:
-    """Mask credentials in every URL inside ``text`` (the shared ``rspu.service.redact`` helper, plus a
-    last regex pass for ``user:pass@`` forms it might leave)."""
-    try:
-        from .redact import redact_text
-
-        text = redact_text(text)
-    except Exception:  # noqa: BLE001 - the helper is optional; the regex below still applies
-        pass
-    return _CRED_RE.sub(lambda m: f"{m.group('scheme')}***@", text)
+from .redact import redact_text as redact  # the one redaction function (rspu.service.redact)
 
 
 class RedactFilter(logging.Filter):

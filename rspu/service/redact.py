@@ -55,6 +55,17 @@ def redact(url: str) -> str:
     return re.sub(r"^([a-zA-Z][a-zA-Z0-9+.\-]*://)[^\s]*@", rf"\1{_MASK}@", out) if "@" in out else out
 
 
+# ``scheme://user:pass@`` that the URL pass above might leave (a password with spaces or quotes)
+_CRED_RE = re.compile(r"(?P<scheme>[A-Za-z][A-Za-z0-9+.\-]*://)(?P<cred>[^/@\s:]+(?::[^/@\s]*)?)@")
+
+
 def redact_text(text: str) -> str:
-    """Redact every URL found inside free text (e.g. an FFmpeg/OpenCV error message)."""
-    return _URL_RE.sub(lambda m: redact(m.group(0)), text)
+    """Redact every URL found inside free text (a log line, an error message, a config dump).
+
+    The one function everything rspu prints about a URL goes through: logs (the filter in
+    rspu.service.logs), the status JSON, command errors (rspu.cli) and ``check-config
+    --explain``."""
+    if not text or "://" not in text:
+        return text
+    text = _URL_RE.sub(lambda m: redact(m.group(0)), text)
+    return _CRED_RE.sub(lambda m: f"{m.group('scheme')}{_MASK}@", text)

@@ -67,7 +67,9 @@ class CpmHexWriter:
 
     def __init__(self, path: str, stream: CpmStream, fps: float) -> None:
         self.stream, self.fps = stream, float(fps)
-        self._f = open(path, "w")
+        from ..io.atomic import AtomicFile
+
+        self._f = AtomicFile(path)  # renamed over ``path`` only by close(commit=True)
         self._t0: int | None = None
 
     def feed(self, batch: TrackBatch) -> int:
@@ -78,8 +80,12 @@ class CpmHexWriter:
                              publish_ns=batch.publish_ns, objects=batch.objects)
         msgs = self.stream.feed(clocked)
         for m in msgs:
-            self._f.write(m.data.hex() + "\n")
+            self._f.write((m.data.hex() + "\n").encode())
         return len(msgs)
 
-    def close(self) -> None:
-        self._f.close()
+    def close(self, commit: bool = True) -> None:
+        """Replace the file with what was written (``commit``), or leave the old one."""
+        if commit:
+            self._f.commit()
+        else:
+            self._f.discard()

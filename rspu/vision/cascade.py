@@ -64,6 +64,7 @@ import cv2
 import numpy as np
 
 from ..config import BackgroundConfig
+from ..io.images import write_image_atomic
 from .shadow import shadow_mask
 
 _ONES3 = np.ones((1, 3), np.float32)
@@ -185,10 +186,7 @@ class CascadeBackground:
         return b
 
     def save(self, path: str | Path) -> None:
-        p = Path(path)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        if not cv2.imwrite(str(p), self.background()):
-            raise OSError(f"could not write background image {p}")
+        write_image_atomic(path, self.background())
 
     # ------------------------------------------------------------------ illumination
     def _gain(self, xs: np.ndarray, bg: np.ndarray, valid: np.ndarray) -> None:

@@ -1,0 +1,38 @@
+"""Number options with the bounds their meaning allows, checked by argparse (exit 2 naming the
+option) before any work: ``--max-frames -1``, ``--seconds nan`` or ``--count -1`` would
+otherwise run with a meaning nobody asked for (or never end)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+
+def _number(kind: type, lo: float, strict: bool, hi: float | None = None):
+    def parse(text: str):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {'an integer' if kind is int else 'a number'}"
+                                             f", got {text!r}") from None
+        if kind is float and not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
+        if (v <= lo) if strict else (v < lo):
+            raise argparse.ArgumentTypeError(f"must be {'>' if strict else '>='} {lo:g}, got {text}")
+        if hi is not None and v > hi:
+            raise argparse.ArgumentTypeError(f"must be <= {hi:g}, got {text}")
+        return v
+
+    parse.__name__ = kind.__name__  # argparse names the type in its messages
+    return parse
+
+
+positive = _number(float, 0.0, True)  # seconds, metres, sigmas
+non_negative = _number(float, 0.0, False)  # 0 = off
+positive_int = _number(int, 0, True)  # counts that must be at least 1
+non_negative_int = _number(int, 0, False)  # 0 = all / unlimited; seeds
+
+
+def bounded(kind: type, lo: float, hi: float, strict: bool = False):
+    """A number in [lo, hi] (``strict``: lo excluded)."""
+    return _number(kind, lo, strict, hi)
