@@ -13,9 +13,6 @@ import argparse
 import importlib
 import sys
 
-from .config import ConfigError
-from .io.outputs import OutputError
-
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("rspu.cmd.demo", "run the live service on a generated synthetic intersection"),
@@ -50,6 +47,11 @@ class HelpFormatter(argparse.HelpFormatter):
         return f"{h} (default: %(default)s)"
 
 
+# long-running commands for which SIGTERM/SIGINT/SIGHUP mean "stop cleanly, exit 0" from the
+# first moment on (rspu.service.stopsignals)
+STOP_ON_SIGNAL = {"run", "demo"}
+
+
 def _top_help() -> str:
     w = max(map(len, COMMANDS))
     lines = ["usage: rspu <command> [options]", "", "commands:"]
@@ -61,6 +63,13 @@ def _top_help() -> str:
 
 def run(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in STOP_ON_SIGNAL:  # first of all: a signal from now on is a clean stop
+        from .service import stopsignals
+
+        stopsignals.install()
+    from .config import ConfigError  # after the handlers: importing the config schema is slow
+    from .io.outputs import OutputError
+
     if not argv or argv[0] in ("-h", "--help"):
         print(_top_help())
         return 0 if argv else 2

@@ -14,7 +14,8 @@ read. A frame arrives from the ingest thread, goes to the worker when it is idle
 replaced by any newer one); the worker's result comes back through the supervisor and is stamped
 with ``publish_ns`` and put on Zenoh here.
 
-Shutdown (SIGTERM/SIGINT): stop ingest -> drain the in-flight frame (bounded) -> undeclare the
+Shutdown (SIGTERM/SIGINT/SIGHUP, from the first moment of the process: rspu.service.stopsignals;
+exit 0): stop ingest -> drain the in-flight frame (bounded) -> undeclare the
 liveliness token and close Zenoh -> save the background and stop the worker -> unlink shared
 memory. Bounded to well under 3 s.
 """
@@ -25,7 +26,6 @@ import asyncio
 import logging
 
 import numpy as np
-import signal
 import threading
 import time
 
@@ -39,7 +39,9 @@ from .redact import redact_text as redact
 from .metrics import Metrics, MetricsError
 from .notify import FlowWatchdog, Notifier
 from .publish import PublishError, TrackPublisher
+from . import stopsignals
 from .source import Frame, open_source
+from .stopsignals import STOP_SIGNALS
 from .supervisor import Supervisor
 from .worker import Result
 
@@ -206,9 +208,13 @@ class Daemon:
     async def run(self) -> int:
         loop = asyncio.get_running_loop()
         if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGTERM, signal.SIGINT):
+            for sig in STOP_SIGNALS:
                 loop.add_signal_handler(sig, self.request_stop)
         self._watch_external_stop(loop)
+        if self._external_stop is not None and self._external_stop.is_set():
+            log.info("stop requested before the service started")
+            self.supervisor.cleanup()
+            return 0
         cfg = self.cfg
         # 0. build (not start) the source: a missing file is a config error, an unreachable
         #    camera is not (the source retries it)
@@ -369,9 +375,16 @@ def serve(cfg: Config, *, status_line: bool = False, stop: threading.Event | Non
         logs.setup(cfg.log.format, cfg.log.level)
     prometheus_client.disable_created_metrics()
 
+    if stop is None:  # the CLI's early handlers (signals before the loop existed)
+        stop = stopsignals.event()
+
     async def main() -> int:
         return await Daemon(cfg, status_line=status_line, external_stop=stop,
                             state_dir=state_dir).run()
 
-    with asyncio.Runner(loop_factory=_loop_factory()) as runner:
-        return runner.run(main())
+    try:
+        with asyncio.Runner(loop_factory=_loop_factory()) as runner:
+            return runner.run(main())
+    finally:
+        if stopsignals.event() is not None:  # closing the loop restored the default actions
+            stopsignals.install()

@@ -233,6 +233,10 @@ class Supervisor:
     def _on_exit(self, wp: WorkerProcess | None, code: int | None) -> None:
         if wp is not self.worker or self.stopping:
             return
+        if self._stop.is_set():  # a group SIGTERM/SIGKILL while we stop: an exit, not a crash
+            log.info("worker exited during shutdown (code %s)", code)
+            self.state = "stopped"
+            return
         why = f"worker process exited (code {code})"
         if self._ready_fut is not None and not self._ready_fut.done():  # died while starting
             self.error = self.error or why
@@ -243,7 +247,7 @@ class Supervisor:
     # ------------------------------------------------------------------ failure and restart
     def failed(self, why: str) -> None:
         """Crash, hang or failed start: fail the in-flight frame, kill, restart under the budget."""
-        if self._restarting or self.stopping:
+        if self._restarting or self.stopping or self._stop.is_set():
             return
         self._restarting = True
         log.error("%s; restarting the worker", why)

@@ -186,10 +186,29 @@ def _save_background(img: np.ndarray, path: str) -> None:
     write_image_atomic(path, img, [cv2.IMWRITE_PNG_COMPRESSION, 1], durable=True)
 
 
+STOP_GRACE_S = 3.0  # a SIGTERM/SIGHUP to the worker: the daemon has this long to stop it itself
+
+
+def _stop_with_the_daemon() -> None:
+    """Ctrl-C and a SIGTERM/SIGHUP to the whole process group (a terminal, systemd) reach the
+    worker too; the daemon stops it (with a final background save) within a second or two.
+    Dying at once would lose that save and look like a crash. Alone (the daemon gone), the
+    worker exits after STOP_GRACE_S."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    def later(signum: int, _frame: object) -> None:
+        t = threading.Timer(STOP_GRACE_S, os._exit, args=(128 + signum,))
+        t.daemon = True
+        t.start()
+
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, later)
+
+
 def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, int, int],
                 background_path: str, conn: Connection, learned: bytes = b"") -> None:
     """Entry point of the spawned worker: build the Pipeline, then serve jobs until Stop/EOF."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C goes to the daemon, which stops us
+    _stop_with_the_daemon()
     t0 = time.perf_counter()
     send_lock = threading.Lock()  # results (main thread) and Saved (saver thread) share the pipe
 
@@ -309,6 +328,15 @@ def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, 
         elif isinstance(msg, Stop):
             if saver is not None:
                 saver.join(1.0)
+            get_state = getattr(pipe, "state", None)
+            if msg.save_path and callable(get_state):  # what was learned beyond the background
+                try:
+                    from ..io.state import encode_value
+
+                    send(LearnedState(encode_value(get_state())))
+                except Exception as e:  # noqa: BLE001
+                    print(f"rspu worker: learned state not saved: {type(e).__name__}: {e}",
+                          file=sys.stderr)
             if msg.save_path:
                 try:
                     _save_background(pipe.background_image(), msg.save_path)
