@@ -5,7 +5,7 @@ Why: the live source must be tested against a real camera-like server (reconnect
 stall detection after SIGSTOP), not a mock. Usage:
 
     /usr/bin/python3 tests/rtsp_server.py --port 8554 --mount /cam --pattern \
-        [--width 320 --height 240 --fps 10] [--user U --password W]
+        [--width 320 --height 240 --fps 10] [--user U --password W [--digest]]
     /usr/bin/python3 tests/rtsp_server.py --port 8554 --mount /cam --file clip.mp4
 
 --pattern: videotestsrc is-live=true ! x264enc tune=zerolatency (key frame every second so a
@@ -64,6 +64,8 @@ def main() -> int:
     ap.add_argument("--bitrate", type=int, default=0, help="kbit/s (pattern); default from size")
     ap.add_argument("--user", default="")
     ap.add_argument("--password", default="")
+    ap.add_argument("--digest", action="store_true",
+                    help="with --user: ask for Digest authentication instead of Basic")
     ap.add_argument("--not-shared", action="store_true", help="one pipeline per client")
     args = ap.parse_args()
 
@@ -88,7 +90,14 @@ def main() -> int:
         auth = GstRtspServer.RTSPAuth()
         token = GstRtspServer.RTSPToken()
         token.set_string("media.factory.role", args.user)
-        auth.add_basic(GstRtspServer.RTSPAuth.make_basic(args.user, args.password), token)
+        if args.digest:
+            gi.require_version("GstRtsp", "1.0")
+            from gi.repository import GstRtsp
+
+            auth.set_supported_methods(GstRtsp.RTSPAuthMethod.DIGEST)
+            auth.add_digest(args.user, args.password, token)
+        else:
+            auth.add_basic(GstRtspServer.RTSPAuth.make_basic(args.user, args.password), token)
         server.set_auth(auth)
         perms = GstRtspServer.RTSPPermissions()
         perms.add_role_from_structure(

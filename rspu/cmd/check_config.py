@@ -19,7 +19,9 @@ def main(args: argparse.Namespace) -> int:
         raise config.ConfigError("", "give a config file (or --explain for the defaults)")
     cfg = config.load(args.file) if args.file else config.Config()
     if args.explain:
-        print(config.explain(cfg), end="")
+        from ..service.redact import redact_text
+
+        print(redact_text(config.explain(cfg)), end="")  # source.url without its password
         return 0
     print(f"{args.file}: OK (site {cfg.site.id}, background {cfg.background.method})")
     return 0

@@ -154,6 +154,8 @@ class Health:
         elif kind == "disconnected":
             m.source_up.set(0)
             log.warning("camera disconnected %s", info_s)
+        elif kind == "down":  # the camera cannot be opened; the source logged why
+            m.source_up.set(0)
         elif kind == "reconnecting":
             m.source_up.set(0)
             log.debug("camera reconnecting %s", info_s)  # the source logs each attempt itself
@@ -215,6 +217,8 @@ class Health:
                 "frames_read": source.frames_read, "frames_dropped": source.frames_dropped,
                 "reconnects": source.reconnects, "stalls": n.stalls,
             }
+            if source.problem and source.state != "up":
+                snap["source"]["problem"] = source.problem
         else:
             snap["source"] = {"state": "connecting", "url": redact(self.source_url)}
         if self.bad_input and snap["source"]["state"] == "up":
@@ -224,8 +228,8 @@ class Health:
         if worker.state != "ready":
             problems.append(f"worker {worker.state}")
         if snap["source"]["state"] != "up":
-            problems.append(f"source {snap['source']['state']}"
-                            + (f": {self.bad_input}" if snap["source"]["state"] == "bad_input" else ""))
+            why = snap["source"].get("problem", "")
+            problems.append(f"source {snap['source']['state']}" + (f": {why}" if why else ""))
         if self.consecutive_failed >= FAILED_UNHEALTHY:
             problems.append(f"last {self.consecutive_failed} frames failed")
         snap["healthy"] = not problems

@@ -79,6 +79,7 @@ class SourceStats:
     last_frame_ns: int = 0  # capture_ns of the newest frame (0 = none yet)
     fps: float = 0.0  # EMA of the arrival rate
     url: str = ""  # redacted
+    problem: str = ""  # why the camera cannot be opened (rspu.service.probe), while it cannot
 
 
 def is_live_url(url: str) -> bool:
@@ -244,6 +245,7 @@ class Source:
             st = self._stats
             if st.state != "up":  # a frame arrived: the camera is up (files are "up" already)
                 st.state = "up"
+                st.problem = ""
             st.frames_read += 1
             st.last_frame_ns = capture_ns
             if self._last_mono:
@@ -565,14 +567,15 @@ class LiveSource(Source):
                 if self._down_since is None:
                     self._down_since = self._down_summary = now
                     self._down_attempts = 0
-                    log.warning("source %s: camera unreachable (%s); retrying every <= %.1f s "
-                                "(summary every %.0f s)", self.url, outcome, cfg.reconnect_max_s,
-                                SUMMARY_S)
+                    why = self._diagnose(outcome)
+                    log.warning("source %s: %s; retrying every <= %.1f s (summary every %.0f s)",
+                                self.url, why, cfg.reconnect_max_s, SUMMARY_S)
                 elif now - self._down_summary >= SUMMARY_S:
                     self._down_summary = now
-                    log.warning("source %s: camera still unreachable after %.0f s, %d attempts "
+                    why = self._diagnose(outcome)
+                    log.warning("source %s: camera still not open after %.0f s, %d attempts "
                                 "(last: %s)", self.url, now - self._down_since,
-                                self._down_attempts + 1, outcome)
+                                self._down_attempts + 1, why)
                 else:
                     log.debug("source %s: cannot connect (%s)", self.url, outcome)
                 self._down_attempts += 1
@@ -588,6 +591,18 @@ class LiveSource(Source):
             if self._stop.wait(delay):
                 break
         self._set_state("down")
+
+    def _diagnose(self, outcome: str) -> str:
+        """What is wrong, in words (401, host not found, refused, timeout: rspu.service.probe);
+        kept in the stats for the health JSON and sent as the "down" event's reason."""
+        from .probe import diagnose
+
+        d = diagnose(self.cfg.url, self.cfg.open_timeout_s)
+        text = d.text if d.reason != "open_failed" else f"camera unreachable ({outcome}: {d.text})"
+        with self._cond:
+            self._stats.problem = text
+        self._event("down", reason=d.reason, problem=text)
+        return text
 
     def _watch(self, s: _Session) -> str:
         """Wait for the session to end or stall. Returns its outcome."""
