@@ -70,7 +70,7 @@ class Pipeline:
         self.detector = BlobDetector(cfg.detection, self.cam.pixel_area_map, self.roi)
         self.localiser = Localiser(cfg.localisation, self.cam)
         self.tracker = Tracker(cfg.tracking)
-        self.interp = Interpreter(cfg, self.cam) if cfg.interpret.enabled else None
+        self.interp = Interpreter(cfg.interpret, cfg.detection, self.cam) if cfg.interpret.enabled else None
         self.travel = TravelLog(cfg.background.hold)
         self._hold: np.ndarray | None = None
         self._shape = shape

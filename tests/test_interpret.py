@@ -71,7 +71,7 @@ def test_queue_of_boxes_is_explained_by_as_many_vehicles():
     # the lane (a config polyline: queues are filled only along lanes the field knows)
     cfg = _cfg(chains=True, lanes=[[[-5.0, 12.0], [45.0, 12.0]]])
     cam = FisheyeCamera.from_config(cfg.camera)
-    it = Interpreter(cfg, cam)
+    it = Interpreter(cfg.interpret, cfg.detection, cam)
     # a queue of 6 cars, bumper to bumper (0.8-1.2 m gaps) along an eastbound lane 12 m north
     xs = [6.0, 11.6, 17.0, 22.7, 28.3, 33.8]
     truth = [(x, 12.0, 90.0, 4.5, 1.8, 1.5) for x in xs]
@@ -89,14 +89,14 @@ def test_queue_of_boxes_is_explained_by_as_many_vehicles():
     assert _match(found, truth, 0.3) >= 5, (found, dt)
     assert _match(found, truth, 0.5) == 6, (found, dt)
     # without a lane there, the same silhouette is not filled with a chain
-    it2 = Interpreter(_cfg(chains=True), cam)
+    it2 = Interpreter(_cfg(chains=True).interpret, cfg.detection, cam)
     assert len(it2.interpret(mask, None, [big], [], 0.0).detections) == 0
 
 
 def test_seeded_queue_keeps_track_ids():
     cfg = _cfg()
     cam = FisheyeCamera.from_config(cfg.camera)
-    it = Interpreter(cfg, cam)
+    it = Interpreter(cfg.interpret, cfg.detection, cam)
     xs = [-30.0, -24.5, -19.0, -13.4]
     truth = [(x, -4.0, 90.0, 4.5, 1.8, 1.5) for x in xs]
     mask = _box_mask(cam, truth)
@@ -115,7 +115,7 @@ def test_seeded_queue_keeps_track_ids():
 def test_seed_without_pixels_is_reported_gone_after_the_horizon():
     cfg = _cfg()
     cam = FisheyeCamera.from_config(cfg.camera)
-    it = Interpreter(cfg, cam)
+    it = Interpreter(cfg.interpret, cfg.detection, cam)
     p = Track(id=5, state="confirmed", x=10.0, y=3.0, vx=10.0, vy=0.0, cov=np.eye(2) * 0.1,
               length=4.5, width=1.8, heading_deg=90.0, speed_mps=10.0, stopped=False, first_t=0.0,
               last_t=0.0, hits=30, bbox=(0, 0, 1, 1))
@@ -132,7 +132,7 @@ def test_seed_without_pixels_is_reported_gone_after_the_horizon():
 def test_sun_direction_recovered_from_rendered_shadows():
     cfg = _cfg()
     cam = FisheyeCamera.from_config(cfg.camera)
-    it = Interpreter(cfg, cam)
+    it = Interpreter(cfg.interpret, cfg.detection, cam)
     sun = np.array([-0.452, -0.646, 0.616])  # azimuth 215 deg, elevation 38 deg
     d = -sun[:2] / sun[2]
     est = SunEstimator(min_vehicles=3)
@@ -172,10 +172,10 @@ def test_lane_field_learns_a_heading():
 def test_interpreter_state_round_trips():
     cfg = _cfg()
     cam = FisheyeCamera.from_config(cfg.camera)
-    it = Interpreter(cfg, cam)
+    it = Interpreter(cfg.interpret, cfg.detection, cam)
     it.lanes.add(3.0, 4.0, 45.0, 10.0)
     st = it.state()
-    it2 = Interpreter(cfg, cam)
+    it2 = Interpreter(cfg.interpret, cfg.detection, cam)
     assert it2.load_state(st)
     assert it2.lanes.axis(3.0, 4.0) == it.lanes.axis(3.0, 4.0)
     assert not it2.load_state({"version": 99})

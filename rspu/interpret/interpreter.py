@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 
 from ..camera import FisheyeCamera
-from ..config import Config
+from ..config import DetectionConfig, InterpretConfig
 from ..objects import Blob, Detection, Track
 from .hypothesis import CLASSES, Hyp, class_for
 from .lanes import LaneField
@@ -48,11 +48,13 @@ LANE_MIN_VOTES = 5.0  # a lane cell is known once this many moving tracks voted 
 
 
 class Interpreter:
-    def __init__(self, cfg: Config, camera: FisheyeCamera) -> None:
-        self.cfg = cfg
-        self.icfg = ic = cfg.interpret
+    def __init__(self, ic: InterpretConfig, detection: DetectionConfig,
+                 camera: FisheyeCamera) -> None:
+        """``detection``: the size limits a fitted vehicle must respect (``[detection]``)."""
+        self.icfg = ic
+        self.dcfg = detection
         self.cam = camera
-        self.rs = RoadRaster(camera, ic.cell_m, ic.range_m, (cfg.camera.height, cfg.camera.width))
+        self.rs = RoadRaster(camera, ic.cell_m, ic.range_m, (camera.height, camera.width))
         self.lanes = LaneField(camera.pole_foot, ic.range_m)
         for pl in ic.lanes:
             self.lanes.add_polyline(pl)
@@ -115,7 +117,7 @@ class Interpreter:
             elif self.icfg.dark_vehicles and self._label_near(lab, p.x, p.y) == SHADOW:
                 orphans.append(p)
                 self._ev[p.id] = t
-        dc = self.cfg.detection
+        dc = self.dcfg
         out: list[Detection] = []
         res = InterpretResult(out)
         fast_iso: list[tuple[Detection, Track]] = []
@@ -200,7 +202,7 @@ class Interpreter:
                          ic.yaw_cost, lane_yaw=lambda px, py: None, member=member)
         hs = [self._seed(p) for p in seeds]
         for d in dets:  # fast-path footprints away from every seed start as free hypotheses
-            if d.length > self.cfg.detection.max_length_m or d.width > self.cfg.detection.max_width_m:
+            if d.length > self.dcfg.max_length_m or d.width > self.dcfg.max_width_m:
                 continue
             if any(math.hypot(d.x - g.x, d.y - g.y) < 0.5 * (g.L + 2.0) for g in hs):
                 continue

@@ -1,26 +1,15 @@
-"""``[interpret]``: the scene interpreter's settings (rspu.interpret).
-
-Its own file so the config module gains two lines only; the section is nested into
-``rspu.config.Config`` as ``interpret``.
-"""
+"""``[interpret]``: the scene interpreter's settings (rspu.interpret)."""
 
 from __future__ import annotations
 
 from typing import Annotated
 
-from msgspec import Meta, Struct, field
+from msgspec import Meta, field
 
-Pos = Annotated[float, Meta(gt=0.0)]
-NonNeg = Annotated[float, Meta(ge=0.0)]
-Unit = Annotated[float, Meta(ge=0.0, le=1.0)]
-PosInt = Annotated[int, Meta(ge=1)]
+from .base import NonNeg, Pos, PosInt, Section, Unit, doc
 
 
-def doc(text: str) -> Meta:
-    return Meta(description=text)
-
-
-class InterpretConfig(Struct, forbid_unknown_fields=True, frozen=True, kw_only=True):
+class InterpretConfig(Section):
     """Scene interpreter: merged regions -> the vehicles that explain them (rspu.interpret)."""
 
     enabled: Annotated[bool, doc("run the interpreter between detection and tracking (off by "
