@@ -142,7 +142,8 @@ def load_tracks(path: str | Path) -> dict[int, HypFrame]:
 
 
 def pole_foot_from_site(site_toml: str | Path) -> tuple[float, float]:
-    from . import camera, config
+    from . import config
+    from .geometry import camera
 
     cfg = config.load(site_toml)
     pf = camera.FisheyeCamera.from_config(cfg.camera).pole_foot

@@ -21,13 +21,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .camera import FisheyeCamera
 from .config import Config
-from .geo import LocalFrame
+from .geometry.camera import FisheyeCamera
+from .geometry.geo import LocalFrame
+from .geometry.roi import build_roi
 from .interpret.interpreter import Interpreter
 from .messages import TrackBatch, TrackObject
 from .objects import Blob, Detection, Track
-from .roi import build_roi
 from .track.tracker import Tracker
 from .track.travel import TravelLog
 from .vision.background import make_background

@@ -7,7 +7,7 @@ import math
 import cv2
 import numpy as np
 
-from rspu.camera import FisheyeCamera
+from rspu.geometry.camera import FisheyeCamera
 
 
 def box_corners(x: float, y: float, heading_deg: float, L: float, W: float, H: float) -> np.ndarray:

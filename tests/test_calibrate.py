@@ -13,8 +13,8 @@ import pytest
 from rspu import cli, config
 from rspu.calib import gcp, intrinsics, pose, synth
 from rspu.calib.tomledit import set_table_keys
-from rspu.camera import FisheyeCamera
-from rspu.geo import LocalFrame
+from rspu.geometry.camera import FisheyeCamera
+from rspu.geometry.geo import LocalFrame
 
 
 def _case(seed, n=None, noise=1.0, z_sd=0.0):

@@ -5,13 +5,12 @@ import math
 import cv2
 import numpy as np
 import pytest
+from boxes import make_camera
 from pyproj import Geod
 
-from rspu.camera import FisheyeCamera
 from rspu.config import Config
-from rspu.geo import LocalFrame
-
-from boxes import make_camera
+from rspu.geometry.camera import FisheyeCamera
+from rspu.geometry.geo import LocalFrame
 
 
 @pytest.mark.parametrize("yaw,tilt,D", [(0, 0, (0, 0, 0, 0)), (37, 3.5, (0.05, -0.01, 0.002, -0.0003)),

@@ -11,7 +11,8 @@ from hypothesis import strategies as st
 
 from rspu.messages import TrackBatch, TrackObject
 from rspu.v2x import cpm
-from rspu.v2x.bench import random_tracks, run as bench_run
+from rspu.v2x.bench import random_tracks
+from rspu.v2x.bench import run as bench_run
 from rspu.v2x.decode import decode
 from rspu.v2x.rules import CpmGenerator, GenerationRules
 from rspu.v2x.spec import spec
@@ -185,7 +186,7 @@ def test_reference_quantisation_is_compensated():
     """Offsets are relative to the transmitted (1e-7 degree) reference: ref + offset = truth."""
     lat, lon = 48.1234567891, 11.5678901234  # more digits than the CPM carries
     e = cpm.CpmEncoder(station_id=1, latitude=lat, longitude=lon, altitude_m=500.0)
-    from rspu.geo import LocalFrame
+    from rspu.geometry.geo import LocalFrame
 
     frame = LocalFrame(lat, lon, 500.0)
     objs = [track(1, x_m=30.0, y_m=-20.0), track(2, x_m=-5.0, y_m=44.4)]

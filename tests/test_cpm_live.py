@@ -14,14 +14,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 import zenoh
+from test_daemon import REPO, free_port, scrape, start_daemon, stop_daemon, wait_for, write_config
+from zenoh_fixture import zconf
 
-from rspu.geo import LocalFrame
+from rspu.geometry.geo import LocalFrame
 from rspu.messages import from_msgpack
 from rspu.v2x.cpm import timestamp_its
 from rspu.v2x.decode import decode
 from rspu.v2x.publisher import ENCODING_NAME
-from test_daemon import REPO, free_port, scrape, start_daemon, stop_daemon, wait_for, write_config
-from zenoh_fixture import zconf
 
 SITE = "cpm1"
 

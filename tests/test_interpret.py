@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 
 from rspu import config as config_mod
-from rspu.camera import FisheyeCamera
+from rspu.geometry.camera import FisheyeCamera
 from rspu.interpret.interpreter import Interpreter
 from rspu.interpret.lanes import LaneField
 from rspu.interpret.raster import SHADOW, VEHICLE, rect_corners

@@ -36,7 +36,7 @@ def test_demo_help_documents_every_option_with_defaults():
 
 
 def test_preview_labels_drawn_once_and_a_legend():
-    from rspu.camera import FisheyeCamera
+    from rspu.geometry.camera import FisheyeCamera
     from rspu.messages import TrackBatch
     from rspu.service.preview import annotate
 

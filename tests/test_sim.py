@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from rspu import config
-from rspu.camera import FisheyeCamera
 from rspu.cmd import simulate as simulate_cmd
+from rspu.geometry.camera import FisheyeCamera
 from rspu.sim import export as cli
 from rspu.sim import presets
 from rspu.sim.render import SCORED_RANGE_M

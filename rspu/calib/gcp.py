@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..geo import LocalFrame
+from ..geometry.geo import LocalFrame
 
 
 class GcpError(ValueError):

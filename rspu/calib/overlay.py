@@ -13,7 +13,7 @@ import math
 import cv2
 import numpy as np
 
-from ..camera import FisheyeCamera
+from ..geometry.camera import FisheyeCamera
 
 GRID = (0, 200, 255)
 GRID10 = (0, 255, 255)

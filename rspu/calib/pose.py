@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 from scipy.optimize import least_squares
 
-from ..camera import FisheyeCamera
+from ..geometry.camera import FisheyeCamera
 from .gcp import GcpError
 
 CHI2_2DOF_P001 = math.sqrt(13.815510557964274)  # sqrt(chi2.ppf(0.999, 2)) = 3.717

@@ -7,7 +7,7 @@ import math
 import cv2
 import numpy as np
 
-from ..camera import FisheyeCamera
+from ..geometry.camera import FisheyeCamera
 
 
 def look_down_rotation(yaw_deg: float, tilt_deg: float, tilt_dir_deg: float) -> np.ndarray:

@@ -114,7 +114,7 @@ def update_camera_keys(src: str | Path, values: dict, out: str | Path | None = N
 def _pose(args: argparse.Namespace) -> int:
     from ..calib.gcp import read_gcps
     from ..calib.pose import CHI2_2DOF_P001, ground_uncertainty, site_checks, solve_pose, yaw_deg
-    from ..geo import LocalFrame
+    from ..geometry.geo import LocalFrame
 
     cfg = config.load(args.config, site=False)
     g = read_gcps(args.gcps, cfg.site)
@@ -242,7 +242,7 @@ def _check(args: argparse.Namespace) -> int:
     from ..calib.gcp import read_gcps
     from ..calib.overlay import draw_overlay
     from ..calib.pose import yaw_deg
-    from ..camera import FisheyeCamera
+    from ..geometry.camera import FisheyeCamera
 
     cfg = config.load(args.config, site=False)
     cam = FisheyeCamera.from_config(cfg.camera)

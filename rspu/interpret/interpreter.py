@@ -24,8 +24,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ..camera import FisheyeCamera
 from ..config import DetectionConfig, InterpretConfig
+from ..geometry.camera import FisheyeCamera
 from ..objects import Blob, Detection, Track
 from .hypothesis import CLASSES, Hyp, class_for
 from .lanes import LaneField

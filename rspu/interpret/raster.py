@@ -18,7 +18,7 @@ import math
 import cv2
 import numpy as np
 
-from ..camera import FisheyeCamera
+from ..geometry.camera import FisheyeCamera
 
 BG, SHADOW, VEHICLE = 0, 1, 2
 _SHIFT = 2  # fillConvexPoly sub-cell precision (1/4 cell)

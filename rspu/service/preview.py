@@ -12,7 +12,7 @@ import math
 import cv2
 import numpy as np
 
-from ..camera import FisheyeCamera
+from ..geometry.camera import FisheyeCamera
 from ..io.images import write_image_atomic
 from ..messages import TrackBatch
 

@@ -22,7 +22,7 @@ import msgspec
 import numpy as np
 
 from .. import config
-from ..geo import LocalFrame
+from ..geometry.geo import LocalFrame
 from . import presets
 from .render import SCORED_RANGE_M, Renderer, camera_pose, make_camera, sun_vector
 from .scene import CLASSES, Traffic, compass_deg, luma

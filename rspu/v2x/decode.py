@@ -111,7 +111,7 @@ def add_wgs84(cpm: DecodedCpm) -> None:
     """Fill each object's lat/lon: the reference position + its East/North offsets."""
     import numpy as np
 
-    from ..geo import LocalFrame
+    from ..geometry.geo import LocalFrame
 
     frame = LocalFrame(cpm.latitude, cpm.longitude, cpm.altitude_m or 0.0)
     e = np.array([o.x_m for o in cpm.objects])

@@ -21,8 +21,8 @@ import math
 import cv2
 import numpy as np
 
-from ..camera import FisheyeCamera
 from ..config import LocalisationConfig
+from ..geometry.camera import FisheyeCamera
 from ..objects import Blob, Detection
 
 

@@ -18,7 +18,7 @@ from functools import cached_property
 import cv2
 import numpy as np
 
-from .config import CameraConfig
+from ..config import CameraConfig
 
 
 @dataclass(frozen=True, eq=False)

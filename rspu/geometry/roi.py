@@ -9,8 +9,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from ..config import ConfigError, RoiConfig
 from .camera import FisheyeCamera
-from .config import ConfigError, RoiConfig
 
 
 def _poly_enu_to_px(cam: FisheyeCamera, poly: list[list[float]], step_m: float = 0.5) -> np.ndarray:
@@ -26,7 +26,7 @@ def _poly_enu_to_px(cam: FisheyeCamera, poly: list[list[float]], step_m: float =
     return np.round(uv).astype(np.int32)
 
 
-def build_roi(cfg: Roi, cam: FisheyeCamera) -> np.ndarray:
+def build_roi(cfg: RoiConfig, cam: FisheyeCamera) -> np.ndarray:
     """uint8 0/255 mask of camera size."""
     m = cam.valid_mask(cfg.max_range_m)
     if cfg.polygons_px or cfg.polygons_enu:
