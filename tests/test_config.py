@@ -104,15 +104,15 @@ def test_moved_key_names_its_new_place(tmp_path, capsys, old, new):
 
 
 def test_cached_scene_with_an_old_site_toml_is_migrated_not_rendered_again(tmp_path):
-    from rspu.cmd import scenes
+    from rspu.sim import cache
 
     d = tmp_path / "scene-default-60s-seed1"
     d.mkdir()
     (d / "video.mp4").write_bytes(b"")
     (d / "gt.jsonl").write_text("")
     (d / "site.toml").write_text('fps = 12.0\n\n[site]\nid = "sim-default"\n')
-    assert scenes.usable(d)
+    assert cache.usable(d)
     cfg = config.load(d / "site.toml", site=False)  # a generated scene, not a site config
     assert cfg.source.fps == 12.0 and cfg.site.id == "sim-default"
     (d / "site.toml").write_text("[site]\nnosuchkey = 1\n")
-    assert not scenes.usable(d)
+    assert not cache.usable(d)

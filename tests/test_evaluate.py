@@ -11,7 +11,9 @@ import numpy as np
 import pytest
 
 from rspu import cli, config, messages
-from rspu import evaluate as ev
+from rspu.eval.inputs import GtFrame, HypFrame
+from rspu.eval.pixels import cdnet_ratios
+from rspu.eval.tracking import EvalParams, evaluate_tracking
 
 # ------------------------------------------------------------------------------ fixtures
 
@@ -364,13 +366,13 @@ def test_bad_inputs_exit_2(tmp_path):
 
 
 def test_cdnet_ratio_formulas():
-    r = ev.cdnet_ratios(tp=30, fp=10, tn=50, fn=10)
+    r = cdnet_ratios(tp=30, fp=10, tn=50, fn=10)
     assert r["fnr"] == pytest.approx(10 / 40)  # FN / (TP + FN), not the thesis' FN / (FP + TN)
     assert r["fpr"] == pytest.approx(10 / 60)
     assert r["specificity"] == pytest.approx(50 / 60)
     assert r["pwc"] == pytest.approx(20.0)
     assert r["f_measure"] == pytest.approx(0.75)
-    assert ev.cdnet_ratios(0, 0, 5, 0)["f_measure"] is None
+    assert cdnet_ratios(0, 0, 5, 0)["f_measure"] is None
 
 
 # --------------------------------------------------------------------- end to end + plot
@@ -412,10 +414,10 @@ def test_speed_1200_frames(tmp_path):
         ids = np.arange(k // 40, k // 40 + 30)
         a, r = rng.uniform(0, 2 * np.pi, 30), 50 * np.sqrt(rng.uniform(0, 1, 30))
         xy = np.stack([r * np.cos(a), r * np.sin(a)], 1)
-        gt[k] = ev.GtFrame(k, ids, xy, np.full(30, 500.0), np.full(30, 5.0), np.zeros(30))
-        hyp[k] = ev.HypFrame(k, ids + 1000, xy + rng.normal(0, 0.5, (30, 2)))
+        gt[k] = GtFrame(k, ids, xy, np.full(30, 500.0), np.full(30, 5.0), np.zeros(30))
+        hyp[k] = HypFrame(k, ids + 1000, xy + rng.normal(0, 0.5, (30, 2)))
     t0 = time.perf_counter()
-    r = ev.evaluate_tracking(gt, hyp, ev.EvalParams())
+    r = evaluate_tracking(gt, hyp, EvalParams())
     assert time.perf_counter() - t0 < 5.0
     assert r["gt"] == 36000 and r["mota"] > 0.9 and not math.isnan(r["idf1"])
 

@@ -11,8 +11,11 @@ import numpy as np
 import pytest
 from test_evaluate import run_cli, write_scene
 
-from rspu import config, measure
-from rspu import evaluate as ev
+from rspu import config
+from rspu.eval import measure
+from rspu.eval.inputs import load_gt, load_tracks
+from rspu.eval.report import format_whole_steady
+from rspu.eval.tracking import EvalParams, evaluate_whole_and_steady, steady_first_seq
 from rspu.sim import export as sim_cli
 from rspu.sim import presets
 from rspu.sim.render import camera_pose, make_camera
@@ -151,22 +154,22 @@ def test_steady_state_split(tmp_path):
     # vehicle 2 is found only from 55 s on; vehicle 1 always
     tracks = [[(1, 5.0, 0.0)] + ([(2, -20.0, 8.0)] if k >= 550 else []) for k in range(n)]
     d, tp = write_scene(tmp_path / "s", gt, tracks)
-    g, h = ev.load_gt(d / "gt.jsonl"), ev.load_tracks(tp)
-    assert ev.steady_first_seq(g, 60.0) == 600
-    ws = ev.evaluate_whole_and_steady(g, h, ev.EvalParams(), 60.0, fps)
+    g, h = load_gt(d / "gt.jsonl"), load_tracks(tp)
+    assert steady_first_seq(g, 60.0) == 600
+    ws = evaluate_whole_and_steady(g, h, EvalParams(), 60.0, fps)
     assert ws["whole"]["frames"] == n and ws["steady"]["frames"] == 100
     assert ws["whole"]["mota"] == pytest.approx(1 - 550 / 1400)
     assert ws["steady"]["mota"] == 1.0 and ws["steady"]["params"]["first_seq"] == 600
     # a clip shorter than the split has no steady state
     short = {s: f for s, f in g.items() if s < 500}
-    assert ev.evaluate_whole_and_steady(short, h, ev.EvalParams(), 60.0, fps)["steady"] is None
+    assert evaluate_whole_and_steady(short, h, EvalParams(), 60.0, fps)["steady"] is None
     # rspu eval prints and writes both
     rc, res = run_cli(tmp_path, "--gt", str(d), "--tracks", str(tp))
     assert rc == 0 and res["steady"]["first_seq"] == 600
     assert res["steady"]["tracking"]["mota"] == 1.0
     assert res["summary"]["whole"]["mota"] == pytest.approx(1 - 550 / 1400)
     assert res["summary"]["steady"]["mota"] == 1.0
-    txt = ev.format_whole_steady(res)
+    txt = format_whole_steady(res)
     assert "whole clip" in txt and "from 60 s" in txt
 
 

@@ -13,7 +13,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def test_eval_plot_without_matplotlib_exits_2_with_the_install_hint(monkeypatch, capsys, tmp_path):
-    from rspu import evaluate
+    from rspu.cmd import eval as evaluate
 
     monkeypatch.setitem(sys.modules, "matplotlib", None)  # as after a plain `pip install .`
     called = []

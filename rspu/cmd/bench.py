@@ -4,11 +4,11 @@ Speed claims are ratios within one run: every method sees the same decoded frame
 the same process, one after the other, and the table shows accuracy (CLEAR-MOT in metres,
 position error, stopped/moving recall, pixel F-measure) next to per-stage medians and p95.
 A second table puts the whole clip next to the steady state (from 60 s; clips are 120 s by
-default for that) with the recall by class of difficulty (rspu.evaluate). ``--oracle gt-masks``
+default for that) with the recall by class of difficulty (rspu.eval.tracking). ``--oracle gt-masks``
 adds a run with the ground-truth vehicle masks in place of the background model (and
 ``gt-footprints`` with the true footprints in place of detection too): the ceiling of each part.
 ``--suite unseen --n 3`` renders random sites (seeds 101..) nobody tuned on and prints one table
-(rspu.measure).
+(rspu.eval.measure).
 """
 
 from __future__ import annotations
@@ -23,31 +23,19 @@ import cv2
 import numpy as np
 
 from .. import config as config_mod
-from .. import measure
 from ..config import BackgroundConfig, Config
+from ..eval import measure
+from ..eval.report import format_summary
+from ..eval.variants import VARIANTS
 from ..io.frames import decode_all
+from ..io.progress import Progress
 from ..pipeline import Pipeline
+from ..sim import cache
 from ..vision.background import make_background
-from . import scenes
 from .offline import process_frames
-from .progress import Progress
 
 STAGES = ("decode", "background", "detection", "interpret", "tracking", "geo", "learn",
           "encode")
-
-# name -> config overrides (section -> fields)
-VARIANTS: dict[str, dict[str, dict]] = {
-    "cascade": {"background": {"method": "cascade"}},
-    "mog2": {"background": {"method": "mog2"}},
-    "knn": {"background": {"method": "knn"}},
-    # what a stock OpenCV pipeline does: MOG2, blob centroid ray-cast, no splitting
-    "stock": {"background": {"method": "mog2"}, "localisation": {"method": "centroid"},
-              "detection": {"split_merged": False}},
-    "thesis": {"background": {"method": "cascade"}, "localisation": {"method": "chassis"}},
-    # the cascade with the scene interpreter (off by default; before/after in one run)
-    "interp": {"background": {"method": "cascade"}, "interpret": {"enabled": True}},
-}
-
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_mutually_exclusive_group()
@@ -102,20 +90,8 @@ def run_variant(cfg: Config, frames: list[np.ndarray], decode_s: list[float],
             "fps_with_decode": len(frames) / (t_all + dec) if t_all else 0.0}
 
 
-def score(scene: Path, out_dir: Path, steady_from_s: float = measure.STEADY_FROM_S) -> dict:
-    """``tracking`` and ``pixels`` of the whole clip, ``steady`` and ``summary`` rows."""
-    if not (scene / "gt.jsonl").exists():
-        from ..evaluate import pixel_metrics
-
-        return {"pixels": pixel_metrics(scene, out_dir / "masks")} \
-            if (scene / "groundtruth").is_dir() else {}
-    return measure.score_scene(scene, out_dir, steady_from_s)
-
-
 def format_steady_table(rows: dict[str, dict], steady_from_s: float) -> str:
     """Whole clip next to the steady state, with the recall by difficulty class."""
-    from ..evaluate import format_summary
-
     lines: list[tuple[str, dict]] = []
     for name, r in rows.items():
         s = r.get("summary")
@@ -180,7 +156,7 @@ def main(args: argparse.Namespace) -> int:
             return 2
     if args.suite:
         return main_suite(args, methods)
-    scene = Path(args.scene) if args.scene else scenes.scene(args.preset, args.seconds, args.seed)
+    scene = Path(args.scene) if args.scene else cache.scene(args.preset, args.seconds, args.seed)
     cfg = config_mod.load(scene / "site.toml", site=False)
     frames, dec = decode_all(scene / "video.mp4", args.max_frames)
     if not frames:
@@ -196,13 +172,13 @@ def main(args: argparse.Namespace) -> int:
         for m in methods:
             out = root / m
             r = run_variant(config_mod.with_overrides(cfg, VARIANTS[m]), frames, dec, out, m)
-            r.update(score(scene, out, args.steady_from) if args.max_frames == 0 else {})
+            r.update(measure.score_run(scene, out, args.steady_from) if args.max_frames == 0 else {})
             rows[m] = r
         for o in args.oracle:  # the same pipeline with one part replaced by the ground truth
             out = root / f"oracle-{o}"
             info = measure.run_scene(scene, out, oracle=o, max_frames=args.max_frames)
             r = {"fps_core": info.fps, "oracle": o}
-            r.update(score(scene, out, args.steady_from) if args.max_frames == 0 else {})
+            r.update(measure.score_run(scene, out, args.steady_from) if args.max_frames == 0 else {})
             rows[f"oracle:{o}"] = r
         try:
             rows_bg = bench_background(frames[: min(len(frames), 150)], cfg.background)

@@ -17,7 +17,7 @@ import threading
 from pathlib import Path
 
 from .. import config as config_mod
-from . import scenes
+from ..sim import cache
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -31,7 +31,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--zenoh-listen", default="tcp/127.0.0.1:7447",
                    help="Zenoh endpoint the demo listens on (`rspu echo demo-...` connects here)")
     p.add_argument("--metrics", default="127.0.0.1:9108", help="HOST:PORT, empty to disable")
-    p.add_argument("--cache", default=str(scenes.cache_root()),
+    p.add_argument("--cache", default=str(cache.cache_root()),
                    help="where generated scenes are kept and reused (clip, ground truth, "
                         "site.toml, learned background); delete a folder to render it again")
     p.add_argument("--cpm", action="store_true",
@@ -51,7 +51,7 @@ def demo_config(scene: Path, zenoh_listen: str, metrics: str) -> config_mod.Conf
 
 
 def main(args: argparse.Namespace) -> int:
-    scene = scenes.scene(args.preset, args.seconds, args.seed, prefix="demo",
+    scene = cache.scene(args.preset, args.seconds, args.seed, prefix="demo",
                          root=Path(args.cache), announce="demo")
     cfg = demo_config(scene, args.zenoh_listen, args.metrics)
     if args.cpm:

@@ -1,6 +1,146 @@
-"""``rspu eval``: score tracks and masks against ground truth. The scoring library
-(rspu.evaluate) carries its own command line, so that it stays one file."""
+"""``rspu eval``: score tracks (CLEAR-MOT, IDF1, ground error) and masks (CDnet) against truth.
 
-from ..evaluate import add_arguments, main
+The scoring is the library :mod:`rspu.eval` (``tracking``, ``pixels``, ``report``); this module
+is its command line: the options, the input checks and the report, JSON and plot it writes."""
 
-__all__ = ["add_arguments", "main"]
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .. import config
+from ..eval.inputs import EvalError, load_gt, load_tracks, pole_foot_from_site
+from ..eval.pixels import pixel_metrics
+from ..eval.report import format_report, format_whole_steady, summary_row
+from ..eval.tracking import EvalParams, evaluate_whole_and_steady
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--gt", required=True, metavar="DIR",
+                   help="scene directory: gt.jsonl + site.toml (tracking) and/or groundtruth/"
+                        "gt%%06d.png, ROI.bmp, temporalROI.txt (pixels; a CDnet folder works)")
+    p.add_argument("--tracks", metavar="FILE", help="rspu.tracks/1 JSON lines (rspu replay)")
+    p.add_argument("--masks", metavar="DIR", help="predicted masks bin%%06d.png (1-based, 0/255)")
+    p.add_argument("--plot", metavar="PNG", help="write a figure (trajectories, error by range)")
+    p.add_argument("--json", metavar="FILE", help="write every number as JSON")
+    p.add_argument("--site", metavar="TOML", help="camera config for the pole foot "
+                   "(default DIR/site.toml; without one the ENU origin is used)")
+    p.add_argument("--range", type=float, default=60.0, dest="range_m", metavar="M",
+                   help="score GT vehicles within this ground distance of the pole foot "
+                        "(default 60, as the thesis); farther ones are don't-care")
+    p.add_argument("--gate", type=float, default=3.0, dest="gate_m", metavar="M",
+                   help="largest GT-track distance that can be a match (default 3)")
+    p.add_argument("--min-visible-px", type=float, default=30.0, metavar="N",
+                   help="score only GT vehicles with at least N visible pixels after occlusion "
+                        "(default 30): a car hidden behind a bus, or a sliver at the image edge, "
+                        "cannot be detected from the image; it is don't-care (finding it is no "
+                        "TP, missing it is no FN, a track on it is no FP)")
+    p.add_argument("--stopped-s", type=float, default=10.0, metavar="S",
+                   help="a GT vehicle stopped for at least S seconds counts as stopped (default 10)")
+    p.add_argument("--moving-mps", type=float, default=1.0, metavar="V",
+                   help="a GT vehicle at least this fast counts as moving (default 1.0)")
+    p.add_argument("--first-seq", type=int, default=0, metavar="N",
+                   help="score tracking from 0-based frame N on (e.g. skip background warm-up)")
+    p.add_argument("--steady-from", type=float, default=60.0, metavar="S",
+                   help="also score the steady state, from S seconds of the clip on (default "
+                        "60; 0 = off), and print it next to the whole clip")
+    p.add_argument("--dark-luma", type=float, default=50.0, metavar="L",
+                   help="difficulty class 'dark': paint luma below L (default 50)")
+    p.add_argument("--long-shadow-m", type=float, default=5.0, metavar="M",
+                   help="difficulty class 'long shadow': cast shadow longer than M (default 5)")
+    p.add_argument("--far-m", type=float, default=40.0, metavar="M",
+                   help="difficulty class 'far': farther than M from the pole foot (default 40)")
+
+
+def main(args: argparse.Namespace) -> int:
+    if args.plot:  # check before the (long) scoring, not after it
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            print("rspu eval: --plot needs matplotlib, which is an optional extra: "
+                  "pip install 'rspu[eval]' (or pip install matplotlib)", file=sys.stderr)
+            return 2
+    try:
+        res = run_eval(args)
+    except EvalError as e:
+        print(f"rspu eval: {e}", file=sys.stderr)
+        return 2
+    print(format_report(res))
+    ws = format_whole_steady(res)
+    if ws:
+        print("\n" + ws)
+    if args.json:
+        Path(args.json).write_text(json.dumps(public_result(res), indent=2) + "\n")
+    if args.plot:
+        from ..eval.plot import plot
+
+        plot(res, Path(args.gt), args.plot)
+    return 0
+
+
+def run_eval(args: argparse.Namespace) -> dict:
+    gt_dir = Path(args.gt)
+    if not gt_dir.is_dir():
+        raise EvalError(f"--gt {gt_dir}: not a directory")
+    if not args.tracks and not args.masks:
+        raise EvalError("nothing to score: give --tracks and/or --masks")
+    res: dict = {"gt_dir": str(gt_dir)}
+    if args.tracks:
+        gt_file = gt_dir / "gt.jsonl"
+        if not gt_file.exists():
+            raise EvalError(f"--tracks needs {gt_file}, which does not exist")
+        if not Path(args.tracks).exists():
+            raise EvalError(f"--tracks {args.tracks}: no such file")
+        site = Path(args.site) if args.site else gt_dir / "site.toml"
+        if site.exists():
+            pf = pole_foot_from_site(site)
+        elif args.site:
+            raise EvalError(f"--site {site}: no such file")
+        else:
+            print(f"rspu eval: warning: no {site}; using the ENU origin as the pole foot",
+                  file=sys.stderr)
+            pf = (0.0, 0.0)
+        params = EvalParams(range_m=args.range_m, gate_m=args.gate_m,
+                            min_visible_px=args.min_visible_px, stopped_s=args.stopped_s,
+                            moving_mps=args.moving_mps, pole_foot=pf, first_seq=args.first_seq,
+                            dark_luma=getattr(args, "dark_luma", 50.0),
+                            long_shadow_m=getattr(args, "long_shadow_m", 5.0),
+                            far_m=getattr(args, "far_m", 40.0))
+        fps = None
+        if site.exists():
+            fps = float(config.load(site).source.fps)
+        ws = evaluate_whole_and_steady(load_gt(gt_file), load_tracks(args.tracks), params,
+                                       getattr(args, "steady_from", 0.0), fps)
+        res["tracking"] = ws["whole"]
+        if ws["steady_from_s"] > 0:
+            res["steady"] = {"from_s": ws["steady_from_s"], "first_seq": ws["steady_first_seq"],
+                             "tracking": ws["steady"]}
+    if args.masks:
+        if not Path(args.masks).is_dir():
+            raise EvalError(f"--masks {args.masks}: not a directory")
+        if not (gt_dir / "groundtruth").is_dir():
+            raise EvalError(f"--masks needs {gt_dir / 'groundtruth'}, which does not exist")
+        res["pixels"] = pixel_metrics(gt_dir, args.masks)
+        st = res.get("steady")
+        if st and st.get("first_seq") is not None:
+            res["steady"]["pixels"] = pixel_metrics(
+                gt_dir, args.masks, (st["first_seq"] + 1, res["pixels"]["last"]))
+    return res
+
+
+def public_result(res: dict) -> dict:
+    """The result without the private plot data."""
+    out = dict(res)
+    if "tracking" in out:
+        out["tracking"] = {k: v for k, v in out["tracking"].items() if not k.startswith("_")}
+    if out.get("steady"):
+        st = dict(out["steady"])
+        if st.get("tracking"):
+            st["tracking"] = {k: v for k, v in st["tracking"].items() if not k.startswith("_")}
+        out["steady"] = st
+        out["summary"] = {"whole": summary_row(out.get("tracking"), out.get("pixels")),
+                          "steady": summary_row(st.get("tracking"), st.get("pixels"))
+                          if st.get("first_seq") is not None else None}
+    return out

@@ -24,7 +24,7 @@ import msgspec
 import numpy as np
 
 from .. import config as config_mod
-from . import scenes
+from ..sim import cache
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -68,8 +68,8 @@ def measure(video: Path, cfg: config_mod.Config, seconds: float, skip: int, work
     """Run the daemon on ``video`` for ``seconds`` and return the subscriber's numbers."""
     import zenoh
 
+    from ..io.progress import Progress
     from ..messages import TrackBatch
-    from .progress import Progress
 
     zp, sp, mp = _free_port(), _free_port(), _free_port()
     run = config_mod.with_overrides(cfg, {
@@ -150,7 +150,7 @@ def main(args: argparse.Namespace) -> int:
             return 2
         cfg_path = Path(args.config)
     else:
-        scene = scenes.scene(args.preset, 60.0, 1)
+        scene = cache.scene(args.preset, 60.0, 1)
         video, cfg_path = scene / "video.mp4", Path(args.config or scene / "site.toml")
     if not video.exists():
         print(f"rspu latency: {video}: no such file", file=sys.stderr)

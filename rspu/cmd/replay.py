@@ -18,10 +18,10 @@ import numpy as np
 from .. import config as config_mod
 from ..config import Config
 from ..io.frames import frame_count, iter_frames
+from ..io.progress import Progress
 from ..io.start import start_background
 from ..pipeline import Pipeline
 from .offline import process_frames
-from .progress import Progress
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -23,10 +23,10 @@ import msgspec
 import numpy as np
 
 from .. import config as config_mod
-from ..cmd.bench import score
-from ..cmd.scenes import scene as scene_dir
+from ..eval.measure import score_run
 from ..messages import to_json
 from ..pipeline import Pipeline
+from ..sim.cache import scene as scene_dir
 from .raster import rect_corners
 
 
@@ -86,12 +86,14 @@ def ceiling(scene: Path, interpret: bool, out: Path, max_frames: int = 0, truth:
             f.write(to_json(res.batch) + b"\n")
             cv2.imwrite(str(out / "masks" / f"bin{seq + 1:06d}.png"), res.mask)
     if max_frames:
-        from ..evaluate import EvalParams, evaluate_tracking, load_gt, load_tracks, pole_foot_from_site
+        from ..eval.inputs import load_gt, load_tracks, pole_foot_from_site
+        from ..eval.tracking import EvalParams, evaluate_tracking
+
         gt = {k: v for k, v in load_gt(scene / "gt.jsonl").items() if k < max_frames}
         p = EvalParams(pole_foot=pole_foot_from_site(scene / "site.toml"))
         r = {"tracking": evaluate_tracking(gt, load_tracks(out / "tracks.jsonl"), p)}
     else:
-        r = score(scene, out)
+        r = score_run(scene, out)
     r["interpret_ms_mean"] = 1000.0 * float(np.mean(ti)) if ti else 0.0
     return r
 

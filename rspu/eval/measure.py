@@ -1,9 +1,9 @@
-"""Measuring the pipeline the way it fails (issue 9, item 8): library behind ``rspu bench``.
+"""Measuring the pipeline the way it fails: the library behind ``rspu bench``.
 
 - :func:`run_scene` runs the pipeline (a method variant, or an *oracle* in place of one part)
   over a simulated scene, writing ``tracks.jsonl`` and ``masks/bin%06d.png``.
 - :func:`score_scene` scores a run over the whole clip and over the steady state (from 60 s)
-  with the difficulty-class recalls of :mod:`rspu.evaluate`.
+  with the difficulty-class recalls of :mod:`rspu.eval.tracking`.
 - Oracles measure the ceiling of each part: ``gt-masks`` feeds the ground-truth vehicle masks
   (``groundtruth/gt%06d.png``) in place of the background model, so MOTA with perfect masks says
   how much is lost after the background model (turning a mask into vehicles, tracking);
@@ -24,7 +24,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from . import evaluate as ev
+from .inputs import load_gt, load_tracks, pole_foot_from_site
+from .pixels import cdnet_ratios, pixel_metrics
+from .report import format_summary, mean_rows, summary_row
+from .tracking import EvalParams, evaluate_whole_and_steady
+from .variants import method_config
 
 ORACLES = ("gt-masks", "gt-footprints")
 STEADY_FROM_S = 60.0
@@ -102,7 +106,7 @@ class GtFootprints:
         self.pf = np.asarray(cam.pole_foot[:2], float)
 
     def detect(self, mask: np.ndarray, priors=None):
-        from .objects import Detection
+        from ..objects import Detection
 
         line = self.f.readline()
         objs = json.loads(line)["objects"] if line.strip() else []
@@ -146,16 +150,6 @@ DEGRADE = {"drop-half": drop_half, "merge": merge_neighbours}
 
 
 # ------------------------------------------------------------------------------ runs
-def method_config(cfg, method: str):
-    """The scene config with a bench method variant applied (``cascade``, ``knn``, ``stock`` ...)."""
-    from . import config as config_mod
-    from .cmd.bench import VARIANTS
-
-    if method not in VARIANTS:
-        raise ValueError(f"unknown method {method!r} (choose from {', '.join(VARIANTS)})")
-    return config_mod.with_overrides(cfg, VARIANTS[method])
-
-
 @dataclass
 class RunInfo:
     frames: int
@@ -171,9 +165,9 @@ def run_scene(scene: str | Path, out_dir: str | Path, method: str = "cascade",
               max_frames: int = 0, progress: bool = False) -> RunInfo:
     """Run the pipeline over ``scene/video.mp4`` (or, with an oracle, over its ground truth)
     and write ``out_dir/tracks.jsonl`` and ``out_dir/masks/bin%06d.png`` (1-based)."""
-    from . import config as config_mod
-    from .messages import to_json
-    from .pipeline import Pipeline
+    from .. import config as config_mod
+    from ..messages import to_json
+    from ..pipeline import Pipeline
 
     scene, out_dir = Path(scene), Path(out_dir)
     cfg = method_config(config_mod.load(scene / "site.toml"), method)
@@ -198,7 +192,7 @@ def run_scene(scene: str | Path, out_dir: str | Path, method: str = "cascade",
     (out_dir / "masks").mkdir(parents=True, exist_ok=True)
     prog = None
     if progress:
-        from .progress import Progress
+        from ..io.progress import Progress
 
         prog = Progress(n_total, f"{scene.name} {oracle or method}")
     t0 = time.perf_counter()
@@ -237,22 +231,22 @@ def _read_video(path: Path, n: int):
 
 
 def score_scene(scene: str | Path, out_dir: str | Path, steady_from_s: float = STEADY_FROM_S,
-                pixels: bool = True, params: ev.EvalParams | None = None) -> dict:
+                pixels: bool = True, params: EvalParams | None = None) -> dict:
     """Score a run: ``tracking``/``pixels`` (whole clip, as ``rspu eval``), ``steady`` (the same
     from ``steady_from_s`` on, or None for a shorter clip) and ``summary`` rows of both."""
     from dataclasses import replace
 
-    from . import config as config_mod
+    from .. import config as config_mod
 
     scene, out_dir = Path(scene), Path(out_dir)
-    p = params or ev.EvalParams()
-    p = replace(p, pole_foot=ev.pole_foot_from_site(scene / "site.toml"))
+    p = params or EvalParams()
+    p = replace(p, pole_foot=pole_foot_from_site(scene / "site.toml"))
     fps = float(config_mod.load(scene / "site.toml").source.fps)
-    gt = ev.load_gt(scene / "gt.jsonl")
-    hyp = ev.load_tracks(out_dir / "tracks.jsonl")
+    gt = load_gt(scene / "gt.jsonl")
+    hyp = load_tracks(out_dir / "tracks.jsonl")
     # score only the frames that were run (a --max-frames run)
     gt = {s: g for s, g in gt.items() if s <= max(hyp, default=-1)} if hyp else gt
-    ws = ev.evaluate_whole_and_steady(gt, hyp, p, steady_from_s, fps)
+    ws = evaluate_whole_and_steady(gt, hyp, p, steady_from_s, fps)
     strip = lambda t: {k: v for k, v in t.items() if not k.startswith("_")} if t else None  # noqa: E731
     res: dict = {"tracking": strip(ws["whole"]), "pixels": None,
                  "steady": {"from_s": steady_from_s, "first_seq": ws["steady_first_seq"],
@@ -261,24 +255,34 @@ def score_scene(scene: str | Path, out_dir: str | Path, steady_from_s: float = S
         last = len(gt)
         first = ws["steady_first_seq"]
         if first is not None and 1 <= first < last:  # counts add up: read every mask once
-            a = ev.pixel_metrics(scene, out_dir / "masks", (1, first))
-            b = ev.pixel_metrics(scene, out_dir / "masks", (first + 1, last))
+            a = pixel_metrics(scene, out_dir / "masks", (1, first))
+            b = pixel_metrics(scene, out_dir / "masks", (first + 1, last))
             res["steady"]["pixels"] = b
             res["pixels"] = {"frames": a["frames"] + b["frames"], "first": 1, "last": last,
-                             **ev.cdnet_ratios(*(a[k] + b[k] for k in ("tp", "fp", "tn", "fn")))}
+                             **cdnet_ratios(*(a[k] + b[k] for k in ("tp", "fp", "tn", "fn")))}
         else:
-            res["pixels"] = ev.pixel_metrics(scene, out_dir / "masks", (1, last))
+            res["pixels"] = pixel_metrics(scene, out_dir / "masks", (1, last))
     st = res["steady"]
-    res["summary"] = {"whole": ev.summary_row(res["tracking"], res["pixels"]),
-                      "steady": ev.summary_row(st["tracking"], st["pixels"])
+    res["summary"] = {"whole": summary_row(res["tracking"], res["pixels"]),
+                      "steady": summary_row(st["tracking"], st["pixels"])
                       if st["tracking"] else None}
     return res
+
+
+def score_run(scene: str | Path, out_dir: str | Path, steady_from_s: float = STEADY_FROM_S) -> dict:
+    """Whatever the scene can score: :func:`score_scene` with a ``gt.jsonl``, else only the
+    ``pixels`` of a folder with ``groundtruth/`` masks (a CDnet sequence), else nothing."""
+    scene, out_dir = Path(scene), Path(out_dir)
+    if not (scene / "gt.jsonl").exists():
+        return {"pixels": pixel_metrics(scene, out_dir / "masks")} \
+            if (scene / "groundtruth").is_dir() else {}
+    return score_scene(scene, out_dir, steady_from_s)
 
 
 # ------------------------------------------------------------------------------ scenes
 def scene_path(preset: str, seconds: float, seed: int) -> Path:
     """The shared scene cache (``rspu bench --preset P --seed S``): rendered once."""
-    from .cmd.scenes import scene
+    from ..sim.cache import scene
 
     return scene(preset, seconds, seed)
 
@@ -381,7 +385,7 @@ def format_suite(res: dict, steady: bool = True) -> str:
                 per_run_st.setdefault(name, []).append(s["steady"])
     if len(res) > 1:
         for name, lst in per_run.items():
-            rows.append((f"mean {name}", ev.mean_rows(lst)))
+            rows.append((f"mean {name}", mean_rows(lst)))
             if name in per_run_st:
-                rows.append((f"mean {name} 60s-", ev.mean_rows(per_run_st[name])))
-    return ev.format_summary(rows, "scene run") + "\n" + LEGEND
+                rows.append((f"mean {name} 60s-", mean_rows(per_run_st[name])))
+    return format_summary(rows, "scene run") + "\n" + LEGEND

@@ -46,8 +46,8 @@ def scene(preset: str, seconds: float, seed: int, *, prefix: str = "scene",
           root: Path | None = None, announce: str = "") -> Path:
     """The folder of a rendered scene, rendering it first if the cache has none (saying so,
     prefixed ``announce``, if given)."""
-    from ..sim import presets
-    from ..sim.export import write_scene
+    from . import presets
+    from .export import write_scene
 
     try:
         presets.resolve(preset, seed)  # a name, or "random" (a site drawn from the seed)

@@ -1,6 +1,6 @@
 """The ``rspu eval --plot`` figure: where the tracks went, how far off they were, pixel scores.
 
-Kept apart from ``rspu.evaluate`` so that matplotlib is imported only when a plot is asked for.
+Kept apart from the scoring so that matplotlib is imported only when a plot is asked for.
 """
 
 from __future__ import annotations
