@@ -27,6 +27,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "echo": ("rspu.cmd.echo", "subscribe to a site's tracks (or --cpm its CPMs) and print them"),
     "cpm-bench": ("rspu.cmd.cpm_bench", "ETSI CPM size and encode time for 1/10/50 objects"),
     "calibrate": ("rspu.cmd.calibrate", "estimate the camera pose/intrinsics and check it on a frame"),
+    "calib-bench": ("rspu.cmd.calib_bench", "pose-from-GCP accuracy on random cameras"),
     "router": ("rspu.cmd.router", "run a Zenoh router session that units and vehicles connect to"),
     "check-config": ("rspu.cmd.check_config",
                      "validate a config file (exit 0 if good, 2 if not); --explain every key"),

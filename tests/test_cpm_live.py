@@ -178,7 +178,7 @@ def test_live_cpm_agrees_with_tracks(tmp_path: Path) -> None:
 
 def test_replay_writes_the_cpms_as_hex_lines(tmp_path: Path) -> None:
     from rspu import config
-    from rspu.cmd.replay import run_replay
+    from rspu.offline.replay import run_replay
 
     video = make_video(tmp_path / "v.mp4", 320, 4.0)
     cfg_path = write_config(tmp_path, video, 320, metrics="", zenoh_sec={"mode": "peer"},

@@ -1,4 +1,4 @@
-"""Pose-from-GCP accuracy on random held-out-like cameras: ``python -m rspu.calib.bench``.
+"""Pose-from-GCP accuracy on random held-out-like cameras (``rspu calib-bench`` runs it).
 
 Each case draws a camera (960x960, 8-11 m, any yaw, tilt 0-4 deg, Kannala-Brandt), 8-12 GCPs on
 an intersection layout with 1 px pixel noise, optionally corrupts one or two of them, solves the
@@ -8,12 +8,13 @@ within 60 m (synth.ground_error), plus whether the corrupted GCPs were named as 
 
 from __future__ import annotations
 
-import argparse
 import time
 
 import numpy as np
 
 from . import pose, synth
+
+MODES = ("clean", "px30", "m5", "two")  # clean, one GCP 30 px off, one 5 m off, two 5 m off
 
 
 def run(cases: int, mode: str, quiet: bool = False) -> dict:
@@ -51,17 +52,3 @@ def run(cases: int, mode: str, quiet: bool = False) -> dict:
           f"(max {res['max_ground_error_m']:.3f}), under 0.1 m in {res['cases_under_0.1m']}, "
           f"corrupted GCPs named in {detected}/{cases}, false alarms {false_alarms}")
     return res
-
-
-def main() -> None:
-    ap = argparse.ArgumentParser(prog="python -m rspu.calib.bench", description=__doc__)
-    ap.add_argument("--cases", type=int, default=40)
-    ap.add_argument("--mode", choices=("clean", "px30", "m5", "two"), default="clean",
-                    help="clean, one GCP 30 px off, one 5 m off, two 5 m off")
-    ap.add_argument("--quiet", action="store_true")
-    a = ap.parse_args()
-    run(a.cases, a.mode, a.quiet)
-
-
-if __name__ == "__main__":
-    main()

@@ -29,10 +29,10 @@ from ..eval.report import format_summary
 from ..eval.variants import VARIANTS
 from ..io.frames import decode_all
 from ..io.progress import Progress
+from ..offline.loop import process_frames
 from ..pipeline import Pipeline
 from ..sim import cache
 from ..vision.background import make_background
-from .offline import process_frames
 
 STAGES = ("decode", "background", "detection", "interpret", "tracking", "geo", "learn",
           "encode")

@@ -57,7 +57,7 @@ def main(args: argparse.Namespace) -> int:
     if args.cpm:
         cfg = config_mod.with_overrides(cfg, {"v2x": {"cpm": True, "station_id": 1}})
     if args.replay:
-        from .replay import run_replay
+        from ..offline.replay import run_replay
 
         summary, _ = run_replay(cfg, str(scene / "video.mp4"), str(scene / "tracks.jsonl"),
                                 str(scene / "masks"))

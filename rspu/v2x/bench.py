@@ -1,4 +1,4 @@
-"""CPM size and encode time for 1/10/50 objects: ``python -m rspu.v2x.bench``.
+"""CPM size and encode time for 1/10/50 objects (``rspu cpm-bench`` prints them).
 
 Encode time = one generation event from TrackObjects to UPER bytes (quantisation, the perceived
 object container's bit packer, the outer message through asn1tools), median of ``repeat`` runs on
@@ -8,15 +8,13 @@ asn1tools instead (the reference the packer is tested against).
 
 from __future__ import annotations
 
-import argparse
 import math
 import random
 import statistics
-import sys
 import time
 
 from ..messages import TrackObject
-from .cpm import CpmEncoder, PERCEIVED_OBJECTS, container_dict
+from .cpm import CpmEncoder
 
 
 def random_tracks(n: int, seed: int = 0) -> list[TrackObject]:
@@ -51,7 +49,6 @@ def run(counts=(1, 10, 50), repeat: int = 200, max_message_bytes: int = 1100) ->
     first = time.perf_counter() - t0
     seg = CpmEncoder(station_id=1, latitude=33.97562, longitude=-117.32797, altitude_m=300.0,
                      max_message_bytes=max_message_bytes)
-    spec = big._spec
     ns = 1_765_000_000_000_000_000
     rows = []
     for n in counts:
@@ -60,16 +57,7 @@ def run(counts=(1, 10, 50), repeat: int = 200, max_message_bytes: int = 1100) ->
         segs = seg.encode(ns, objs, sensor_info=False)
 
         def ref():
-            f = big.quantise(objs)
-            poc = spec.encode("CollectivePerceptionMessage", {
-                "header": {"protocolVersion": 2, "messageId": 14, "stationId": 1},
-                "payload": {"managementContainer": {"referenceTime": 0,
-                                                    "referencePosition": big._ref},
-                            "cpmContainers": [
-                                {"containerId": 2, "containerData": big._rsu},
-                                {"containerId": PERCEIVED_OBJECTS, "containerData": spec.encode(
-                                    "PerceivedObjectContainer", container_dict(f, n))}]}})
-            return poc
+            return big.encode_reference(0, big.quantise(objs), n)
 
         rows.append({
             "objects": n, "bytes": len(msg), "bytes_per_object": (len(msg) - 25) / n,
@@ -79,23 +67,3 @@ def run(counts=(1, 10, 50), repeat: int = 200, max_message_bytes: int = 1100) ->
         })
     rows.append({"first_encoder_s": first})
     return rows
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m rspu.v2x.bench", description=__doc__.splitlines()[0])
-    ap.add_argument("--repeat", type=int, default=200)
-    ap.add_argument("--max-message-bytes", type=int, default=1100)
-    a = ap.parse_args(argv)
-    rows = run(repeat=a.repeat, max_message_bytes=a.max_message_bytes)
-    print(f"{'objects':>7} {'bytes':>6} {'B/obj':>6} {'encode ms':>10} {'asn1tools ms':>13}  "
-          f"segments at {a.max_message_bytes} B")
-    for r in rows[:-1]:
-        print(f"{r['objects']:>7} {r['bytes']:>6} {r['bytes_per_object']:>6.1f} "
-              f"{r['encode_ms']:>10.3f} {r['asn1tools_ms']:>13.3f}  {r['segments']} "
-              f"({', '.join(map(str, r['segment_bytes']))} B)")
-    print(f"first encoder (spec load + compile): {rows[-1]['first_encoder_s']:.3f} s")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

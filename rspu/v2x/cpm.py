@@ -473,6 +473,14 @@ class CpmEncoder:
             "payload": {"managementContainer": mc, "cpmContainers": [
                 {"containerId": cid, "containerData": data} for cid, data in payload]}})
 
+    def encode_reference(self, ref_time: int, fields: list[ObjectFields], total: int) -> bytes:
+        """One unsegmented CPM without sensor information whose perceived object container is
+        encoded by asn1tools instead of the bit packer: the reference the packer is measured and
+        tested against (``rspu cpm-bench``)."""
+        poc = self._spec.encode("PerceivedObjectContainer", container_dict(fields, total))
+        return self._message(ref_time, [(ORIGINATING_RSU, self._rsu), (PERCEIVED_OBJECTS, poc)],
+                             None)
+
     def encode(self, capture_ns: int, objects: Sequence[TrackObject], *,
                total_objects: int | None = None, sensor_info: bool = True) -> list[CpmMessage]:
         """One generation event: the CPM(s) carrying ``objects`` (segmented to fit the limit).

@@ -1,7 +1,8 @@
+#!/usr/bin/env python3
 """Look before tuning: draw what the interpreter sees and measure ceilings with true masks.
 
-    python -m rspu.interpret.debug draw --preset dense --seed 1 --frames 150,300 --out DIR
-    python -m rspu.interpret.debug ceiling --preset dense --seed 1 [--no-interpret]
+    python tools/interpret_debug.py draw --preset dense --seed 1 --frames 150,300 --out DIR
+    python tools/interpret_debug.py ceiling --preset dense --seed 1 [--no-interpret]
 
 ``draw`` runs the pipeline over a simulated scene and writes, for the chosen frames, a PNG with
 the frame, the vehicle mask (red tint), shadow labels (blue tint), the ground-truth footprints
@@ -22,12 +23,12 @@ import cv2
 import msgspec
 import numpy as np
 
-from .. import config as config_mod
-from ..eval.measure import score_run
-from ..messages import to_json
-from ..pipeline import Pipeline
-from ..sim.cache import scene as scene_dir
-from .raster import rect_corners
+from rspu import config as config_mod
+from rspu.eval.measure import score_run
+from rspu.interpret.raster import rect_corners
+from rspu.messages import to_json
+from rspu.pipeline import Pipeline
+from rspu.sim.cache import scene as scene_dir
 
 
 class TruthBackground:
@@ -86,8 +87,8 @@ def ceiling(scene: Path, interpret: bool, out: Path, max_frames: int = 0, truth:
             f.write(to_json(res.batch) + b"\n")
             cv2.imwrite(str(out / "masks" / f"bin{seq + 1:06d}.png"), res.mask)
     if max_frames:
-        from ..eval.inputs import load_gt, load_tracks, pole_foot_from_site
-        from ..eval.tracking import EvalParams, evaluate_tracking
+        from rspu.eval.inputs import load_gt, load_tracks, pole_foot_from_site
+        from rspu.eval.tracking import EvalParams, evaluate_tracking
 
         gt = {k: v for k, v in load_gt(scene / "gt.jsonl").items() if k < max_frames}
         p = EvalParams(pole_foot=pole_foot_from_site(scene / "site.toml"))
@@ -172,7 +173,7 @@ def draw(scene: Path, frames: list[int], out: Path, truth_masks: bool = False) -
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m rspu.interpret.debug")
+    ap = argparse.ArgumentParser(prog="python tools/interpret_debug.py")
     sub = ap.add_subparsers(dest="cmd", required=True)
     for name in ("draw", "ceiling"):
         p = sub.add_parser(name)
