@@ -1,6 +1,6 @@
 """The ``rspu eval --plot`` figure: where the tracks went, how far off they were, pixel scores.
 
-Kept apart from ``rspu.evaluate`` so that matplotlib is imported only when a plot is asked for.
+Kept apart from the scoring so that matplotlib is imported only when a plot is asked for.
 """
 
 from __future__ import annotations
@@ -63,7 +63,7 @@ def plot(res: dict, gt_dir: Path, out: str | Path) -> None:
     fig.tight_layout()
     import io as _io
 
-    from .io.atomic import write_bytes_atomic
+    from ..io.atomic import write_bytes_atomic
 
     buf = _io.BytesIO()  # rendered in memory, then renamed into place: never a torn figure
     fig.savefig(buf, format=Path(out).suffix.lstrip(".").lower() or "png")
