@@ -24,6 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("rspu.cmd.bench", "background methods side by side: accuracy and per-stage time"),
     "latency": ("rspu.cmd.latency", "measure the live service's capture->receive latency end to end"),
     "echo": ("rspu.cmd.echo", "subscribe to a site's tracks (or --cpm its CPMs) and print them"),
+    "status": ("rspu.cmd.status", "ask a running unit for its health (source, FPS, latency, worker)"),
     "cpm-bench": ("rspu.cmd.cpm_bench", "ETSI CPM size and encode time for 1/10/50 objects"),
     "calibrate": ("rspu.cmd.calibrate", "estimate the camera pose/intrinsics and check it on a frame"),
     "calib-bench": ("rspu.cmd.calib_bench", "pose-from-GCP accuracy on random cameras"),

@@ -358,3 +358,203 @@ def test_site_config_without_camera_real_cli(tmp_path, cmd):
                                    if cmd == "replay" else [])
     r = _rspu(cmd, *args)
     assert_rejected(r.returncode, r.stderr, "camera")
+
+
+# ----------------------------------------------------------------------------- in bounds = runs
+# A config check-config accepts must run: any value inside a field's declared bounds (its
+# extremes included), alone or with others, either is refused with a key path by the rules
+# between keys (rspu.config.checks) or runs the per-frame core without an exception and in
+# bounded time. The sections the core does not read are exercised by the service tests.
+CORE_SECTIONS = ("background", "detection", "localisation", "tracking", "roi", "interpret")
+CORE_NUMERIC = [(p, t) for p, t in NUMERIC if p[0] in CORE_SECTIONS]
+CORE_SIZE = 160
+CORE_FRAMES = 12
+CORE_SECONDS = 60.0  # far above what 12 frames at 160x160 cost with any accepted value
+
+
+def _core_base() -> dict:
+    import msgspec
+
+    raw = msgspec.to_builtins(config.Config())
+    s = CORE_SIZE / 960
+    raw["camera"].update(width=CORE_SIZE, height=CORE_SIZE,
+                         K=[[310.0 * s, 0.0, (CORE_SIZE - 1) / 2],
+                            [0.0, 310.0 * s, (CORE_SIZE - 1) / 2], [0.0, 0.0, 1.0]])
+    raw["background"]["bootstrap_frames"] = 3
+    return raw
+
+
+def _in_bounds(t, draw):
+    integer = isinstance(t, mi.IntType)
+    lo = t.ge if t.ge is not None else (t.gt + (1 if integer else max(abs(t.gt) * 1e-6, 1e-9)))
+    hi = t.le if t.le is not None else t.lt - (1 if integer else 1e-9)
+    if integer:
+        return draw(st.one_of(st.sampled_from([int(lo), int(hi)]), st.integers(int(lo), int(hi))))
+    return draw(st.one_of(st.sampled_from([float(lo), float(hi)]),
+                          st.floats(float(lo), float(hi), allow_nan=False)))
+
+
+@st.composite
+def in_bounds_case(draw):
+    picks = draw(st.lists(st.sampled_from(CORE_NUMERIC), min_size=1, max_size=3,
+                          unique_by=lambda x: x[0]))
+    raw = _core_base()
+    raw["interpret"]["enabled"] = draw(st.booleans())
+    raw["background"]["method"] = draw(st.sampled_from(["cascade", "cascade", "mog2", "knn"]))
+    chosen = {}
+    for path, t in picks:
+        v = _in_bounds(t, draw)
+        chosen[dotted(path)] = v
+        cur = raw
+        for k in path[:-1]:
+            cur = cur.setdefault(k, {})
+        cur[path[-1]] = v
+    return raw, chosen
+
+
+def _frames():
+    import cv2
+    import numpy as np
+
+    n = CORE_SIZE
+    base = np.full((n, n, 3), 70, np.uint8)
+    cv2.circle(base, (n // 2, n // 2), int(n * 0.45), (120, 125, 120), -1)
+    for i in range(CORE_FRAMES):
+        f = base.copy()
+        x = int(n * 0.2 + i * n * 0.04)
+        cv2.rectangle(f, (x, n // 2 - n // 24), (x + n // 12, n // 2 + n // 24), (40, 40, 200), -1)
+        yield i, f
+
+
+@settings(max_examples=80, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(in_bounds_case())
+def test_accepted_config_runs_the_core(case):
+    import time
+
+    from rspu.pipeline import Pipeline
+
+    raw, chosen = case
+    try:
+        cfg = config.from_dict(raw)
+    except config.ConfigError as e:  # a rule between keys: refused, and it says which key
+        assert e.path and any(e.path.split("[")[0] in k or k in e.path for k in chosen) \
+            or e.path.startswith(("detection", "localisation", "background", "tracking", "roi",
+                                  "interpret", "worker")), (chosen, str(e))
+        return
+    t0 = time.monotonic()
+    pipe = Pipeline(cfg)
+    for seq, frame in _frames():
+        pipe.process(frame, seq, seq * 100_000_000)
+    assert time.monotonic() - t0 < CORE_SECONDS, (chosen, time.monotonic() - t0)
+
+
+def _extremes():
+    for path, t in CORE_NUMERIC:
+        integer = isinstance(t, mi.IntType)
+        lo = t.ge if t.ge is not None else t.gt + (1 if integer else max(abs(t.gt) * 1e-6, 1e-9))
+        hi = t.le if t.le is not None else t.lt - (1 if integer else 1e-9)
+        for v in (lo, hi):
+            yield pytest.param(path, int(v) if integer else float(v), id=f"{dotted(path)}={v:g}")
+
+
+@pytest.mark.parametrize("path,value", list(_extremes()))
+def test_every_core_field_at_both_ends_runs(path, value):
+    """The deterministic half of the above: each field alone at its lowest and highest value."""
+    import time
+
+    from rspu.pipeline import Pipeline
+
+    raw = _core_base()
+    raw["interpret"]["enabled"] = path[0] == "interpret"
+    cur = raw
+    for k in path[:-1]:
+        cur = cur.setdefault(k, {})
+    cur[path[-1]] = value
+    try:
+        cfg = config.from_dict(raw)
+    except config.ConfigError as e:
+        assert e.path, str(e)  # a rule between keys refused it, naming the key
+        return
+    t0 = time.monotonic()
+    pipe = Pipeline(cfg)
+    for seq, frame in _frames():
+        pipe.process(frame, seq, seq * 100_000_000)
+    assert time.monotonic() - t0 < CORE_SECONDS, time.monotonic() - t0
+
+
+# ----------------------------------------------------------------------------- absurd cameras
+# A camera that cannot be a roadside fisheye is an error naming the key and the check (rspu
+# check-config, in process; run and replay use the same check): the height of its centre above
+# the road (2-50 m), the optical axis at the ground, fx within 10x of what the image size allows;
+# every other camera either passes or is refused naming camera.D / camera (the lens and the
+# picture of the scored disc). With --force it is accepted, with a warning.
+def _camera_raw(height: float, fx: float, tilt_deg: float, k1: float) -> dict:
+    import numpy as np
+
+    raw = copy.deepcopy(BASE)
+    w = raw["camera"]["width"]
+    cx = (w - 1) / 2
+    raw["camera"]["K"] = [[fx, 0.0, cx], [0.0, fx, (raw["camera"]["height"] - 1) / 2],
+                          [0.0, 0.0, 1.0]]
+    raw["camera"]["D"] = [k1, 0.0, 0.0, 0.0]
+    a = math.radians(180.0 - tilt_deg)  # rotation about x: 180 deg = looking straight down
+    R = np.array([[1.0, 0.0, 0.0], [0.0, math.cos(a), -math.sin(a)], [0.0, math.sin(a), math.cos(a)]])
+    C = np.array([0.0, 0.0, height])
+    raw["camera"]["rvec"] = [a, 0.0, 0.0]
+    raw["camera"]["tvec"] = [float(x) for x in -R @ C]
+    return raw
+
+
+@settings(max_examples=80, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(st.floats(-1.0, 5.0), st.floats(-4.0, 4.0), st.floats(0.0, 180.0), st.floats(-2.0, 2.0))
+def test_absurd_camera_is_an_error_naming_the_check(log_h, log_f, tilt, k1):
+    w = BASE["camera"]["width"]
+    f_eq = min(w, BASE["camera"]["height"]) / math.pi
+    height, fx = 10.0 ** log_h, f_eq * 10.0 ** log_f
+    raw = _camera_raw(height, fx, tilt, k1)
+    rc, err = check(raw)
+    if height <= 0.5:  # below the road (or on it): the schema's own check
+        assert_rejected(rc, err, "camera.tvec")
+        return
+    bad_height = not 2.0 <= height <= 50.0
+    bad_tilt = tilt > 75.0
+    bad_fx = not f_eq / 10 <= fx <= f_eq * 10
+    if bad_height or bad_tilt or bad_fx:
+        keys = (["camera.tvec"] if bad_height else []) + (["camera.rvec"] if bad_tilt else []) \
+            + (["camera.K"] if bad_fx else [])
+        assert_rejected(rc, err, *keys)
+        assert "--force" in err
+        with tempfile.TemporaryDirectory() as d:
+            p = Path(d) / "site.toml"
+            p.write_text(config.dumps_toml(raw))
+            e2 = io.StringIO()
+            with contextlib.redirect_stderr(e2), contextlib.redirect_stdout(io.StringIO()):
+                assert cli.run(["check-config", str(p), "--force"]) == 0
+            assert "warning (--force)" in e2.getvalue()
+    elif rc != 0:
+        assert_rejected(rc, err, "camera.D", "camera:")
+
+
+ABSURD_CAMERAS = {  # the issue's cameras
+    "10 km above the road": ({"tvec": [0.0, 0.0, 10000.0]}, "camera.tvec", "10000.0 m above"),
+    "fx = 1e-9": ({"K": [[1e-9, 0.0, 479.5], [0.0, 1e-9, 479.5], [0.0, 0.0, 1.0]]}, "camera.K",
+                  "fx = 1e-09"),
+    "fx = 1e9": ({"K": [[1e9, 0.0, 479.5], [0.0, 1e9, 479.5], [0.0, 0.0, 1.0]]}, "camera.K",
+                 "fx = 1e+09"),
+    "looking at the sky": ({"rvec": [0.0, 0.0, 0.0], "tvec": [0.0, 0.0, -9.5]}, "camera.rvec",
+                           "looks at the sky"),
+    "huge distortion": ({"D": [10.0, 10.0, 10.0, 10.0]}, "camera.D", "not a lens"),
+    "lens folding back": ({"D": [-0.2, 0.0, 0.0, 0.0]}, "camera.D", "fold the lens back"),
+}
+
+
+@pytest.mark.parametrize("name", list(ABSURD_CAMERAS))
+def test_the_issues_absurd_cameras(name):
+    patch, key, says = ABSURD_CAMERAS[name]
+    raw = copy.deepcopy(BASE)
+    raw["camera"].update(patch)
+    rc, err = check(raw)
+    assert_rejected(rc, err, key)
+    assert says in err, err

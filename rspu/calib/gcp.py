@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -61,12 +62,17 @@ def read_gcps(path: str | Path, site) -> Gcps:
             alt.append(float(a) if a else float(site.altitude_m))
         except ValueError:
             raise GcpError(f"{p}: data row {r}: cannot parse numbers in {row}") from None
+        vals = {"u": uv[-1][0], "v": uv[-1][1], "lat": lat[-1], "lon": lon[-1], "alt_m": alt[-1]}
+        bad = [k for k, x in vals.items() if not math.isfinite(x)]
+        if bad:  # float() takes "nan" and "inf"; a pose fitted through them is garbage
+            raise GcpError(f"{p}: data row {r}: {', '.join(bad)} not a finite number ({row})")
         if not (-90 <= lat[-1] <= 90 and -180 <= lon[-1] <= 180):
             raise GcpError(f"{p}: data row {r}: lat/lon out of range")
         names.append(cell("name") or f"#{r}")
     if len(set(names)) != len(names):
         dup = sorted({n for n in names if names.count(n) > 1})
         raise GcpError(f"{p}: duplicate GCP names {dup}")
+    _no_duplicate_points(p, uv, lat, lon, alt)
     lat_a, lon_a, alt_a = np.array(lat, float), np.array(lon, float), np.array(alt, float)
     if len(names):
         e, n, u = LocalFrame.from_site(site).to_enu(lat_a, lon_a, alt_a)
@@ -74,6 +80,21 @@ def read_gcps(path: str | Path, site) -> Gcps:
     else:
         enu = np.zeros((0, 3))
     return Gcps(names, np.array(uv, float).reshape(-1, 2), lat_a, lon_a, alt_a, enu)
+
+
+def _no_duplicate_points(p: Path, uv: list, lat: list, lon: list, alt: list) -> None:
+    """The same pixel, or the same surveyed point, twice: a copy-paste slip that would count one
+    point twice (and hide it from the outlier test, which leaves one point out at a time)."""
+    seen_px: dict[tuple[float, float], int] = {}
+    seen_geo: dict[tuple[float, float, float], int] = {}
+    for r, (px, la, lo, al) in enumerate(zip(uv, lat, lon, alt), start=1):
+        kp = (round(px[0], 2), round(px[1], 2))
+        kg = (round(la, 9), round(lo, 9), round(al, 3))  # 1e-9 deg ~ 0.1 mm
+        for key, seen, what in ((kp, seen_px, "pixel"), (kg, seen_geo, "lat/lon/alt")):
+            if key in seen:
+                raise GcpError(f"{p}: data rows {seen[key]} and {r} have the same {what} "
+                               f"{key}: a duplicated row? (each GCP once)")
+            seen[key] = r
 
 
 def write_gcps(path: str | Path, names, uv, lat, lon, alt=None) -> None:

@@ -36,3 +36,17 @@ non_negative_int = _number(int, 0, False)  # 0 = all / unlimited; seeds
 def bounded(kind: type, lo: float, hi: float, strict: bool = False):
     """A number in [lo, hi] (``strict``: lo excluded)."""
     return _number(kind, lo, strict, hi)
+
+
+def site_id(text: str) -> str:
+    """A ``[site] id`` (letters, digits, ``_``, ``-``), or ``*`` for every site: checked here,
+    not by Zenoh's "Invalid Key Expr" deep in a session."""
+    import re
+
+    from ..config.site import SITE_ID_MAX, SITE_ID_PATTERN
+
+    if text == "*" or (re.fullmatch(SITE_ID_PATTERN, text) and len(text) <= SITE_ID_MAX):
+        return text
+    raise argparse.ArgumentTypeError(
+        f"{text!r} is not a site id: a site id is 1-{SITE_ID_MAX} letters, digits, '_' or '-' "
+        "(the publisher's [site] id), or '*' for every site")

@@ -4,20 +4,25 @@ every key with its value and a one-line description."""
 from __future__ import annotations
 
 import argparse
+import sys
 
 from .. import config
+from ..geometry.sanity import FORCE_HELP, check_camera
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", nargs="?", help="TOML config file (with --explain: optional)")
     p.add_argument("--explain", action="store_true",
                    help="print every key (the file's values, else the defaults) with its meaning")
+    p.add_argument("--force", action="store_true", help=FORCE_HELP)
 
 
 def main(args: argparse.Namespace) -> int:
     if args.file is None and not args.explain:
         raise config.ConfigError("", "give a config file (or --explain for the defaults)")
     cfg = config.load(args.file) if args.file else config.Config()
+    for w in check_camera(cfg, args.file, args.force) if args.file else []:
+        print(f"rspu check-config: warning (--force): {w}", file=sys.stderr)
     if args.explain:
         from ..service.redact import redact_text
 

@@ -76,7 +76,7 @@ def main(args: argparse.Namespace) -> int:
         f"  video      {cfg.source.url} (paced at {cfg.source.fps:g} FPS, looped)",
         f"  tracks     Zenoh key rspu/{site}/tracks (peer, listening on {args.zenoh_listen})",
         f"  subscribe  rspu echo {site} --connect {args.zenoh_listen}",
-        f"  status     Zenoh get rspu/{site}/status",
+        f"  status     rspu status {site} --connect {args.zenoh_listen}",
         *([f"  cpm        rspu echo {site} --cpm --connect {args.zenoh_listen}"] if args.cpm
           else []),
         f"  metrics    http://{args.metrics}/metrics" if args.metrics else "  metrics    disabled",

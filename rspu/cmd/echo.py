@@ -22,7 +22,7 @@ import sys
 import threading
 import time
 
-from .argtypes import non_negative, non_negative_int
+from .argtypes import non_negative, non_negative_int, site_id
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
@@ -32,7 +32,7 @@ WAIT_NOTE_S = 5.0
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("site", metavar="SITE_ID",
+    p.add_argument("site", metavar="SITE_ID", type=site_id,
                    help="site id (the [site] id of the publisher), or '*' for every site")
     p.add_argument("--connect", "-e", action="append", default=None,
                    help=f"Zenoh endpoint to connect to, repeatable (default: {DEFAULT_CONNECT}, or "

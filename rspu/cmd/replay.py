@@ -15,6 +15,7 @@ from pathlib import Path
 
 from .. import config as config_mod
 from ..config import Config
+from ..geometry.sanity import FORCE_HELP, check_camera
 from ..io.outputs import OutputPlan
 from ..io.start import start_background
 from ..offline.replay import run_replay
@@ -37,6 +38,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cpm", metavar="FILE",
                    help="also write the ETSI CPMs (UPER, one hex line per message) to FILE")
     p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument("--force", action="store_true", help=FORCE_HELP)
 
 
 def output_plan(args: argparse.Namespace, cfg: Config, state_bg: str = "") -> OutputPlan:
@@ -54,6 +56,8 @@ def output_plan(args: argparse.Namespace, cfg: Config, state_bg: str = "") -> Ou
 
 def main(args: argparse.Namespace) -> int:
     cfg = config_mod.load(args.config)
+    for w in check_camera(cfg, args.config, args.force):
+        print(f"rspu replay: warning (--force): {w}", file=sys.stderr)
     if not Path(args.video).exists():
         print(f"rspu replay: no such video or folder: {args.video}", file=sys.stderr)
         return 2
@@ -77,9 +81,17 @@ def main(args: argparse.Namespace) -> int:
     if args.background and (bg is None or not Path(args.background).is_file()):
         print(f"rspu replay: cannot read background image {args.background}", file=sys.stderr)
         return 2
+    try:  # a config check-config accepts must run: anything still failing here is one line
+        from ..pipeline import Pipeline
+
+        pipe = Pipeline(cfg, background=bg)
+    except Exception as e:  # noqa: BLE001
+        print(f"rspu replay: cannot start with {args.config}: {type(e).__name__}: {e}",
+              file=sys.stderr)
+        return 2
     try:
         summary, pipe = run_replay(cfg, args.video, args.out, args.masks, bg, args.max_frames,
-                                   args.quiet, args.cpm)
+                                   args.quiet, args.cpm, pipe=pipe)
     except OSError as e:  # the input cannot be opened: same classification as `rspu run`
         print(f"rspu replay: {e}", file=sys.stderr)
         return 2

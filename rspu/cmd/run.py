@@ -19,14 +19,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--log-format", choices=("text", "json"), help="override [log] format")
     p.add_argument("--log-level", choices=("debug", "info", "warning", "error"),
                    help="override [log] level")
+    from ..geometry.sanity import FORCE_HELP
+
+    p.add_argument("--force", action="store_true", help=FORCE_HELP)
 
 
 def main(args: argparse.Namespace) -> int:
     from ..service import logs
     from ..service.daemon import serve
 
+    from ..geometry.sanity import check_camera
+
     cfg = config.load(args.config)
-    logs.setup(args.log_format or cfg.log.format, args.log_level or cfg.log.level)
+    log = logs.setup(args.log_format or cfg.log.format, args.log_level or cfg.log.level)
+    for w in check_camera(cfg, args.config, args.force):
+        log.warning("camera check failed, running anyway (--force): %s", w)
     if not cfg.source.url:
         raise config.ConfigError("source.url", "required for `rspu run`", args.config)
     if args.state:
@@ -44,8 +51,7 @@ def main(args: argparse.Namespace) -> int:
 
     ev = stopsignals.event()
     if ev is not None and ev.is_set():  # stopped while loading: nothing learned, nothing to save
-        logs.setup(args.log_format or cfg.log.format, args.log_level or cfg.log.level).info(
-            "stop requested (%s) before the service started", stopsignals.received())
+        log.info("stop requested (%s) before the service started", stopsignals.received())
         return 0
     return serve(cfg, status_line=args.status_line, state_dir=args.state)
 

@@ -18,6 +18,7 @@ from .base import (
     NonNegInt,
     Vec3,
     Point2,
+    KERNEL_MAX_PX,
     ConfigError,
     Section,
 )
@@ -63,6 +64,7 @@ __all__ = [
     "NonNegInt",
     "Vec3",
     "Point2",
+    "KERNEL_MAX_PX",
     "ConfigError",
     "Section",
     "SiteConfig",

@@ -26,6 +26,10 @@ Unit = Annotated[float, Meta(ge=0.0, le=1.0)]
 PosInt = Annotated[int, Meta(ge=1)]
 NonNegInt = Annotated[int, Meta(ge=0)]
 Vec3 = Annotated[list[float], Meta(min_length=3, max_length=3)]
+# morphology kernels and windows: OpenCV builds an N x N structuring element per call; beyond a few
+# hundred pixels that is minutes per frame or an allocation failure (also checked against the
+# frame: rspu.config.checks)
+KERNEL_MAX_PX = 255
 Point2 = Annotated[list[float], Meta(min_length=2, max_length=2)]
 
 

@@ -18,6 +18,7 @@ from pathlib import Path
 import msgspec
 import msgspec.inspect
 
+from . import checks
 from .base import ConfigError
 from .migrate import check_moved, get_dotted
 from .schema import Config
@@ -74,7 +75,15 @@ def from_dict(raw: dict, file: str | None = None) -> Config:
     """Validate a plain dict (parsed TOML) into a Config or raise ConfigError.
 
     Strict: no coercion (``width = "960"`` is an error, as is ``true`` for a number); every
-    number must be finite (a NaN focal length or an infinite range would pass every bound)."""
+    number must be finite (a NaN focal length or an infinite range would pass every bound); the
+    rules between keys hold (rspu.config.checks)."""
+    cfg = _convert(raw, file)
+    checks.check(cfg, file)
+    return cfg
+
+
+def _convert(raw: dict, file: str | None = None) -> Config:
+    """Types and per-field bounds only."""
     check_moved(raw, file)
     bad = _non_finite(raw, "")
     if bad:
@@ -138,12 +147,13 @@ def load(path: str | Path, *, site: bool = True) -> Config:
     ``site=True`` (services, replay, check-config): ``[site]`` and ``[camera]`` are required.
     Tools that use only other sections (``rspu masks``) pass ``site=False``."""
     raw = read_toml(path)
-    cfg = from_dict(raw, str(path))
+    cfg = _convert(raw, str(path))
     if site:
         for sec in SITE_SECTIONS:
             if not isinstance(raw.get(sec), dict):
                 raise ConfigError(sec, f"missing: a site config needs [{sec}] (the built-in "
                                        "default is a demo value, not this site's)", str(path))
+    checks.check(cfg, str(path))
     return cfg
 
 

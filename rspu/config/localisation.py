@@ -15,10 +15,13 @@ class LocalisationConfig(Section):
     method: Annotated[Literal["centroid", "chassis", "box3d"],
                       doc("centroid ray-cast, the thesis' chassis correction, or a 3-D box "
                           "fit")] = "box3d"
-    h_min_m: Annotated[NonNeg, doc("eq. 3.6 smallest predefined vehicle height (m)")] = 1.2
-    h_max_m: Annotated[NonNeg, doc("eq. 3.6 largest predefined vehicle height (m)")] = 1.8
-    default_height_m: Annotated[Pos, doc("height assumed for a vehicle of unknown size (m)")] = 1.5
-    heights_m: Annotated[list[Pos], Meta(min_length=1, max_length=8),
+    h_min_m: Annotated[NonNeg, Meta(le=10.0),
+                       doc("eq. 3.6 smallest predefined vehicle height (m)")] = 1.2
+    h_max_m: Annotated[NonNeg, Meta(le=10.0),
+                       doc("eq. 3.6 largest predefined vehicle height (m)")] = 1.8
+    default_height_m: Annotated[Pos, Meta(le=10.0),
+                                doc("height assumed for a vehicle of unknown size (m)")] = 1.5
+    heights_m: Annotated[list[Annotated[Pos, Meta(le=10.0)]], Meta(min_length=1, max_length=8),
                          doc("box3d: heights tried per blob (car, van, truck/bus); the best "
                              "silhouette fit wins")] = field(
         default_factory=lambda: [1.5, 2.2, 3.1])

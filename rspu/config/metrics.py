@@ -17,3 +17,5 @@ class MetricsConfig(Section):
     def __post_init__(self) -> None:
         if self.listen and not re.fullmatch(r"\[?[0-9A-Za-z.:\-]*\]?:\d{1,5}", self.listen):
             raise ValueError("listen: expected HOST:PORT (or empty to disable)")
+        if self.listen and not 1 <= int(self.listen.rpartition(":")[2]) <= 65535:
+            raise ValueError(f"listen: port {self.listen.rpartition(':')[2]} is not in 1-65535")

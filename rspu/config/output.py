@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Annotated
 
+from msgspec import Meta
+
 from .base import NonNeg, Section, doc
 
 
@@ -12,4 +14,4 @@ class OutputConfig(Section):
 
     preview_path: Annotated[str, doc("annotated preview JPEG refreshed by the service (\"\" = "
                                      "none)")] = ""
-    preview_every_s: Annotated[NonNeg, doc("preview refresh interval")] = 1.0
+    preview_every_s: Annotated[NonNeg, Meta(le=86_400.0), doc("preview refresh interval")] = 1.0

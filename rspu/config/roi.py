@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Annotated
 
+from msgspec import Meta
+
 from .base import Point2, Pos, Section, doc
 
 
@@ -14,5 +16,6 @@ class RoiConfig(Section):
     polygons_enu: Annotated[list[list[Point2]],
                             doc("road-plane polygons [[[x, y], ...], ...] (ENU m)")] = []
     png: Annotated[str, doc("0/255 mask image, camera size; combined (AND) with the polygons")] = ""
-    max_range_m: Annotated[Pos, doc("ground distance from the pole beyond which nothing is "
-                                    "detected (m)")] = 80.0
+    max_range_m: Annotated[Pos, Meta(le=1000.0),
+                           doc("ground distance from the pole beyond which nothing is "
+                               "detected (m)")] = 80.0

@@ -19,11 +19,15 @@ class SourceConfig(Section):
     loop: Annotated[bool, doc("files/folders: restart at the end (seq keeps increasing)")] = False
     # The backoff cap bounds how long after the camera comes back the first frame arrives
     # (<= cap + ~1 s to open and get a key frame).
-    reconnect_min_s: Annotated[Pos, doc("first reconnect delay (capped exponential backoff)")] = 0.5
-    reconnect_max_s: Annotated[Pos, doc("largest reconnect delay")] = 1.0
-    stall_timeout_s: Annotated[Pos, doc("no frame for this long = camera stalled")] = 1.5
-    open_timeout_s: Annotated[Pos, doc("FFmpeg open timeout (CAP_PROP_OPEN_TIMEOUT_MSEC)")] = 3.0
-    read_timeout_s: Annotated[Pos, doc("FFmpeg read timeout (CAP_PROP_READ_TIMEOUT_MSEC)")] = 2.0
+    reconnect_min_s: Annotated[Pos, Meta(le=600.0),
+                               doc("first reconnect delay (capped exponential backoff)")] = 0.5
+    reconnect_max_s: Annotated[Pos, Meta(le=600.0), doc("largest reconnect delay")] = 1.0
+    stall_timeout_s: Annotated[Pos, Meta(le=600.0),
+                               doc("no frame for this long = camera stalled")] = 1.5
+    open_timeout_s: Annotated[Pos, Meta(le=600.0),
+                              doc("FFmpeg open timeout (CAP_PROP_OPEN_TIMEOUT_MSEC)")] = 3.0
+    read_timeout_s: Annotated[Pos, Meta(le=600.0),
+                              doc("FFmpeg read timeout (CAP_PROP_READ_TIMEOUT_MSEC)")] = 2.0
     transport: Annotated[Literal["tcp", "udp"], doc("RTSP transport")] = "tcp"
     probe_s: Annotated[float, Meta(ge=0.0, le=10.0),
                        doc("FFmpeg analyzeduration at open (s)")] = 0.5

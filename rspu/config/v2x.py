@@ -20,8 +20,9 @@ class V2xConfig(Section):
     region_radius_m: Annotated[Pos, Meta(le=409.5),
                                doc("perception region announced in the sensor information: a "
                                    "circle of this radius around the pole (m)")] = 60.0
-    reference_confidence_m: Annotated[NonNeg, doc("95 % horizontal accuracy of the site origin "
-                                                  "(m); 0 = unknown (sent as unavailable)")] = 0.0
+    reference_confidence_m: Annotated[NonNeg, Meta(le=1000.0),
+                                      doc("95 % horizontal accuracy of the site origin "
+                                          "(m); 0 = unknown (sent as unavailable)")] = 0.0
     classification: Annotated[bool, doc("send each object's vehicle class (from its length); "
                                         "false for receivers on asn1tools <= 0.169, which "
                                         "misdecodes it")] = True

@@ -18,9 +18,11 @@ from .loop import process_frames
 
 def run_replay(cfg: Config, video: str, out: str, masks: str | None = None,
                background: np.ndarray | None = None, max_frames: int = 0,
-               quiet: bool = False, cpm: str | None = None) -> tuple[dict, Pipeline]:
-    """Process ``video``; returns (summary dict: frames, seconds, fps, stage medians; pipeline)."""
-    pipe = Pipeline(cfg, background=background)
+               quiet: bool = False, cpm: str | None = None,
+               pipe: Pipeline | None = None) -> tuple[dict, Pipeline]:
+    """Process ``video``; returns (summary dict: frames, seconds, fps, stage medians; pipeline).
+    ``pipe``: a pipeline the caller built already (to report a failure to start on its own)."""
+    pipe = pipe if pipe is not None else Pipeline(cfg, background=background)
     hexw = None
     if cpm:
         from ..v2x.stream import CpmHexWriter, CpmStream

@@ -70,6 +70,7 @@ class Daemon:
         self._external_stop = external_stop
         self.metrics = Metrics()
         self.stopping = False
+        self.started = False  # the service is up (any exception before this is a start failure)
         self._stop = asyncio.Event()
         self.health = Health(cfg.site.id, cfg.source.url, self.metrics, status_line)
         self.ingest = Ingest(cfg.source)
@@ -183,7 +184,8 @@ class Daemon:
         self._last_publish = time.monotonic()
         if not self.notifier.ready_sent:
             self.notifier.ready(f"publishing on rspu/{self.cfg.site.id}/tracks")
-            log.info("first batch published (systemd READY=1 sent: %s)", self.notifier.enabled)
+            log.info("first batch published%s",  # systemd only matters under systemd
+                     " (systemd READY=1 sent)" if self.notifier.enabled else "")
 
     # ================================================================ lifecycle
     def request_stop(self) -> None:
@@ -240,9 +242,16 @@ class Daemon:
             return 0 if self._stop.is_set() else 2
         # 3. shared-memory ring and the first worker (frames wait until it is ready)
         watchdog = None
+        rc = 0
         try:
             ok = await self.supervisor.start()
-            if not self._stop.is_set():
+            if not ok and self.supervisor.fatal and not self._stop.is_set():
+                # the first worker cannot even build the pipeline: this config cannot run, and
+                # restarting would fail the same way (exit 2: systemd does not restart-loop)
+                log.error("cannot start the vision worker with this config: %s",
+                          self.supervisor.error)
+                rc = 2
+            elif not self._stop.is_set():
                 # 4. the camera: unreachable at start is not fatal, the source retries
                 self.ingest.start(src, loop, self._on_frame)
                 log.info("source %s started (realtime=%s)", redact(cfg.source.url),
@@ -250,6 +259,7 @@ class Daemon:
                 watchdog = loop.create_task(self._watchdog())
                 if not ok:
                     self.supervisor.failed(self.supervisor.error or "worker did not start")
+                self.started = True
                 await self._stop.wait()
         finally:
             t_stop = time.monotonic()
@@ -258,7 +268,7 @@ class Daemon:
             log.info("stopped in %.2f s (processed %d, dropped %d, failed %d, worker restarts %d)",
                      time.monotonic() - t_stop, n.processed, n.dropped, n.failed,
                      self.supervisor.restarts)
-        return 0
+        return rc
 
     async def _watchdog(self) -> None:
         next_refresh = 0.0
@@ -273,6 +283,7 @@ class Daemon:
                 now, worker_ok=self.supervisor.beating(now), source_up=source_up,
                 last_result_age=(now - self._last_publish) if self._last_publish else None)
             if now >= next_refresh:
+                self.publisher.check_router(now)
                 self.health.refresh(st, self.supervisor.view())
                 next_refresh = now + REFRESH_S
                 self._notify_status(now, source_up)
@@ -378,13 +389,23 @@ def serve(cfg: Config, *, status_line: bool = False, stop: threading.Event | Non
     if stop is None:  # the CLI's early handlers (signals before the loop existed)
         stop = stopsignals.event()
 
+    daemon: list[Daemon] = []
+
     async def main() -> int:
-        return await Daemon(cfg, status_line=status_line, external_stop=stop,
-                            state_dir=state_dir).run()
+        daemon.append(Daemon(cfg, status_line=status_line, external_stop=stop,
+                             state_dir=state_dir))
+        return await daemon[0].run()
 
     try:
         with asyncio.Runner(loop_factory=_loop_factory()) as runner:
             return runner.run(main())
+    except Exception as e:  # noqa: BLE001
+        if daemon and daemon[0].started:
+            raise  # a fault of the running service: systemd restarts it (exit 1)
+        # anything that escapes while starting is a problem of this config or host: one line,
+        # exit 2 (RestartPreventExitStatus=2), never a traceback and a restart loop
+        log.error("cannot start: %s: %s", type(e).__name__, redact(str(e)))
+        return 2
     finally:
         if stopsignals.event() is not None:  # closing the loop restored the default actions
             stopsignals.install()

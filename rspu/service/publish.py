@@ -34,6 +34,7 @@ def keys(site_id: str) -> dict[str, str]:
     return {"tracks": f"{base}/tracks", "status": f"{base}/status", "alive": f"{base}/alive"}
 
 
+ROUTER_SUMMARY_S = 60.0  # a router that stays away is summarised in the log at most this often
 RECONNECT_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
 
 
@@ -96,6 +97,8 @@ class TrackPublisher:
         self._latest: bytes | None = None
         self._lock = threading.Lock()
         self.published = 0
+        self._router_down_since: float | None = None  # client mode: no router connected
+        self._router_summary = 0.0
 
     def open(self) -> None:
         try:
@@ -134,6 +137,34 @@ class TrackPublisher:
             self._latest = data
         self.published += 1
         return batch.publish_ns, t1 - t0, t2 - t1
+
+    def check_router(self, now: float) -> bool | None:
+        """Client mode, about once a second: is a router connected? A router that goes away is
+        one WARNING (tracks are published into the void meanwhile), a summary every
+        ROUTER_SUMMARY_S while it stays away, and an INFO when it is back; the same policy as a
+        camera outage. None in peer mode."""
+        if self.zc.mode != "client" or self.session is None:
+            return None
+        try:
+            up = any(True for _ in self.session.info.routers_zid())
+        except zenoh.ZError:
+            return None
+        where = ", ".join(self.zc.connect) or "the config file's endpoints"
+        if up:
+            if self._router_down_since is not None:
+                log.info("zenoh: router connected again (%s) after %.1f s without one", where,
+                         now - self._router_down_since)
+            self._router_down_since = None
+        elif self._router_down_since is None:
+            self._router_down_since = self._router_summary = now
+            log.warning("zenoh: no router connected (%s): tracks reach no one until it is back; "
+                        "reconnecting every <= %.0f s (summary every %.0f s)", where,
+                        RECONNECT_RETRY["period_max_ms"] / 1000, ROUTER_SUMMARY_S)
+        elif now - self._router_summary >= ROUTER_SUMMARY_S:
+            self._router_summary = now
+            log.warning("zenoh: still no router (%s) after %.0f s", where,
+                        now - self._router_down_since)
+        return up
 
     # -- queryables (Zenoh threads) ------------------------------------------------------------
     def _on_tracks_query(self, query: zenoh.Query) -> None:

@@ -7,14 +7,37 @@ start removes rings whose creator is no longer running."""
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import re
+import signal
 
 log = logging.getLogger("rspu.shm")
 
 SHM_DIR = "/dev/shm"
 RING_RE = re.compile(r"^rspu-(\d+)-[0-9a-f]+$")
+
+
+@contextlib.contextmanager
+def hangup_blocked():
+    """Helper processes started inside (multiprocessing's resource tracker, the forkserver) keep
+    SIGHUP blocked for life: they ignore SIGINT/SIGTERM but not SIGHUP, so a terminal hangup (a
+    HUP to the whole process group) killed the tracker, and the one relaunched at shutdown
+    printed a KeyError traceback about our ring. The daemon stops them itself. Per thread: a
+    HUP arriving meanwhile goes to another thread, or waits until the block ends."""
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGHUP})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def start_resource_tracker() -> None:
+    from multiprocessing import resource_tracker
+
+    with hangup_blocked():
+        resource_tracker.ensure_running()
 
 
 def _alive(pid: int) -> bool:

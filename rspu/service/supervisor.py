@@ -27,7 +27,7 @@ from .aio import bounded, sleep_or_stop
 from .health import Health, WorkerView
 from .metrics import Metrics
 from .source import Frame
-from .shm import sweep_stale_rings
+from .shm import start_resource_tracker, sweep_stale_rings
 from .worker import (Fatal, FrameRing, FromWorker, LearnedState, Ready, Result, Saved,
                      WorkerProcess, warm_up)
 
@@ -66,6 +66,7 @@ class Supervisor:
         self.worker: WorkerProcess | None = None
         self.state = "starting"  # starting | ready | restarting | unhealthy | stopped
         self.error = ""
+        self.fatal = False  # the worker reported it cannot start (its config): not a crash
         self.restarts = 0
         self.stopping = False
         self.in_flight: InFlight | None = None
@@ -130,6 +131,7 @@ class Supervisor:
         self.loop = asyncio.get_running_loop()
         cam = self.cfg.camera
         sweep_stale_rings()  # rings of a daemon that was SIGKILLed
+        start_resource_tracker()  # before the ring registers with it: immune to SIGHUP
         self.ring = FrameRing.create(self.cfg.worker.ring_slots, (cam.height, cam.width, 3))
         await self.loop.run_in_executor(None, warm_up)
         task = self.loop.create_task(self._spawn())
@@ -212,6 +214,7 @@ class Supervisor:
                 self.on_learned(msg.data)
         elif isinstance(msg, Fatal):
             self.error = msg.error
+            self.fatal = True
             log.error("worker cannot start: %s", msg.error)
             _resolve(self._ready_fut, False)
 

@@ -369,8 +369,11 @@ def warm_up() -> None:
     try:
         from multiprocessing import forkserver
 
+        from .shm import hangup_blocked
+
         if WorkerProcess._ctx.get_start_method() == "forkserver":
-            forkserver.ensure_running()
+            with hangup_blocked():  # the forkserver outlives a group SIGHUP (rspu.service.shm)
+                forkserver.ensure_running()
     except Exception as e:  # noqa: BLE001 - a cold start is slower, not broken
         log.debug("forkserver warm-up failed: %s", e)
 
