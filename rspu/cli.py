@@ -24,7 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("rspu.cmd.bench", "background methods side by side: accuracy and per-stage time"),
     "latency": ("rspu.cmd.latency", "measure the live service's capture->receive latency end to end"),
     "echo": ("rspu.cmd.echo", "subscribe to a site's tracks (or --cpm its CPMs) and print them"),
-    "status": ("rspu.cmd.status", "ask a running unit for its health (source, FPS, latency, worker)"),
+    "status": ("rspu.cmd.status", "ask a running unit how it is (source, FPS, latency, worker)"),
     "cpm-bench": ("rspu.cmd.cpm_bench", "ETSI CPM size and encode time for 1/10/50 objects"),
     "calibrate": ("rspu.cmd.calibrate", "estimate the camera pose/intrinsics and check it on a frame"),
     "calib-bench": ("rspu.cmd.calib_bench", "pose-from-GCP accuracy on random cameras"),
@@ -51,7 +51,7 @@ class HelpFormatter(argparse.HelpFormatter):
 
 # long-running commands for which SIGTERM/SIGINT/SIGHUP mean "stop cleanly, exit 0" from the
 # first moment on (rspu.service.stopsignals)
-STOP_ON_SIGNAL = {"run", "demo"}
+STOP_ON_SIGNAL = {"run"}
 
 
 def _top_help() -> str:
@@ -68,7 +68,7 @@ def run(argv: list[str] | None = None) -> int:
     if argv and argv[0] in STOP_ON_SIGNAL:  # first of all: a signal from now on is a clean stop
         from .service import stopsignals
 
-        stopsignals.install()
+        stopsignals.install(exit_at_once=True)
     from .config import ConfigError  # after the handlers: importing the config schema is slow
     from .io.outputs import OutputError
 

@@ -73,6 +73,7 @@ class Case:
     timeout: float = 90.0
 
 
+STOPPED = r"stopped \(SIG\w+\) before the service started|stop requested"
 CASES: list[Case] = [
     # 1. never destroy input or earlier results -------------------------------------------------
     Case("1", "replay {v} --config {site} --out {v}", 2, r"--out .*v\.mp4: is the input \(VIDEO\)"),
@@ -215,12 +216,12 @@ CASES: list[Case] = [
     Case("7", "check-config {site:source.url=\"rtsp://cam:PASSWORD@10.0.0.9/x?token=PASSWORD\"} "
          "--explain", 0, r"token=\*\*\*"),
     # 4. signals and stops keep what was learned ---------------------------------------------------
-    Case("4", "run --config {live} --state {t}/state", 0, r"stop requested", sig="TERM",
+    Case("4", "run --config {live} --state {t}/state", 0, STOPPED, sig="TERM",
          at="handlers"),
-    Case("4", "run --config {live} --state {t}/state", 0, r"stop requested", sig="HUP", at="0.2"),
-    Case("4", "run --config {live} --state {t}/state", 0, r"stop requested", sig="TERM", at="0.2"),
-    Case("4", "run --config {live} --state {t}/state", 0, r"stop requested", sig="INT", at="1.0"),
-    Case("4", "run --config {live} --state {t}/state", 0, r"stop requested", sig="TERM@group",
+    Case("4", "run --config {live} --state {t}/state", 0, STOPPED, sig="HUP", at="0.2"),
+    Case("4", "run --config {live} --state {t}/state", 0, STOPPED, sig="TERM", at="0.2"),
+    Case("4", "run --config {live} --state {t}/state", 0, STOPPED, sig="INT", at="1.0"),
+    Case("4", "run --config {live} --state {t}/state", 0, STOPPED, sig="TERM@group",
          at="2.5"),
     Case("4", "run --config {live} --state {t}/state", 0, r"background saved", sig="HUP",
          at="first batch published+1.5", then="{t}/state/background.png"),
@@ -565,6 +566,7 @@ FORBIDDEN = [(r"Traceback \(most recent call last\)", "a traceback"),
              (r"leaked shared_memory", "leaked shared memory"),
              (r"restarting the worker|worker process (exited|died)", "a worker crash logged")]
 RESULTS: dict[str, list] = {}
+SIGNALS: list[dict] = []
 
 
 @pytest.mark.parametrize("case", CASES, ids=[f"r{c.rule}-{i:02d}-{c.cmd.split()[0]}"
@@ -589,6 +591,9 @@ def test_bad_input(case: Case, workspace: Path, tmp_path: Path) -> None:
 def _record(case: Case, rc: int, out: str, info: dict) -> None:
     """The README's "bad input" row: cases per rule and how each class answered."""
     RESULTS.setdefault(case.rule, []).append(rc == case.rc and bool(re.search(case.says, out)))
+    if case.sig and "signal_at_s" in info:
+        SIGNALS.append({"sig": case.sig, "at": case.at, "sent_at_s": info["signal_at_s"],
+                        "rc": rc})
     path = os.environ.get("RSPU_RELIABILITY_JSON")
     if not path:
         return
@@ -596,12 +601,9 @@ def _record(case: Case, rc: int, out: str, info: dict) -> None:
         d = json.loads(Path(path).read_text())
     except (OSError, ValueError):
         d = {}
-    d["badinput"] = {"cases": len(CASES),
+    d["badinput"] = {"cases": len(CASES), "signals": SIGNALS,
                      "by_rule": {r: {"tried": len(v), "answered": sum(v)}
                                  for r, v in sorted(RESULTS.items())}}
-    if case.sig and "signal_at_s" in info:
-        sig = d["badinput"].setdefault("signals", [])
-        sig.append({"sig": case.sig, "at_s": info["signal_at_s"], "rc": rc})
     Path(path).write_text(json.dumps(d, indent=1))
 
 

@@ -416,6 +416,7 @@ def test_unreachable_camera_is_retried_and_credentials_never_logged(tmp_path: Pa
             time.sleep(1.5)  # a few reconnect attempts
             st = w.status()
             assert st["source"]["state"] != "up" and not st["healthy"]
+            assert "refused the connection" in st["source"]["problem"], st
             assert "s3cretPW" not in json.dumps(st) and "t0ken" not in json.dumps(st)
             assert "127.0.0.1" in st["source"]["url"]
             assert proc.poll() is None
@@ -430,8 +431,9 @@ def test_unreachable_camera_is_retried_and_credentials_never_logged(tmp_path: Pa
     recs = [json.loads(ln) for ln in log.splitlines() if ln.startswith("{")]
     assert recs and all({"ts", "level", "logger", "msg"} <= set(r) for r in recs)
     assert any(r["logger"] == "rspu.daemon" and "stopped in" in r["msg"] for r in recs)
-    # a camera that is down: one WARNING with the reason (attempts are DEBUG, summary every 60 s)
-    assert sum(r["logger"] == "rspu.source" and "camera unreachable" in r["msg"] for r in recs) == 1
+    # a camera that is down: one WARNING naming the reason (attempts are DEBUG, summary every 60 s)
+    assert sum(r["logger"] == "rspu.source" and "refused the connection" in r["msg"]
+               for r in recs) == 1
     assert not (tmp_path / "bg.png").exists()  # nothing seen: no background worth saving
 
 
@@ -467,7 +469,7 @@ def test_rtsp_camera_late_then_stalled_then_back(tmp_path: Path) -> None:
     try:
         with zenoh.open(zconf("peer", connect=[ep])) as sub:
             w = Watcher(sub, "rtsp")
-            assert wait_for(lambda: "camera unreachable" in log(), 25), log()  # not there yet
+            assert wait_for(lambda: "refused the connection" in log(), 25), log()  # not up yet
             srv.start()
             assert wait_for(lambda: len(w.samples) >= 10, 20), log()
             m0 = scrape(mport)

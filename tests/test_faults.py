@@ -304,13 +304,13 @@ def test_camera_down_logs_once_not_every_attempt(tmp_path):
     cfg, ep, mport = _live_unit(tmp_path, url, "down")
     proc = start_daemon(cfg, tmp_path / "daemon.log")
     try:
-        assert wait_for(lambda: "camera unreachable" in _log(tmp_path), 30), _log(tmp_path)
+        assert wait_for(lambda: "refused the connection" in _log(tmp_path), 30), _log(tmp_path)
         t0 = len(_log(tmp_path).splitlines())
         time.sleep(5.0)  # ~10 reconnect attempts at 0.2-0.5 s backoff
         new = _log(tmp_path).splitlines()[t0:]
         source_lines = [ln for ln in new if "source" in ln or "camera" in ln]
         assert len(source_lines) <= 1, source_lines
-        assert _log(tmp_path).count("camera unreachable") == 1
+        assert _log(tmp_path).count("refused the connection") == 1
         assert scrape(mport)["rspu_source_reconnects_total"] >= 5  # it kept trying
         assert stop_daemon(proc) < 3.0
     finally:

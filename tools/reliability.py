@@ -29,7 +29,7 @@ STORE = ROOT / "docs" / "reliability.json"  # the figures behind the README tabl
 
 def run(soak: bool, out: Path) -> int:
     tests = ["tests/test_faults.py", "tests/test_multihost.py", "tests/test_systemd.py",
-             "tests/test_security.py"]
+             "tests/test_security.py", "tests/test_bad_input.py"]
     if soak:
         tests.append("tests/test_soak.py")
     env = dict(os.environ, RSPU_RELIABILITY_JSON=str(out),
@@ -82,6 +82,17 @@ def table(d: dict) -> str:
                          _v(max(r.values()), " s"), "<= 2 s after the router returns"))
         if mh.get("impairment"):
             rows.append(("Link impairment method", mh["impairment"], ""))
+    b = d.get("badinput")
+    if b:
+        br = b.get("by_rule", {})
+        tried = sum(v["tried"] for v in br.values())
+        ok = sum(v["answered"] for v in br.values())
+        per = ", ".join(f"{BAD_INPUT_RULES.get(r, r)} {v['answered']}/{v['tried']}"
+                        for r, v in sorted(br.items()))
+        rows.append((f"Bad input: {tried} cases of {len(br)} classes (tests/test_bad_input.py; "
+                     "docs/bad-input.md)", f"{ok}/{tried} answered as listed: {per}",
+                     "exit 2 naming the key/option and the reason; nothing overwritten; "
+                     "signals exit 0"))
     s = d.get("soak")
     if s:
         rows.append((f"Soak: {s['frames']} frames at {s['size']}x{s['size']}, full speed",
@@ -96,6 +107,11 @@ def table(d: dict) -> str:
     out = ["| What | Measured | Requirement |", "|---|---|---|"]
     out += [f"| {a} | {b} | {c} |" for a, b, c in rows]
     return "\n".join(out)
+
+
+BAD_INPUT_RULES = {"1": "input kept", "2": "config runs", "3": "absurd camera",
+                   "4": "signals", "5": "scores", "6": "outputs checked first",
+                   "7": "camera faults named", "8": "newcomer"}
 
 
 def main() -> int:

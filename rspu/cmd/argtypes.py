@@ -13,12 +13,13 @@ def _number(kind: type, lo: float, strict: bool, hi: float | None = None):
         try:
             v = kind(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"expected {'an integer' if kind is int else 'a number'}"
-                                             f", got {text!r}") from None
+            what = "an integer" if kind is int else "a number"
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
         if kind is float and not math.isfinite(v):
             raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
         if (v <= lo) if strict else (v < lo):
-            raise argparse.ArgumentTypeError(f"must be {'>' if strict else '>='} {lo:g}, got {text}")
+            op = ">" if strict else ">="
+            raise argparse.ArgumentTypeError(f"must be {op} {lo:g}, got {text}")
         if hi is not None and v > hi:
             raise argparse.ArgumentTypeError(f"must be <= {hi:g}, got {text}")
         return v

@@ -67,7 +67,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="score a set of scenes in one table instead of one scene: unseen = "
                         "random sites (seeds --first-seed..), standard = the README's four, "
                         "hard = queues and dusk-low")
-    p.add_argument("--n", type=positive_int, default=3, help="--suite unseen: how many sites (default 3)")
+    p.add_argument("--n", type=positive_int, default=3,
+                   help="--suite unseen: how many sites (default 3)")
     p.add_argument("--first-seed", type=non_negative_int, default=101,
                    help="--suite unseen: seed of the first site (default 101)")
     p.add_argument("--steady-from", type=non_negative, default=measure.STEADY_FROM_S, metavar="S",

@@ -255,8 +255,8 @@ def _check(args: argparse.Namespace) -> int:
     from ..geometry.camera import FisheyeCamera
 
     cfg = config.load(args.config, site=False)
-    (OutputPlan().read(args.config, "--config").read(args.image, "--image").read(args.gcps, "--gcps")
-     .write(args.out, "--out", image=True).check())
+    (OutputPlan().read(args.config, "--config").read(args.image, "--image")
+     .read(args.gcps, "--gcps").write(args.out, "--out", image=True).check())
     cam = FisheyeCamera.from_config(cfg.camera)
     img = cv2.imread(args.image, cv2.IMREAD_COLOR)
     if img is None:

@@ -94,7 +94,8 @@ def main(args: argparse.Namespace) -> int:
 PARAM_BOUNDS = {"--range": ("range_m", 0.0, True), "--gate": ("gate_m", 0.0, True),
                 "--min-visible-px": ("min_visible_px", 0.0, False),
                 "--stopped-s": ("stopped_s", 0.0, True), "--moving-mps": ("moving_mps", 0.0, False),
-                "--first-seq": ("first_seq", 0, False), "--steady-from": ("steady_from", 0.0, False),
+                "--first-seq": ("first_seq", 0, False),
+                "--steady-from": ("steady_from", 0.0, False),
                 "--dark-luma": ("dark_luma", 0.0, False),
                 "--long-shadow-m": ("long_shadow_m", 0.0, False), "--far-m": ("far_m", 0.0, True)}
 

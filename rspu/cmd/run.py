@@ -47,12 +47,6 @@ def main(args: argparse.Namespace) -> int:
                                      args.config)
     if cfg.background.save_path and not args.state:
         _check_save_path(cfg.background.save_path, args.config)
-    from ..service import stopsignals
-
-    ev = stopsignals.event()
-    if ev is not None and ev.is_set():  # stopped while loading: nothing learned, nothing to save
-        log.info("stop requested (%s) before the service started", stopsignals.received())
-        return 0
     return serve(cfg, status_line=args.status_line, state_dir=args.state)
 
 

@@ -65,9 +65,10 @@ def _pairs(cfg: Config):
     ]
     for big, bv, small, sv, strict in pairs:
         if bv < sv or (strict and bv == sv):
-            yield big, (f"{bv:g} is {'not above' if strict else 'below'} {small} = {sv:g}: the "
-                        f"{'maximum' if 'max' in big else 'larger'} must be "
-                        f"{'>' if strict else '>='} the {'minimum' if 'min' in small else 'smaller'}")
+            rel, op = ("not above", ">") if strict else ("below", ">=")
+            hi = "maximum" if "max" in big else "larger"
+            lo = "minimum" if "min" in small else "smaller"
+            yield big, f"{bv:g} is {rel} {small} = {sv:g}: the {hi} must be {op} the {lo}"
 
 
 def _kernels(cfg: Config):
@@ -149,7 +150,8 @@ def _interpret(cfg: Config):
                                         f"got {it.sun_enu}")
     for i, lane in enumerate(it.lanes):
         if len(lane) < 2:
-            yield f"interpret.lanes[{i}]", f"a lane polyline needs at least 2 points, got {len(lane)}"
+            yield f"interpret.lanes[{i}]", ("a lane polyline needs at least 2 points, got "
+                                            f"{len(lane)}")
         for j, pt in enumerate(lane):
             if len(pt) != 2:
                 yield f"interpret.lanes[{i}][{j}]", f"expected a point [x, y], got {pt}"

@@ -47,8 +47,8 @@ def camera_problems(cfg: Config) -> list[tuple[str, str]]:
     expected = _expected_focal(cam)
     if not expected / FOCAL_FACTOR <= fx <= expected * FOCAL_FACTOR:
         out.append(("camera.K", f"fx = {fx:.4g} px, but a fisheye whose 180 deg image circle "
-                    f"just fits the {c.width}x{c.height} image has fx ~ {expected:.4g} px (accepted: "
-                    f"{expected / FOCAL_FACTOR:.3g}-{expected * FOCAL_FACTOR:.3g})"))
+                    f"just fits the {c.width}x{c.height} image has fx ~ {expected:.4g} px "
+                    f"(accepted: {expected / FOCAL_FACTOR:.3g}-{expected * FOCAL_FACTOR:.3g})"))
     if not 1.0 / MAX_ASPECT <= fy / fx <= MAX_ASPECT:
         out.append(("camera.K", f"fy / fx = {fy / fx:.3g}: pixels {MAX_ASPECT:g}x taller than "
                     "wide (or wider) are not a camera's"))

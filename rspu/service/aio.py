@@ -1,4 +1,5 @@
-"""Two asyncio helpers the service's units share: a stoppable sleep and a bounded blocking step."""
+"""The asyncio helpers the service's units share: a stoppable sleep, a bounded blocking step, and
+a blocking start-up step a stop need not wait for."""
 
 from __future__ import annotations
 
@@ -17,6 +18,33 @@ async def sleep_or_stop(stop: asyncio.Event, delay: float) -> bool:
         return True
     except asyncio.TimeoutError:
         return False
+
+
+async def in_daemon_thread(fn: Callable[[], object]) -> object:
+    """``await fn()`` run on a *daemon* thread (its result, or its exception).
+
+    For start-up steps that can take seconds on a busy box (the forkserver importing the vision
+    stack, a worker fork waiting for it): a stop meanwhile cancels the wait and the process exits
+    at once, where the default executor would be joined at exit."""
+    loop = asyncio.get_running_loop()
+    fut: asyncio.Future = loop.create_future()
+
+    def settle(ok: bool, value: object) -> None:
+        if not fut.done():
+            fut.set_result(value) if ok else fut.set_exception(value)  # type: ignore[arg-type]
+
+    def run() -> None:
+        try:
+            out, ok = fn(), True
+        except BaseException as e:  # noqa: BLE001 - handed to the awaiting task
+            out, ok = e, False
+        try:
+            loop.call_soon_threadsafe(settle, ok, out)
+        except RuntimeError:  # the loop is closed: nobody waits any more
+            pass
+
+    threading.Thread(target=run, name="rspu-start-step", daemon=True).start()
+    return await fut
 
 
 async def bounded(fn: Callable[[], object], timeout: float) -> None:

@@ -388,6 +388,7 @@ def serve(cfg: Config, *, status_line: bool = False, stop: threading.Event | Non
 
     if stop is None:  # the CLI's early handlers (signals before the loop existed)
         stop = stopsignals.event()
+    stopsignals.defer()  # from here on there is something to save and to free
 
     daemon: list[Daemon] = []
 

@@ -23,7 +23,7 @@ import msgspec
 
 from ..config import Config
 from ..io.start import start_background_path
-from .aio import bounded, sleep_or_stop
+from .aio import bounded, in_daemon_thread, sleep_or_stop
 from .health import Health, WorkerView
 from .metrics import Metrics
 from .source import Frame
@@ -36,6 +36,7 @@ log = logging.getLogger("rspu.daemon")
 FIRST_BACKOFF_S = 0.2  # restart delays (after an immediate first one) double from this...
 MAX_BACKOFF_S = 5.0  # ...up to this, while the budget lasts
 SAVE_FIRST_S = 5.0  # the first periodic background save comes this soon (or sooner)
+START_STEP_WAIT_S = 1.5  # a stop during a worker's start waits this long for it to exist
 
 
 @dataclass
@@ -76,6 +77,7 @@ class Supervisor:
         self._ready_fut: asyncio.Future[bool] | None = None
         self._saved_fut: asyncio.Future[bool] | None = None
         self._drain_fut: asyncio.Future[bool] | None = None
+        self._start_step: asyncio.Future | None = None  # forkserver warm-up or a worker fork
         self._frames = 0  # frames the current worker processed
         self._bg_loaded = False
         self._save_failing = False
@@ -133,9 +135,14 @@ class Supervisor:
         sweep_stale_rings()  # rings of a daemon that was SIGKILLed
         start_resource_tracker()  # before the ring registers with it: immune to SIGHUP
         self.ring = FrameRing.create(self.cfg.worker.ring_slots, (cam.height, cam.width, 3))
-        await self.loop.run_in_executor(None, warm_up)
-        task = self.loop.create_task(self._spawn())
         stop = self.loop.create_task(self._stop.wait())
+        # the forkserver's imports take seconds on a busy box: a stop meanwhile must not wait
+        # for them (a daemon thread, not the default executor, which the loop joins at exit)
+        warm = self._start_step = self.loop.create_task(in_daemon_thread(warm_up))
+        done, _ = await asyncio.wait({warm, stop}, return_when=asyncio.FIRST_COMPLETED)
+        if stop in done:
+            return False
+        task = self.loop.create_task(self._spawn())
         done, _ = await asyncio.wait({task, stop}, return_when=asyncio.FIRST_COMPLETED)
         if task in done:
             stop.cancel()
@@ -167,7 +174,8 @@ class Supervisor:
         self.state = "starting" if self.state != "unhealthy" else "unhealthy"
         self._ready_fut = loop.create_future()
         try:
-            await loop.run_in_executor(None, wp.start)
+            self._start_step = loop.create_task(in_daemon_thread(wp.start))
+            await asyncio.shield(self._start_step)  # a stop cancels the wait, not the fork
         except Exception as e:  # noqa: BLE001
             self.error = f"cannot spawn worker: {e}"
             return False
@@ -342,6 +350,9 @@ class Supervisor:
     async def stop(self) -> None:
         """Save the background (if configured and worth it), stop the worker, free the ring."""
         self.stopping = True
+        step = self._start_step
+        if step is not None and not step.done():  # a fork in progress: let it land (bounded),
+            await asyncio.wait({step}, timeout=START_STEP_WAIT_S)  # then stop what it started
         wp = self.worker
         self.state = "stopped"
         if wp is not None:

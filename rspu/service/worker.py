@@ -226,7 +226,10 @@ def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, 
         bg = load_start_background(background_path, (shape[0], shape[1]))
         pipe = Pipeline(cfg, background=bg)
     except Exception as e:  # noqa: BLE001 - report why we cannot start, then exit
-        send(Fatal(f"{type(e).__name__}: {e}"))
+        try:
+            send(Fatal(f"{type(e).__name__}: {e}"))
+        except OSError:  # the daemon stopped while we started (its ring and pipe are gone)
+            pass
         return
     load_state = getattr(pipe, "load_state", None)
     if learned and callable(load_state):
