@@ -280,20 +280,115 @@ def test_check_overlay(tmp_path, capsys):
     assert o.shape == frame.shape and np.count_nonzero(np.any(o != frame, axis=2)) > 5000
 
 
-def test_intrinsics_rejects_bad_views():
-    """Corner sets that cannot be a board view (all in one spot, a line, shuffled) are named and
-    dropped; the good views still give K."""
+BAD_VIEWS = ("spot", "line", "shuffled", "swapped", "noisy", "other_camera")
+
+
+def _board_views(seed: int, n: int = 8):
+    """n noisy (0.1 px) views of a 9x6 board, all inside the image, by a random fisheye camera
+    (f 180-320 px, 640x480)."""
+    rng = np.random.default_rng(seed)
+    f = rng.uniform(180, 320)
+    K = np.array([[f, 0, 320 + rng.uniform(-8, 8)], [0, f * rng.uniform(0.99, 1.01),
+                                                       240 + rng.uniform(-8, 8)], [0, 0, 1.0]])
+    D = np.array([0.03, -0.01, 0.004, -0.001]) * rng.uniform(0, 2, 4)
+    cam = FisheyeCamera(K, D, np.eye(3), np.zeros(3), 640, 480)
+    obj = intrinsics.board_points(9, 6, 0.04)
+    views: dict[str, np.ndarray] = {}
+    while len(views) < n:  # a photo shows the whole board (else its corners are not found)
+        Rb, tb = synth.board_poses(rng, 1, 9, 6, 0.04)[0]
+        uv = cam.camera_to_pixel(obj @ Rb.T + tb) + rng.normal(0, 0.1, (54, 2))
+        if np.all(uv > 2) and np.all(uv < [638, 478]):
+            views[f"v{len(views)}"] = uv
+    return rng, cam, obj, views
+
+
+def _bad_view(kind: str, rng, cam, obj, views) -> np.ndarray:
+    """Corners no board view by ``cam`` can give: one spot, a line, a good view's corners
+    shuffled or two of them swapped, 4 px of noise, or a board seen by a 1.3x longer lens."""
+    src = views[f"v{int(rng.integers(len(views)))}"]
+    if kind == "spot":
+        return np.full((54, 2), 300.0) + rng.normal(0, 1e-3, (54, 2))
+    if kind == "line":
+        return np.c_[np.linspace(100, 500, 54), np.full(54, 240.0)]
+    if kind == "shuffled":
+        return src[rng.permutation(54)]
+    if kind == "swapped":
+        return src[np.r_[np.arange(20), 21, 20, np.arange(22, 54)]]
+    if kind == "noisy":
+        return src + rng.normal(0, 4.0, (54, 2))
+    K2 = cam.K.copy()
+    K2[0, 0] *= 1.3
+    K2[1, 1] *= 1.3
+    other = FisheyeCamera(K2, cam.D, np.eye(3), np.zeros(3), 640, 480)
+    Rb, tb = synth.board_poses(rng, 1, 9, 6, 0.04)[0]
+    return other.camera_to_pixel(obj @ Rb.T + tb)
+
+
+def _judged(seed: int, kind: str) -> None:
+    """Eight good views and one bad one at a random place: the bad one, and only it, is named
+    with its reason, and fx comes out within 0.5 %."""
+    rng, cam, obj, views = _board_views(seed)
+    bad = _bad_view(kind, rng, cam, obj, views)
+    items = list(views.items())
+    at = int(rng.integers(len(items) + 1))
+    v = dict(items[:at]) | {"bad": bad} | dict(items[at:])
+    r = intrinsics.calibrate_views(v, (640, 480), 9, 6, 0.04)
+    assert list(r.rejected) == ["bad"] and r.rejected["bad"], (seed, kind, r.rejected)
+    assert sorted(r.used) == sorted(views)
+    assert abs(r.K[0, 0] / cam.K[0, 0] - 1) < 0.005, (seed, kind, r.K[0, 0], cam.K[0, 0])
+
+
+def test_intrinsics_judges_the_shuffled_view_not_the_first_good_one():
+    """Eight good views and one whose corners are shuffled (the order OpenCV 5's
+    CALIB_CHECK_COND got wrong: it named v0 and returned fx = 5770 px for a true 205 px)."""
     K = np.array([[205.0, 0.0, 322.5], [0.0, 204.0, 237.0], [0.0, 0.0, 1.0]])
     cam = FisheyeCamera(K, np.array([0.03, -0.01, 0.004, -0.001]), np.eye(3), np.zeros(3), 640, 480)
     obj = intrinsics.board_points(9, 6, 0.04)
     views = {}
     for k, (Rb, tb) in enumerate(synth.board_poses(np.random.default_rng(0), 8, 9, 6, 0.04)):
         views[f"v{k}"] = cam.camera_to_pixel(obj @ Rb.T + tb) + np.random.default_rng(k).normal(0, 0.1, (54, 2))
-    bad = {"spot": np.full((54, 2), 300.0) + np.random.default_rng(1).normal(0, 1e-3, (54, 2)),
-           "line": np.c_[np.linspace(100, 500, 54), np.full(54, 240.0)],
-           "shuffled": views["v1"][np.random.default_rng(0).permutation(54)]}
-    for name, pts in bad.items():
-        v = dict(list(views.items())[:3]) | {name: pts} | dict(list(views.items())[3:])
-        r = intrinsics.calibrate_views(v, (640, 480), 9, 6, 0.04)
-        assert r.ill_conditioned == [name] and len(r.used) == 8
-        assert abs(r.K[0, 0] / 205.0 - 1) < 0.005
+    v = dict(list(views.items())[:3]) | {"shuffled": views["v1"][np.random.default_rng(0).permutation(54)]} \
+        | dict(list(views.items())[3:])
+    r = intrinsics.calibrate_views(v, (640, 480), 9, 6, 0.04)
+    assert list(r.rejected) == ["shuffled"] and "board's order" in r.rejected["shuffled"]
+    assert len(r.used) == 8 and abs(r.K[0, 0] / 205.0 - 1) < 0.005
+    assert set(r.held_out_rms) == set(r.used) and max(r.held_out_rms.values()) < 0.5
+
+
+def test_grid_check_over_many_seeds():
+    """Camera-free: every good view of 200 random cameras passes, every view that is a spot, a
+    line, shuffled or has two corners swapped is named (with a reason)."""
+    for seed in range(200):
+        rng, cam, obj, views = _board_views(seed, n=4)
+        for name, pts in views.items():
+            assert intrinsics.grid_problem(pts, 9, 6) == "", (seed, name)
+        for kind in ("spot", "line", "shuffled", "swapped"):
+            assert intrinsics.grid_problem(_bad_view(kind, rng, cam, obj, views), 9, 6), (seed, kind)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", BAD_VIEWS)
+def test_intrinsics_judges_bad_views_over_many_seeds(kind):
+    """Each kind of bad view over 12 random cameras, board poses and places among the views."""
+    for seed in range(12):
+        _judged(seed, kind)
+
+
+def test_intrinsics_refuses_what_no_fisheye_gives():
+    """A calibration is refused with the reason, not returned: corners 3 px off in every view
+    (reprojection error), and a 3000 px lens on a 640 px image (not a wide-angle camera)."""
+    obj = intrinsics.board_points(9, 6, 0.04)
+    rng = np.random.default_rng(5)
+
+    def view(f: float, dist: float = 1.0, noise: float = 0.1) -> np.ndarray:
+        cam = FisheyeCamera(np.array([[f, 0, 320], [0, f, 240], [0, 0, 1.0]]), np.zeros(4),
+                            np.eye(3), np.zeros(3), 640, 480)
+        Rb, tb = synth.board_poses(rng, 1, 9, 6, 0.04)[0]
+        return cam.camera_to_pixel(obj @ Rb.T + tb * np.array([1, 1, dist])) \
+            + rng.normal(0, noise, (54, 2))
+
+    with pytest.raises(ValueError, match="calibration refused: RMS reprojection error .* do not agree"):
+        intrinsics.calibrate_views({k: view(220, noise=3.0) for k in "abc"}, (640, 480),
+                                   9, 6, 0.04)
+    with pytest.raises(ValueError, match="calibration refused: fx = 3.* wide-angle"):
+        intrinsics.calibrate_views({k: view(3000, 15.0) for k in "abc"}, (640, 480), 9, 6, 0.04)

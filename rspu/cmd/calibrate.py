@@ -204,13 +204,14 @@ def _intrinsics(args: argparse.Namespace) -> int:
         raise ValueError(f"{args.images}: no images (.png/.jpg/.bmp/.tif)")
     r = calibrate_images(paths, cols, rows, args.square)
     print(f"{len(paths)} images: {len(r.used)} used, {len(r.not_found)} board not found, "
-          f"{len(r.ill_conditioned)} rejected (ill-conditioned or inconsistent)")
+          f"{len(r.rejected)} rejected")
     if r.not_found:
         print("  board not found: " + ", ".join(r.not_found))
-    if r.ill_conditioned:
-        print("  rejected (ill-conditioned / inconsistent): " + ", ".join(r.ill_conditioned))
+    for n, why in r.rejected.items():
+        print(f"  rejected {n}: {why}")
     for n, e in r.per_view_rms.items():
-        print(f"  {n}: {e:.3f} px")
+        held = r.held_out_rms.get(n)
+        print(f"  {n}: {e:.3f} px" + (f" (held out: {held:.3f} px)" if held is not None else ""))
     print(f"RMS reprojection error: {r.rms_px:.4f} px (image {r.image_size[0]}x{r.image_size[1]})")
     K = [[float(r.K[0, 0]), 0.0, float(r.K[0, 2])], [0.0, float(r.K[1, 1]), float(r.K[1, 2])],
          [0.0, 0.0, 1.0]]
