@@ -230,3 +230,18 @@ class Pipeline:
 
     def save_background(self, path: str | Path) -> None:
         self.bg.save(str(path))
+
+    # ------------------------------------------------------------------ learned state
+    def state(self) -> dict:
+        """What the pipeline learned beyond the background, kept by ``rspu run --state DIR``
+        across restarts: the scene interpreter's lane field and sun direction (``{}`` while the
+        interpreter is off)."""
+        return {"interpret": self.interp.state()} if self.interp is not None else {}
+
+    def load_state(self, st: dict) -> bool:
+        """Restore what ``state()`` returned in an earlier run. False, and nothing changed, when
+        it does not fit: the interpreter is off, or its raster or version differs."""
+        sub = st.get("interpret")
+        if self.interp is None or not isinstance(sub, dict):
+            return False
+        return self.interp.load_state(sub)

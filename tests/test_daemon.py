@@ -18,11 +18,11 @@ import cv2
 import msgspec
 import numpy as np
 import zenoh
+from rtsp_fixture import RtspServer, requires_rtsp
+from zenoh_fixture import zconf
 
 from rspu import config
 from rspu.messages import from_msgpack
-from rtsp_fixture import RtspServer, requires_rtsp
-from zenoh_fixture import zconf
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -34,8 +34,9 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def make_video(path: Path, size: int, secs: float, fps: int = 10) -> Path:
-    """A grey disc (the fisheye circle) with a dark-red rectangle driving across it."""
+def make_video(path: Path, size: int, secs: float, fps: int = 10, vehicle: bool = True) -> Path:
+    """A grey disc (the fisheye circle) with a dark-red rectangle driving across it (or, with
+    ``vehicle=False``, nothing moving)."""
     w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (size, size))
     base = np.full((size, size, 3), 70, np.uint8)
     cv2.circle(base, (size // 2, size // 2), int(size * 0.45), (120, 125, 120), -1)
@@ -43,8 +44,9 @@ def make_video(path: Path, size: int, secs: float, fps: int = 10) -> Path:
     for i in range(n):
         f = base.copy()
         x = int(size * 0.2 + i * size * 0.5 / n)
-        cv2.rectangle(f, (x, size // 2 - size // 24), (x + size // 12, size // 2 + size // 24),
-                      (40, 40, 200), -1)
+        if vehicle:
+            cv2.rectangle(f, (x, size // 2 - size // 24),
+                          (x + size // 12, size // 2 + size // 24), (40, 40, 200), -1)
         w.write(f)
     w.release()
     return path

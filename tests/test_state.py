@@ -156,7 +156,6 @@ def test_run_with_state_dir_restores_and_sets_aside(tmp_path):
     import time
 
     import msgspec
-
     from test_daemon import REPO, free_port, make_video, wait_for, write_config
 
     state = tmp_path / "state"
@@ -229,57 +228,64 @@ def test_replay_with_state_dir(tmp_path):
         "background")["width"] == 160
 
 
-def test_pipeline_learned_state_survives_a_restart(tmp_path):
-    """A pipeline with ``state()`` / ``load_state(dict)`` (the interpreter's lane field and sun
-    vector): the daemon stores what it reports with every save and hands it to the next worker.
-    The methods are grafted on here by a sitecustomize (the real ones come with the interpreter)."""
-    import json
+def test_run_keeps_the_learned_state_across_a_restart(tmp_path):
+    """`rspu run --state DIR` with the interpreter on, the real Pipeline.state()/load_state():
+    the first run learns the lane field from a vehicle driving across and saves it; the second
+    run, on a video with no vehicle at all, restores it (says so) and saves it back, the votes
+    only decayed. Without the restore the second run's lane field would be empty."""
     import signal
     import sys
-    import time
 
     from test_daemon import REPO, free_port, make_video, wait_for, write_config
 
-    hook = tmp_path / "hook"
-    hook.mkdir()
-    marker = tmp_path / "loaded.json"
-    (hook / "sitecustomize.py").write_text(f'''
-import numpy as np
-import rspu.pipeline as P
-def state(self):
-    return {{"lane_field": np.arange(6, dtype=np.float32).reshape(2, 3), "sun": [0.1, 0.2, 0.97]}}
-def load_state(self, d):
-    import json
-    json.dump({{"lane_field": d["lane_field"].tolist(), "dtype": str(d["lane_field"].dtype),
-               "sun": d["sun"]}}, open({str(marker)!r}, "w"))
-P.Pipeline.state = state
-P.Pipeline.load_state = load_state
-''')
-    env = dict(os.environ, PYTHONPATH=f"{hook}{os.pathsep}{REPO}")
     state = tmp_path / "state"
-    video = make_video(tmp_path / "v.mp4", 160, 3.0)
-    cfg = write_config(tmp_path, video, 160, metrics="", site="ls", source={"loop": True},
-                       worker={"background_save_s": 1.0},
-                       zenoh_sec={"mode": "peer", "listen": [f"tcp/127.0.0.1:{free_port()}"]},
-                       extra={"background": {"bootstrap_frames": 3}})
-    for i in range(2):
-        log = tmp_path / f"run{i}.log"
+    moving = make_video(tmp_path / "moving.mp4", 320, 6.0)
+    still = make_video(tmp_path / "still.mp4", 320, 6.0, vehicle=False)
+
+    def cfg_for(video: Path, name: str) -> Path:
+        d = tmp_path / name
+        d.mkdir()
+        return write_config(d, video, 320, metrics="", site="ls", source={"loop": True},
+                            worker={"background_save_s": 1.0},
+                            zenoh_sec={"mode": "peer", "listen": [f"tcp/127.0.0.1:{free_port()}"]},
+                            extra={"background": {"bootstrap_frames": 3},
+                                   "interpret": {"enabled": True}})
+
+    def learned() -> dict | None:
+        cfg = config.load(tmp_path / "a" / "site.toml")
+        return StateStore(state, camera_fingerprint(cfg)).get("pipeline")
+
+    def lane_votes(st: dict | None) -> np.ndarray:
+        if not st:
+            return np.zeros(0, np.float32)
+        lanes = st["interpret"]["lanes"]
+        return np.frombuffer(bytes.fromhex(lanes["hist"]), np.float32)
+
+    def run(cfg: Path, log: Path, until) -> None:
         proc = subprocess.Popen([sys.executable, "-m", "rspu", "run", "--config", str(cfg),
                                  "--state", str(state)], stdout=open(log, "wb"),
-                                stderr=subprocess.STDOUT, env=env, cwd=REPO)
+                                stderr=subprocess.STDOUT, cwd=REPO)
         try:
-            if i == 0:
-                assert wait_for(lambda: (state / "pipeline.state").exists(), 40), log.read_text()
-            else:
-                assert wait_for(marker.exists, 40), log.read_text()
+            assert wait_for(until, 60), log.read_text()
             proc.send_signal(signal.SIGTERM)
-            assert proc.wait(timeout=10) == 0
+            assert proc.wait(timeout=20) == 0, log.read_text()
         finally:
             if proc.poll() is None:
                 proc.kill()
                 proc.wait()
-    got = json.loads(marker.read_text())
-    assert got == {"lane_field": [[0, 1, 2], [3, 4, 5]], "dtype": "float32", "sun": [0.1, 0.2, 0.97]}
+
+    run(cfg_for(moving, "a"), tmp_path / "a.log", lambda: lane_votes(learned()).sum() > 5.0)
+    first = lane_votes(learned())
+    assert "learned state restored" not in (tmp_path / "a.log").read_text()
+    # until the second run has saved what it holds after some frames: the votes decayed
+    run(cfg_for(still, "b"), tmp_path / "b.log",
+        lambda: 0 < lane_votes(learned()).sum() < first.sum())
+    assert "rspu worker: learned state restored" in (tmp_path / "b.log").read_text()
+    second = lane_votes(learned())
+    voted = first > 0
+    assert voted.sum() > 0 and np.all(second[voted] > 0) and np.all(second[~voted] == 0)
+    ratio = second[voted] / first[voted]
+    assert np.all(ratio <= 1.0) and np.allclose(ratio, ratio[0], rtol=1e-3), ratio  # decay only
 
 
 def test_run_survives_a_full_state_disk(tiny_fs, tmp_path):
@@ -290,7 +296,6 @@ def test_run_survives_a_full_state_disk(tiny_fs, tmp_path):
     import time
 
     import zenoh
-
     from test_daemon import REPO, Watcher, free_port, make_video, wait_for, write_config
     from zenoh_fixture import zconf
 

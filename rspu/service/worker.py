@@ -22,7 +22,7 @@ import threading
 import time
 from multiprocessing import shared_memory
 from multiprocessing.connection import Connection
-from typing import Callable, Union
+from typing import TYPE_CHECKING, Callable, Union
 
 import cv2
 import msgspec
@@ -30,8 +30,12 @@ import numpy as np
 
 from ..io.images import write_image_atomic
 from ..io.start import load_start_background
+from ..io.state import decode_value, encode_value
 from ..messages import TrackBatch
 from .preview import write_preview
+
+if TYPE_CHECKING:
+    from ..pipeline import Pipeline
 
 log = logging.getLogger("rspu.worker")
 
@@ -91,10 +95,10 @@ HEARTBEAT_S = 0.2
 
 
 class LearnedState(msgspec.Struct, tag="learned", array_like=True):
-    """What the pipeline learned beyond the background (``Pipeline.state()`` when it has one:
-    the interpreter's lane field, sun vector, ...), encoded by rspu.io.state (numpy arrays
-    kept). Sent with every periodic save; the daemon keeps it in the state directory and hands
-    it to the next worker (``Pipeline.load_state(dict)``)."""
+    """What the pipeline learned beyond the background (``Pipeline.state()``: the interpreter's
+    lane field and sun direction), encoded by rspu.io.state (numpy arrays kept). Sent with every
+    periodic save; the daemon keeps it in the state directory and hands it to the next worker
+    (``Pipeline.load_state(dict)``)."""
 
     data: bytes
 
@@ -186,6 +190,21 @@ def _save_background(img: np.ndarray, path: str) -> None:
     write_image_atomic(path, img, [cv2.IMWRITE_PNG_COMPRESSION, 1], durable=True)
 
 
+def restore_learned(pipe: Pipeline, learned: bytes) -> bool:
+    """Hand the pipeline what an earlier worker (or run) learned; never fatal: a state that no
+    longer fits is simply learned again. Says which it was on stderr (the service log)."""
+    try:
+        ok = pipe.load_state(decode_value(learned))
+    except Exception as e:  # noqa: BLE001
+        print(f"rspu worker: learned state not restored: {type(e).__name__}: {e}",
+              file=sys.stderr)
+        return False
+    print("rspu worker: learned state restored" if ok else
+          "rspu worker: learned state not restored: it does not fit this pipeline (interpreter "
+          "off, or another camera or raster)", file=sys.stderr, flush=True)
+    return ok
+
+
 def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, int, int],
                 background_path: str, conn: Connection, learned: bytes = b"") -> None:
     """Entry point of the spawned worker: build the Pipeline, then serve jobs until Stop/EOF."""
@@ -209,15 +228,8 @@ def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, 
     except Exception as e:  # noqa: BLE001 - report why we cannot start, then exit
         send(Fatal(f"{type(e).__name__}: {e}"))
         return
-    load_state = getattr(pipe, "load_state", None)
-    if learned and callable(load_state):
-        try:  # never fatal: a state that no longer fits is simply relearned
-            from ..io.state import decode_value
-
-            load_state(decode_value(learned))
-        except Exception as e:  # noqa: BLE001
-            print(f"rspu worker: learned state not restored: {type(e).__name__}: {e}",
-                  file=sys.stderr)
+    if learned:
+        restore_learned(pipe, learned)
     send(Ready(os.getpid(), time.perf_counter() - t0, bg is not None))
 
     def beat() -> None:
@@ -293,12 +305,10 @@ def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, 
                 except Exception as e:  # noqa: BLE001
                     print(f"rspu worker: preview failed: {e}", file=sys.stderr)
         elif isinstance(msg, Save):
-            get_state = getattr(pipe, "state", None)
-            if callable(get_state):
+            learned_now = pipe.state()
+            if learned_now:  # nothing learned (interpreter off): the stored state stays as is
                 try:
-                    from ..io.state import encode_value
-
-                    send(LearnedState(encode_value(get_state())))
+                    send(LearnedState(encode_value(learned_now)))
                 except Exception as e:  # noqa: BLE001
                     print(f"rspu worker: learned state not saved: {type(e).__name__}: {e}",
                           file=sys.stderr)
