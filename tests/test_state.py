@@ -7,6 +7,7 @@ import logging
 import os
 import subprocess
 import uuid
+from pathlib import Path
 
 import numpy as np
 import pytest
