@@ -21,7 +21,8 @@ from rspu.eval.tracking import EvalParams, evaluate_tracking
 def write_scene(d: Path, gt: list[list[dict]], tracks: list[list[tuple[int, float, float]]],
                 cfg: config.Config | None = None) -> tuple[Path, Path]:
     """gt[k] = objects of frame k (dicts with id, x_m, y_m, optional extras); tracks[k] =
-    (track_id, x, y) of frame k. Writes gt.jsonl, site.toml and tracks.jsonl."""
+    (track_id, x, y[, heading_deg, speed_mps]) of frame k (heading and speed 0 if not given).
+    Writes gt.jsonl, site.toml and tracks.jsonl."""
     d.mkdir(parents=True, exist_ok=True)
     (d / "site.toml").write_text(config.to_toml(cfg or config.Config()))
     with open(d / "gt.jsonl", "w") as f:
@@ -34,10 +35,12 @@ def write_scene(d: Path, gt: list[list[dict]], tracks: list[list[tuple[int, floa
     with open(tp, "wb") as f:
         for k, objs in enumerate(tracks):
             b = messages.TrackBatch(site="demo", seq=k, capture_ns=k, publish_ns=k, objects=[
-                messages.TrackObject(track_id=t, lat=0.0, lon=0.0, x_m=x, y_m=y, speed_mps=0.0,
-                                     heading_deg=0.0, length_m=4.5, width_m=1.8, stopped=False,
-                                     age_s=0.0, pos_sigma_m=0.3, bbox_px=[0, 0, 1, 1])
-                for t, x, y in objs])
+                messages.TrackObject(track_id=t, lat=0.0, lon=0.0, x_m=x, y_m=y,
+                                     speed_mps=hs[1] if len(hs) > 1 else 0.0,
+                                     heading_deg=hs[0] if hs else 0.0, length_m=4.5, width_m=1.8,
+                                     stopped=False, age_s=0.0, pos_sigma_m=0.3,
+                                     bbox_px=[0, 0, 1, 1])
+                for t, x, y, *hs in objs])
             f.write(messages.to_json(b) + b"\n")
     return d, tp
 
@@ -401,6 +404,24 @@ def test_full_run_with_plot_and_table(tmp_path, capsys):
     assert not any(k.startswith("_") for k in res["tracking"])
     img = cv2.imread(str(png))
     assert img is not None and img.shape[0] > 300
+
+
+def test_heading_and_speed_error_of_matched_pairs(tmp_path, capsys):
+    """Heading error: matched pairs whose GT vehicle moves faster than 1 m/s, the difference
+    wrapped to [0, 180] (350 vs 10 deg is 20); speed error: |track - GT| over all matched pairs."""
+    n = 10
+    fast = straight(n, 1, -10.0, 5.0, heading_deg=10.0, speed_mps=5.0)
+    slow = straight(n, 2, 0.0, -8.0, vx=0.0, heading_deg=90.0, speed_mps=0.5)
+    gt = frames_of(fast, slow)
+    tracks = [[(101, o["x_m"], o["y_m"], 350.0, 3.0) if o["id"] == 1
+               else (102, o["x_m"], o["y_m"], 270.0, 0.0) for o in objs] for objs in gt]
+    t = score(tmp_path, gt, tracks)
+    assert t["heading_error_deg"]["n"] == n  # the slow vehicle's pairs have no heading to score
+    assert t["heading_error_deg"]["p95"] == pytest.approx(20.0)
+    assert t["speed_error_mps"]["n"] == 2 * n
+    assert t["speed_error_mps"]["mean"] == pytest.approx((2.0 + 0.5) / 2)
+    assert "heading error p95 20.0 deg (10 matched pairs moving faster than 1 m/s), speed " \
+           "error mean 1.25 m/s (20 matched pairs)" in capsys.readouterr().out
 
 
 def test_speed_1200_frames(tmp_path):

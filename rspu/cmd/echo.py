@@ -21,6 +21,11 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from ..config import ZenohConfig
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
@@ -63,103 +68,153 @@ def _fmt_batch(b, lat_ms: float, quiet: bool) -> str:
     return "\n".join(lines)
 
 
-def main(args: argparse.Namespace) -> int:
-    import zenoh
+@dataclass
+class Stream:
+    """What is subscribed to and how it is shown: CPMs (decoded to WGS84) or rspu.tracks/1
+    batches."""
 
-    from ..config import ZenohConfig
-    import msgspec
+    what: str  # "CPM" or "batch", for messages
+    topic: str
+    decode: Callable[[bytes], Any]
+    as_dict: Callable[[Any], dict]
+    fmt: Callable[[Any, float, bool], str]
 
-    from ..messages import from_msgpack
-    from ..service.publish import keys, zenoh_config
+    @classmethod
+    def of(cls, site: str, cpm: bool) -> Stream:
+        if cpm:
+            from ..v2x.decode import decode as decode_cpm
+            from ..v2x.decode import format_cpm, to_dict
+            from ..v2x.publisher import cpm_key
 
+            return cls("CPM", cpm_key(site), lambda data: decode_cpm(data, wgs84=True), to_dict,
+                       format_cpm)
+        import msgspec
+
+        from ..messages import from_msgpack
+        from ..service.publish import keys
+
+        return cls("batch", keys(site)["tracks"], from_msgpack, msgspec.to_builtins, _fmt_batch)
+
+
+def session_config(args: argparse.Namespace) -> tuple[ZenohConfig, list[str]]:
+    """The Zenoh client session asked for, and the endpoints it connects to (``args.mode`` is
+    settled too)."""
     # with a Zenoh config file its own connect endpoints apply unless -e is given
     endpoints = args.connect or ([] if args.zenoh_config else [DEFAULT_CONNECT])
     if args.mode is None:  # the shipped vehicle.json5 is a client of the site router
         args.mode = "client" if args.zenoh_config else "peer"
-    zc = ZenohConfig(mode=args.mode, listen=[], connect=endpoints,
-                     multicast_scouting=bool(args.multicast), config_file=args.zenoh_config)
-    k = keys(args.site)
-    topic = k["tracks"]
-    if args.cpm:
-        from ..v2x.decode import decode as decode_cpm, format_cpm, to_dict
-        from ..v2x.publisher import cpm_key
+    return ZenohConfig(mode=args.mode, listen=[], connect=endpoints,
+                       multicast_scouting=bool(args.multicast),
+                       config_file=args.zenoh_config), endpoints
 
-        topic = cpm_key(args.site)
-    q: queue.Queue = queue.Queue(maxsize=1000)
-    stop = threading.Event()
 
-    def on_sample(s: zenoh.Sample) -> None:  # Zenoh thread: only enqueue
+class Echo:
+    """The receive loop: Zenoh's threads only enqueue (samples, liveliness changes); the main
+    thread prints, counts, and says what it is waiting for."""
+
+    def __init__(self, args: argparse.Namespace, stream: Stream, keys: dict[str, str],
+                 endpoints: list[str], out=None) -> None:
+        self.args, self.stream, self.keys, self.endpoints = args, stream, keys, endpoints
+        self.out = out or sys.stdout
+        self.q: queue.Queue = queue.Queue(maxsize=1000)
+        self.n = 0
+        self.alive_seen: set[str] = set()
+
+    def on_sample(self, s) -> None:  # Zenoh thread: only enqueue
         try:
-            q.put_nowait(("batch", time.time_ns(), s.payload.to_bytes()))
+            self.q.put_nowait(("batch", time.time_ns(), s.payload.to_bytes()))
         except queue.Full:
             pass
 
-    def on_alive(s: zenoh.Sample) -> None:
-        q.put(("alive", s.kind == zenoh.SampleKind.PUT, str(s.key_expr)))
+    def on_alive(self, s) -> None:
+        import zenoh
 
+        self.q.put(("alive", s.kind == zenoh.SampleKind.PUT, str(s.key_expr)))
+
+    def run(self, stop: threading.Event) -> int:
+        """Until stopped, ``--count`` messages or ``--timeout``; the exit code."""
+        t0 = time.monotonic()
+        next_note = t0 + WAIT_NOTE_S
+        want = self.args.count or 1
+        while not stop.is_set():
+            now = time.monotonic()
+            if self.args.timeout and self.n < want and now - t0 >= self.args.timeout:
+                self.say_timeout(want)
+                return EXIT_TIMEOUT
+            if self.n == 0 and now >= next_note:
+                next_note = now + WAIT_NOTE_S
+                self.say_waiting(now - t0)
+            try:
+                item = self.q.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            if item[0] == "alive":
+                self.liveliness(item[1], item[2])
+            elif self.show(item[1], item[2]):
+                self.n += 1
+                if self.args.count and self.n >= self.args.count:
+                    break
+        return 0
+
+    def say_timeout(self, want: int) -> None:
+        print(f"rspu echo: timeout: {self.n} of {want} batch(es) on {self.keys['tracks']} in "
+              f"{self.args.timeout:g} s "
+              f"({'publisher alive' if self.alive_seen else 'no publisher seen'})",
+              file=sys.stderr, flush=True)
+
+    def say_waiting(self, waited_s: float) -> None:
+        who = (f"publisher alive ({', '.join(sorted(self.alive_seen))}) but no batch yet"
+               if self.alive_seen else f"no publisher on {self.keys['alive']} yet")
+        print(f"rspu echo: waiting {waited_s:.0f} s for {self.keys['tracks']}: {who} "
+              f"(endpoint {','.join(self.endpoints)}, mode {self.args.mode}; is `rspu run` up "
+              "and reachable?)", file=sys.stderr, flush=True)
+
+    def liveliness(self, alive: bool, key: str) -> None:
+        (self.alive_seen.add if alive else self.alive_seen.discard)(key)
+        print(f"publisher {'alive' if alive else 'gone'} ({key})", file=sys.stderr, flush=True)
+
+    def show(self, recv_ns: int, data: bytes) -> bool:
+        """Print one message; False if it could not be decoded (a foreign payload must not end
+        the client)."""
+        st = self.stream
+        try:
+            msg = st.decode(data)
+        except Exception as e:  # noqa: BLE001
+            print(f"undecodable {st.what}: {e}", file=sys.stderr)
+            return False
+        lat_ms = (recv_ns - msg.capture_ns) / 1e6
+        if self.args.json:
+            d = st.as_dict(msg)
+            d.update(recv_ns=recv_ns, latency_ms=round(lat_ms, 3))
+            if self.args.cpm:
+                d.update(bytes=len(data))
+            self.out.write(json.dumps(d) + "\n")
+        else:
+            self.out.write(st.fmt(msg, lat_ms, self.args.quiet) + "\n")
+        self.out.flush()
+        return True
+
+
+def main(args: argparse.Namespace) -> int:
+    import zenoh
+
+    from ..service.publish import keys, zenoh_config
+
+    zc, endpoints = session_config(args)
+    k = keys(args.site)
+    stream = Stream.of(args.site, args.cpm)
+    echo = Echo(args, stream, k, endpoints)
+    stop = threading.Event()
     prev = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGTERM, signal.SIGINT)}
-    n = 0
-    out = sys.stdout
     rc = 0
-    alive_seen: set[str] = set()
-    # what arrives and how it is shown: CPMs (decoded to WGS84) or rspu.tracks/1 batches
-    if args.cpm:
-        what, decode, as_dict, fmt = ("CPM", lambda data: decode_cpm(data, wgs84=True), to_dict,
-                                      format_cpm)
-    else:
-        what, decode, as_dict, fmt = "batch", from_msgpack, msgspec.to_builtins, _fmt_batch
     try:
         with zenoh.open(zenoh_config(zc, listen=False)) as session:
-            sub = session.declare_subscriber(topic, on_sample)
-            live = session.liveliness().declare_subscriber(k["alive"], on_alive, history=True)
-            print(f"rspu echo: {topic} via {args.mode} {','.join(endpoints)}", file=sys.stderr,
-                  flush=True)
-            t0 = time.monotonic()
-            next_note = t0 + WAIT_NOTE_S
-            want = args.count or 1
-            while not stop.is_set():
-                now = time.monotonic()
-                if args.timeout and n < want and now - t0 >= args.timeout:
-                    print(f"rspu echo: timeout: {n} of {want} batch(es) on {k['tracks']} in "
-                          f"{args.timeout:g} s ({'publisher alive' if alive_seen else 'no publisher seen'})",
-                          file=sys.stderr, flush=True)
-                    rc = EXIT_TIMEOUT
-                    break
-                if n == 0 and now >= next_note:
-                    next_note = now + WAIT_NOTE_S
-                    who = (f"publisher alive ({', '.join(sorted(alive_seen))}) but no batch yet"
-                           if alive_seen else f"no publisher on {k['alive']} yet")
-                    print(f"rspu echo: waiting {now - t0:.0f} s for {k['tracks']}: {who} "
-                          f"(endpoint {','.join(endpoints)}, mode {args.mode}; is `rspu run` up "
-                          "and reachable?)", file=sys.stderr, flush=True)
-                try:
-                    item = q.get(timeout=0.1)
-                except queue.Empty:
-                    continue
-                if item[0] == "alive":
-                    state = "alive" if item[1] else "gone"
-                    (alive_seen.add if item[1] else alive_seen.discard)(item[2])
-                    print(f"publisher {state} ({item[2]})", file=sys.stderr, flush=True)
-                    continue
-                _, recv_ns, data = item
-                try:
-                    msg = decode(data)
-                except Exception as e:  # noqa: BLE001 - a foreign payload must not end the client
-                    print(f"undecodable {what}: {e}", file=sys.stderr)
-                    continue
-                lat_ms = (recv_ns - msg.capture_ns) / 1e6
-                if args.json:
-                    d = as_dict(msg)
-                    d.update(recv_ns=recv_ns, latency_ms=round(lat_ms, 3))
-                    if args.cpm:
-                        d.update(bytes=len(data))
-                    out.write(json.dumps(d) + "\n")
-                else:
-                    out.write(fmt(msg, lat_ms, args.quiet) + "\n")
-                out.flush()
-                n += 1
-                if args.count and n >= args.count:
-                    break
+            sub = session.declare_subscriber(stream.topic, echo.on_sample)
+            live = session.liveliness().declare_subscriber(k["alive"], echo.on_alive,
+                                                           history=True)
+            print(f"rspu echo: {stream.topic} via {args.mode} {','.join(endpoints)}",
+                  file=sys.stderr, flush=True)
+            rc = echo.run(stop)
             sub.undeclare()
             live.undeclare()
     except KeyboardInterrupt:

@@ -14,7 +14,7 @@ from .. import config
 from ..eval.inputs import EvalError, load_gt, load_tracks, pole_foot_from_site
 from ..eval.pixels import pixel_metrics
 from ..eval.report import format_report, format_whole_steady, summary_row
-from ..eval.tracking import EvalParams, evaluate_whole_and_steady
+from ..eval.tracking import EvalParams, TrackPaths, evaluate_whole_and_steady, scored_paths
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -63,7 +63,7 @@ def main(args: argparse.Namespace) -> int:
                   "pip install 'rspu[eval]' (or pip install matplotlib)", file=sys.stderr)
             return 2
     try:
-        res = run_eval(args)
+        res, paths = run_eval(args)
     except EvalError as e:
         print(f"rspu eval: {e}", file=sys.stderr)
         return 2
@@ -76,17 +76,19 @@ def main(args: argparse.Namespace) -> int:
     if args.plot:
         from ..eval.plot import plot
 
-        plot(res, Path(args.gt), args.plot)
+        plot(res, Path(args.gt), args.plot, paths)
     return 0
 
 
-def run_eval(args: argparse.Namespace) -> dict:
+def run_eval(args: argparse.Namespace) -> tuple[dict, TrackPaths | None]:
+    """The scores (as written with --json) and, when tracks were scored, where they went."""
     gt_dir = Path(args.gt)
     if not gt_dir.is_dir():
         raise EvalError(f"--gt {gt_dir}: not a directory")
     if not args.tracks and not args.masks:
         raise EvalError("nothing to score: give --tracks and/or --masks")
     res: dict = {"gt_dir": str(gt_dir)}
+    paths = None
     if args.tracks:
         gt_file = gt_dir / "gt.jsonl"
         if not gt_file.exists():
@@ -111,8 +113,10 @@ def run_eval(args: argparse.Namespace) -> dict:
         fps = None
         if site.exists():
             fps = float(config.load(site).source.fps)
-        ws = evaluate_whole_and_steady(load_gt(gt_file), load_tracks(args.tracks), params,
-                                       getattr(args, "steady_from", 0.0), fps)
+        gt, hyp = load_gt(gt_file), load_tracks(args.tracks)
+        ws = evaluate_whole_and_steady(gt, hyp, params, getattr(args, "steady_from", 0.0), fps)
+        if args.plot:
+            paths = scored_paths(gt, hyp, params)
         res["tracking"] = ws["whole"]
         if ws["steady_from_s"] > 0:
             res["steady"] = {"from_s": ws["steady_from_s"], "first_seq": ws["steady_first_seq"],
@@ -127,19 +131,14 @@ def run_eval(args: argparse.Namespace) -> dict:
         if st and st.get("first_seq") is not None:
             res["steady"]["pixels"] = pixel_metrics(
                 gt_dir, args.masks, (st["first_seq"] + 1, res["pixels"]["last"]))
-    return res
+    return res, paths
 
 
 def public_result(res: dict) -> dict:
-    """The result without the private plot data."""
+    """The result as written with --json: with the whole-clip and steady-state summary rows."""
     out = dict(res)
-    if "tracking" in out:
-        out["tracking"] = {k: v for k, v in out["tracking"].items() if not k.startswith("_")}
-    if out.get("steady"):
-        st = dict(out["steady"])
-        if st.get("tracking"):
-            st["tracking"] = {k: v for k, v in st["tracking"].items() if not k.startswith("_")}
-        out["steady"] = st
+    st = out.get("steady")
+    if st:
         out["summary"] = {"whole": summary_row(out.get("tracking"), out.get("pixels")),
                           "steady": summary_row(st.get("tracking"), st.get("pixels"))
                           if st.get("first_seq") is not None else None}

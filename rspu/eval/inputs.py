@@ -26,6 +26,7 @@ class GtFrame:
     body_luma: np.ndarray | None = None  # (N,) paint luma 0-255
     shadow_m: np.ndarray | None = None  # (N,) cast shadow length on the road
     region_n: np.ndarray | None = None  # (N,) vehicles in its ground-truth silhouette region
+    heading_deg: np.ndarray | None = None  # (N,) clockwise from north (NaN where not given)
 
 
 @dataclass
@@ -33,6 +34,8 @@ class HypFrame:
     seq: int
     ids: np.ndarray  # (M,) int64
     xy: np.ndarray  # (M, 2)
+    heading_deg: np.ndarray | None = None  # (M,) as published
+    speed_mps: np.ndarray | None = None  # (M,)
 
 
 class EvalError(Exception):
@@ -56,7 +59,7 @@ def load_gt(path: str | Path) -> dict[int, GtFrame]:
                 spd = np.array([float(o.get("speed_mps", 0.0)) for o in objs], float)
                 stp = np.array([float(o.get("stopped_s", 0.0)) for o in objs], float)
                 extra = {k: np.array([float(o.get(k, math.nan)) for o in objs], float)
-                         for k in ("body_luma", "shadow_m", "region_n")}
+                         for k in ("body_luma", "shadow_m", "region_n", "heading_deg")}
                 t_s = float(d.get("t_s", math.nan))
             except (KeyError, ValueError, TypeError) as e:
                 raise EvalError(f"{path}:{ln}: bad ground-truth line ({e})") from e
@@ -80,7 +83,9 @@ def load_tracks(path: str | Path) -> dict[int, HypFrame]:
             ids = np.array([o.track_id for o in b.objects], np.int64)
             xy = np.array([[o.x_m, o.y_m] for o in b.objects], float).reshape(-1, 2)
             ok = np.isfinite(xy).all(axis=1)
-            frames[b.seq] = HypFrame(b.seq, ids[ok], xy[ok])
+            head = np.array([o.heading_deg for o in b.objects], float)
+            speed = np.array([o.speed_mps for o in b.objects], float)
+            frames[b.seq] = HypFrame(b.seq, ids[ok], xy[ok], head[ok], speed[ok])
     return frames
 
 

@@ -247,10 +247,9 @@ def score_scene(scene: str | Path, out_dir: str | Path, steady_from_s: float = S
     # score only the frames that were run (a --max-frames run)
     gt = {s: g for s, g in gt.items() if s <= max(hyp, default=-1)} if hyp else gt
     ws = evaluate_whole_and_steady(gt, hyp, p, steady_from_s, fps)
-    strip = lambda t: {k: v for k, v in t.items() if not k.startswith("_")} if t else None  # noqa: E731
-    res: dict = {"tracking": strip(ws["whole"]), "pixels": None,
+    res: dict = {"tracking": ws["whole"], "pixels": None,
                  "steady": {"from_s": steady_from_s, "first_seq": ws["steady_first_seq"],
-                            "tracking": strip(ws["steady"]), "pixels": None}}
+                            "tracking": ws["steady"], "pixels": None}}
     if pixels and (scene / "groundtruth").is_dir():
         last = len(gt)
         first = ws["steady_first_seq"]

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .tracking import TrackPaths
+
 
 def _first_frame(gt_dir: Path) -> np.ndarray | None:
     """First video frame as RGB (for a small inset), or None."""
@@ -35,7 +37,9 @@ def _first_frame(gt_dir: Path) -> np.ndarray | None:
     return None
 
 
-def plot(res: dict, gt_dir: Path, out: str | Path) -> None:
+def plot(res: dict, gt_dir: Path, out: str | Path, paths: TrackPaths | None = None) -> None:
+    """The figure of ``rspu eval``'s result ``res``; ``paths`` (tracking.scored_paths) are the
+    trajectories drawn (none without them)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -46,7 +50,7 @@ def plot(res: dict, gt_dir: Path, out: str | Path) -> None:
     if t:
         gs = fig.add_gridspec(2, 2, width_ratios=[1.15, 1], height_ratios=[2, 1] if px else [1, 0.001])
         ax = fig.add_subplot(gs[:, 0])
-        _trajectories(ax, t, gt_dir)
+        _trajectories(ax, t, gt_dir, paths or TrackPaths({}, {}))
         axb = fig.add_subplot(gs[0, 1])
         _error_bars(axb, t)
         if px:
@@ -65,17 +69,17 @@ def plot(res: dict, gt_dir: Path, out: str | Path) -> None:
     plt.close(fig)
 
 
-def _trajectories(ax, t: dict, gt_dir: Path) -> None:
+def _trajectories(ax, t: dict, gt_dir: Path, paths: TrackPaths) -> None:
     pr = t["params"]
     pf = pr["pole_foot"]
     first = True
-    for path in t["_gt_paths"].values():
+    for path in paths.gt.values():
         a = np.asarray(path)
         ax.plot(a[:, 0], a[:, 1], "-", color="tab:blue", lw=2.2, alpha=0.55,
                 label="ground truth (scored)" if first else None)
         first = False
     first = True
-    for path in t["_hyp_paths"].values():
+    for path in paths.tracks.values():
         a = np.asarray(path)
         ax.plot(a[:, 0], a[:, 1], "-", color="tab:orange", lw=0.9,
                 label="tracks" if first else None)

@@ -31,7 +31,9 @@ def summary_row(tracking: dict | None, pixels: dict | None = None) -> dict:
             "stopped_r": (t.get("stopped") or {}).get("recall"),
             "moving_r": (t.get("moving") or {}).get("recall"),
             "pixel_f": px.get("f_measure"),
-            **{f"{c}_r": rec(c) for c in DIFFICULTY_CLASSES}}
+            **{f"{c}_r": rec(c) for c in DIFFICULTY_CLASSES},
+            "heading_p95_deg": (t.get("heading_error_deg") or {}).get("p95"),
+            "speed_err_mps": (t.get("speed_error_mps") or {}).get("mean")}
 
 
 def format_summary(rows: list[tuple[str, dict]], label: str = "") -> str:
@@ -76,6 +78,17 @@ def _format_classes(t: dict) -> list[str]:
     return ["  recall by difficulty: " + ", ".join(cells[:2]) + ",", "    " + ", ".join(cells[2:])]
 
 
+def _format_motion(t: dict) -> list[str]:
+    """Heading and speed error of the matched pairs (results from before these were scored
+    have neither)."""
+    h, v = t.get("heading_error_deg"), t.get("speed_error_mps")
+    if h is None or v is None:
+        return []
+    return [f"  heading error p95 {_f(h['p95'], 1)} deg ({h['n']} matched pairs moving faster "
+            f"than {h['min_speed_mps']:g} m/s), speed error mean {_f(v['mean'], 2)} m/s "
+            f"({v['n']} matched pairs)"]
+
+
 def format_whole_steady(res: dict) -> str:
     """Whole clip next to the steady state (``res['steady']`` from :func:`run_eval`)."""
     st = res.get("steady")
@@ -109,6 +122,7 @@ def format_report(res: dict) -> str:
                 f" of moving (>= {pr['moving_mps']:g} m/s) {_f(t['moving']['recall'])} "
                 f"({t['moving']['matched']}/{t['moving']['gt']})",
                 *_format_classes(t),
+                *_format_motion(t),
                 "",
                 "Positioning error (m) of matched pairs, by ground distance from the pole",
                 f"  {'range':>10} {'n':>7} {'mean':>7} {'median':>7} {'p95':>7} {'max':>7}"]

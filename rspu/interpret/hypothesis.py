@@ -42,7 +42,9 @@ class Hyp:
     track_id: int = -1
     seeded: bool = False
     stopped: bool = False  # seeded from a stopped track: its prediction is nearly exact
-    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+    # derived geometry and scores of this exact hypothesis (footprint, silhouette, shadow here;
+    # raster weight and mismatch in score.py); a moved copy starts empty
+    memo: dict = field(default_factory=dict, repr=False, compare=False)
 
     @classmethod
     def of_class(cls, x: float, y: float, yaw: float, name: str, track_id: int = -1) -> "Hyp":
@@ -50,7 +52,7 @@ class Hyp:
         return cls(x, y, yaw, name, L, W, H, track_id)
 
     def moved(self, **kw) -> "Hyp":
-        return replace(self, _cache={}, **kw)
+        return replace(self, memo={}, **kw)
 
     def with_class(self, name: str) -> "Hyp":
         L, W, H, _ = CLASSES[name]
@@ -61,21 +63,21 @@ class Hyp:
         return CLASSES.get(self.cls, CLASSES["car"])[3]
 
     def footprint(self) -> np.ndarray:
-        f = self._cache.get("F")
+        f = self.memo.get("F")
         if f is None:
-            f = self._cache["F"] = rect_corners(self.x, self.y, self.yaw, self.L, self.W)
+            f = self.memo["F"] = rect_corners(self.x, self.y, self.yaw, self.L, self.W)
         return f
 
     def silhouette(self, pole: np.ndarray, Hc: float) -> np.ndarray:
-        g = self._cache.get("G")
+        g = self.memo.get("G")
         if g is None:
-            g = self._cache["G"] = silhouette(self.footprint(), pole, Hc, self.H)
+            g = self.memo["G"] = silhouette(self.footprint(), pole, Hc, self.H)
         return g
 
     def shadow(self, d: np.ndarray) -> np.ndarray:
-        s = self._cache.get("S")
+        s = self.memo.get("S")
         if s is None:
-            s = self._cache["S"] = cast_shadow(self.footprint(), self.H, d)
+            s = self.memo["S"] = cast_shadow(self.footprint(), self.H, d)
         return s
 
     @property

@@ -91,7 +91,7 @@ class RegionScene:
         silhouette would make vehicles of a radial queue, whose roofs hide each other, too
         dear to keep). Rendered in the footprint's own window, not the whole crop: the same
         cells in the same order, so the same sum."""
-        w = h._cache.get("w")
+        w = h.memo.get("w")
         if w is None:
             F = h.footprint()
             box = self.window(F)
@@ -101,7 +101,7 @@ class RegionScene:
                 one = np.zeros((r1 - r0, c1 - c0), np.uint8)
                 self.rs.fill(one, F, 1, (self.off[0] + c0, self.off[1] + r0))
                 tot = float(self.w_raw[r0:r1, c0:c1][one.view(bool)].sum())
-            w = h._cache["w"] = max(tot, 1.0)
+            w = h.memo["w"] = max(tot, 1.0)
         return w
 
     def window(self, poly: np.ndarray) -> tuple[int, int, int, int] | None:
@@ -179,9 +179,9 @@ class RegionScene:
 
 def _f32(h: Hyp) -> np.ndarray:
     """The footprint as float32 (what intersectConvexConvex takes), converted once per hyp."""
-    f = h._cache.get("F32")
+    f = h.memo.get("F32")
     if f is None:
-        f = h._cache["F32"] = h.footprint().astype(np.float32)
+        f = h.memo["F32"] = h.footprint().astype(np.float32)
     return f
 
 
@@ -244,7 +244,7 @@ class Explanation:
         cached, a move renders only the new candidate and pastes the rest. Filling at an
         integer cell offset is translation-exact, so the pasted cells equal a fresh fill.
         """
-        c = h._cache.get("M")
+        c = h.memo.get("M")
         if c is not None and c[0] is self.sc:
             return c[1]
         polys = self._polys(h)
@@ -254,7 +254,7 @@ class Explanation:
         else:
             mv, ms = self._render(h, win)
             out = (win, mv.astype(np.int16), None if ms is None else ms.astype(np.int16))
-        h._cache["M"] = (self.sc, out)
+        h.memo["M"] = (self.sc, out)
         return out
 
     def _union(self, old: Hyp | None, new: Hyp | None) -> tuple[int, int, int, int] | None:

@@ -35,7 +35,7 @@ from ..messages import TrackBatch
 from .preview import write_preview
 
 if TYPE_CHECKING:
-    from ..pipeline import Pipeline
+    from ..pipeline import FrameResult, Pipeline
 
 log = logging.getLogger("rspu.worker")
 
@@ -205,18 +205,161 @@ def restore_learned(pipe: Pipeline, learned: bytes) -> bool:
     return ok
 
 
+class Channel:
+    """The worker's end of the pipe: results (main thread), heartbeats and Saved (threads) are
+    sent whole, one at a time."""
+
+    def __init__(self, conn: Connection) -> None:
+        self.conn = conn
+        self.lock = threading.Lock()
+
+    def send(self, m: msgspec.Struct) -> None:
+        self.send_bytes(_enc.encode(m))
+
+    def send_bytes(self, data: bytes) -> None:
+        with self.lock:
+            self.conn.send_bytes(data)
+
+
+def start_heartbeat(chan: Channel) -> None:
+    """A Beat every HEARTBEAT_S from a thread of its own, until the pipe is gone."""
+
+    def beat() -> None:
+        try:
+            while True:
+                time.sleep(HEARTBEAT_S)
+                chan.send(Beat())
+        except (OSError, ValueError):  # the pipe is gone: the daemon stopped or died
+            return
+
+    threading.Thread(target=beat, name="rspu-heartbeat", daemon=True).start()
+
+
+class WorkerLoop:
+    """The worker's service: jobs (frame -> result, then the background update and the
+    preview, both after the reply), periodic saves (off the frame path) and the final stop."""
+
+    def __init__(self, pipe: Pipeline, ring: FrameRing, chan: Channel, preview_path: str,
+                 preview_every_s: float) -> None:
+        self.pipe, self.ring, self.chan = pipe, ring, chan
+        self.preview, self.preview_every_s, self.next_preview = preview_path, preview_every_s, 0.0
+        self.learn_s: float | None = None  # the previous frame's background update
+        self.saver: threading.Thread | None = None
+
+    def serve(self) -> None:
+        """Until Stop, or until the daemon goes away."""
+        while True:
+            try:
+                msg = _dec_to.decode(self.chan.conn.recv_bytes())
+            except (EOFError, OSError):  # the daemon went away: nothing left to do
+                break
+            if isinstance(msg, Job):
+                self.job(msg)
+            elif isinstance(msg, Save):
+                self.save(msg)
+            elif isinstance(msg, Stop):
+                self.stop(msg)
+                break
+
+    # ------------------------------------------------------------------ jobs
+    def job(self, msg: Job) -> None:
+        out, res = self.process(msg)
+        self.learn()  # the background update is not needed for this frame's tracks
+        # after the reply, so it never adds latency; the daemon keeps this slot untouched
+        if (self.preview and out is not None and out.batch is not None
+                and time.monotonic() >= self.next_preview):
+            self.next_preview = time.monotonic() + self.preview_every_s
+            self.write_preview(msg, out, res)
+
+    def process(self, msg: Job) -> tuple[Result | None, FrameResult | None]:
+        """Run the frame and reply: a Result, or one carrying the error (one bad frame must not
+        kill the worker)."""
+        start = time.time_ns()
+        out: Result | None = None
+        res = None
+        try:
+            res = self.pipe.process(self.ring.view(msg.slot), msg.seq, msg.capture_ns,
+                                    defer_learning=True)
+            tm = {k: float(v) for k, v in res.timings.items()}
+            if self.learn_s is not None:
+                tm["learn"] = self.learn_s
+            out = Result(msg.slot, msg.seq, msg.capture_ns, res.batch, tm,
+                         int(res.n_detections), start, time.time_ns())
+            data = _enc.encode(out)
+        except Exception as e:  # noqa: BLE001
+            out = None
+            data = _enc.encode(Result(msg.slot, msg.seq, msg.capture_ns, None, {}, 0, start,
+                                      time.time_ns(), f"{type(e).__name__}: {e}"))
+        self.chan.send_bytes(data)
+        return out, res
+
+    def learn(self) -> None:
+        t_learn = time.perf_counter()
+        try:
+            self.pipe.learn()
+            self.learn_s = time.perf_counter() - t_learn
+        except Exception as e:  # noqa: BLE001 - logged; the next frame classifies anyway
+            self.learn_s = None
+            print(f"rspu worker: background update failed: {type(e).__name__}: {e}",
+                  file=sys.stderr)
+
+    def write_preview(self, msg: Job, out: Result, res: FrameResult | None) -> None:
+        try:
+            write_preview(self.preview, self.ring.view(msg.slot), out.batch, self.pipe.cam,
+                          None if res is None else res.mask)
+        except Exception as e:  # noqa: BLE001
+            print(f"rspu worker: preview failed: {e}", file=sys.stderr)
+
+    # ------------------------------------------------------------------ saves
+    def save(self, msg: Save) -> None:
+        learned_now = self.pipe.state()
+        if learned_now:  # nothing learned (interpreter off): the stored state stays as is
+            try:
+                self.chan.send(LearnedState(encode_value(learned_now)))
+            except Exception as e:  # noqa: BLE001
+                print(f"rspu worker: learned state not saved: {type(e).__name__}: {e}",
+                      file=sys.stderr)
+        try:
+            self.saver = self.save_async(msg.path)
+        except Exception as e:  # noqa: BLE001
+            self.chan.send(Saved(msg.path, False, f"{type(e).__name__}: {e}"))
+
+    def save_async(self, path: str) -> threading.Thread | None:
+        """Periodic save off the frame path: a PNG of 960x960 takes ~70 ms to encode; only the
+        few-ms read-out happens between frames, the encode on a thread (cv2 drops the GIL)."""
+        if self.saver is not None and self.saver.is_alive():
+            return self.saver  # the previous one is still writing: skip this round
+        img = np.array(self.pipe.background_image(), copy=True)
+        chan = self.chan
+
+        def run() -> None:
+            try:
+                _save_background(img, path)
+                chan.send(Saved(path, True))
+            except Exception as e:  # noqa: BLE001
+                chan.send(Saved(path, False, f"{type(e).__name__}: {e}"))
+
+        t = threading.Thread(target=run, name="rspu-bg-save", daemon=True)
+        t.start()
+        return t
+
+    def stop(self, msg: Stop) -> None:
+        if self.saver is not None:
+            self.saver.join(1.0)
+        if msg.save_path:
+            try:
+                _save_background(self.pipe.background_image(), msg.save_path)
+                self.chan.send(Saved(msg.save_path, True))
+            except Exception as e:  # noqa: BLE001
+                self.chan.send(Saved(msg.save_path, False, str(e)))
+
+
 def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, int, int],
                 background_path: str, conn: Connection, learned: bytes = b"") -> None:
-    """Entry point of the spawned worker: build the Pipeline, then serve jobs until Stop/EOF."""
+    """Entry point of the spawned worker: build the Pipeline, say Ready, serve until Stop/EOF."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C goes to the daemon, which stops us
     t0 = time.perf_counter()
-    send_lock = threading.Lock()  # results (main thread) and Saved (saver thread) share the pipe
-
-    def send(m: msgspec.Struct) -> None:
-        data = _enc.encode(m)
-        with send_lock:
-            conn.send_bytes(data)
-
+    chan = Channel(conn)
     try:
         from ..config import Config
         from ..pipeline import Pipeline
@@ -226,106 +369,13 @@ def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, 
         bg = load_start_background(background_path, (shape[0], shape[1]))
         pipe = Pipeline(cfg, background=bg)
     except Exception as e:  # noqa: BLE001 - report why we cannot start, then exit
-        send(Fatal(f"{type(e).__name__}: {e}"))
+        chan.send(Fatal(f"{type(e).__name__}: {e}"))
         return
     if learned:
         restore_learned(pipe, learned)
-    send(Ready(os.getpid(), time.perf_counter() - t0, bg is not None))
-
-    def beat() -> None:
-        try:
-            while True:
-                time.sleep(HEARTBEAT_S)
-                send(Beat())
-        except (OSError, ValueError):  # the pipe is gone: the daemon stopped or died
-            return
-
-    threading.Thread(target=beat, name="rspu-heartbeat", daemon=True).start()
-    preview, next_preview = cfg.output.preview_path, 0.0
-    learn_s: float | None = None
-    saver: threading.Thread | None = None
-
-    def save_async(path: str) -> threading.Thread | None:
-        """Periodic save off the frame path: a PNG of 960x960 takes ~70 ms to encode; only the
-        few-ms read-out happens between frames, the encode on a thread (cv2 drops the GIL)."""
-        if saver is not None and saver.is_alive():
-            return saver  # the previous one is still writing: skip this round
-        img = np.array(pipe.background_image(), copy=True)
-
-        def run() -> None:
-            try:
-                _save_background(img, path)
-                send(Saved(path, True))
-            except Exception as e:  # noqa: BLE001
-                send(Saved(path, False, f"{type(e).__name__}: {e}"))
-
-        t = threading.Thread(target=run, name="rspu-bg-save", daemon=True)
-        t.start()
-        return t
-
-    while True:
-        try:
-            msg = _dec_to.decode(conn.recv_bytes())
-        except (EOFError, OSError):  # the daemon went away: nothing left to do
-            break
-        if isinstance(msg, Job):
-            start = time.time_ns()
-            out: Result | None = None
-            res = None
-            try:
-                res = pipe.process(ring.view(msg.slot), msg.seq, msg.capture_ns,
-                                   defer_learning=True)
-                tm = {k: float(v) for k, v in res.timings.items()}
-                if learn_s is not None:  # the previous frame's background update
-                    tm["learn"] = learn_s
-                out = Result(msg.slot, msg.seq, msg.capture_ns, res.batch, tm,
-                             int(res.n_detections), start, time.time_ns())
-                data = _enc.encode(out)
-            except Exception as e:  # noqa: BLE001 - one bad frame must not kill the worker
-                out = None
-                data = _enc.encode(Result(msg.slot, msg.seq, msg.capture_ns, None, {}, 0, start,
-                                          time.time_ns(), f"{type(e).__name__}: {e}"))
-            with send_lock:
-                conn.send_bytes(data)
-            # the background update is not needed for this frame's tracks: after the reply
-            t_learn = time.perf_counter()
-            try:
-                pipe.learn()
-                learn_s = time.perf_counter() - t_learn
-            except Exception as e:  # noqa: BLE001 - logged; the next frame classifies anyway
-                learn_s = None
-                print(f"rspu worker: background update failed: {type(e).__name__}: {e}",
-                      file=sys.stderr)
-            # after the reply, so it never adds latency; the daemon keeps this slot untouched
-            if preview and out is not None and out.batch is not None and time.monotonic() >= next_preview:
-                next_preview = time.monotonic() + cfg.output.preview_every_s
-                try:
-                    write_preview(preview, ring.view(msg.slot), out.batch, pipe.cam,
-                                  None if res is None else res.mask)
-                except Exception as e:  # noqa: BLE001
-                    print(f"rspu worker: preview failed: {e}", file=sys.stderr)
-        elif isinstance(msg, Save):
-            learned_now = pipe.state()
-            if learned_now:  # nothing learned (interpreter off): the stored state stays as is
-                try:
-                    send(LearnedState(encode_value(learned_now)))
-                except Exception as e:  # noqa: BLE001
-                    print(f"rspu worker: learned state not saved: {type(e).__name__}: {e}",
-                          file=sys.stderr)
-            try:
-                saver = save_async(msg.path)
-            except Exception as e:  # noqa: BLE001
-                send(Saved(msg.path, False, f"{type(e).__name__}: {e}"))
-        elif isinstance(msg, Stop):
-            if saver is not None:
-                saver.join(1.0)
-            if msg.save_path:
-                try:
-                    _save_background(pipe.background_image(), msg.save_path)
-                    send(Saved(msg.save_path, True))
-                except Exception as e:  # noqa: BLE001
-                    send(Saved(msg.save_path, False, str(e)))
-            break
+    chan.send(Ready(os.getpid(), time.perf_counter() - t0, bg is not None))
+    start_heartbeat(chan)
+    WorkerLoop(pipe, ring, chan, cfg.output.preview_path, cfg.output.preview_every_s).serve()
     ring.close(unlink=False)
     conn.close()
 

@@ -124,7 +124,7 @@ def difficulty_fields(snap: dict, keep: list[int], ids: np.ndarray, renderer: Re
     for r in reg.values():
         count[r] = count.get(r, 0) + 1
     b, _ = renderer.brightness(t)
-    shadow_per_m = float(np.linalg.norm(renderer._shadow_d)) if renderer.p.sun else 0.0
+    shadow_per_m = float(np.linalg.norm(renderer.shadow_shift)) if renderer.p.sun else 0.0
     out = []
     for i in keep:
         vid = int(snap["id"][i])

@@ -349,6 +349,11 @@ class Renderer:
         self._noise_rng = rng
         self._shadow_d = -self.sun[:2] / max(self.sun[2], 0.05)  # ground shift per metre height
 
+    @property
+    def shadow_shift(self) -> np.ndarray:
+        """How far (ENU x, y metres) a cast shadow reaches per metre of height."""
+        return self._shadow_d
+
     # ---------------------------------------------------------------- static parts
     def _background(self) -> np.ndarray:
         """The empty road in the camera: mip-mapped remap of the texture, sky, haze, black."""
