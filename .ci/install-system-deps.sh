@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # System packages the test suite needs beyond pip:
-#  - a real RTSP server for tests/rtsp_server.py (GStreamer + gst-rtsp-server, run with Debian's
+#  - a real RTSP server for tests/helpers/rtsp_server.py (GStreamer + gst-rtsp-server, run with Debian's
 #    /usr/bin/python3, which is the only interpreter with `gi`),
 #  - ffmpeg (libx264) to make H.264 test clips like real cameras send,
 #  - prometheus (Debian package) for the metrics scrape test,

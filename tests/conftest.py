@@ -1,20 +1,19 @@
-import sys
-from pathlib import Path
+"""Every test says what it needs with a marker (declared in pyproject.toml): ``unit`` (nothing but
+this process, quick: ``pytest -m unit`` runs in under a minute), ``service`` (starts rspu or another
+program as a process), ``netns``, ``rtsp``, ``slow`` (long, e.g. a rendered scene; runs in the
+default run). A test without one, or ``unit`` together with another, fails collection."""
 
-# test helpers (boxes.py, rtsp_fixture.py) import as plain modules
-sys.path.insert(0, str(Path(__file__).parent))
+import pytest
 
-import os  # noqa: E402
-
-import pytest  # noqa: E402
+KINDS = ("unit", "service", "netns", "rtsp", "slow")
 
 
 def pytest_collection_modifyitems(config, items):
-    """`slow` tests (the soak) are skipped in the default run; `-m slow` or RSPU_RUN_SLOW=1 runs
-    them."""
-    if "slow" in (config.getoption("-m") or "") or os.environ.get("RSPU_RUN_SLOW"):
-        return
-    skip = pytest.mark.skip(reason="slow: run with -m slow (or RSPU_RUN_SLOW=1)")
-    for item in items:
-        if "slow" in item.keywords:
-            item.add_marker(skip)
+    bad = []
+    for it in items:
+        kinds = [k for k in KINDS if it.get_closest_marker(k)]
+        if not kinds or ("unit" in kinds and len(kinds) > 1):
+            bad.append(f"{it.nodeid} ({', '.join(kinds) or 'no marker'})")
+    if bad:
+        raise pytest.UsageError("each test needs a marker saying what it needs (one of "
+                                f"{', '.join(KINDS)}; unit alone): " + "; ".join(bad[:20]))

@@ -131,6 +131,7 @@ def _run_stopped(hold_from_gt: bool, method: str = "cascade") -> dict:
             "fpr_road_max": max(res["fpr_road"]), "fp_after_max": max(res["fp_after"])}
 
 
+@pytest.mark.slow
 def test_stopped_vehicle_through_dusk_ramp_without_hold():
     r = _run_stopped(hold_from_gt=False)
     print(r)
@@ -140,6 +141,7 @@ def test_stopped_vehicle_through_dusk_ramp_without_hold():
     assert r["fp_after_max"] < 0.05  # road under the car is background again after it left
 
 
+@pytest.mark.slow
 def test_stopped_vehicle_with_hold():
     r = _run_stopped(hold_from_gt=True)
     print(r)
@@ -148,6 +150,7 @@ def test_stopped_vehicle_with_hold():
     assert r["fp_after_max"] < 0.05
 
 
+@pytest.mark.slow
 def test_stock_mog2_loses_stopped_vehicle():
     """The reason for the cascade: stock MOG2 learns the waiting car into its background."""
     r = _run_stopped(hold_from_gt=False, method="mog2")
@@ -155,6 +158,7 @@ def test_stock_mog2_loses_stopped_vehicle():
     assert r["recall_end"] < 0.5
 
 
+@pytest.mark.slow
 def test_cloud_shadow_over_stopped_vehicle():
     """A soft cloud shadow (-45 %) drifts over the road and a waiting car, then away."""
     sc = Scene(8)
@@ -186,6 +190,7 @@ def _shadow_poly(t: int) -> np.ndarray:
     return m
 
 
+@pytest.mark.slow
 def test_cast_shadow_is_not_foreground():
     sc = Scene(1)
     m = make_background(_cfg(), (S, S))
@@ -201,6 +206,7 @@ def test_cast_shadow_is_not_foreground():
     assert np.max(fracs) < 0.15
 
 
+@pytest.mark.slow
 def test_shadow_suppression_keeps_cars():
     """Coloured and dark-grey cars on the road stay foreground with shadow removal on."""
     out = {}
@@ -225,6 +231,7 @@ def test_shadow_suppression_keeps_cars():
         assert raw > (0.5 if name == "dark_grey" else 0.9), name
 
 
+@pytest.mark.slow
 def test_flickering_vegetation_fades():
     sc = Scene(3)
     m = make_background(_cfg(), (S, S))
@@ -241,6 +248,7 @@ def test_flickering_vegetation_fades():
     assert np.mean(late) < np.mean(early) or np.mean(early) < 0.05
 
 
+@pytest.mark.unit
 def test_api_bootstrap_roi_save_load(tmp_path):
     sc = Scene(4)
     roi = np.zeros((S, S), np.uint8)
@@ -271,6 +279,7 @@ def test_api_bootstrap_roi_save_load(tmp_path):
     assert (m2.apply(f)[gt > 0] > 0).mean() > 0.9
 
 
+@pytest.mark.slow
 def test_ghost_from_bootstrap_is_removed():
     """A car parked during the bootstrap leaves: its ghost must not stay foreground."""
     sc = Scene(5)
@@ -286,6 +295,7 @@ def test_ghost_from_bootstrap_is_removed():
     assert fr[-1] < 0.05
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("method", ["mog2", "knn"])
 def test_stock_methods(method):
     sc = Scene(6)
@@ -296,6 +306,7 @@ def test_stock_methods(method):
     assert m.background().shape == (S, S, 3)
 
 
+@pytest.mark.unit
 def test_bench_background_keys():
     sc = Scene(7)
     frames = [sc.frame()[0] for _ in range(12)]
@@ -305,6 +316,7 @@ def test_bench_background_keys():
         assert r[k] > 0
 
 
+@pytest.mark.unit
 def test_shadow_next_to_vehicle_window_rescue():
     """A shadow pixel fails the window texture test only because the casting car's outline is
     in its window; ``tex_win`` rescues it, while the car (red, strong outline) stays foreground."""

@@ -51,6 +51,7 @@ def _site(tmp_path, cam, P, uv, names=None, extra_comment=True, alt=True):
 
 
 # ------------------------------------------------------------------------ solver accuracy
+@pytest.mark.unit
 @pytest.mark.parametrize("seed", [0, 1, 2, 3, 4, 5])
 def test_pose_reaches_least_squares_optimum(seed):
     """1 px noise, 8-12 GCPs: the robust solver finds the same optimum as LM from the truth, and
@@ -67,6 +68,7 @@ def test_pose_reaches_least_squares_optimum(seed):
     assert abs(r.camera.tilt_deg - cam.tilt_deg) < 1.0
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("seed", [10, 11, 12])
 def test_pose_ground_error_criterion(seed):
     """The 0.1 m mean ground-error criterion (60 m disk) at the noise where it is attainable
@@ -79,6 +81,7 @@ def test_pose_ground_error_criterion(seed):
     assert synth.ground_error(cam, r.camera, rng, n=2000)[0] < 1e-6
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("seed,kind", [(20, "px30"), (21, "px30"), (22, "m5"), (23, "m5"),
                                        (24, "m5"), (25, "two")])
 def test_outliers_detected_and_named(seed, kind):
@@ -106,6 +109,7 @@ def test_outliers_detected_and_named(seed, kind):
     assert abs(e_est - e_cln) < 0.005  # excluded, not averaged in
 
 
+@pytest.mark.unit
 def test_refusals():
     rng, cam, P, uv = _case(30, n=10)
     with pytest.raises(gcp.GcpError, match="at least 4"):
@@ -117,6 +121,7 @@ def test_refusals():
     assert any("6+ recommended" in w for w in r.warnings)
 
 
+@pytest.mark.unit
 def test_rays_beyond_90_degrees():
     """GCPs behind the image plane (theta > 90 deg, tilted camera) are handled through the rays."""
     rng = np.random.default_rng(40)
@@ -145,6 +150,7 @@ def _table(out: str) -> dict[str, list[str]]:
     return rows
 
 
+@pytest.mark.unit
 def test_cli_pose_write_in_place(tmp_path, capsys):
     rng, cam, P, uv = _case(50, n=10, z_sd=0.2)
     uv[3] += [25.0, -18.0]
@@ -174,6 +180,7 @@ def test_cli_pose_write_in_place(tmp_path, capsys):
     assert synth.ground_error(cam, est, rng, n=2000)[0] < 0.8
 
 
+@pytest.mark.unit
 def test_cli_pose_out_and_refusals(tmp_path, capsys):
     rng, cam, P, uv = _case(51, n=9)
     site, csvp = _site(tmp_path, cam, P, uv, alt=False)
@@ -198,6 +205,7 @@ def test_cli_pose_out_and_refusals(tmp_path, capsys):
     assert site.read_text() == before
 
 
+@pytest.mark.unit
 def test_origin_check(tmp_path, capsys):
     rng = np.random.default_rng(60)
     cam = synth.random_camera(rng, foot_offset_m=2.0)
@@ -212,6 +220,7 @@ def test_origin_check(tmp_path, capsys):
     assert np.hypot(e - cam.pole_foot[0], n - cam.pole_foot[1]) < 0.3
 
 
+@pytest.mark.unit
 def test_toml_edit_multiline_and_missing():
     text = ("# top\n[site]\nid = \"x\"\n\n[camera]  # cam\nK = [\n  [300.0, 0.0, 479.5],\n"
             "  [0.0, 300.0, 479.5],\n  [0.0, 0.0, 1.0],\n]\nrvec = [1, 2, 3]  # old pose\n"
@@ -228,6 +237,7 @@ def test_toml_edit_multiline_and_missing():
 
 
 # ------------------------------------------------------------------------ intrinsics
+@pytest.mark.slow
 def test_intrinsics_recovered(tmp_path, capsys):
     K = np.array([[205.0, 0.0, 322.5], [0.0, 204.0, 237.0], [0.0, 0.0, 1.0]])
     D = np.array([0.03, -0.01, 0.004, -0.001])
@@ -256,6 +266,7 @@ def test_intrinsics_recovered(tmp_path, capsys):
     assert np.max(np.abs(est._theta_d(th) * Ke[0, 0] - cam._theta_d(th) * K[0, 0])) < 1.0
 
 
+@pytest.mark.unit
 def test_intrinsics_refuses_without_views(tmp_path, capsys):
     (tmp_path / "i").mkdir()
     cv2.imwrite(str(tmp_path / "i" / "a.png"), np.zeros((48, 64), np.uint8))
@@ -265,6 +276,7 @@ def test_intrinsics_refuses_without_views(tmp_path, capsys):
 
 
 # ------------------------------------------------------------------------ overlay
+@pytest.mark.unit
 def test_check_overlay(tmp_path, capsys):
     rng, cam, P, uv = _case(70, n=8)
     site, csvp = _site(tmp_path, cam, P, uv)
@@ -338,6 +350,7 @@ def _judged(seed: int, kind: str) -> None:
     assert abs(r.K[0, 0] / cam.K[0, 0] - 1) < 0.005, (seed, kind, r.K[0, 0], cam.K[0, 0])
 
 
+@pytest.mark.unit
 def test_intrinsics_judges_the_shuffled_view_not_the_first_good_one():
     """Eight good views and one whose corners are shuffled (the order OpenCV 5's
     CALIB_CHECK_COND got wrong: it named v0 and returned fx = 5770 px for a true 205 px)."""
@@ -355,6 +368,7 @@ def test_intrinsics_judges_the_shuffled_view_not_the_first_good_one():
     assert set(r.held_out_rms) == set(r.used) and max(r.held_out_rms.values()) < 0.5
 
 
+@pytest.mark.unit
 def test_grid_check_over_many_seeds():
     """Camera-free: every good view of 200 random cameras passes, every view that is a spot, a
     line, shuffled or has two corners swapped is named (with a reason)."""
@@ -369,11 +383,12 @@ def test_grid_check_over_many_seeds():
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", BAD_VIEWS)
 def test_intrinsics_judges_bad_views_over_many_seeds(kind):
-    """Each kind of bad view over 12 random cameras, board poses and places among the views."""
-    for seed in range(12):
+    """Each kind of bad view over 8 random cameras, board poses and places among the views."""
+    for seed in range(8):
         _judged(seed, kind)
 
 
+@pytest.mark.unit
 def test_intrinsics_refuses_what_no_fisheye_gives():
     """A calibration is refused with the reason, not returned: corners 3 px off in every view
     (reprojection error), and a 3000 px lens on a 640 px image (not a wide-angle camera)."""

@@ -5,12 +5,14 @@ import math
 import cv2
 import numpy as np
 import pytest
-from boxes import make_camera
 from pyproj import Geod
 
 from rspu.config import Config
 from rspu.geometry.camera import FisheyeCamera
 from rspu.geometry.geo import LocalFrame
+from tests.helpers.boxes import make_camera
+
+pytestmark = pytest.mark.unit
 
 
 @pytest.mark.parametrize("yaw,tilt,D", [(0, 0, (0, 0, 0, 0)), (37, 3.5, (0.05, -0.01, 0.002, -0.0003)),

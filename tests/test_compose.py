@@ -16,6 +16,8 @@ import yaml
 
 from rspu import cli, config
 
+pytestmark = pytest.mark.unit
+
 ROOT = Path(__file__).resolve().parent.parent
 DEPLOY = ROOT / "deploy"
 COMPOSE = yaml.safe_load((DEPLOY / "docker-compose.yml").read_text())
@@ -97,8 +99,8 @@ def test_rspu_config_paths_and_state_volume():
 
 
 def test_ports_agree_with_configs_and_defaults():
-    from rspu.cmd import router as router_cmd
     from rspu.cmd import echo
+    from rspu.cmd import router as router_cmd
 
     cfg = config.load(DEPLOY / _mounts(SVC["rspu"])[_arg(SVC["rspu"]["command"], "--config")])
     # router: published port = its --listen port = the unit's connect endpoint = defaults

@@ -7,6 +7,8 @@ import pytest
 from rspu import config
 from rspu.cli import run
 
+pytestmark = pytest.mark.unit
+
 CONTRACT = """
 [site]
 id = "univ-iowa"          # used in topic names

@@ -115,6 +115,7 @@ def assert_rejected(rc: int, err: str, *keys: str) -> None:
     assert any(k in err for k in keys), f"key path {keys} not in: {err!r}"
 
 
+@pytest.mark.unit
 def test_base_is_valid():
     assert check(BASE)[0] == 0
 
@@ -150,6 +151,7 @@ def wrong_type_case(draw):
     return path, draw(wrong_type_for(v))
 
 
+@pytest.mark.unit
 @SETTINGS
 @given(wrong_type_case())
 def test_wrong_type_exits_2_with_key_path(case):
@@ -187,6 +189,7 @@ def out_of_bounds_case(draw):
     return path, v, in_bounds
 
 
+@pytest.mark.unit
 @SETTINGS
 @given(out_of_bounds_case())
 def test_out_of_bounds_exits_2_with_key_path(case):
@@ -197,6 +200,7 @@ def test_out_of_bounds_exits_2_with_key_path(case):
     assert_rejected(rc, err, dotted(path))
 
 
+@pytest.mark.unit
 @SETTINGS
 @given(st.sampled_from(NUMBER_SITES), st.sampled_from([math.nan, math.inf, -math.inf]))
 def test_nan_inf_anywhere_exits_2_with_key_path(site, bad):
@@ -217,6 +221,7 @@ def test_nan_inf_anywhere_exits_2_with_key_path(site, bad):
 SECTIONS = [k for k, v in BASE.items() if isinstance(v, dict)]
 
 
+@pytest.mark.unit
 @SETTINGS
 @given(st.sampled_from(SECTIONS + [None]),
        st.from_regex(r"[a-z][a-z_]{0,12}", fullmatch=True),
@@ -232,6 +237,7 @@ def test_unknown_key_exits_2_with_key_path(section, key, value):
     assert_rejected(rc, err, f"{section}.{key}" if section else key)
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("section", ["site", "camera"])
 def test_site_config_without_site_or_camera_exits_2(section):
     """A config without [camera] or [site] would silently publish positions computed with a
@@ -242,6 +248,7 @@ def test_site_config_without_site_or_camera_exits_2(section):
     assert_rejected(rc, err, section)
 
 
+@pytest.mark.unit
 @SETTINGS
 @given(st.sets(st.sampled_from(SECTIONS), min_size=1))
 def test_missing_sections_only_site_and_camera_are_required(drop):
@@ -273,6 +280,7 @@ ISSUE_CASES = {
 }
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("name", list(ISSUE_CASES))
 def test_issue_cases_exit_2(name):
     path, v = ISSUE_CASES[name]
@@ -280,6 +288,7 @@ def test_issue_cases_exit_2(name):
     assert_rejected(rc, err, dotted(path))
 
 
+@pytest.mark.unit
 def test_d_length_message_says_exactly_4():
     rc, err = check(with_value(BASE, ("camera", "D"), [0.0, 0.0, 0.0]))
     assert rc == 2 and "camera.D" in err and ">= 4" not in err and "4" in err
@@ -323,6 +332,7 @@ def _drop_dac(cmd: list[str]) -> list[str]:
 FILE_KINDS = ["directory", "binary", "latin1", "unreadable", "missing", "empty", "invalid toml"]
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("kind", FILE_KINDS)
 def test_bad_file_in_process(tmp_path, kind):
     p = _bad_file(kind, tmp_path)
@@ -334,6 +344,7 @@ def test_bad_file_in_process(tmp_path, kind):
     assert_rejected(rc, err.getvalue(), str(p))
 
 
+@pytest.mark.service
 @pytest.mark.parametrize("cmd", ["check-config", "run", "replay"])
 @pytest.mark.parametrize("kind", ["directory", "binary", "unreadable"])
 def test_bad_file_real_cli(tmp_path, cmd, kind):
@@ -348,6 +359,7 @@ def test_bad_file_real_cli(tmp_path, cmd, kind):
     assert_rejected(r.returncode, r.stderr, str(p))
 
 
+@pytest.mark.service
 @pytest.mark.parametrize("cmd", ["run", "replay"])
 def test_site_config_without_camera_real_cli(tmp_path, cmd):
     raw = copy.deepcopy(BASE)

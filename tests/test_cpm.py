@@ -14,7 +14,7 @@ from rspu.v2x import cpm
 from rspu.v2x.bench import random_tracks
 from rspu.v2x.bench import run as bench_run
 from rspu.v2x.decode import decode
-from rspu.v2x.rules import CpmGenerator, GenerationRules
+from rspu.v2x.rules import CpmGenerator
 from rspu.v2x.spec import spec
 from rspu.v2x.stream import CpmStream
 
@@ -39,7 +39,7 @@ def enc() -> cpm.CpmEncoder:
 @pytest.fixture(scope="module")
 def pyc():
     pytest.importorskip("pycrate_asn1c")
-    import pycrate_cpm
+    from tests.helpers import pycrate_cpm
 
     return pycrate_cpm.load().CPM_PDU_Descriptions.CollectivePerceptionMessage
 
@@ -47,6 +47,7 @@ def pyc():
 # ------------------------------------------------------------------ time
 
 
+@pytest.mark.unit
 def test_timestamp_its_counts_leap_seconds():
     def ns(*a):
         return int(datetime(*a, tzinfo=timezone.utc).timestamp()) * 1_000_000_000
@@ -63,6 +64,7 @@ def test_timestamp_its_counts_leap_seconds():
 # ------------------------------------------------------------------ encoder
 
 
+@pytest.mark.unit
 def test_message_round_trip_asn1tools(enc):
     objs = [track(1), track(70001, x_m=-40.0, y_m=55.5, speed_mps=0.0, heading_deg=270.0,
                              length_m=12.0, width_m=2.5, age_s=0.3, pos_sigma_m=0.05)]
@@ -93,6 +95,7 @@ def test_message_round_trip_asn1tools(enc):
         "circular", {"radius": 600})
 
 
+@pytest.mark.unit
 def test_vehicle_subclass_workaround():
     """asn1tools alone encodes vehicleSubClass in 0 bits and corrupts the message (see spec.py)."""
     s = spec()
@@ -102,6 +105,7 @@ def test_vehicle_subclass_workaround():
     assert b == int("0" "00" "0101" "1000101" "00", 2).to_bytes(2, "big")
 
 
+@pytest.mark.unit
 def test_pycrate_decodes_the_same_values(enc, pyc):
     objs = random_tracks(12, seed=3) + [track(99, heading_deg=float("nan"), age_s=float("nan"),
                                               length_m=30.0, pos_sigma_m=float("inf"))]
@@ -120,6 +124,7 @@ def test_pycrate_decodes_the_same_values(enc, pyc):
         assert pyc.to_uper() == m.data  # and pycrate's re-encoding is byte-identical
 
 
+@pytest.mark.unit
 def test_packer_matches_asn1tools_byte_for_byte(enc):
     fields = enc.quantise(random_tracks(50, seed=1))
     assert cpm.pack_container(fields, 50) == spec().encode(
@@ -137,6 +142,7 @@ tracks = st.builds(
     bbox_px=st.just([0, 0, 1, 1]))
 
 
+@pytest.mark.slow
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(tracks, max_size=6))
 def test_strange_tracks_never_raise_and_stay_in_range(enc, objs):
@@ -165,12 +171,14 @@ ordinary = st.builds(
     pos_sigma_m=st.floats(0, 25), bbox_px=st.just([0, 0, 1, 1]))
 
 
+@pytest.mark.unit
 @settings(max_examples=300, deadline=None)
 @given(ordinary)
 def test_fast_quantiser_equals_the_checked_one(o):
     assert cpm.quantise(o, 3, 0.004, -0.002) == cpm.quantise_checked(o, 3, 0.004, -0.002)
 
 
+@pytest.mark.unit
 def test_out_of_range_codes():
     assert cpm.q_coordinate(2000.0) == 131071 and cpm.q_coordinate(-2000.0) == -131072
     assert cpm.q_coord_conf(float("nan")) == 4096 and cpm.q_coord_conf(100.0) == 4095
@@ -182,6 +190,7 @@ def test_out_of_range_codes():
     assert cpm.q_age_ms(10.0) == 2047 and cpm.q_age_ms(-1.0) == 0 and cpm.q_age_ms(None) is None
 
 
+@pytest.mark.unit
 def test_reference_quantisation_is_compensated():
     """Offsets are relative to the transmitted (1e-7 degree) reference: ref + offset = truth."""
     lat, lon = 48.1234567891, 11.5678901234  # more digits than the CPM carries
@@ -202,6 +211,7 @@ def test_reference_quantisation_is_compensated():
 # ------------------------------------------------------------------ segmentation
 
 
+@pytest.mark.unit
 def test_segmentation_respects_the_size_limit():
     e = cpm.CpmEncoder(station_id=1, latitude=LAT, longitude=LON, max_message_bytes=300)
     objs = random_tracks(30, seed=2)
@@ -218,6 +228,7 @@ def test_segmentation_respects_the_size_limit():
     assert len(tiny.encode(NS, objs)) == 8 and tiny.dropped == 30 - 8
 
 
+@pytest.mark.unit
 def test_sensor_information_alone():
     e = cpm.CpmEncoder(station_id=1, latitude=LAT, longitude=LON)
     [m] = e.encode(NS, [], sensor_info=True)
@@ -234,6 +245,7 @@ def _run(gen, frames):
     return [(t, s) for t, objs in frames if (s := gen.select(t, objs)) is not None]
 
 
+@pytest.mark.unit
 def test_stopped_vehicle_repeated_at_least_once_a_second():
     gen = CpmGenerator()
     frames = [(i * 0.1, [track(7, speed_mps=0.0, stopped=True)]) for i in range(100)]
@@ -243,6 +255,7 @@ def test_stopped_vehicle_repeated_at_least_once_a_second():
     assert 10 <= len(times) <= 12  # ~1 Hz over 10 s (every 0.9 s: 1 s would pass before the next frame)
 
 
+@pytest.mark.unit
 def test_stopped_vehicle_with_jittery_frames_never_waits_more_than_a_second():
     import random
 
@@ -257,6 +270,7 @@ def test_stopped_vehicle_with_jittery_frames_never_waits_more_than_a_second():
     assert max(b - a for a, b in zip(times, times[1:])) <= 1.0
 
 
+@pytest.mark.unit
 def test_moving_vehicle_included_at_its_motion():
     gen = CpmGenerator()
     # 10 m/s straight north: 1 m per frame -> included every time it has moved > 4 m (5 frames)
@@ -269,6 +283,7 @@ def test_moving_vehicle_included_at_its_motion():
     assert [t for t, _ in inc[:4]] == [0.0, 0.5, 1.0, 1.5]
 
 
+@pytest.mark.unit
 def test_speed_and_heading_changes_trigger_inclusion():
     gen = CpmGenerator()
     assert gen.select(0.0, [track(1, speed_mps=5.0, heading_deg=10.0)]).reasons == {1: "new"}
@@ -279,6 +294,7 @@ def test_speed_and_heading_changes_trigger_inclusion():
     assert gen.select(0.5, [track(1, speed_mps=5.6, heading_deg=1.0)]) is None  # 2 deg wrapped
 
 
+@pytest.mark.unit
 def test_rate_limit_100_ms():
     gen = CpmGenerator()
     out = _run(gen, [(i * 0.02, [track(i + 1)]) for i in range(25)])  # a new object every 20 ms
@@ -289,6 +305,7 @@ def test_rate_limit_100_ms():
     assert [s.objects[0].track_id for _, s in out] == [1, 6, 11, 16, 21]
 
 
+@pytest.mark.unit
 def test_sensor_information_at_1_hz_when_nothing_is_perceived():
     gen = CpmGenerator()
     out = _run(gen, [(i * 0.1, []) for i in range(31)])
@@ -296,6 +313,7 @@ def test_sensor_information_at_1_hz_when_nothing_is_perceived():
     assert all(s.sensor_info and not s.objects for _, s in out)
 
 
+@pytest.mark.unit
 def test_reappearing_track_is_new_again():
     gen = CpmGenerator()
     gen.select(0.0, [track(1)])
@@ -303,6 +321,7 @@ def test_reappearing_track_is_new_again():
     assert gen.select(0.4, [track(1)]).reasons == {1: "new"}
 
 
+@pytest.mark.unit
 def test_stream_feeds_batches():
     st_ = CpmStream.for_site(type("S", (), {"latitude": LAT, "longitude": LON,
                                              "altitude_m": ALT})(), station_id=9)
@@ -317,6 +336,7 @@ def test_stream_feeds_batches():
     assert n == st_.stats.messages and st_.stats.objects >= 4 and st_.stats.bytes > 0
 
 
+@pytest.mark.unit
 def test_benchmark_runs():
     rows = bench_run(counts=(1, 50), repeat=3)
     assert [r["objects"] for r in rows[:-1]] == [1, 50]
@@ -326,14 +346,15 @@ def test_benchmark_runs():
 # ------------------------------------------------------------------ publisher thread
 
 
+@pytest.mark.unit
 def test_publisher_thread_puts_cpms_on_zenoh():
     import socket
     import time
 
     import zenoh
-    from zenoh_fixture import zconf
 
     from rspu.v2x.publisher import ENCODING_NAME, CpmPublisher
+    from tests.helpers.zenoh_conf import zconf
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -367,6 +388,7 @@ def test_publisher_thread_puts_cpms_on_zenoh():
     assert pub.errors == 0 and decode(got[1][1]).objects[0].object_id == 1
 
 
+@pytest.mark.unit
 def test_v2x_config_section():
     from rspu import config
 
@@ -381,6 +403,7 @@ def test_v2x_config_section():
             config.from_dict({"v2x": bad})
 
 
+@pytest.mark.unit
 def test_classification_can_be_left_out_for_stock_asn1tools():
     """Stock asn1tools (no fix_vehicle_subclass) misreads vehicleSubClass; without the
     classification it decodes our messages like every other decoder."""
@@ -410,6 +433,7 @@ def test_classification_can_be_left_out_for_stock_asn1tools():
         "PerceivedObjectContainer", cpm.container_dict(fields, 10), check_constraints=True)
 
 
+@pytest.mark.unit
 def test_echo_formatting_and_json(enc):
     import json
 

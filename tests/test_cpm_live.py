@@ -11,45 +11,26 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
-import cv2
-import numpy as np
+import pytest
 import zenoh
-from test_daemon import REPO, free_port, scrape, start_daemon, stop_daemon, wait_for, write_config
-from zenoh_fixture import zconf
 
 from rspu.geometry.geo import LocalFrame
 from rspu.messages import from_msgpack
 from rspu.v2x.cpm import timestamp_its
 from rspu.v2x.decode import decode
 from rspu.v2x.publisher import ENCODING_NAME
+from tests.helpers.daemon import REPO, scrape, start_daemon, stop_daemon, write_config
+from tests.helpers.net import free_port, wait_for
+from tests.helpers.video import make_video
+from tests.helpers.zenoh_conf import zconf
 
 SITE = "cpm1"
-
-
-def make_video(path: Path, size: int, secs: float, fps: int = 10) -> Path:
-    """Car A drives across the whole clip; car B drives in from the north and stops at 3 s."""
-    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (size, size))
-    base = np.full((size, size, 3), 70, np.uint8)
-    cv2.circle(base, (size // 2, size // 2), int(size * 0.45), (120, 125, 120), -1)
-    n = int(secs * fps)
-    for i in range(n):
-        f = base.copy()
-        x = int(size * 0.2 + i * size * 0.5 / n)
-        cv2.rectangle(f, (x, size // 2 - size // 24), (x + size // 12, size // 2 + size // 24),
-                      (40, 40, 200), -1)
-        k = min(max(i - 10, 0), 2 * fps)
-        y = int(size * 0.12 + k * size * 0.015)
-        x0 = size // 2 + size // 10
-        cv2.rectangle(f, (x0, y), (x0 + size // 24, y + size // 12), (200, 60, 40), -1)
-        w.write(f)
-    w.release()
-    return path
 
 
 def _independent_decoder():
     """pycrate (own compile, see pycrate_cpm.py) -> plain dicts; asn1tools if it is missing."""
     try:
-        import pycrate_cpm
+        from tests.helpers import pycrate_cpm
 
         pdu = pycrate_cpm.load().CPM_PDU_Descriptions.CollectivePerceptionMessage
     except ImportError:
@@ -72,11 +53,12 @@ def _independent_decoder():
     return "pycrate", dec
 
 
+@pytest.mark.service
 def test_live_cpm_agrees_with_tracks(tmp_path: Path) -> None:
     zport, mport, sport = free_port(), free_port(), free_port()
     ep, sub_ep = f"tcp/127.0.0.1:{zport}", f"tcp/127.0.0.1:{sport}"
     secs = 8.0
-    video = make_video(tmp_path / "v.mp4", 320, secs)
+    video = make_video(tmp_path / "v.mp4", 320, secs, stopping=True)
     cfg = write_config(tmp_path, video, 320, metrics=f"127.0.0.1:{mport}", site=SITE,
                        zenoh_sec={"mode": "peer", "listen": [ep], "connect": [sub_ep]},
                        extra={"background": {"bootstrap_frames": 5},
@@ -176,11 +158,12 @@ def test_live_cpm_agrees_with_tracks(tmp_path: Path) -> None:
     assert m["rspu_cpm_dropped_total"] == 0
 
 
+@pytest.mark.unit
 def test_replay_writes_the_cpms_as_hex_lines(tmp_path: Path) -> None:
     from rspu import config
     from rspu.offline.replay import run_replay
 
-    video = make_video(tmp_path / "v.mp4", 320, 4.0)
+    video = make_video(tmp_path / "v.mp4", 320, 4.0, stopping=True)
     cfg_path = write_config(tmp_path, video, 320, metrics="", zenoh_sec={"mode": "peer"},
                             extra={"background": {"bootstrap_frames": 5},
                                    "v2x": {"station_id": 9}})

@@ -11,136 +11,31 @@ import socket
 import subprocess
 import sys
 import time
-import urllib.request
 from pathlib import Path
 
 import cv2
-import msgspec
 import numpy as np
+import pytest
 import zenoh
-from rtsp_fixture import RtspServer, requires_rtsp
-from zenoh_fixture import zconf
 
 from rspu import config
 from rspu.messages import from_msgpack
+from tests.helpers.daemon import (
+    REPO,
+    Watcher,
+    latency_summary,
+    scrape,
+    shm_segments,
+    start_daemon,
+    stop_daemon,
+    write_config,
+)
+from tests.helpers.net import free_port, wait_for
+from tests.helpers.rtsp import RtspServer, requires_rtsp
+from tests.helpers.video import make_video
+from tests.helpers.zenoh_conf import zconf
 
-REPO = Path(__file__).resolve().parents[1]
-
-
-# ----------------------------------------------------------------------------- helpers
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def make_video(path: Path, size: int, secs: float, fps: int = 10, vehicle: bool = True) -> Path:
-    """A grey disc (the fisheye circle) with a dark-red rectangle driving across it (or, with
-    ``vehicle=False``, nothing moving)."""
-    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (size, size))
-    base = np.full((size, size, 3), 70, np.uint8)
-    cv2.circle(base, (size // 2, size // 2), int(size * 0.45), (120, 125, 120), -1)
-    n = int(secs * fps)
-    for i in range(n):
-        f = base.copy()
-        x = int(size * 0.2 + i * size * 0.5 / n)
-        if vehicle:
-            cv2.rectangle(f, (x, size // 2 - size // 24),
-                          (x + size // 12, size // 2 + size // 24), (40, 40, 200), -1)
-        w.write(f)
-    w.release()
-    return path
-
-
-def write_config(d: Path, video: Path, size: int, *, zenoh_sec: dict, metrics: str,
-                 source: dict | None = None, worker: dict | None = None, site: str = "t1",
-                 extra: dict | None = None) -> Path:
-    raw = msgspec.to_builtins(config.Config())
-    s = size / 960
-    raw["site"]["id"] = site
-    raw["camera"].update(width=size, height=size,
-                         K=[[310.0 * s, 0.0, (size - 1) / 2], [0.0, 310.0 * s, (size - 1) / 2],
-                            [0.0, 0.0, 1.0]])
-    raw["source"].update({"url": str(video), "realtime": True, **(source or {})})
-    raw["zenoh"].update(multicast_scouting=False, **zenoh_sec)
-    raw["metrics"]["listen"] = metrics
-    raw["worker"].update(worker or {})
-    raw["background"]["save_path"] = str(d / "bg.png")
-    for sec, vals in (extra or {}).items():
-        raw[sec].update(vals)
-    cfg = config.from_dict(raw)
-    p = d / "site.toml"
-    p.write_text(config.to_toml(cfg))
-    return p
-
-
-def start_daemon(cfg_path: Path, log_path: Path, *extra: str) -> subprocess.Popen:
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    return subprocess.Popen([sys.executable, "-m", "rspu", "run", "--config", str(cfg_path), *extra],
-                            stdout=open(log_path, "wb"), stderr=subprocess.STDOUT, env=env, cwd=REPO)
-
-
-def wait_for(cond, timeout: float, step: float = 0.05) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(step)
-    return bool(cond())
-
-
-def scrape(port: int) -> dict[str, float]:
-    text = urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=2).read().decode()
-    out = {}
-    for line in text.splitlines():
-        if line and not line.startswith("#"):
-            k, _, v = line.rpartition(" ")
-            out[k] = float(v)
-    return out
-
-
-class Watcher:
-    """An independent subscriber (plain zenoh API): batches, receive times, liveliness events."""
-
-    def __init__(self, session: zenoh.Session, site: str) -> None:
-        self.samples: list[tuple[int, bytes]] = []
-        self.alive: list[bool] = []
-        self.s = session
-        self.site = site
-        self.sub = session.declare_subscriber(f"rspu/{site}/tracks",
-                                              lambda s: self.samples.append((time.time_ns(), s.payload.to_bytes())))
-        self.live = session.liveliness().declare_subscriber(
-            f"rspu/{site}/alive", lambda s: self.alive.append(s.kind == zenoh.SampleKind.PUT),
-            history=True)
-
-    def batches(self):
-        return [(t, from_msgpack(p)) for t, p in list(self.samples)]
-
-    def get(self, what: str) -> bytes | None:
-        for r in self.s.get(f"rspu/{self.site}/{what}", timeout=2.0):
-            if r.ok is not None:
-                return r.ok.payload.to_bytes()
-        return None
-
-    def status(self) -> dict | None:
-        b = self.get("status")
-        return json.loads(b) if b else None
-
-
-def stop_daemon(proc: subprocess.Popen, timeout: float = 5.0) -> float:
-    t0 = time.monotonic()
-    proc.send_signal(signal.SIGTERM)
-    proc.wait(timeout=timeout)
-    return time.monotonic() - t0
-
-
-def shm_segments(pid: int) -> list[str]:
-    return [n for n in os.listdir("/dev/shm") if n.startswith(f"rspu-{pid}-")]
-
-
-def latency_summary(batches) -> tuple[float, float, int]:
-    lat = np.array([(t - b.capture_ns) / 1e6 for t, b in batches])
-    return float(np.percentile(lat, 50)), float(np.percentile(lat, 99)), len(lat)
+pytestmark = pytest.mark.service
 
 
 # ----------------------------------------------------------------------------- tests

@@ -6,7 +6,6 @@ import json
 import os
 import re
 import shutil
-import socket
 import subprocess
 import time
 import urllib.parse
@@ -17,6 +16,7 @@ import pytest
 
 from rspu import config
 from rspu.service.metrics import Metrics, exported_names
+from tests.helpers.net import free_port
 
 ROOT = Path(__file__).resolve().parent.parent
 DEPLOY = ROOT / "deploy"
@@ -27,6 +27,7 @@ def _metric_names(text: str) -> set[str]:
     return set(re.findall(r"\b(rspu_[a-z0-9_]+)", text))
 
 
+@pytest.mark.unit
 def test_dashboard_and_alerts_use_exported_metrics():
     dash = json.loads((DEPLOY / "grafana-dashboard.json").read_text())
     exprs = [t["expr"] for p in dash["panels"] for t in p.get("targets", [])]
@@ -38,6 +39,7 @@ def test_dashboard_and_alerts_use_exported_metrics():
     assert {"rspu_frame_latency_seconds_bucket", "rspu_source_up", "rspu_frames_total"} <= used
 
 
+@pytest.mark.unit
 def test_example_config_is_valid():
     cfg = config.load(ROOT / "configs" / "site.example.toml")
     assert cfg.site.id == "univ-iowa"
@@ -52,6 +54,7 @@ def _tool(name: str) -> str:
     return p
 
 
+@pytest.mark.unit
 def test_promtool_accepts_scrape_config_and_rules():
     promtool = _tool("promtool")
     r = subprocess.run([promtool, "check", "config", str(DEPLOY / "prometheus.yml")],
@@ -62,20 +65,15 @@ def test_promtool_accepts_scrape_config_and_rules():
     assert r.returncode == 0, r.stdout + r.stderr
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
+@pytest.mark.service
 def test_real_prometheus_scrapes_the_endpoint(tmp_path):
     prom = _tool("prometheus")
     m = Metrics()
-    host, port = m.serve(f"127.0.0.1:{_free_port()}")
+    host, port = m.serve(f"127.0.0.1:{free_port()}")
     for v in (0.01, 0.02, 0.12):
         m.frame_latency.observe(v)
     m.frames.labels(outcome="processed").inc(3)
-    ppath = _free_port()
+    ppath = free_port()
     (tmp_path / "prom.yml").write_text(
         "global:\n  scrape_interval: 1s\nscrape_configs:\n  - job_name: rspu\n"
         f"    static_configs:\n      - targets: ['127.0.0.1:{port}']\n")

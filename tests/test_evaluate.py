@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
@@ -10,45 +9,13 @@ import cv2
 import numpy as np
 import pytest
 
-from rspu import cli, config, messages
+from rspu import cli, config
 from rspu.eval.inputs import GtFrame, HypFrame
 from rspu.eval.pixels import cdnet_ratios
 from rspu.eval.tracking import EvalParams, evaluate_tracking
+from tests.helpers.eval_scene import run_cli, write_scene
 
 # ------------------------------------------------------------------------------ fixtures
-
-
-def write_scene(d: Path, gt: list[list[dict]], tracks: list[list[tuple[int, float, float]]],
-                cfg: config.Config | None = None) -> tuple[Path, Path]:
-    """gt[k] = objects of frame k (dicts with id, x_m, y_m, optional extras); tracks[k] =
-    (track_id, x, y[, heading_deg, speed_mps]) of frame k (heading and speed 0 if not given).
-    Writes gt.jsonl, site.toml and tracks.jsonl."""
-    d.mkdir(parents=True, exist_ok=True)
-    (d / "site.toml").write_text(config.to_toml(cfg or config.Config()))
-    with open(d / "gt.jsonl", "w") as f:
-        for k, objs in enumerate(gt):
-            full = [{"cls": "car", "lat": 0.0, "lon": 0.0, "heading_deg": 0.0, "speed_mps": 5.0,
-                     "length_m": 4.5, "width_m": 1.8, "height_m": 1.5, "stopped_s": 0.0,
-                     "visible_px": 500, **o} for o in objs]
-            f.write(json.dumps({"seq": k, "t_s": k / 10, "objects": full}) + "\n")
-    tp = d / "tracks.jsonl"
-    with open(tp, "wb") as f:
-        for k, objs in enumerate(tracks):
-            b = messages.TrackBatch(site="demo", seq=k, capture_ns=k, publish_ns=k, objects=[
-                messages.TrackObject(track_id=t, lat=0.0, lon=0.0, x_m=x, y_m=y,
-                                     speed_mps=hs[1] if len(hs) > 1 else 0.0,
-                                     heading_deg=hs[0] if hs else 0.0, length_m=4.5, width_m=1.8,
-                                     stopped=False, age_s=0.0, pos_sigma_m=0.3,
-                                     bbox_px=[0, 0, 1, 1])
-                for t, x, y, *hs in objs])
-            f.write(messages.to_json(b) + b"\n")
-    return d, tp
-
-
-def run_cli(tmp: Path, *extra: str) -> tuple[int, dict]:
-    out = tmp / "out.json"
-    rc = cli.run(["eval", *extra, "--json", str(out)])
-    return rc, (json.loads(out.read_text()) if rc == 0 else {})
 
 
 def score(tmp: Path, gt, tracks, cfg=None, *extra: str) -> dict:
@@ -80,6 +47,7 @@ def tracks_for(gt_frames, idmap=lambda gid, k: 100 + gid, dx=0.0, dy=0.0, skip=l
 # ------------------------------------------------------------------------ tracking cases
 
 
+@pytest.mark.unit
 def test_perfect_tracks(tmp_path):
     gt = frames_of(A, B)
     t = score(tmp_path, gt, tracks_for(gt))
@@ -89,6 +57,7 @@ def test_perfect_tracks(tmp_path):
     assert (t["mostly_tracked"], t["partially_tracked"], t["mostly_lost"]) == (2, 0, 0)
 
 
+@pytest.mark.unit
 def test_constant_offset(tmp_path):
     gt = frames_of(A, B)
     t = score(tmp_path, gt, tracks_for(gt, dx=0.3, dy=0.4))
@@ -98,6 +67,7 @@ def test_constant_offset(tmp_path):
         assert t["error_m"][k] == pytest.approx(0.5)
 
 
+@pytest.mark.unit
 def test_one_id_switch(tmp_path):
     gt = frames_of(A, B)
     # A is followed by track 10 for frames 0-9 and by track 11 from frame 10 on; B by 20
@@ -110,6 +80,7 @@ def test_one_id_switch(tmp_path):
     assert t["idf1"] == pytest.approx(2 * 30 / 80)
 
 
+@pytest.mark.unit
 def test_missed_object_and_spurious_track(tmp_path):
     gt = frames_of(A, B)
     tr = tracks_for(gt, skip=lambda gid, k: gid == 2 and 5 <= k < 10)  # B missed 5 frames
@@ -123,6 +94,7 @@ def test_missed_object_and_spurious_track(tmp_path):
     assert t["recall"] == pytest.approx(35 / 40)
 
 
+@pytest.mark.unit
 def test_previous_correspondence_is_kept(tmp_path):
     # frame 0: A with track 1; frame 1: track 1 is 2.5 m off, a new track 2 sits on A.
     # CLEAR-MOT keeps 1 (inside the gate): no switch, track 2 is a false positive.
@@ -133,12 +105,14 @@ def test_previous_correspondence_is_kept(tmp_path):
     assert t["motp_m"] == pytest.approx(1.25)
 
 
+@pytest.mark.unit
 def test_gate(tmp_path):
     gt = [[{"id": 1, "x_m": 0.0, "y_m": 0.0}]] * 2
     t = score(tmp_path, gt, [[(1, 3.01, 0.0)], [(1, 2.99, 0.0)]])
     assert (t["tp"], t["fp"], t["fn"]) == (1, 1, 1)
 
 
+@pytest.mark.unit
 def test_range_and_visibility_are_dont_care(tmp_path):
     # a scored car, a car at 70 m (don't care), a car hidden behind a bus (visible 10 px)
     gt = [[{"id": 1, "x_m": 10.0, "y_m": 0.0},
@@ -162,6 +136,7 @@ def test_range_and_visibility_are_dont_care(tmp_path):
     assert (t["gt"], t["fn"], t["dontcare_matches"]) == (12, 3, 0)
 
 
+@pytest.mark.unit
 def test_range_is_measured_from_the_pole_foot(tmp_path):
     # camera centre 20 m east of the ENU origin (R = diag(1, -1, -1): centre = (-tx, ty, tz))
     cfg = config.Config(camera=config.CameraConfig(tvec=[-20.0, 0.0, 9.5]))
@@ -171,6 +146,7 @@ def test_range_is_measured_from_the_pole_foot(tmp_path):
     assert (t["gt"], t["fn"]) == (1, 1)  # 1 is 55 m from the pole, 2 is 65 m
 
 
+@pytest.mark.unit
 def test_error_by_range_band(tmp_path):
     gt = [[{"id": 1, "x_m": 5.0, "y_m": 0.0}, {"id": 2, "x_m": 0.0, "y_m": 25.0},
            {"id": 3, "x_m": -60.0, "y_m": 0.0}]]
@@ -184,6 +160,7 @@ def test_error_by_range_band(tmp_path):
     assert t["error_m"]["median"] == pytest.approx(0.6)
 
 
+@pytest.mark.unit
 def test_stopped_and_moving_recall_and_mt_pt_ml(tmp_path):
     n = 10
     stopped = [{"id": 1, "x_m": 5.0, "y_m": 5.0, "speed_mps": 0.0, "stopped_s": 8.0 + k}
@@ -200,6 +177,7 @@ def test_stopped_and_moving_recall_and_mt_pt_ml(tmp_path):
     assert (t["mostly_tracked"], t["partially_tracked"], t["mostly_lost"]) == (1, 1, 1)
 
 
+@pytest.mark.unit
 def test_first_seq_and_missing_batches(tmp_path):
     gt = frames_of(A)
     tr = tracks_for(gt)
@@ -243,6 +221,7 @@ def _random_sequence(rng: np.random.Generator, n_frames: int = 150, n_obj: int =
     return gt, tr
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("seed", [1, 2])
 def test_against_motmetrics(tmp_path, seed):
     mm = pytest.importorskip("motmetrics")
@@ -292,6 +271,7 @@ def write_masks(d: Path, masks: list[np.ndarray]) -> None:
         cv2.imwrite(str(d / f"bin{n:06d}.png"), m.astype(np.uint8))
 
 
+@pytest.mark.unit
 def test_pixel_counts_by_hand(tmp_path):
     g2 = np.array([[255, 255, 0, 50],
                    [85, 170, 0, 255],
@@ -331,6 +311,7 @@ def test_pixel_counts_by_hand(tmp_path):
     assert "tracking" not in res
 
 
+@pytest.mark.unit
 def test_pixels_without_roi_files_and_resize(tmp_path, capsys):
     g = np.zeros((4, 4))
     g[:2, :2] = 255
@@ -347,6 +328,7 @@ def test_pixels_without_roi_files_and_resize(tmp_path, capsys):
     assert "resized" in capsys.readouterr().err
 
 
+@pytest.mark.unit
 def test_missing_mask_exits_2(tmp_path, capsys):
     g = np.zeros((4, 4))
     gdir, mdir = tmp_path / "cd", tmp_path / "masks"
@@ -357,6 +339,7 @@ def test_missing_mask_exits_2(tmp_path, capsys):
     assert "frame 3" in err and "bin000003.png" in err
 
 
+@pytest.mark.unit
 def test_bad_inputs_exit_2(tmp_path):
     gdir = tmp_path / "cd"
     write_cdnet(gdir, [np.zeros((2, 2))], None, None)
@@ -368,6 +351,7 @@ def test_bad_inputs_exit_2(tmp_path):
     assert cli.run(["eval", "--gt", str(d), "--tracks", str(tp)]) == 2
 
 
+@pytest.mark.unit
 def test_cdnet_ratio_formulas():
     r = cdnet_ratios(tp=30, fp=10, tn=50, fn=10)
     assert r["fnr"] == pytest.approx(10 / 40)  # FN / (TP + FN), not the thesis' FN / (FP + TN)
@@ -381,6 +365,7 @@ def test_cdnet_ratio_formulas():
 # --------------------------------------------------------------------- end to end + plot
 
 
+@pytest.mark.slow
 def test_full_run_with_plot_and_table(tmp_path, capsys):
     pytest.importorskip("matplotlib")
     gt = frames_of(A, B)
@@ -406,6 +391,7 @@ def test_full_run_with_plot_and_table(tmp_path, capsys):
     assert img is not None and img.shape[0] > 300
 
 
+@pytest.mark.unit
 def test_heading_and_speed_error_of_matched_pairs(tmp_path, capsys):
     """Heading error: matched pairs whose GT vehicle moves faster than 1 m/s, the difference
     wrapped to [0, 180] (350 vs 10 deg is 20); speed error: |track - GT| over all matched pairs."""
@@ -424,6 +410,7 @@ def test_heading_and_speed_error_of_matched_pairs(tmp_path, capsys):
            "error mean 1.25 m/s (20 matched pairs)" in capsys.readouterr().out
 
 
+@pytest.mark.unit
 def test_speed_1200_frames(tmp_path):
     """1200 frames x 30 objects must evaluate in a few seconds (the task's budget)."""
     import time
@@ -443,6 +430,7 @@ def test_speed_1200_frames(tmp_path):
     assert r["gt"] == 36000 and r["mota"] > 0.9 and not math.isnan(r["idf1"])
 
 
+@pytest.mark.unit
 def test_switch_during_occlusion_is_counted(tmp_path):
     """A track change while the car is hidden (don't-care) is an ID switch once it is scored again."""
     gt = [[{"id": 1, "x_m": float(k), "y_m": 0.0, "visible_px": 5 if 3 <= k < 6 else 500}]

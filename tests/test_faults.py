@@ -4,7 +4,6 @@ stored for the README reliability table (tools/reliability.py)."""
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import socket
@@ -16,9 +15,19 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from test_daemon import (REPO, Watcher, free_port, make_video, scrape, shm_segments, start_daemon,
-                         stop_daemon, wait_for, write_config)
-from zenoh_fixture import zconf
+from tests.helpers.daemon import (
+    REPO,
+    Watcher,
+    scrape,
+    shm_segments,
+    start_daemon,
+    stop_daemon,
+    write_config,
+)
+from tests.helpers.net import free_port, wait_for
+from tests.helpers.reliability import write_reliability
+from tests.helpers.video import make_video
+from tests.helpers.zenoh_conf import zconf
 
 FIGURES: dict[str, float] = {}
 
@@ -26,14 +35,7 @@ FIGURES: dict[str, float] = {}
 def record(key: str, value: float) -> None:
     FIGURES[key] = round(value, 3)
     print(f"\nRELIABILITY {key} = {value:.3f}")
-    out = os.environ.get("RSPU_RELIABILITY_JSON")
-    if out:
-        try:
-            d = json.loads(Path(out).read_text())
-        except (OSError, ValueError):
-            d = {}
-        d.setdefault("faults", {})[key] = round(value, 3)
-        Path(out).write_text(json.dumps(d, indent=1))
+    write_reliability("faults", {key: round(value, 3)})
 
 
 def _log(tmp: Path) -> str:
@@ -242,7 +244,9 @@ def test_zenoh_port_in_use_at_start_exits_2_with_a_clear_message(tmp_path):
 
 
 # ------------------------------------------------------------------ camera faults
-from rtsp_fixture import RtspServer, requires_rtsp  # noqa: E402
+from tests.helpers.rtsp import RtspServer, requires_rtsp  # noqa: E402
+
+pytestmark = pytest.mark.service
 
 
 def _live_unit(tmp: Path, url: str, site: str, size: int = 320) -> tuple:

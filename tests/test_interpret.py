@@ -7,6 +7,7 @@ import time
 
 import cv2
 import numpy as np
+import pytest
 
 from rspu import config as config_mod
 from rspu.geometry.camera import FisheyeCamera
@@ -15,6 +16,8 @@ from rspu.interpret.lanes import LaneField
 from rspu.interpret.raster import SHADOW, VEHICLE, rect_corners
 from rspu.interpret.sun import SunEstimator
 from rspu.objects import Track
+
+pytestmark = pytest.mark.unit
 
 
 def _cfg(budget_ms: float = 500.0, **interp) -> config_mod.Config:

@@ -4,11 +4,14 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 
 from rspu import config
 from rspu.io.frames import iter_frames
 from rspu.io.images import list_images, read_image, write_image_atomic
 from rspu.io.start import start_background, start_background_path
+
+pytestmark = pytest.mark.unit
 
 
 def _img(v: int) -> np.ndarray:

@@ -1,14 +1,14 @@
 """Localisation on exact box silhouettes, and blob splitting."""
 
-import numpy as np
 import cv2
+import numpy as np
 import pytest
 
-from rspu.config import DetectionConfig as DetCfg, LocalisationConfig as Localisation
-from rspu.vision.localise import Localiser
+from rspu.config import DetectionConfig as DetCfg
+from rspu.config import LocalisationConfig as Localisation
 from rspu.vision.detect import BlobDetector, _blob
-
-from boxes import box_corners, draw_box, make_camera
+from rspu.vision.localise import Localiser
+from tests.helpers.boxes import box_corners, draw_box, make_camera
 
 
 def _errors(method: str, n: int = 120, seed: int = 0):
@@ -27,6 +27,7 @@ def _errors(method: str, n: int = 120, seed: int = 0):
     return np.array(out)
 
 
+@pytest.mark.slow
 def test_box3d_beats_chassis_beats_centroid():
     e_c = _errors("centroid")[:, 0].mean()
     e_ch = _errors("chassis")[:, 0].mean()
@@ -36,6 +37,7 @@ def test_box3d_beats_chassis_beats_centroid():
     assert abs(np.median(e_b[:, 1]) - 4.5) < 0.4 and abs(np.median(e_b[:, 2]) - 1.8) < 0.4
 
 
+@pytest.mark.unit
 def test_box3d_height_from_length_for_a_bus():
     cam = make_camera(height=10.0, yaw_deg=0, tilt_deg=0)
     loc = Localiser(Localisation(method="box3d"), cam)
@@ -47,6 +49,7 @@ def test_box3d_height_from_length_for_a_bus():
     assert d.length == pytest.approx(12.0, abs=0.8)
 
 
+@pytest.mark.unit
 def test_queue_split_by_priors_and_min_area_by_range():
     cam = make_camera(height=9.5, yaw_deg=0, tilt_deg=0)
     m = np.zeros((960, 960), np.uint8)

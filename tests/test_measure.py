@@ -9,7 +9,6 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from test_evaluate import run_cli, write_scene
 
 from rspu import config
 from rspu.eval import measure
@@ -20,10 +19,12 @@ from rspu.sim import export as sim_cli
 from rspu.sim import presets
 from rspu.sim.render import camera_pose, make_camera
 from rspu.sim.scene import CLASSES
+from tests.helpers.eval_scene import run_cli, write_scene
 
 # ------------------------------------------------------------------------ random sites
 
 
+@pytest.mark.unit
 def test_random_sites_differ_per_seed_and_are_valid_cameras():
     seeds = range(101, 113)
     ps = [presets.resolve("random", s) for s in seeds]
@@ -58,6 +59,7 @@ def test_random_sites_differ_per_seed_and_are_valid_cameras():
         presets.resolve("no-such-preset", 1)
 
 
+@pytest.mark.slow
 def test_random_site_renders_the_same_bytes_per_seed():
     def render(seed: int, n: int = 3):
         p = replace(presets.resolve("random", seed), warmup_s=20.0)
@@ -75,6 +77,7 @@ def test_random_site_renders_the_same_bytes_per_seed():
 # ------------------------------------------------------------------------ difficulty classes
 
 
+@pytest.mark.unit
 def test_silhouette_regions_on_a_hand_made_id_buffer():
     ids = np.zeros((60, 80), np.uint16)
     ids[5:15, 5:15] = 1
@@ -111,6 +114,7 @@ def hand_scene() -> dict:
             "colour": np.array(col, np.uint8)}
 
 
+@pytest.mark.slow
 def test_difficulty_fields_and_class_recall_on_a_hand_built_scene(tiny, tmp_path):
     snap = hand_scene()
     _, ids, vis, inside = tiny.renderer.render(snap, 0.0)
@@ -135,6 +139,7 @@ def test_difficulty_fields_and_class_recall_on_a_hand_built_scene(tiny, tmp_path
     assert res["tracking"]["recall"] == 0.5
 
 
+@pytest.mark.unit
 def test_classes_are_empty_without_the_fields(tmp_path):
     gt = [[{"id": 1, "x_m": 5.0, "y_m": 0.0}]] * 3
     d, tp = write_scene(tmp_path / "s", gt, [[(1, 5.0, 0.0)]] * 3)
@@ -147,6 +152,7 @@ def test_classes_are_empty_without_the_fields(tmp_path):
 # ------------------------------------------------------------------------ steady state
 
 
+@pytest.mark.unit
 def test_steady_state_split(tmp_path):
     fps, n = 10, 700  # 70 s
     gt = [[{"id": 1, "x_m": 5.0, "y_m": 0.0}, {"id": 2, "x_m": -20.0, "y_m": 8.0}]
@@ -184,6 +190,7 @@ def small_scene(tmp_path_factory):
     return d
 
 
+@pytest.mark.slow
 def test_gt_mask_oracle_beats_a_degraded_mask(small_scene, tmp_path):
     good = measure.run_scene(small_scene, tmp_path / "good", oracle="gt-masks")
     assert good.frames == 60

@@ -7,9 +7,17 @@ import urllib.request
 import pytest
 
 from rspu import __version__
-from rspu.service.metrics import BUDGET_S, LATENCY_BUCKETS, TABLE, Metrics, MetricsError, exported_names
+from rspu.service.metrics import (
+    BUDGET_S,
+    LATENCY_BUCKETS,
+    TABLE,
+    Metrics,
+    MetricsError,
+    exported_names,
+)
 
 
+@pytest.mark.unit
 def test_table_naming_rules() -> None:
     names = [d.name for d in TABLE]
     assert len(names) == len(set(names))
@@ -25,6 +33,7 @@ def test_table_naming_rules() -> None:
     assert min(LATENCY_BUCKETS) < BUDGET_S < max(LATENCY_BUCKETS)
 
 
+@pytest.mark.unit
 def test_required_metrics_present() -> None:
     need = {"rspu_frame_latency_seconds_bucket", "rspu_stage_seconds_bucket", "rspu_frames_total",
             "rspu_budget_overruns_total", "rspu_source_up", "rspu_source_reconnects_total",
@@ -33,6 +42,7 @@ def test_required_metrics_present() -> None:
     assert need <= exported_names()
 
 
+@pytest.mark.unit
 def test_http_endpoint_and_port_in_use() -> None:
     m = Metrics()
     addr = m.serve("127.0.0.1:0")
@@ -58,6 +68,7 @@ def test_http_endpoint_and_port_in_use() -> None:
         m.close()
 
 
+@pytest.mark.unit
 def test_disabled_and_bad_address() -> None:
     m = Metrics()
     assert m.serve("") is None

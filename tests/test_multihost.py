@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import signal
 import sys
 import time
@@ -25,8 +24,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from netns import Topology, can_create_namespaces, wait_until
-from test_daemon import make_video, write_config
+from tests.helpers.daemon import write_config
+from tests.helpers.net import wait_for
+from tests.helpers.netns import Topology, can_create_namespaces
+from tests.helpers.reliability import write_reliability
+from tests.helpers.video import make_video
 
 ROOT = Path(__file__).resolve().parent.parent
 SIZE, FPS = 160, 10
@@ -72,7 +74,7 @@ class Net:
                 site, [sys.executable, "-m", "rspu", "run", "--config", str(cfg)],
                 d / "daemon.log", env=_env(), cwd=str(ROOT))
         self.vehicle = self.topo.popen(
-            "veh", [sys.executable, str(ROOT / "tests" / "netns_vehicle.py"),
+            "veh", [sys.executable, str(ROOT / "tests" / "helpers" / "netns_vehicle.py"),
                     f"tcp/{self.router_ip['veh']}:7447", str(self.vfile)],
             self.tmp / "vehicle.log", env=_env(), cwd=str(ROOT))
 
@@ -152,7 +154,7 @@ def net(tmp_path_factory):
     n = Net(tmp)
     try:
         n.start()
-        ok = wait_until(lambda: {r[1] for r in n.received()} >= {"site-a", "site-b"}, 90, 0.25)
+        ok = wait_for(lambda: {r[1] for r in n.received()} >= {"site-a", "site-b"}, 90, 0.25)
         assert ok, "vehicle never received both sites\n" + n.logs()
         yield n
     finally:
@@ -160,14 +162,7 @@ def net(tmp_path_factory):
         left = [ns for ns in n.topo.ns.values()
                 if ns in os.popen("ip netns list").read()]
         print("\nmultihost figures:", json.dumps(RESULTS, indent=1))
-        out = os.environ.get("RSPU_RELIABILITY_JSON")
-        if out:
-            try:
-                prev = json.loads(Path(out).read_text())
-            except (OSError, ValueError):
-                prev = {}
-            prev["multihost"] = RESULTS
-            Path(out).write_text(json.dumps(prev, indent=1))
+        write_reliability("multihost", RESULTS, merge=False)
         assert not left, f"namespaces left behind: {left}"
 
 
@@ -222,7 +217,7 @@ def test_vehicle_link_partition_10s_is_survived(net):
     s1 = _unit_sample(net)
     net.topo.netem("veh", None)
     t_back = time.time_ns()
-    ok = wait_until(lambda: all(_first_fresh_after(net, t_back, s) is not None
+    ok = wait_for(lambda: all(_first_fresh_after(net, t_back, s) is not None
                                 for s in ("site-a", "site-b")), 15, 0.05)
     units = _unit_rates(s0, s1)
     resume = {s: _first_fresh_after(net, t_back, s) for s in ("site-a", "site-b")}
@@ -243,7 +238,7 @@ def test_router_restart_is_survived(net):
     time.sleep(ROUTER_DOWN_S)  # longer than Zenoh's default 4 s reconnect backoff cap
     net.start_router()
     t_back = time.time_ns()
-    ok = wait_until(lambda: all(_first_fresh_after(net, t_back, s) is not None
+    ok = wait_for(lambda: all(_first_fresh_after(net, t_back, s) is not None
                                 for s in ("site-a", "site-b")), 20, 0.05)
     resume = {s: _first_fresh_after(net, t_back, s) for s in ("site-a", "site-b")}
     RESULTS["router_restart"] = {"down_s": ROUTER_DOWN_S, "resume_s": {k: None if v is None else round(v, 2)

@@ -8,10 +8,12 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
+@pytest.mark.unit
 def test_eval_plot_without_matplotlib_exits_2_with_the_install_hint(monkeypatch, capsys, tmp_path):
     from rspu.cmd import eval as evaluate
 
@@ -25,6 +27,7 @@ def test_eval_plot_without_matplotlib_exits_2_with_the_install_hint(monkeypatch,
     assert not called  # said before the scoring, not after it
 
 
+@pytest.mark.service
 def test_demo_help_documents_every_option_with_defaults():
     r = subprocess.run([sys.executable, "-m", "rspu", "demo", "--help"], capture_output=True,
                        text=True, timeout=60, cwd=ROOT)
@@ -35,6 +38,7 @@ def test_demo_help_documents_every_option_with_defaults():
     assert "(default: 7)" in out and "(default: tcp/127.0.0.1:7447)" in out
 
 
+@pytest.mark.unit
 def test_preview_labels_drawn_once_and_a_legend():
     from rspu.geometry.camera import FisheyeCamera
     from rspu.messages import TrackBatch

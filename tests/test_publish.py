@@ -12,22 +12,10 @@ import zenoh
 from rspu.config import ZenohConfig as ZenohCfg
 from rspu.messages import TrackBatch, TrackObject, from_msgpack
 from rspu.service.publish import PublishError, TrackPublisher, keys, zenoh_config
-from zenoh_fixture import zconf
+from tests.helpers.net import free_port, wait_for
+from tests.helpers.zenoh_conf import zconf
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_for(cond, timeout: float) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.02)
-    return bool(cond())
+pytestmark = pytest.mark.unit
 
 
 def batch(seq: int) -> TrackBatch:

@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import socket
 import subprocess
 import sys
 import time
@@ -18,17 +17,13 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from tests.helpers.net import free_port
+
 ROOT = Path(__file__).resolve().parent.parent
 ZDIR = ROOT / "deploy" / "zenoh"
 CERTS_IN_EXAMPLES = "/etc/rspu/zenoh/certs/"
 
-pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl not installed")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+pytestmark = [pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl not installed"), pytest.mark.service]
 
 
 def _env() -> dict:
@@ -200,8 +195,8 @@ def test_real_unit_and_echo_over_tls_through_rspu_router(pki, router, tmp_path):
     """The shipped files with the real programs: `rspu run` (config_file = unit.json5) publishes
     through the TLS router, `rspu echo --zenoh-config vehicle.json5` receives; echo with the
     intruder's certificate cannot even open its session."""
-    sys.path.insert(0, str(ROOT / "tests"))
-    from test_daemon import make_video, write_config
+    from tests.helpers.daemon import write_config
+    from tests.helpers.video import make_video
 
     video = make_video(tmp_path / "v.mp4", 160, 3.0)
     unit_file = local_copy("unit.json5", pki / "good", tmp_path)

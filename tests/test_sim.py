@@ -40,6 +40,7 @@ def empty() -> dict:
     return {k: v[:0] for k, v in snap.items()}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("x,y,hdg", [(6.0, -14.0, 90.0), (-20.0, 8.0, 30.0), (3.0, 2.0, -60.0),
                                      (30.0, -40.0, 0.0)])
 def test_box_footprint_projects_where_the_camera_says(sim, x, y, hdg):
@@ -70,12 +71,14 @@ def test_box_footprint_projects_where_the_camera_says(sim, x, y, hdg):
     assert (vv.max() - vv.min()) >= 0.8 * (hi[1] - lo[1]) - 2
 
 
+@pytest.mark.unit
 def test_heading_is_clockwise_from_north(sim):
     snap = one_vehicle(5.0, -15.0, 0.0)  # math angle 0 = facing east
     _, _, vis, inside = sim.renderer.render(snap, 0.0)
     assert sim.objects(snap, vis, inside)[0]["heading_deg"] == pytest.approx(90.0)
 
 
+@pytest.mark.unit
 def test_shadows_are_dark_but_not_in_the_mask(sim):
     r = sim.renderer
     assert r.p.sun
@@ -100,6 +103,7 @@ def test_shadows_are_dark_but_not_in_the_mask(sim):
     assert set(np.unique(mask).tolist()) <= {0, 85, 255}
 
 
+@pytest.mark.unit
 def test_gt_mask_outside_circle_and_range_is_85(sim):
     r = sim.renderer
     mask = cli.gt_mask(np.zeros((960, 960), np.uint16), r.roi255, r.notroi85)
@@ -108,6 +112,7 @@ def test_gt_mask_outside_circle_and_range_is_85(sim):
     assert np.all(mask[r.roi] == 0) and r.roi.sum() > 300_000
 
 
+@pytest.mark.unit
 def test_site_toml_round_trips_to_the_renderer_camera(sim, tmp_path):
     path = tmp_path / "site.toml"
     path.write_text(config.to_toml(sim.cfg))
@@ -124,6 +129,7 @@ def test_site_toml_round_trips_to_the_renderer_camera(sim, tmp_path):
     assert cam.height_m == pytest.approx(9.5)
 
 
+@pytest.mark.unit
 def test_presets_camera_pose():
     from rspu.sim.render import make_camera
 
@@ -140,6 +146,7 @@ def test_presets_camera_pose():
     assert len(presets.PRESETS) >= 5
 
 
+@pytest.mark.slow
 def test_queues_wait_at_red_and_nobody_overlaps():
     p = presets.get("default")
     tr = Traffic(p, np.random.default_rng(5))
@@ -162,6 +169,7 @@ def run_cli(out, seed, seconds=0.4, preset="default", codec="auto") -> int:
     return simulate_cmd.main(args)
 
 
+@pytest.mark.slow
 def test_cli_layout_and_reproducibility(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     assert run_cli(a, 11) == 0 and run_cli(b, 11, codec="mp4v") == 0  # video differs only
@@ -206,6 +214,7 @@ def test_cli_layout_and_reproducibility(tmp_path):
     assert cfg.source.fps == 10.0 and cfg.roi.max_range_m >= SCORED_RANGE_M
 
 
+@pytest.mark.slow
 def test_same_seed_same_frames_other_seed_other_scene():
     p = replace(presets.get("cloudy"), warmup_s=20.0)
     runs = []
@@ -220,6 +229,7 @@ def test_same_seed_same_frames_other_seed_other_scene():
     assert not np.array_equal(t4.snapshot()["x"], t5.snapshot()["x"])
 
 
+@pytest.mark.unit
 def test_trees_occlude_vehicles_in_the_mask(sim):
     from rspu.sim.render import Tree
 

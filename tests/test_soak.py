@@ -2,7 +2,9 @@
 every frame processed), daemon and worker RSS, open file descriptors and threads sampled.
 After warm-up nothing may grow by more than 5 % (fds and threads: constant).
 
-    RSPU_SOAK_FRAMES=36000 RSPU_SOAK_SIZE=320 nice -n 19 python -m pytest -m slow -s tests/test_soak.py
+    RSPU_RUN_SOAK=1 RSPU_SOAK_FRAMES=36000 RSPU_SOAK_SIZE=320 nice -n 19 python -m pytest -s tests/test_soak.py
+
+It runs only with RSPU_RUN_SOAK=1 (about 15 minutes): the README's test command skips it.
 
 Figures are printed and, with RSPU_RELIABILITY_JSON=path, stored for the README table."""
 
@@ -11,15 +13,18 @@ from __future__ import annotations
 import json
 import os
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 import zenoh
 
-from test_daemon import (Watcher, free_port, make_video, scrape, start_daemon, stop_daemon,
-                         wait_for, write_config)
-from zenoh_fixture import zconf
+from tests.helpers.daemon import Watcher, scrape, start_daemon, stop_daemon, write_config
+from tests.helpers.net import free_port, wait_for
+from tests.helpers.reliability import write_reliability
+from tests.helpers.video import make_video
+from tests.helpers.zenoh_conf import zconf
+
+pytestmark = pytest.mark.service
 
 FRAMES = int(os.environ.get("RSPU_SOAK_FRAMES", "36000"))
 SIZE = int(os.environ.get("RSPU_SOAK_SIZE", "320"))
@@ -37,6 +42,7 @@ def proc_sample(pid: int) -> dict[str, float]:
 
 
 @pytest.mark.slow
+@pytest.mark.skipif(not os.environ.get("RSPU_RUN_SOAK"), reason="the soak: RSPU_RUN_SOAK=1 runs it")
 def test_soak_memory_fds_threads_flat(tmp_path):
     mport = free_port()
     ep = f"tcp/127.0.0.1:{free_port()}"
@@ -89,14 +95,7 @@ def test_soak_memory_fds_threads_flat(tmp_path):
             res[f"{who}_{q}"] = [min(vals), max(vals)]
     print("\nsoak:", json.dumps(res))
     (tmp_path / "soak.json").write_text(json.dumps({"result": res, "samples": samples}))
-    out = os.environ.get("RSPU_RELIABILITY_JSON")
-    if out:
-        try:
-            d = json.loads(Path(out).read_text())
-        except (OSError, ValueError):
-            d = {}
-        d["soak"] = res
-        Path(out).write_text(json.dumps(d, indent=1))
+    write_reliability("soak", res, merge=False)
     assert res["frames"] >= FRAMES
     for who in ("daemon", "worker"):
         assert res[f"{who}_rss_growth_pct"] <= 5.0, res

@@ -1,7 +1,7 @@
 """Frame ingest: files, folders, newest-frame semantics, redaction, and a real RTSP server.
 
 The RTSP tests inject the faults the issue judges on (server killed and restarted on the same
-port, server frozen with SIGSTOP) against tests/rtsp_server.py and print the measured times.
+port, server frozen with SIGSTOP) against tests/helpers/rtsp_server.py and print the measured times.
 """
 
 from __future__ import annotations
@@ -21,8 +21,8 @@ import pytest
 from rspu import config
 from rspu.service.redact import redact, redact_text
 from rspu.service.source import Frame, open_source
-
-from rtsp_fixture import RtspServer, free_port, requires_rtsp, rtsp_server
+from tests.helpers.net import free_port
+from tests.helpers.rtsp import RtspServer, requires_rtsp, rtsp_server
 
 FFMPEG = shutil.which("ffmpeg")
 # Fault-injection tests run at 320x240 by default; RSPU_TEST_RTSP_SIZE=960x960 measures at the
@@ -83,6 +83,7 @@ def clip10(tmp_path_factory) -> Path:
 # ---------------------------------------------------------------------------------------------
 # files and folders
 # ---------------------------------------------------------------------------------------------
+@pytest.mark.unit
 def test_file_realtime_pacing(clip10: Path) -> None:
     events: list[str] = []
     src = open_source(config.SourceConfig(url=str(clip10), realtime=True),
@@ -103,6 +104,7 @@ def test_file_realtime_pacing(clip10: Path) -> None:
     assert "connected" in events
 
 
+@pytest.mark.unit
 def test_file_not_realtime_every_frame_in_order(clip10: Path) -> None:
     src = open_source(config.SourceConfig(url=f"file://{clip10}", realtime=False))
     src.start()
@@ -124,6 +126,7 @@ def test_file_not_realtime_every_frame_in_order(clip10: Path) -> None:
     assert st.state == "eof" and src.finished
 
 
+@pytest.mark.unit
 def test_file_loop_seq_keeps_increasing(tmp_path: Path) -> None:
     clip = make_clip(tmp_path / "short.mp4", 5, 10.0)
     src = open_source(config.SourceConfig(url=str(clip), realtime=False, loop=True))
@@ -137,6 +140,7 @@ def test_file_loop_seq_keeps_increasing(tmp_path: Path) -> None:
     assert not src.finished
 
 
+@pytest.mark.unit
 def test_file_realtime_loop_no_drift(tmp_path: Path) -> None:
     clip = make_clip(tmp_path / "short.mp4", 5, 20.0)
     src = open_source(config.SourceConfig(url=str(clip), realtime=True, loop=True))
@@ -150,6 +154,7 @@ def test_file_realtime_loop_no_drift(tmp_path: Path) -> None:
     assert len(frames) == 21 and 0.93 < span < 1.1
 
 
+@pytest.mark.unit
 def test_folder_source(tmp_path: Path) -> None:
     d = tmp_path / "input"
     d.mkdir()
@@ -177,6 +182,7 @@ def test_folder_source(tmp_path: Path) -> None:
     assert len(frames) == 12 and 0.5 < span < 0.65  # 11 periods of 50 ms
 
 
+@pytest.mark.unit
 def test_newest_frame_semantics_slow_consumer(tmp_path: Path) -> None:
     """Consumer at ~4 Hz, source at 50 fps: frames are dropped and counted, latency stays low."""
     clip = make_clip(tmp_path / "fast.mp4", 32, 50.0)
@@ -201,6 +207,7 @@ def test_newest_frame_semantics_slow_consumer(tmp_path: Path) -> None:
     assert 35 < st.fps < 65
 
 
+@pytest.mark.unit
 def test_missing_file_raises_config_error() -> None:
     with pytest.raises(FileNotFoundError):
         open_source(config.SourceConfig(url="/nonexistent/video.mp4"))
@@ -208,6 +215,7 @@ def test_missing_file_raises_config_error() -> None:
         open_source(config.SourceConfig(url=""))
 
 
+@pytest.mark.unit
 def test_stop_is_prompt(clip10: Path) -> None:
     src = open_source(config.SourceConfig(url=str(clip10), realtime=False))
     src.start()
@@ -221,6 +229,7 @@ def test_stop_is_prompt(clip10: Path) -> None:
 # ---------------------------------------------------------------------------------------------
 # redaction
 # ---------------------------------------------------------------------------------------------
+@pytest.mark.unit
 @pytest.mark.parametrize(
     "url,expected",
     [
@@ -238,6 +247,7 @@ def test_redact(url: str, expected: str) -> None:
     assert redact(url) == expected
 
 
+@pytest.mark.unit
 def test_redact_odd_inputs() -> None:
     out = redact("rtsp://us:er:p@ss/word@host:554/p")
     assert "p@ss" not in out and "word" not in out and "er:p" not in out
@@ -287,6 +297,7 @@ def _live_cfg(url: str, **kw) -> config.SourceConfig:
     return config.SourceConfig(url=url, **kw)
 
 
+@pytest.mark.service
 @requires_rtsp
 def test_rtsp_connect_read_and_redaction(caplog, capfd) -> None:
     caplog.set_level(logging.DEBUG, logger="rspu.source")
@@ -313,6 +324,7 @@ def test_rtsp_connect_read_and_redaction(caplog, capfd) -> None:
     assert st.url.startswith("rtsp://***@127.0.0.1:")
 
 
+@pytest.mark.service
 @requires_rtsp
 def test_rtsp_kill_and_restart_resumes() -> None:
     rec = Recorder()
@@ -348,6 +360,7 @@ def test_rtsp_kill_and_restart_resumes() -> None:
         srv.kill()
 
 
+@pytest.mark.service
 @requires_rtsp
 def test_rtsp_sigstop_detected_as_stall_then_resumes() -> None:
     rec = Recorder()
@@ -389,6 +402,7 @@ def test_rtsp_sigstop_detected_as_stall_then_resumes() -> None:
         srv.kill()
 
 
+@pytest.mark.service
 @requires_rtsp
 def test_rtsp_unreachable_at_start_backs_off_never_raises() -> None:
     rec = Recorder()
@@ -415,6 +429,7 @@ def test_rtsp_unreachable_at_start_backs_off_never_raises() -> None:
         src.stop()
 
 
+@pytest.mark.service
 @requires_rtsp
 def test_rtsp_udp_transport_and_wrong_password(caplog, capfd) -> None:
     """transport="udp" sets rtsp_transport;udp; a wrong password retries and never leaks."""
@@ -441,6 +456,7 @@ def test_rtsp_udp_transport_and_wrong_password(caplog, capfd) -> None:
     assert "wrongpw" not in blob and "rightpw" not in blob
 
 
+@pytest.mark.service
 @requires_rtsp
 @pytest.mark.skipif(FFMPEG is None, reason="ffmpeg not installed")
 def test_rtsp_serves_h264_file(tmp_path: Path) -> None:

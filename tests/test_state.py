@@ -21,6 +21,7 @@ def _fp(**cam) -> str:
     return camera_fingerprint(config.from_dict(raw))
 
 
+@pytest.mark.unit
 def test_roundtrip_arrays_and_dicts(tmp_path):
     s = StateStore(tmp_path, _fp())
     bg = np.random.default_rng(1).integers(0, 255, (48, 64, 3), dtype=np.uint8)
@@ -38,12 +39,14 @@ def test_roundtrip_arrays_and_dicts(tmp_path):
     assert not [p for p in os.listdir(tmp_path) if ".tmp-" in p]  # nothing half-written left
 
 
+@pytest.mark.unit
 def test_camera_fingerprint_follows_the_camera():
     assert _fp() == _fp()
     assert _fp() != _fp(width=800, height=800)
     assert _fp() != _fp(tvec=[0.0, 0.0, 9.0])
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("damage", ["truncate", "flip", "garbage", "empty", "directory"])
 def test_corrupt_file_is_set_aside_not_fatal(tmp_path, damage, caplog):
     s = StateStore(tmp_path, _fp())
@@ -71,6 +74,7 @@ def test_corrupt_file_is_set_aside_not_fatal(tmp_path, damage, caplog):
     assert s2.put("gain", {"g": 1}) and StateStore(tmp_path, _fp()).get("gain") == {"g": 1}
 
 
+@pytest.mark.unit
 def test_mismatched_camera_is_set_aside(tmp_path, caplog):
     StateStore(tmp_path, _fp()).put("background", np.zeros((8, 8, 3), np.uint8))
     with caplog.at_level(logging.WARNING, "rspu.state"):
@@ -80,6 +84,7 @@ def test_mismatched_camera_is_set_aside(tmp_path, caplog):
     assert len(list(tmp_path.glob("background.state.bad-*"))) == 1
 
 
+@pytest.mark.unit
 def test_set_aside_files_are_bounded(tmp_path):
     for i in range(6):
         (tmp_path / "x.state").write_bytes(b"junk")
@@ -88,12 +93,14 @@ def test_set_aside_files_are_bounded(tmp_path):
     assert len(list(tmp_path.glob("x.state.bad-*"))) == 3
 
 
+@pytest.mark.unit
 def test_leftover_temporaries_are_cleaned(tmp_path):
     (tmp_path / ".bg.state.tmp-123").write_bytes(b"half")
     StateStore(tmp_path, "fp")
     assert not list(tmp_path.glob(".*tmp-*"))
 
 
+@pytest.mark.unit
 def test_crash_between_write_and_rename_keeps_old_value(tmp_path, monkeypatch):
     s = StateStore(tmp_path, "fp")
     s.put("a", {"v": 1})
@@ -124,6 +131,7 @@ def tiny_fs(tmp_path):
         subprocess.run(["umount", "-l", str(d)], check=False)
 
 
+@pytest.mark.unit
 def test_disk_full_is_survived_and_retried(tiny_fs, caplog):
     s = StateStore(tiny_fs / "state", "fp", retry_s=0.0)
     small = np.zeros((16, 16), np.uint8)
@@ -151,13 +159,17 @@ def test_disk_full_is_survived_and_retried(tiny_fs, caplog):
 
 
 # ------------------------------------------------------------------ `rspu run --state DIR`
+@pytest.mark.service
 def test_run_with_state_dir_restores_and_sets_aside(tmp_path):
     import signal
     import sys
     import time
 
     import msgspec
-    from test_daemon import REPO, free_port, make_video, wait_for, write_config
+
+    from tests.helpers.daemon import REPO, write_config
+    from tests.helpers.net import free_port, wait_for
+    from tests.helpers.video import make_video
 
     state = tmp_path / "state"
     video = make_video(tmp_path / "v.mp4", 160, 3.0)
@@ -211,10 +223,12 @@ def test_run_with_state_dir_restores_and_sets_aside(tmp_path):
     assert r.returncode == 2 and "--state" in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
+@pytest.mark.service
 def test_replay_with_state_dir(tmp_path):
     import sys
 
-    from test_daemon import REPO, make_video, write_config
+    from tests.helpers.daemon import REPO, write_config
+    from tests.helpers.video import make_video
 
     video = make_video(tmp_path / "v.mp4", 160, 1.5)
     cfg = write_config(tmp_path, video, 160, metrics="", zenoh_sec={})
@@ -229,6 +243,7 @@ def test_replay_with_state_dir(tmp_path):
         "background")["width"] == 160
 
 
+@pytest.mark.service
 def test_run_keeps_the_learned_state_across_a_restart(tmp_path):
     """`rspu run --state DIR` with the interpreter on, the real Pipeline.state()/load_state():
     the first run learns the lane field from a vehicle driving across and saves it; the second
@@ -237,7 +252,9 @@ def test_run_keeps_the_learned_state_across_a_restart(tmp_path):
     import signal
     import sys
 
-    from test_daemon import REPO, free_port, make_video, wait_for, write_config
+    from tests.helpers.daemon import REPO, write_config
+    from tests.helpers.net import free_port, wait_for
+    from tests.helpers.video import make_video
 
     state = tmp_path / "state"
     moving = make_video(tmp_path / "moving.mp4", 320, 6.0)
@@ -289,6 +306,7 @@ def test_run_keeps_the_learned_state_across_a_restart(tmp_path):
     assert np.all(ratio <= 1.0) and np.allclose(ratio, ratio[0], rtol=1e-3), ratio  # decay only
 
 
+@pytest.mark.service
 def test_run_survives_a_full_state_disk(tiny_fs, tmp_path):
     """`rspu run --state` on a 256 KiB tmpfs that fills up: the background saves fail with one
     warning, publishing goes on, and once space is back the save succeeds again."""
@@ -297,8 +315,11 @@ def test_run_survives_a_full_state_disk(tiny_fs, tmp_path):
     import time
 
     import zenoh
-    from test_daemon import REPO, Watcher, free_port, make_video, wait_for, write_config
-    from zenoh_fixture import zconf
+
+    from tests.helpers.daemon import REPO, Watcher, write_config
+    from tests.helpers.net import free_port, wait_for
+    from tests.helpers.video import make_video
+    from tests.helpers.zenoh_conf import zconf
 
     state = tiny_fs / "state"
     ep = f"tcp/127.0.0.1:{free_port()}"

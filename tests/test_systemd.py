@@ -38,6 +38,7 @@ class FakeSystemd:
         self.sock.close()
 
 
+@pytest.mark.unit
 def test_notify_path_socket(tmp_path):
     sd = FakeSystemd(path=str(tmp_path / "notify"))
     try:
@@ -54,6 +55,7 @@ def test_notify_path_socket(tmp_path):
         sd.close()
 
 
+@pytest.mark.unit
 def test_notify_abstract_socket():
     name = f"rspu-test-{os.getpid()}"
     sd = FakeSystemd(abstract=name)
@@ -65,6 +67,7 @@ def test_notify_abstract_socket():
         sd.close()
 
 
+@pytest.mark.unit
 def test_notify_without_systemd_is_a_noop(tmp_path, monkeypatch):
     monkeypatch.delenv("NOTIFY_SOCKET", raising=False)
     assert not notify(READY=1)
@@ -76,6 +79,7 @@ def test_notify_without_systemd_is_a_noop(tmp_path, monkeypatch):
     assert not Notifier(env={"NOTIFY_SOCKET": "vsock:2:1"}).enabled
 
 
+@pytest.mark.unit
 def test_watchdog_usec_parsing():
     pid = str(os.getpid())
     assert watchdog_interval({"WATCHDOG_USEC": "10000000"}) == 5.0
@@ -101,6 +105,7 @@ def _verify(tmp_path: Path, unit: str, instance: str | None = None) -> subproces
                           timeout=60, cwd=tmp_path)
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("unit,instance", [("rspu@.service", "north"), ("rspu.service", None)])
 def test_systemd_analyze_verify(tmp_path, unit, instance):
     r = _verify(tmp_path, unit, instance)
@@ -109,6 +114,7 @@ def test_systemd_analyze_verify(tmp_path, unit, instance):
     assert r.returncode == 0 and not out, out
 
 
+@pytest.mark.unit
 def test_template_unit_contract():
     text = (DEPLOY / "rspu@.service").read_text()
     kv = {}
@@ -128,6 +134,7 @@ def test_template_unit_contract():
     assert kv["ReadWritePaths"] == "/var/lib/rspu/%i"
 
 
+@pytest.mark.unit
 def test_systemd_analyze_catches_a_broken_unit(tmp_path):
     """The verify test above would notice a mistake (guards against a silently passing tool)."""
     tool = shutil.which("systemd-analyze")
@@ -140,6 +147,7 @@ def test_systemd_analyze_catches_a_broken_unit(tmp_path):
     assert "Type" in (r.stdout + r.stderr) or "type" in (r.stdout + r.stderr)
 
 
+@pytest.mark.unit
 def test_flow_watchdog_policy(tmp_path):
     from rspu.service.notify import FlowWatchdog
 
@@ -162,6 +170,7 @@ def test_flow_watchdog_policy(tmp_path):
         sd.close()
 
 
+@pytest.mark.unit
 def test_sweep_stale_rings(tmp_path):
     import subprocess
     import sys
@@ -185,6 +194,7 @@ def test_sweep_stale_rings(tmp_path):
 
 
 # ------------------------------------------------------------------ the real daemon under a fake systemd
+@pytest.mark.service
 def test_daemon_notifies_ready_watchdog_status_stopping(tmp_path):
     """systemd's side of NOTIFY_SOCKET against a real ``rspu run``: READY=1 after the first batch,
     WATCHDOG=1 every WATCHDOG_USEC/2 while frames flow and also while the camera is gone (end of
@@ -196,8 +206,10 @@ def test_daemon_notifies_ready_watchdog_status_stopping(tmp_path):
 
     import zenoh
 
-    from test_daemon import REPO, Watcher, free_port, make_video, wait_for, write_config
-    from zenoh_fixture import zconf
+    from tests.helpers.daemon import REPO, Watcher, write_config
+    from tests.helpers.net import free_port, wait_for
+    from tests.helpers.video import make_video
+    from tests.helpers.zenoh_conf import zconf
 
     sd = FakeSystemd(path=str(tmp_path / "notify.sock"))
     sd.sock.settimeout(0.2)

@@ -5,12 +5,12 @@ from __future__ import annotations
 import math
 import time
 
-import msgspec
 import numpy as np
 import pytest
 from scipy.optimize import linear_sum_assignment
 
-from rspu.config import HeadingConfig, TrackingConfig as Tracking
+from rspu.config import HeadingConfig
+from rspu.config import TrackingConfig as Tracking
 from rspu.objects import Detection
 from rspu.track import Tracker
 
@@ -83,6 +83,7 @@ class Sim:
         return sum(x is not None for x in s) / max(len(s), 1)
 
 
+@pytest.mark.unit
 def test_straight_constant_speed() -> None:
     rng = np.random.default_rng(1)
     sim = Sim()
@@ -103,6 +104,7 @@ def test_straight_constant_speed() -> None:
     assert max(errs_h) < 3.0, max(errs_h)
 
 
+@pytest.mark.unit
 def test_stop_60s_then_leave() -> None:
     rng = np.random.default_rng(2)
     sim = Sim()
@@ -141,6 +143,7 @@ def test_stop_60s_then_leave() -> None:
     assert max(speeds) < 0.3, max(speeds)
 
 
+@pytest.mark.unit
 def test_queue_of_stopped_cars() -> None:
     rng = np.random.default_rng(3)
     sim = Sim()
@@ -155,6 +158,7 @@ def test_queue_of_stopped_cars() -> None:
     assert all(r.stopped for r in sim.reported[-1][1])
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("offset_s", [0.0, 0.35, 0.7])
 def test_perpendicular_crossing_no_swap(offset_s: float) -> None:
     """Two cars at 8 m/s cross the same point; offset_s apart in time (0 = both at once)."""
@@ -173,6 +177,7 @@ def test_perpendicular_crossing_no_swap(offset_s: float) -> None:
     assert sim.ids_of(1) != sim.ids_of(2)
 
 
+@pytest.mark.unit
 def test_occlusion_1p5s_keeps_id() -> None:
     rng = np.random.default_rng(5)
     sim = Sim()
@@ -185,6 +190,7 @@ def test_occlusion_1p5s_keeps_id() -> None:
     assert sim.coverage(1, 4.5) == 1.0
 
 
+@pytest.mark.unit
 def test_misses_and_clutter_never_confirmed() -> None:
     rng = np.random.default_rng(6)
     sim = Sim()
@@ -205,6 +211,7 @@ def test_misses_and_clutter_never_confirmed() -> None:
     assert sim.coverage(1, 0.5) > 0.9
 
 
+@pytest.mark.unit
 def test_dropped_frames() -> None:
     rng = np.random.default_rng(7)
     sim = Sim()
@@ -263,6 +270,7 @@ def _turn_errors(cfg: Tracking, sig: float, ramp: float, seed: int, yaw_sig: flo
     return errs
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("seed", [8, 9])
 def test_turning_car_with_footprint_yaw(seed: int) -> None:
     """Quarter circle r=12 m at 5 m/s, 0.3 m noise: velocity heading + independent yaw (3 deg)."""
@@ -271,6 +279,7 @@ def test_turning_car_with_footprint_yaw(seed: int) -> None:
     assert max(errs) < 10.0, max(errs)
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("seed", [8, 9])
 def test_turning_car_velocity_only(seed: int) -> None:
     """Without yaw the heading lags the turn entry (a CV/CA IMM needs ~0.5-1 s to see a turn
@@ -282,6 +291,7 @@ def test_turning_car_velocity_only(seed: int) -> None:
     assert max(errs) < 22.0, max(errs)
 
 
+@pytest.mark.unit
 def test_yaw_echo_is_ignored() -> None:
     """box3d returns the heading prior as its yaw: fusing that must not bias the heading."""
     cfg = Tracking(heading=HeadingConfig(yaw_fuse=1.0))
@@ -295,6 +305,7 @@ def test_yaw_echo_is_ignored() -> None:
     assert angdiff(rep[0].heading_deg, 90.0) < 3.0
 
 
+@pytest.mark.unit
 def test_never_moving_uses_yaw() -> None:
     rng = np.random.default_rng(9)
     tr = Tracker(Tracking())
@@ -305,6 +316,7 @@ def test_never_moving_uses_yaw() -> None:
     assert angdiff(r.heading_deg, 70.0) < 5.0  # 250 folded to the one nearest the default 0
 
 
+@pytest.mark.unit
 def test_predict_is_pure() -> None:
     rng = np.random.default_rng(10)
     a, b = Tracker(Tracking()), Tracker(Tracking())
@@ -375,6 +387,7 @@ def lane_scene(seed: int, n_cars: int = 20, t_end: float = 90.0):
         t = round(t + dt, 6)
 
 
+@pytest.mark.slow
 def test_crossing_lanes_regression() -> None:
     """20 cars, 4 approaches, signal stops, 5 % misses, clutter: ID switches <= baseline."""
     total_sw, cov = 0, []
@@ -388,6 +401,7 @@ def test_crossing_lanes_regression() -> None:
     assert np.mean(cov) > 0.9, np.mean(cov)
 
 
+@pytest.mark.unit
 def test_speed_50x50() -> None:
     rng = np.random.default_rng(13)
     tr = Tracker(Tracking())
@@ -407,6 +421,7 @@ def test_speed_50x50() -> None:
     assert med < 0.004, med  # target < 2 ms (measured ~1.4 ms); 2x headroom for a loaded box
 
 
+@pytest.mark.unit
 def test_queue_discharge_no_swap() -> None:
     """5 cars 6.5 m apart stand 20 s, then leave one after another (2 m/s^2, 1 s apart)."""
     rng = np.random.default_rng(15)
@@ -424,6 +439,7 @@ def test_queue_discharge_no_swap() -> None:
     assert not any(r.stopped for r in sim.reported[-1][1])
 
 
+@pytest.mark.unit
 def test_edge_cases_and_ids() -> None:
     tr = Tracker(Tracking())
     assert tr.predict(0.0) == [] and tr.update([], 0.0) == [] and tr.reportable() == []
@@ -448,6 +464,7 @@ def test_edge_cases_and_ids() -> None:
     assert [r.id for r in tr.reportable()] == [3]
 
 
+@pytest.mark.unit
 def test_config_fields_load() -> None:
     from rspu import config
 

@@ -30,6 +30,7 @@ def small_cfg(size: int = 160) -> config.Config:
     return config.from_dict(raw)
 
 
+@pytest.mark.unit
 def test_ring_write_skips_busy_slots_and_unlinks() -> None:
     ring = FrameRing.create(3, (4, 5, 3))
     name = ring.name
@@ -51,6 +52,7 @@ def test_ring_write_skips_busy_slots_and_unlinks() -> None:
     assert not os.path.exists(f"/dev/shm/{name}")
 
 
+@pytest.mark.service
 def test_ring_unlinked_after_owner_is_killed(tmp_path: Path) -> None:
     """The daemon dying with SIGKILL must not leak the segment (the resource tracker unlinks)."""
     code = ("import sys, time; from rspu.service.worker import FrameRing; "
@@ -67,6 +69,7 @@ def test_ring_unlinked_after_owner_is_killed(tmp_path: Path) -> None:
     assert not os.path.exists(f"/dev/shm/{name}")
 
 
+@pytest.mark.unit
 def test_messages_roundtrip_numpy_scalars() -> None:
     from rspu.messages import TrackBatch, TrackObject
 
@@ -97,6 +100,7 @@ class _Collector:
         raise AssertionError(f"no {kind.__name__} within {timeout} s")
 
 
+@pytest.mark.service
 def test_worker_process_real_pipeline(tmp_path: Path) -> None:
     cfg = small_cfg()
     cfg_bytes = msgspec.msgpack.encode(cfg)
@@ -145,6 +149,7 @@ def test_worker_process_real_pipeline(tmp_path: Path) -> None:
         ring.close()
 
 
+@pytest.mark.slow
 def test_deferred_learning_gives_the_same_results() -> None:
     """The worker publishes before the background update (``defer_learning``) and runs it after;
     replay runs it inline. Both must produce the same masks and tracks, frame by frame."""

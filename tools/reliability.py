@@ -32,11 +32,10 @@ def run(soak: bool, out: Path) -> int:
              "tests/test_security.py"]
     if soak:
         tests.append("tests/test_soak.py")
-    env = dict(os.environ, RSPU_RELIABILITY_JSON=str(out),
-               PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *tests]
+    env = dict(os.environ, RSPU_RELIABILITY_JSON=str(out))
     if soak:
-        cmd += ["-m", "slow or not slow"]
+        env["RSPU_RUN_SOAK"] = "1"
+    cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *tests]
     return subprocess.call(cmd, cwd=ROOT, env=env)
 
 

@@ -1,7 +1,7 @@
 """A vehicle for the multi-host test: subscribes to ``rspu/**`` through a router and writes one
 line per received batch: ``recv_ns site seq capture_ns`` (flushed). Runs until SIGTERM.
 
-    python tests/netns_vehicle.py ENDPOINT OUTFILE
+    python tests/helpers/netns_vehicle.py ENDPOINT OUTFILE
 """
 
 import json

@@ -55,7 +55,7 @@ class Topology:
     """A hub namespace and spokes; spoke i reaches the hub at 10.<k>.<i>.1, the hub it at .2.
 
     Links named in ``impaired`` can be impaired (``netem``): with ``tc netem`` on both veth ends
-    when the kernel has sch_netem, else through a userspace TUN wire (tests/tunwire.py) with the
+    when the kernel has sch_netem, else through a userspace TUN wire (tests/helpers/tunwire.py) with the
     same per-packet delay/loss semantics."""
 
     def __init__(self, hub: str, spokes: list[str], impaired: tuple[str, ...] = ()) -> None:
@@ -174,12 +174,3 @@ class Topology:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-def wait_until(cond, timeout: float, step: float = 0.1) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(step)
-    return bool(cond())

@@ -1,6 +1,7 @@
-"""Reusable helpers to run the real RTSP test server (tests/rtsp_server.py) from tests.
+"""Reusable helpers to run the real RTSP test server (tests/helpers/rtsp_server.py) from tests.
 
-    from rtsp_fixture import rtsp_server, free_port, rtsp_available, requires_rtsp
+    from tests.helpers.net import free_port
+    from tests.helpers.rtsp import requires_rtsp, rtsp_available, rtsp_server
 
     @requires_rtsp
     def test_x():
@@ -19,7 +20,6 @@ import functools
 import os
 import select
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -79,13 +79,6 @@ class _RequiresRtsp:
 
 
 requires_rtsp = _RequiresRtsp()
-
-
-def free_port() -> int:
-    """A TCP port free on 127.0.0.1 right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class RtspServer:

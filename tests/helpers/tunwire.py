@@ -1,6 +1,6 @@
 """A userspace point-to-point IP link with netem-like impairment, for kernels without sch_netem.
 
-    python tests/tunwire.py NS1 DEV1 NS2 DEV2 CONTROL_JSON
+    python tests/helpers/tunwire.py NS1 DEV1 NS2 DEV2 CONTROL_JSON
 
 Creates TUN device DEV1 in network namespace NS1 and DEV2 in NS2 (they vanish when this process
 exits) and copies every IP packet between them. CONTROL_JSON (re-read every 50 ms) holds

@@ -4,9 +4,9 @@
 Why: the live source must be tested against a real camera-like server (reconnect after a kill,
 stall detection after SIGSTOP), not a mock. Usage:
 
-    /usr/bin/python3 tests/rtsp_server.py --port 8554 --mount /cam --pattern \
+    /usr/bin/python3 tests/helpers/rtsp_server.py --port 8554 --mount /cam --pattern \
         [--width 320 --height 240 --fps 10] [--user U --password W]
-    /usr/bin/python3 tests/rtsp_server.py --port 8554 --mount /cam --file clip.mp4
+    /usr/bin/python3 tests/helpers/rtsp_server.py --port 8554 --mount /cam --file clip.mp4
 
 --pattern: videotestsrc is-live=true ! x264enc tune=zerolatency (key frame every second so a
 client joining a shared stream decodes within 1 s). --file: an H.264 mp4 is passed through
