@@ -1,6 +1,6 @@
 """Faults against the real daemon (``rspu run`` subprocesses, real Zenoh sessions), each with the
 recovery time it measured. Figures are printed (``-s``) and, with RSPU_RELIABILITY_JSON=path,
-stored for the README reliability table (tools/reliability.py)."""
+stored for the reliability table of docs/results.md (tools/reliability.py)."""
 
 from __future__ import annotations
 

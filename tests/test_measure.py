@@ -1,4 +1,4 @@
-"""Measuring the way it fails (issue 9 item 8): random unseen sites, difficulty classes, the
+"""Measuring the way it fails: random unseen sites, difficulty classes, the
 steady-state split, the ground-truth-mask oracle."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Frictions found by trying rspu as a new user would (issue 11 item 8), each now a test."""
+"""Frictions found by trying rspu as a new user would, each now a test."""
 
 from __future__ import annotations
 

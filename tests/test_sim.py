@@ -185,7 +185,7 @@ def test_cli_layout_and_reproducibility(tmp_path):
     assert rec["objects"]
     keys = {"id", "cls", "x_m", "y_m", "lat", "lon", "heading_deg", "speed_mps", "length_m",
             "width_m", "height_m", "stopped_s", "visible_px",
-            # difficulty classes (issue 9): extra fields, the readers ignore what they do not use
+            # difficulty classes: extra fields, the readers ignore what they do not use
             "body_luma", "seen_luma", "shadow_m", "region", "region_n"}
     for o in rec["objects"]:
         assert set(o) == keys and o["cls"] in CLASSES

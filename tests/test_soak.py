@@ -6,7 +6,8 @@ After warm-up nothing may grow by more than 5 % (fds and threads: constant).
 
 It runs only with RSPU_RUN_SOAK=1 (about 15 minutes): the README's test command skips it.
 
-Figures are printed and, with RSPU_RELIABILITY_JSON=path, stored for the README table."""
+Figures are printed and, with RSPU_RELIABILITY_JSON=path, stored for the reliability table of
+docs/results.md."""
 
 from __future__ import annotations
 

@@ -1,9 +1,9 @@
 #!/usr/bin/env python3
-"""Regenerate the README reliability table from real runs.
+"""Regenerate the reliability table of docs/results.md from real runs.
 
     python tools/reliability.py            # fault + multi-host tests (~3 min), table to stdout
     python tools/reliability.py --soak     # + the 36,000-frame soak (~15 min at 320x320)
-    python tools/reliability.py --write    # also replace the table in README.md (and
+    python tools/reliability.py --write    # also replace the table in docs/results.md (and
                                            # docs/reliability.json; figures not re-measured stay)
     python tools/reliability.py --from-json docs/reliability.json   # render stored figures
 
@@ -24,7 +24,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 BEGIN, END = "<!-- reliability:begin -->", "<!-- reliability:end -->"
-STORE = ROOT / "docs" / "reliability.json"  # the figures behind the README table
+STORE = ROOT / "docs" / "reliability.json"  # the figures behind the table
+RESULTS = ROOT / "docs" / "results.md"  # where the table is
 
 
 def run(soak: bool, out: Path) -> int:
@@ -100,7 +101,7 @@ def table(d: dict) -> str:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--soak", action="store_true", help="include the 36,000-frame soak")
-    ap.add_argument("--write", action="store_true", help="replace the table in README.md")
+    ap.add_argument("--write", action="store_true", help="replace the table in docs/results.md")
     ap.add_argument("--from-json", help="render a stored result file instead of running")
     a = ap.parse_args()
     if a.from_json:
@@ -119,14 +120,13 @@ def main() -> int:
     t = table(d)
     print(t)
     if a.write:
-        readme = ROOT / "README.md"
-        text = readme.read_text()
+        text = RESULTS.read_text()
         if BEGIN in text and END in text:
             pre, rest = text.split(BEGIN, 1)
             _, post = rest.split(END, 1)
-            readme.write_text(f"{pre}{BEGIN}\n{t}\n{END}{post}")
+            RESULTS.write_text(f"{pre}{BEGIN}\n{t}\n{END}{post}")
         else:
-            print("README.md has no reliability markers; not written", file=sys.stderr)
+            print(f"{RESULTS} has no reliability markers; not written", file=sys.stderr)
     return rc
 
 

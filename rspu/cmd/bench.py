@@ -55,8 +55,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "ceiling). Repeatable")
     p.add_argument("--suite", choices=measure.SUITES,
                    help="score a set of scenes in one table instead of one scene: unseen = "
-                        "random sites (seeds --first-seed..), standard = the README's four, "
-                        "hard = queues and dusk-low")
+                        "random sites (seeds --first-seed..), standard = the four standard "
+                        "scenes, hard = queues and dusk-low")
     p.add_argument("--n", type=int, default=3, help="--suite unseen: how many sites (default 3)")
     p.add_argument("--first-seed", type=int, default=101,
                    help="--suite unseen: seed of the first site (default 101)")

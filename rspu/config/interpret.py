@@ -14,7 +14,7 @@ class InterpretConfig(Section):
 
     enabled: Annotated[bool, doc("run the interpreter between detection and tracking (off by "
                                  "default: ~25 ms per frame on the dense scene for a MOTA gain "
-                                 "within noise; see README)")] = False
+                                 "within noise; see docs/results.md)")] = False
     cell_m: Annotated[float, Meta(ge=0.05, le=1.0),
                       doc("road-plane raster resolution (m per cell)")] = 0.2
     range_m: Annotated[Pos, doc("raster half-size around the pole foot (the scored range + "

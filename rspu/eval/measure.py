@@ -291,8 +291,8 @@ def suite_scenes(suite: str, n: int = 3, seconds: float = 120.0, first_seed: int
     """(label, preset, seed, seconds) of a named suite.
 
     ``unseen``: ``n`` random sites, seeds ``first_seed``.. (101, 102, 103 by default); nothing
-    was tuned on them. ``standard``: the four scenes of the README (default 1, cloudy 2, dusk 3,
-    dense 1). ``hard``: the fixed hard presets (queues 1, dusk-low 1).
+    was tuned on them. ``standard``: the four standard scenes (default 1, cloudy 2, dusk 3,
+    dense 1; docs/results.md). ``hard``: the fixed hard presets (queues 1, dusk-low 1).
     """
     if suite == "unseen":
         return [(f"random-{s}", "random", s, seconds) for s in range(first_seed, first_seed + n)]

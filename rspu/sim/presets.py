@@ -83,7 +83,7 @@ PRESETS: dict[str, Preset] = {
         Preset("low", "8 m pole near the intersection centre, 2 lanes per direction",
                height_m=8.0, yaw_deg=-20.0, tilt_deg=2.0, lanes=2, centre_e=-2.5, centre_n=-3.0,
                fx=287.0, D=(0.03, -0.006, 0.0015, -0.0002), arrivals_per_lane_h=220.0),
-        # the hard cases of issue 9 (queues of ten or more, dark vehicles, long shadows)
+        # the hard cases (queues of ten or more, dark vehicles, long shadows)
         Preset("queues", "noon, queues of ten or more bumper to bumper in three lanes",
                sun_elevation_deg=58.0, sun_azimuth_deg=170.0, yaw_deg=-28.0, tilt_deg=1.5,
                tilt_azimuth_deg=120.0, centre_e=-3.0, centre_n=-7.0, arrivals_per_lane_h=480.0,

@@ -299,7 +299,7 @@ class Traffic:
             if CLASSES[cls] == "bus" and rng.random() < 0.6:
                 col = np.array([30, 190, 235], np.uint8) if rng.random() < 0.5 else \
                     np.array([225, 225, 222], np.uint8)
-            if p.dark_frac > 0 and rng.random() < p.dark_frac:  # dark vehicles (dusk, issue 9)
+            if p.dark_frac > 0 and rng.random() < p.dark_frac:  # dark vehicles (dusk)
                 base = DARK_COLOURS[int(rng.integers(len(DARK_COLOURS)))]
                 col = np.clip(np.array(base) * rng.uniform(0.8, 1.1), 0, 255).astype(np.uint8)
             new = {"id": self.next_id, "cls": cls, "L": L, "Wd": float(rng.uniform(w0, w1)),
