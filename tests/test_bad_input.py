@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
-import json
 import os
 import re
 import select
@@ -51,9 +50,11 @@ import msgspec
 import pytest
 
 from rspu import config
-from rtsp_fixture import RtspServer, free_port, rtsp_unavailable_reason
-from test_daemon import make_video
-from test_evaluate import write_scene
+from tests.helpers.eval_scene import write_scene
+from tests.helpers.net import free_port
+from tests.helpers.reliability import write_reliability
+from tests.helpers.rtsp import RtspServer, rtsp_unavailable_reason
+from tests.helpers.video import make_video
 
 ROOT = Path(__file__).resolve().parent.parent
 PASSWORD = "s3cret-PW"
@@ -569,8 +570,15 @@ RESULTS: dict[str, list] = {}
 SIGNALS: list[dict] = []
 
 
-@pytest.mark.parametrize("case", CASES, ids=[f"r{c.rule}-{i:02d}-{c.cmd.split()[0]}"
-                                             for i, c in enumerate(CASES)])
+def _params():
+    """Each case as a test: ``service`` (it runs rspu), ``rtsp`` too when it needs the server."""
+    for i, c in enumerate(CASES):
+        server = re.search(r"\{rtsp:(?!refused|nohost)", c.cmd)
+        marks = [pytest.mark.service] + ([pytest.mark.rtsp] if server else [])
+        yield pytest.param(c, marks=marks, id=f"r{c.rule}-{i:02d}-{c.cmd.split()[0]}")
+
+
+@pytest.mark.parametrize("case", list(_params()))
 def test_bad_input(case: Case, workspace: Path, tmp_path: Path) -> None:
     ws = tmp_path / "ws"
     shutil.copytree(workspace, ws, symlinks=True)
@@ -594,19 +602,12 @@ def _record(case: Case, rc: int, out: str, info: dict) -> None:
     if case.sig and "signal_at_s" in info:
         SIGNALS.append({"sig": case.sig, "at": case.at, "sent_at_s": info["signal_at_s"],
                         "rc": rc})
-    path = os.environ.get("RSPU_RELIABILITY_JSON")
-    if not path:
-        return
-    try:
-        d = json.loads(Path(path).read_text())
-    except (OSError, ValueError):
-        d = {}
-    d["badinput"] = {"cases": len(CASES), "signals": SIGNALS,
-                     "by_rule": {r: {"tried": len(v), "answered": sum(v)}
-                                 for r, v in sorted(RESULTS.items())}}
-    Path(path).write_text(json.dumps(d, indent=1))
+    write_reliability("badinput", {"cases": len(CASES), "signals": SIGNALS,
+                                   "by_rule": {r: {"tried": len(v), "answered": sum(v)}
+                                               for r, v in sorted(RESULTS.items())}}, merge=False)
 
 
+@pytest.mark.unit
 def test_table_is_the_readme_count() -> None:
     """Every rule of the issue has cases (a rule without is untested)."""
     rules = {c.rule for c in CASES}

@@ -51,6 +51,7 @@ def _site(tmp_path, cam, P, uv, names=None, extra_comment=True, alt=True):
 
 
 # ------------------------------------------------------------------------ solver accuracy
+@pytest.mark.unit
 @pytest.mark.parametrize("seed", [0, 1, 2, 3, 4, 5])
 def test_pose_reaches_least_squares_optimum(seed):
     """1 px noise, 8-12 GCPs: the robust solver finds the same optimum as LM from the truth, and
@@ -67,6 +68,7 @@ def test_pose_reaches_least_squares_optimum(seed):
     assert abs(r.camera.tilt_deg - cam.tilt_deg) < 1.0
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("seed", [10, 11, 12])
 def test_pose_ground_error_criterion(seed):
     """The 0.1 m mean ground-error criterion (60 m disk) at the noise where it is attainable
@@ -79,6 +81,7 @@ def test_pose_ground_error_criterion(seed):
     assert synth.ground_error(cam, r.camera, rng, n=2000)[0] < 1e-6
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("seed,kind", [(20, "px30"), (21, "px30"), (22, "m5"), (23, "m5"),
                                        (24, "m5"), (25, "two")])
 def test_outliers_detected_and_named(seed, kind):
@@ -106,6 +109,7 @@ def test_outliers_detected_and_named(seed, kind):
     assert abs(e_est - e_cln) < 0.005  # excluded, not averaged in
 
 
+@pytest.mark.unit
 def test_refusals():
     rng, cam, P, uv = _case(30, n=10)
     with pytest.raises(gcp.GcpError, match="at least 4"):
@@ -117,6 +121,7 @@ def test_refusals():
     assert any("6+ recommended" in w for w in r.warnings)
 
 
+@pytest.mark.unit
 def test_rays_beyond_90_degrees():
     """GCPs behind the image plane (theta > 90 deg, tilted camera) are handled through the rays."""
     rng = np.random.default_rng(40)
@@ -145,6 +150,7 @@ def _table(out: str) -> dict[str, list[str]]:
     return rows
 
 
+@pytest.mark.unit
 def test_cli_pose_write_in_place(tmp_path, capsys):
     rng, cam, P, uv = _case(50, n=10, z_sd=0.2)
     uv[3] += [25.0, -18.0]
@@ -174,6 +180,7 @@ def test_cli_pose_write_in_place(tmp_path, capsys):
     assert synth.ground_error(cam, est, rng, n=2000)[0] < 0.8
 
 
+@pytest.mark.unit
 def test_cli_pose_out_and_refusals(tmp_path, capsys):
     rng, cam, P, uv = _case(51, n=9)
     site, csvp = _site(tmp_path, cam, P, uv, alt=False)
@@ -198,6 +205,7 @@ def test_cli_pose_out_and_refusals(tmp_path, capsys):
     assert site.read_text() == before
 
 
+@pytest.mark.unit
 def test_origin_check(tmp_path, capsys):
     rng = np.random.default_rng(60)
     cam = synth.random_camera(rng, foot_offset_m=2.0)
@@ -212,6 +220,7 @@ def test_origin_check(tmp_path, capsys):
     assert np.hypot(e - cam.pole_foot[0], n - cam.pole_foot[1]) < 0.3
 
 
+@pytest.mark.unit
 def test_toml_edit_multiline_and_missing():
     text = ("# top\n[site]\nid = \"x\"\n\n[camera]  # cam\nK = [\n  [300.0, 0.0, 479.5],\n"
             "  [0.0, 300.0, 479.5],\n  [0.0, 0.0, 1.0],\n]\nrvec = [1, 2, 3]  # old pose\n"
@@ -228,6 +237,7 @@ def test_toml_edit_multiline_and_missing():
 
 
 # ------------------------------------------------------------------------ intrinsics
+@pytest.mark.slow
 def test_intrinsics_recovered(tmp_path, capsys):
     K = np.array([[205.0, 0.0, 322.5], [0.0, 204.0, 237.0], [0.0, 0.0, 1.0]])
     D = np.array([0.03, -0.01, 0.004, -0.001])
@@ -256,6 +266,7 @@ def test_intrinsics_recovered(tmp_path, capsys):
     assert np.max(np.abs(est._theta_d(th) * Ke[0, 0] - cam._theta_d(th) * K[0, 0])) < 1.0
 
 
+@pytest.mark.unit
 def test_intrinsics_refuses_without_views(tmp_path, capsys):
     (tmp_path / "i").mkdir()
     cv2.imwrite(str(tmp_path / "i" / "a.png"), np.zeros((48, 64), np.uint8))
@@ -265,6 +276,7 @@ def test_intrinsics_refuses_without_views(tmp_path, capsys):
 
 
 # ------------------------------------------------------------------------ overlay
+@pytest.mark.unit
 def test_check_overlay(tmp_path, capsys):
     rng, cam, P, uv = _case(70, n=8)
     site, csvp = _site(tmp_path, cam, P, uv)
@@ -280,20 +292,118 @@ def test_check_overlay(tmp_path, capsys):
     assert o.shape == frame.shape and np.count_nonzero(np.any(o != frame, axis=2)) > 5000
 
 
-def test_intrinsics_rejects_bad_views():
-    """Corner sets that cannot be a board view (all in one spot, a line, shuffled) are named and
-    dropped; the good views still give K."""
+BAD_VIEWS = ("spot", "line", "shuffled", "swapped", "noisy", "other_camera")
+
+
+def _board_views(seed: int, n: int = 8):
+    """n noisy (0.1 px) views of a 9x6 board, all inside the image, by a random fisheye camera
+    (f 180-320 px, 640x480)."""
+    rng = np.random.default_rng(seed)
+    f = rng.uniform(180, 320)
+    K = np.array([[f, 0, 320 + rng.uniform(-8, 8)], [0, f * rng.uniform(0.99, 1.01),
+                                                       240 + rng.uniform(-8, 8)], [0, 0, 1.0]])
+    D = np.array([0.03, -0.01, 0.004, -0.001]) * rng.uniform(0, 2, 4)
+    cam = FisheyeCamera(K, D, np.eye(3), np.zeros(3), 640, 480)
+    obj = intrinsics.board_points(9, 6, 0.04)
+    views: dict[str, np.ndarray] = {}
+    while len(views) < n:  # a photo shows the whole board (else its corners are not found)
+        Rb, tb = synth.board_poses(rng, 1, 9, 6, 0.04)[0]
+        uv = cam.camera_to_pixel(obj @ Rb.T + tb) + rng.normal(0, 0.1, (54, 2))
+        if np.all(uv > 2) and np.all(uv < [638, 478]):
+            views[f"v{len(views)}"] = uv
+    return rng, cam, obj, views
+
+
+def _bad_view(kind: str, rng, cam, obj, views) -> np.ndarray:
+    """Corners no board view by ``cam`` can give: one spot, a line, a good view's corners
+    shuffled or two of them swapped, 4 px of noise, or a board seen by a 1.3x longer lens."""
+    src = views[f"v{int(rng.integers(len(views)))}"]
+    if kind == "spot":
+        return np.full((54, 2), 300.0) + rng.normal(0, 1e-3, (54, 2))
+    if kind == "line":
+        return np.c_[np.linspace(100, 500, 54), np.full(54, 240.0)]
+    if kind == "shuffled":
+        return src[rng.permutation(54)]
+    if kind == "swapped":
+        return src[np.r_[np.arange(20), 21, 20, np.arange(22, 54)]]
+    if kind == "noisy":
+        return src + rng.normal(0, 4.0, (54, 2))
+    K2 = cam.K.copy()
+    K2[0, 0] *= 1.3
+    K2[1, 1] *= 1.3
+    other = FisheyeCamera(K2, cam.D, np.eye(3), np.zeros(3), 640, 480)
+    Rb, tb = synth.board_poses(rng, 1, 9, 6, 0.04)[0]
+    return other.camera_to_pixel(obj @ Rb.T + tb)
+
+
+def _judged(seed: int, kind: str) -> None:
+    """Eight good views and one bad one at a random place: the bad one, and only it, is named
+    with its reason, and fx comes out within 0.5 %."""
+    rng, cam, obj, views = _board_views(seed)
+    bad = _bad_view(kind, rng, cam, obj, views)
+    items = list(views.items())
+    at = int(rng.integers(len(items) + 1))
+    v = dict(items[:at]) | {"bad": bad} | dict(items[at:])
+    r = intrinsics.calibrate_views(v, (640, 480), 9, 6, 0.04)
+    assert list(r.rejected) == ["bad"] and r.rejected["bad"], (seed, kind, r.rejected)
+    assert sorted(r.used) == sorted(views)
+    assert abs(r.K[0, 0] / cam.K[0, 0] - 1) < 0.005, (seed, kind, r.K[0, 0], cam.K[0, 0])
+
+
+@pytest.mark.unit
+def test_intrinsics_judges_the_shuffled_view_not_the_first_good_one():
+    """Eight good views and one whose corners are shuffled (the order OpenCV 5's
+    CALIB_CHECK_COND got wrong: it named v0 and returned fx = 5770 px for a true 205 px)."""
     K = np.array([[205.0, 0.0, 322.5], [0.0, 204.0, 237.0], [0.0, 0.0, 1.0]])
     cam = FisheyeCamera(K, np.array([0.03, -0.01, 0.004, -0.001]), np.eye(3), np.zeros(3), 640, 480)
     obj = intrinsics.board_points(9, 6, 0.04)
     views = {}
     for k, (Rb, tb) in enumerate(synth.board_poses(np.random.default_rng(0), 8, 9, 6, 0.04)):
         views[f"v{k}"] = cam.camera_to_pixel(obj @ Rb.T + tb) + np.random.default_rng(k).normal(0, 0.1, (54, 2))
-    bad = {"spot": np.full((54, 2), 300.0) + np.random.default_rng(1).normal(0, 1e-3, (54, 2)),
-           "line": np.c_[np.linspace(100, 500, 54), np.full(54, 240.0)],
-           "shuffled": views["v1"][np.random.default_rng(0).permutation(54)]}
-    for name, pts in bad.items():
-        v = dict(list(views.items())[:3]) | {name: pts} | dict(list(views.items())[3:])
-        r = intrinsics.calibrate_views(v, (640, 480), 9, 6, 0.04)
-        assert r.ill_conditioned == [name] and len(r.used) == 8
-        assert abs(r.K[0, 0] / 205.0 - 1) < 0.005
+    v = dict(list(views.items())[:3]) | {"shuffled": views["v1"][np.random.default_rng(0).permutation(54)]} \
+        | dict(list(views.items())[3:])
+    r = intrinsics.calibrate_views(v, (640, 480), 9, 6, 0.04)
+    assert list(r.rejected) == ["shuffled"] and "board's order" in r.rejected["shuffled"]
+    assert len(r.used) == 8 and abs(r.K[0, 0] / 205.0 - 1) < 0.005
+    assert set(r.held_out_rms) == set(r.used) and max(r.held_out_rms.values()) < 0.5
+
+
+@pytest.mark.unit
+def test_grid_check_over_many_seeds():
+    """Camera-free: every good view of 200 random cameras passes, every view that is a spot, a
+    line, shuffled or has two corners swapped is named (with a reason)."""
+    for seed in range(200):
+        rng, cam, obj, views = _board_views(seed, n=4)
+        for name, pts in views.items():
+            assert intrinsics.grid_problem(pts, 9, 6) == "", (seed, name)
+        for kind in ("spot", "line", "shuffled", "swapped"):
+            assert intrinsics.grid_problem(_bad_view(kind, rng, cam, obj, views), 9, 6), (seed, kind)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", BAD_VIEWS)
+def test_intrinsics_judges_bad_views_over_many_seeds(kind):
+    """Each kind of bad view over 8 random cameras, board poses and places among the views."""
+    for seed in range(8):
+        _judged(seed, kind)
+
+
+@pytest.mark.unit
+def test_intrinsics_refuses_what_no_fisheye_gives():
+    """A calibration is refused with the reason, not returned: corners 3 px off in every view
+    (reprojection error), and a 3000 px lens on a 640 px image (not a wide-angle camera)."""
+    obj = intrinsics.board_points(9, 6, 0.04)
+    rng = np.random.default_rng(5)
+
+    def view(f: float, dist: float = 1.0, noise: float = 0.1) -> np.ndarray:
+        cam = FisheyeCamera(np.array([[f, 0, 320], [0, f, 240], [0, 0, 1.0]]), np.zeros(4),
+                            np.eye(3), np.zeros(3), 640, 480)
+        Rb, tb = synth.board_poses(rng, 1, 9, 6, 0.04)[0]
+        return cam.camera_to_pixel(obj @ Rb.T + tb * np.array([1, 1, dist])) \
+            + rng.normal(0, noise, (54, 2))
+
+    with pytest.raises(ValueError, match="calibration refused: RMS reprojection error .* do not agree"):
+        intrinsics.calibrate_views({k: view(220, noise=3.0) for k in "abc"}, (640, 480),
+                                   9, 6, 0.04)
+    with pytest.raises(ValueError, match="calibration refused: fx = 3.* wide-angle"):
+        intrinsics.calibrate_views({k: view(3000, 15.0) for k in "abc"}, (640, 480), 9, 6, 0.04)

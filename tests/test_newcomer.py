@@ -1,4 +1,4 @@
-"""Frictions found by trying rspu as a new user would (issue 11 item 8), each now a test."""
+"""Frictions found by trying rspu as a new user would, each now a test."""
 
 from __future__ import annotations
 
@@ -10,10 +10,12 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
+@pytest.mark.unit
 def test_eval_plot_without_matplotlib_exits_2_with_the_install_hint(monkeypatch, capsys, tmp_path):
     from rspu.cmd import eval as evaluate
 
@@ -27,6 +29,7 @@ def test_eval_plot_without_matplotlib_exits_2_with_the_install_hint(monkeypatch,
     assert not called  # said before the scoring, not after it
 
 
+@pytest.mark.service
 def test_demo_help_documents_every_option_with_defaults():
     r = subprocess.run([sys.executable, "-m", "rspu", "demo", "--help"], capture_output=True,
                        text=True, timeout=60, cwd=ROOT)
@@ -37,6 +40,7 @@ def test_demo_help_documents_every_option_with_defaults():
     assert "(default: 7)" in out and "(default: tcp/127.0.0.1:7447)" in out
 
 
+@pytest.mark.unit
 def test_preview_labels_drawn_once_and_a_legend():
     from rspu.geometry.camera import FisheyeCamera
     from rspu.messages import TrackBatch
@@ -68,6 +72,7 @@ def _commands() -> list[tuple[str, ...]]:
     return out + [("calibrate", "pose"), ("calibrate", "intrinsics"), ("calibrate", "check")]
 
 
+@pytest.mark.service
 def test_every_option_of_every_command_is_explained_and_shows_its_default_once():
     """The class behind "bench --seed has no help", "(default tcp/...) (default: None)",
     "calibrate check has no description": every option of every command has a help text, a
@@ -95,6 +100,7 @@ def test_every_option_of_every_command_is_explained_and_shows_its_default_once()
             raise AssertionError(f"rspu {' '.join(cmd)} {opt}: two defaults in: {text}")
 
 
+@pytest.mark.service
 def test_version_and_the_demo_banner_name_real_commands():
     r = subprocess.run([sys.executable, "-m", "rspu", "--version"], capture_output=True,
                        text=True, timeout=60, cwd=ROOT)
@@ -107,7 +113,9 @@ def test_version_and_the_demo_banner_name_real_commands():
 
 
 def _unit(tmp: Path, zenoh_sec: dict):
-    from test_daemon import free_port, make_video, start_daemon, write_config
+    from tests.helpers.daemon import start_daemon, write_config
+    from tests.helpers.net import free_port
+    from tests.helpers.video import make_video
 
     video = make_video(tmp / "v.mp4", 160, 3.0)
     cfg = write_config(tmp, video, 160, metrics=f"127.0.0.1:{free_port()}", site="nc",
@@ -116,10 +124,12 @@ def _unit(tmp: Path, zenoh_sec: dict):
     return start_daemon(cfg, tmp / "daemon.log")
 
 
+@pytest.mark.service
 def test_status_asks_a_running_unit(tmp_path):
     import json as _json
 
-    from test_daemon import free_port, stop_daemon, wait_for
+    from tests.helpers.daemon import stop_daemon
+    from tests.helpers.net import free_port, wait_for
 
     ep = f"tcp/127.0.0.1:{free_port()}"
     proc = _unit(tmp_path, {"mode": "peer", "listen": [ep], "connect": []})
@@ -140,8 +150,10 @@ def test_status_asks_a_running_unit(tmp_path):
             proc.wait()
 
 
+@pytest.mark.service
 def test_client_unit_says_once_that_its_router_is_gone_and_when_it_is_back(tmp_path):
-    from test_daemon import free_port, stop_daemon, wait_for
+    from tests.helpers.daemon import stop_daemon
+    from tests.helpers.net import free_port, wait_for
 
     ep = f"tcp/127.0.0.1:{free_port()}"
 

@@ -7,6 +7,7 @@ import logging
 import os
 import subprocess
 import uuid
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,6 +21,7 @@ def _fp(**cam) -> str:
     return camera_fingerprint(config.from_dict(raw))
 
 
+@pytest.mark.unit
 def test_roundtrip_arrays_and_dicts(tmp_path):
     s = StateStore(tmp_path, _fp())
     bg = np.random.default_rng(1).integers(0, 255, (48, 64, 3), dtype=np.uint8)
@@ -37,12 +39,14 @@ def test_roundtrip_arrays_and_dicts(tmp_path):
     assert not [p for p in os.listdir(tmp_path) if ".tmp-" in p]  # nothing half-written left
 
 
+@pytest.mark.unit
 def test_camera_fingerprint_follows_the_camera():
     assert _fp() == _fp()
     assert _fp() != _fp(width=800, height=800)
     assert _fp() != _fp(tvec=[0.0, 0.0, 9.0])
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("damage", ["truncate", "flip", "garbage", "empty", "directory"])
 def test_corrupt_file_is_set_aside_not_fatal(tmp_path, damage, caplog):
     s = StateStore(tmp_path, _fp())
@@ -70,6 +74,7 @@ def test_corrupt_file_is_set_aside_not_fatal(tmp_path, damage, caplog):
     assert s2.put("gain", {"g": 1}) and StateStore(tmp_path, _fp()).get("gain") == {"g": 1}
 
 
+@pytest.mark.unit
 def test_mismatched_camera_is_set_aside(tmp_path, caplog):
     StateStore(tmp_path, _fp()).put("background", np.zeros((8, 8, 3), np.uint8))
     with caplog.at_level(logging.WARNING, "rspu.state"):
@@ -79,6 +84,7 @@ def test_mismatched_camera_is_set_aside(tmp_path, caplog):
     assert len(list(tmp_path.glob("background.state.bad-*"))) == 1
 
 
+@pytest.mark.unit
 def test_set_aside_files_are_bounded(tmp_path):
     for i in range(6):
         (tmp_path / "x.state").write_bytes(b"junk")
@@ -87,12 +93,14 @@ def test_set_aside_files_are_bounded(tmp_path):
     assert len(list(tmp_path.glob("x.state.bad-*"))) == 3
 
 
+@pytest.mark.unit
 def test_leftover_temporaries_are_cleaned(tmp_path):
     (tmp_path / ".bg.state.tmp-123").write_bytes(b"half")
     StateStore(tmp_path, "fp")
     assert not list(tmp_path.glob(".*tmp-*"))
 
 
+@pytest.mark.unit
 def test_crash_between_write_and_rename_keeps_old_value(tmp_path, monkeypatch):
     s = StateStore(tmp_path, "fp")
     s.put("a", {"v": 1})
@@ -123,6 +131,7 @@ def tiny_fs(tmp_path):
         subprocess.run(["umount", "-l", str(d)], check=False)
 
 
+@pytest.mark.unit
 def test_disk_full_is_survived_and_retried(tiny_fs, caplog):
     s = StateStore(tiny_fs / "state", "fp", retry_s=0.0)
     small = np.zeros((16, 16), np.uint8)
@@ -150,6 +159,7 @@ def test_disk_full_is_survived_and_retried(tiny_fs, caplog):
 
 
 # ------------------------------------------------------------------ `rspu run --state DIR`
+@pytest.mark.service
 def test_run_with_state_dir_restores_and_sets_aside(tmp_path):
     import signal
     import sys
@@ -157,7 +167,9 @@ def test_run_with_state_dir_restores_and_sets_aside(tmp_path):
 
     import msgspec
 
-    from test_daemon import REPO, free_port, make_video, wait_for, write_config
+    from tests.helpers.daemon import REPO, write_config
+    from tests.helpers.net import free_port, wait_for
+    from tests.helpers.video import make_video
 
     state = tmp_path / "state"
     video = make_video(tmp_path / "v.mp4", 160, 3.0)
@@ -211,10 +223,12 @@ def test_run_with_state_dir_restores_and_sets_aside(tmp_path):
     assert r.returncode == 2 and "--state" in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
+@pytest.mark.service
 def test_replay_with_state_dir(tmp_path):
     import sys
 
-    from test_daemon import REPO, make_video, write_config
+    from tests.helpers.daemon import REPO, write_config
+    from tests.helpers.video import make_video
 
     video = make_video(tmp_path / "v.mp4", 160, 1.5)
     cfg = write_config(tmp_path, video, 160, metrics="", zenoh_sec={})
@@ -229,59 +243,70 @@ def test_replay_with_state_dir(tmp_path):
         "background")["width"] == 160
 
 
-def test_pipeline_learned_state_survives_a_restart(tmp_path):
-    """A pipeline with ``state()`` / ``load_state(dict)`` (the interpreter's lane field and sun
-    vector): the daemon stores what it reports with every save and hands it to the next worker.
-    The methods are grafted on here by a sitecustomize (the real ones come with the interpreter)."""
-    import json
+@pytest.mark.service
+def test_run_keeps_the_learned_state_across_a_restart(tmp_path):
+    """`rspu run --state DIR` with the interpreter on, the real Pipeline.state()/load_state():
+    the first run learns the lane field from a vehicle driving across and saves it; the second
+    run, on a video with no vehicle at all, restores it (says so) and saves it back, the votes
+    only decayed. Without the restore the second run's lane field would be empty."""
     import signal
     import sys
-    import time
 
-    from test_daemon import REPO, free_port, make_video, wait_for, write_config
+    from tests.helpers.daemon import REPO, write_config
+    from tests.helpers.net import free_port, wait_for
+    from tests.helpers.video import make_video
 
-    hook = tmp_path / "hook"
-    hook.mkdir()
-    marker = tmp_path / "loaded.json"
-    (hook / "sitecustomize.py").write_text(f'''
-import numpy as np
-import rspu.pipeline as P
-def state(self):
-    return {{"lane_field": np.arange(6, dtype=np.float32).reshape(2, 3), "sun": [0.1, 0.2, 0.97]}}
-def load_state(self, d):
-    import json
-    json.dump({{"lane_field": d["lane_field"].tolist(), "dtype": str(d["lane_field"].dtype),
-               "sun": d["sun"]}}, open({str(marker)!r}, "w"))
-P.Pipeline.state = state
-P.Pipeline.load_state = load_state
-''')
-    env = dict(os.environ, PYTHONPATH=f"{hook}{os.pathsep}{REPO}")
     state = tmp_path / "state"
-    video = make_video(tmp_path / "v.mp4", 160, 3.0)
-    cfg = write_config(tmp_path, video, 160, metrics="", site="ls", source={"loop": True},
-                       worker={"background_save_s": 1.0},
-                       zenoh_sec={"mode": "peer", "listen": [f"tcp/127.0.0.1:{free_port()}"]},
-                       extra={"background": {"bootstrap_frames": 3}})
-    for i in range(2):
-        log = tmp_path / f"run{i}.log"
+    moving = make_video(tmp_path / "moving.mp4", 320, 6.0)
+    still = make_video(tmp_path / "still.mp4", 320, 6.0, vehicle=False)
+
+    def cfg_for(video: Path, name: str) -> Path:
+        d = tmp_path / name
+        d.mkdir()
+        return write_config(d, video, 320, metrics="", site="ls", source={"loop": True},
+                            worker={"background_save_s": 1.0},
+                            zenoh_sec={"mode": "peer", "listen": [f"tcp/127.0.0.1:{free_port()}"]},
+                            extra={"background": {"bootstrap_frames": 3},
+                                   "interpret": {"enabled": True}})
+
+    def learned() -> dict | None:
+        cfg = config.load(tmp_path / "a" / "site.toml")
+        return StateStore(state, camera_fingerprint(cfg)).get("pipeline")
+
+    def lane_votes(st: dict | None) -> np.ndarray:
+        if not st:
+            return np.zeros(0, np.float32)
+        lanes = st["interpret"]["lanes"]
+        return np.frombuffer(bytes.fromhex(lanes["hist"]), np.float32)
+
+    def run(cfg: Path, log: Path, until) -> None:
         proc = subprocess.Popen([sys.executable, "-m", "rspu", "run", "--config", str(cfg),
                                  "--state", str(state)], stdout=open(log, "wb"),
-                                stderr=subprocess.STDOUT, env=env, cwd=REPO)
+                                stderr=subprocess.STDOUT, cwd=REPO)
         try:
-            if i == 0:
-                assert wait_for(lambda: (state / "pipeline.state").exists(), 40), log.read_text()
-            else:
-                assert wait_for(marker.exists, 40), log.read_text()
+            assert wait_for(until, 60), log.read_text()
             proc.send_signal(signal.SIGTERM)
-            assert proc.wait(timeout=10) == 0
+            assert proc.wait(timeout=20) == 0, log.read_text()
         finally:
             if proc.poll() is None:
                 proc.kill()
                 proc.wait()
-    got = json.loads(marker.read_text())
-    assert got == {"lane_field": [[0, 1, 2], [3, 4, 5]], "dtype": "float32", "sun": [0.1, 0.2, 0.97]}
+
+    run(cfg_for(moving, "a"), tmp_path / "a.log", lambda: lane_votes(learned()).sum() > 5.0)
+    first = lane_votes(learned())
+    assert "learned state restored" not in (tmp_path / "a.log").read_text()
+    # until the second run has saved what it holds after some frames: the votes decayed
+    run(cfg_for(still, "b"), tmp_path / "b.log",
+        lambda: 0 < lane_votes(learned()).sum() < first.sum())
+    assert "rspu worker: learned state restored" in (tmp_path / "b.log").read_text()
+    second = lane_votes(learned())
+    voted = first > 0
+    assert voted.sum() > 0 and np.all(second[voted] > 0) and np.all(second[~voted] == 0)
+    ratio = second[voted] / first[voted]
+    assert np.all(ratio <= 1.0) and np.allclose(ratio, ratio[0], rtol=1e-3), ratio  # decay only
 
 
+@pytest.mark.service
 def test_run_survives_a_full_state_disk(tiny_fs, tmp_path):
     """`rspu run --state` on a 256 KiB tmpfs that fills up: the background saves fail with one
     warning, publishing goes on, and once space is back the save succeeds again."""
@@ -291,8 +316,10 @@ def test_run_survives_a_full_state_disk(tiny_fs, tmp_path):
 
     import zenoh
 
-    from test_daemon import REPO, Watcher, free_port, make_video, wait_for, write_config
-    from zenoh_fixture import zconf
+    from tests.helpers.daemon import REPO, Watcher, write_config
+    from tests.helpers.net import free_port, wait_for
+    from tests.helpers.video import make_video
+    from tests.helpers.zenoh_conf import zconf
 
     state = tiny_fs / "state"
     ep = f"tcp/127.0.0.1:{free_port()}"

@@ -34,7 +34,7 @@ from ..offline.loop import process_frames
 from ..pipeline import Pipeline
 from ..sim import cache
 from ..vision.background import make_background
-from .argtypes import non_negative, non_negative_int, positive, positive_int
+from ..io.argtypes import non_negative, non_negative_int, positive, positive_int
 
 STAGES = ("decode", "background", "detection", "interpret", "tracking", "geo", "learn",
           "encode")
@@ -65,8 +65,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "ceiling). Repeatable")
     p.add_argument("--suite", choices=measure.SUITES,
                    help="score a set of scenes in one table instead of one scene: unseen = "
-                        "random sites (seeds --first-seed..), standard = the README's four, "
-                        "hard = queues and dusk-low")
+                        "random sites (seeds --first-seed..), standard = the four standard "
+                        "scenes, hard = queues and dusk-low")
     p.add_argument("--n", type=positive_int, default=3,
                    help="--suite unseen: how many sites (default 3)")
     p.add_argument("--first-seed", type=non_negative_int, default=101,

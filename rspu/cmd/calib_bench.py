@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from .argtypes import positive_int
+from ..io.argtypes import positive_int
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from .. import config as config_mod
 from ..sim import cache
-from .argtypes import non_negative, non_negative_int, positive
+from ..io.argtypes import non_negative, non_negative_int, positive
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

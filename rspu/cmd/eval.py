@@ -15,7 +15,7 @@ from .. import config
 from ..eval.inputs import EvalError, load_gt, load_tracks, pole_foot_from_site, scored_overlap
 from ..eval.pixels import pixel_metrics
 from ..eval.report import format_report, format_whole_steady, summary_row
-from ..eval.tracking import EvalParams, evaluate_whole_and_steady
+from ..eval.tracking import EvalParams, TrackPaths, evaluate_whole_and_steady, scored_paths
 from ..io.images import write_text_atomic
 from ..io.outputs import OutputPlan
 
@@ -72,7 +72,7 @@ def main(args: argparse.Namespace) -> int:
      .read(args.site, "--site").write(getattr(args, "json", None), "--json")
      .write(args.plot, "--plot", formats=formats).check())
     try:
-        res = run_eval(args)
+        res, paths = run_eval(args)
     except EvalError as e:
         print(f"rspu eval: {e}", file=sys.stderr)
         return 2
@@ -85,7 +85,7 @@ def main(args: argparse.Namespace) -> int:
     if args.plot:
         from ..eval.plot import plot
 
-        plot(res, Path(args.gt), args.plot)
+        plot(res, Path(args.gt), args.plot, paths)
     return 0
 
 
@@ -110,7 +110,8 @@ def check_params(args: argparse.Namespace) -> None:
             raise EvalError(f"{opt} {v:g}: must be {'>' if strict else '>='} {lo:g} and finite")
 
 
-def run_eval(args: argparse.Namespace) -> dict:
+def run_eval(args: argparse.Namespace) -> tuple[dict, TrackPaths | None]:
+    """The scores (as written with --json) and, when tracks were scored, where they went."""
     check_params(args)
     gt_dir = Path(args.gt)
     if not gt_dir.is_dir():
@@ -118,6 +119,7 @@ def run_eval(args: argparse.Namespace) -> dict:
     if not args.tracks and not args.masks:
         raise EvalError("nothing to score: give --tracks and/or --masks")
     res: dict = {"gt_dir": str(gt_dir)}
+    paths = None
     if args.tracks:
         gt_file = gt_dir / "gt.jsonl"
         if not gt_file.exists():
@@ -142,10 +144,11 @@ def run_eval(args: argparse.Namespace) -> dict:
         fps = None
         if site.exists():
             fps = float(config.load(site).source.fps)
-        hyp = load_tracks(args.tracks)
-        gt = load_gt(gt_file)
+        gt, hyp = load_gt(gt_file), load_tracks(args.tracks)
         note = scored_overlap(gt, hyp, gt_file, args.tracks, args.first_seq)
         ws = evaluate_whole_and_steady(gt, hyp, params, getattr(args, "steady_from", 0.0), fps)
+        if args.plot:
+            paths = scored_paths(gt, hyp, params)
         res["tracking"] = ws["whole"]
         if note:
             res["tracking"]["scored_note"] = note
@@ -162,19 +165,14 @@ def run_eval(args: argparse.Namespace) -> dict:
         if st and st.get("first_seq") is not None:
             res["steady"]["pixels"] = pixel_metrics(
                 gt_dir, args.masks, (st["first_seq"] + 1, res["pixels"]["last"]))
-    return res
+    return res, paths
 
 
 def public_result(res: dict) -> dict:
-    """The result without the private plot data."""
+    """The result as written with --json: with the whole-clip and steady-state summary rows."""
     out = dict(res)
-    if "tracking" in out:
-        out["tracking"] = {k: v for k, v in out["tracking"].items() if not k.startswith("_")}
-    if out.get("steady"):
-        st = dict(out["steady"])
-        if st.get("tracking"):
-            st["tracking"] = {k: v for k, v in st["tracking"].items() if not k.startswith("_")}
-        out["steady"] = st
+    st = out.get("steady")
+    if st:
         out["summary"] = {"whole": summary_row(out.get("tracking"), out.get("pixels")),
                           "steady": summary_row(st.get("tracking"), st.get("pixels"))
                           if st.get("first_seq") is not None else None}

@@ -25,7 +25,7 @@ import numpy as np
 
 from .. import config as config_mod
 from ..sim import cache
-from .argtypes import non_negative_int, positive
+from ..io.argtypes import non_negative_int, positive
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -24,7 +24,7 @@ from ..io.images import MaskWriter, read_image
 from ..io.outputs import OutputPlan
 from ..io.start import start_background
 from ..vision.background import make_background
-from .argtypes import non_negative_int
+from ..io.argtypes import non_negative_int
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

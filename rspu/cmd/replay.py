@@ -19,7 +19,7 @@ from ..geometry.sanity import FORCE_HELP, check_camera
 from ..io.outputs import OutputPlan
 from ..io.start import start_background
 from ..offline.replay import run_replay
-from .argtypes import non_negative_int
+from ..io.argtypes import non_negative_int
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

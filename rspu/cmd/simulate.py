@@ -8,7 +8,7 @@ from pathlib import Path
 
 from ..sim import presets
 from ..sim.export import write_scene
-from .argtypes import non_negative_int, positive
+from ..io.argtypes import non_negative_int, positive
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -11,7 +11,7 @@ import argparse
 import json
 import sys
 
-from .argtypes import positive, site_id
+from ..io.argtypes import positive, site_id
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 EXIT_NO_ANSWER = 3
