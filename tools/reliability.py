@@ -90,9 +90,19 @@ def table(d: dict) -> str:
         per = ", ".join(f"{BAD_INPUT_RULES.get(r, r)} {v['answered']}/{v['tried']}"
                         for r, v in sorted(br.items()))
         rows.append((f"Bad input: {tried} cases of {len(br)} classes (tests/test_bad_input.py; "
-                     "docs/bad-input.md)", f"{ok}/{tried} answered as listed: {per}",
-                     "exit 2 naming the key/option and the reason; nothing overwritten; "
-                     "signals exit 0"))
+                     "how each class answers: docs/bad-input.md)",
+                     f"{ok}/{tried} answered as listed: {per}",
+                     "exit 2 naming the key/option, value and reason, before any work; nothing "
+                     "overwritten; never a traceback or a password"))
+        sig = b.get("signals", [])
+        if sig:
+            first = [s["sent_at_s"] for s in sig if s["at"] in ("handlers", "0.2")]
+            clean = sum(s["rc"] == 0 for s in sig)
+            rows.append((f"SIGTERM/SIGINT/SIGHUP to rspu run or its process group, {len(sig)} "
+                         "moments (from the first the process can catch, to a running unit)",
+                         f"exit 0 in {clean}/{len(sig)}; earliest caught "
+                         f"{min(first, default=0):.2f}-{max(first, default=0):.2f} s after exec",
+                         "exit 0, state saved, no leaked shared memory, no worker crash logged"))
     s = d.get("soak")
     if s:
         rows.append((f"Soak: {s['frames']} frames at {s['size']}x{s['size']}, full speed",
