@@ -181,6 +181,10 @@ CASES: list[Case] = [
     Case("6", "simulate --out {t}/s --seconds 1 --sample-png {t}/s.txt", 2, r"\.txt images"),
     Case("6", "bench --scene {scene} --json {ro}/b.json", 2, r"cannot write in"),
     Case("6", "latency {v} --config {site} --json {t}/nodir/l.json", 2, r"does not exist"),
+    Case("6", "run --config {live:output.preview_path=\"{ro}/p.jpg\"}", 2,
+         r"output\.preview_path .*cannot write in"),
+    Case("6", "run --config {live:output.preview_path=\"{t}/nodir/p.jpg\"}", 2,
+         r"output\.preview_path .*nodir does not exist"),
     # 5. scores that cannot be right -----------------------------------------------------------
     Case("5", "eval --gt {scene} --tracks {tracks:empty}", 2, r"tracks-empty\.jsonl: no track batches"),
     Case("5", "eval --gt {scene} --tracks {tracks:shifted}", 2, r"share no frame"),

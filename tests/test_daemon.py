@@ -429,7 +429,7 @@ def test_realtime_false_processes_every_frame(tmp_path: Path) -> None:
 def test_latency_command_measures_a_real_run(tmp_path: Path) -> None:
     """`rspu latency` starts `rspu run` with its own subscriber and reports what it received."""
     video = make_video(tmp_path / "v.mp4", 320, 8.0)
-    cfg = write_config(tmp_path, video, 320, metrics="127.0.0.1:0", site="lat",
+    cfg = write_config(tmp_path, video, 320, metrics=f"127.0.0.1:{free_port()}", site="lat",
                        zenoh_sec={"mode": "peer", "listen": [], "connect": []},
                        extra={"background": {"bootstrap_frames": 3}})
     out_json = tmp_path / "lat.json"

@@ -19,14 +19,20 @@ SHM_DIR = "/dev/shm"
 RING_RE = re.compile(r"^rspu-(\d+)-[0-9a-f]+$")
 
 
+GROUP_SIGNALS = {signal.SIGHUP, signal.SIGTERM, signal.SIGINT}
+
+
 @contextlib.contextmanager
-def hangup_blocked():
-    """Helper processes started inside (multiprocessing's resource tracker, the forkserver) keep
-    SIGHUP blocked for life: they ignore SIGINT/SIGTERM but not SIGHUP, so a terminal hangup (a
-    HUP to the whole process group) killed the tracker, and the one relaunched at shutdown
-    printed a KeyError traceback about our ring. The daemon stops them itself. Per thread: a
-    HUP arriving meanwhile goes to another thread, or waits until the block ends."""
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGHUP})
+def group_signals_blocked():
+    """Helper processes started inside keep SIGHUP, SIGTERM and SIGINT blocked for life, so a
+    signal to the whole process group (a terminal's Ctrl-C or hangup, ``kill -TERM -PGID``) does
+    not kill them under the daemon, which stops them itself: multiprocessing's resource tracker
+    ignores SIGINT/SIGTERM but not SIGHUP (killed, the one relaunched at shutdown printed a
+    KeyError traceback about our ring); a killed forkserver makes every worker it forked look
+    dead (exit code 255), so the final background save was skipped. Workers unblock them again
+    (rspu.service.worker). Per thread: a signal arriving meanwhile goes to another thread, or
+    waits until the block ends."""
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, GROUP_SIGNALS)
     try:
         yield
     finally:
@@ -36,7 +42,7 @@ def hangup_blocked():
 def start_resource_tracker() -> None:
     from multiprocessing import resource_tracker
 
-    with hangup_blocked():
+    with group_signals_blocked():
         resource_tracker.ensure_running()
 
 

@@ -378,6 +378,8 @@ def stop_with_the_daemon() -> None:
 
     for sig in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, later)
+    # forked from a forkserver started with them blocked (rspu.service.shm): ours again
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM, signal.SIGHUP})
 
 
 def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, int, int],
@@ -430,10 +432,10 @@ def warm_up() -> None:
     try:
         from multiprocessing import forkserver
 
-        from .shm import hangup_blocked
+        from .shm import group_signals_blocked
 
         if WorkerProcess._ctx.get_start_method() == "forkserver":
-            with hangup_blocked():  # the forkserver outlives a group SIGHUP (rspu.service.shm)
+            with group_signals_blocked():  # it outlives a group signal (rspu.service.shm)
                 forkserver.ensure_running()
     except Exception as e:  # noqa: BLE001 - a cold start is slower, not broken
         log.debug("forkserver warm-up failed: %s", e)
