@@ -12,7 +12,7 @@ noise. The id buffer gives exact ground-truth masks and visible pixel counts aft
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -317,6 +317,19 @@ def tree_rings(tr: Tree, t: float, wind_dir: np.ndarray) -> list[np.ndarray]:
 
 
 # ---------------------------------------------------------------------------------- renderer
+@dataclass
+class Projected:
+    """One frame's vehicles after projection (see ``Renderer._project_vehicles``)."""
+
+    offs: np.ndarray = field(default_factory=lambda: np.zeros(1, int))  # i: uv[offs[i]:offs[i+1]]
+    uv: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # every face-loop point
+    face_vis: np.ndarray = field(default_factory=lambda: np.zeros((0, 5), bool))  # (n, 5)
+    body: np.ndarray = field(default_factory=lambda: np.zeros((0, 5, 3)))  # shaded paint per face
+    glass: np.ndarray = field(default_factory=lambda: np.zeros((0, 5, 3)))  # shaded glass per face
+    draw_order: list[int] = field(default_factory=list)  # vehicles in view, far first
+    in_image: set[int] = field(default_factory=set)  # their ids
+
+
 class Renderer:
     """Draws frames for one preset/camera; ``render(snap, t)`` (see there)."""
 
@@ -441,160 +454,206 @@ class Renderer:
 
     def render(self, snap: dict, t: float) -> tuple[np.ndarray, np.ndarray, dict[int, int], set]:
         """One frame. Returns (frame BGR uint8, id buffer uint16 of vehicle ids, visible px per
-        vehicle id, ids whose box reaches into the image circle)."""
-        cam, p = self.cam, self.p
-        H, W = cam.height, cam.width
+        vehicle id, ids whose box reaches into the image circle).
+
+        The steps, in the order they paint: project the vehicles, cast sun shadows into a mask,
+        paint the vehicle bodies far first, the trees over them, count what stays visible,
+        light the frame, and pass it through the sensor."""
+        H, W = self.cam.height, self.cam.width
         frame = self.background.copy()
         ids = np.zeros((H, W), np.uint16)
-        shadow = np.zeros((H, W), np.uint8)
+        veh = self._project_vehicles(snap)
+        shadow = self._shadow_mask(snap, t)
+        self._paint_vehicles(frame, ids, snap, veh)
+        ids, open_px = self._paint_trees(frame, ids, t)
+        vis_px = self._visible_px(ids, snap, veh)
+        out = self._light(frame, ids, shadow, open_px, t)
+        return self._sensor(out, t), ids, vis_px, veh.in_image
+
+    # ---------------------------------------------------------------- render steps
+    def _project_vehicles(self, snap: dict) -> Projected:
+        """Every face loop of every vehicle projected in one call, which faces look at the
+        camera, their shaded colours, and the painter's order (far first) of those in view."""
+        cam, p = self.cam, self.p
+        H, W = cam.height, cam.width
         n = len(snap["x"])
         centre = cam.centre
-        # ---- vehicles: project every face loop of every vehicle in one call
-        in_image: set[int] = set()
-        draw_order: list[int] = []
-        if n:
-            cls_arr = snap["cls"].astype(int)
-            offs = np.zeros(n + 1, int)
-            sizes = np.array([len(_GEOMS[CLASSES[c]].pts) for c in cls_arr])
-            offs[1:] = np.cumsum(sizes)
-            wp = np.empty((offs[-1], 3))
-            for c in np.unique(cls_arr):
-                sel = np.nonzero(cls_arr == c)[0]
-                pu = _GEOMS[CLASSES[c]].pts  # (M, 3)
-                co, si = np.cos(snap["hdg"][sel])[:, None], np.sin(snap["hdg"][sel])[:, None]
-                lx = pu[None, :, 0] * snap["L"][sel][:, None]
-                ly = pu[None, :, 1] * snap["Wd"][sel][:, None]
-                pts = np.stack([snap["x"][sel][:, None] + co * lx - si * ly,
-                                snap["y"][sel][:, None] + si * lx + co * ly,
-                                pu[None, :, 2] * snap["H"][sel][:, None]], axis=-1)
-                idx = (offs[sel][:, None] + np.arange(len(pu))[None, :]).ravel()
-                wp[idx] = pts.reshape(-1, 3)
-            uv_all = cam.world_to_pixel(wp)
-            # face visibility: outward normal towards the camera (all vehicles at once)
-            co, si = np.cos(snap["hdg"]), np.sin(snap["hdg"])
-            nx = _NORMALS[None, :, 0] * co[:, None] - _NORMALS[None, :, 1] * si[:, None]
-            ny = _NORMALS[None, :, 0] * si[:, None] + _NORMALS[None, :, 1] * co[:, None]
-            nz = np.broadcast_to(_NORMALS[None, :, 2], nx.shape)
-            fcx = snap["x"][:, None] + (_FCEN[None, :, 0] * snap["L"][:, None] * co[:, None]
-                                        - _FCEN[None, :, 1] * snap["Wd"][:, None] * si[:, None])
-            fcy = snap["y"][:, None] + (_FCEN[None, :, 0] * snap["L"][:, None] * si[:, None]
-                                        + _FCEN[None, :, 1] * snap["Wd"][:, None] * co[:, None])
-            fcz = _FCEN[None, :, 2] * snap["H"][:, None]
-            face_vis = (nx * (centre[0] - fcx) + ny * (centre[1] - fcy)
-                        + nz * (centre[2] - fcz)) > 0  # (n, 5)
-            nrm = np.stack([nx, ny, nz], -1)  # (n, 5, 3)
-            if p.sun:
-                shade = 0.5 + 0.55 * np.maximum(0.0, nrm @ self.sun)
-            else:
-                shade = 0.72 + 0.28 * np.maximum(0.0, nz)
-            shade[:, 4] *= 1.08
-            body = np.clip(snap["colour"].astype(np.float64)[:, None, :] * shade[..., None], 0, 255)
-            glass = np.clip(np.array([52.0, 46.0, 42.0])[None, None, :] * shade[..., None], 0, 255)
-            # in the image? (u, v inside the frame and the fisheye circle)
-            u, v = uv_all[:, 0], uv_all[:, 1]
-            ok = (u >= 0) & (u < W) & (v >= 0) & (v < H)
-            ui = np.clip(u, 0, W - 1).astype(int)
-            vi = np.clip(v, 0, H - 1).astype(int)
-            ok &= self.circle[vi, ui]
-            seen = np.add.reduceat(ok.astype(int), offs[:-1]) > 0
-            dist = np.hypot(np.hypot(snap["x"] - centre[0], snap["y"] - centre[1]),
-                            snap["H"] / 2 - centre[2])
-            for i in np.argsort(-dist):
-                if seen[i]:
-                    in_image.add(int(snap["id"][i]))
-                    draw_order.append(int(i))
-        # ---- sun shadows (road only; drawn into a mask, applied with the light field)
-        if p.sun and n:
-            polys = []
-            fps_ = box_corners(snap["x"], snap["y"], snap["hdg"], snap["L"], snap["Wd"])
-            tops = fps_ + self._shadow_d[None, None, :] * snap["H"][:, None, None]
-            both = np.concatenate([fps_, tops], axis=1).astype(np.float32)  # (n, 8, 2)
-            k = 6
-            tt = np.linspace(0, 1, k, endpoint=False)[:, None]
-            near = np.hypot(snap["x"] - centre[0], snap["y"] - centre[1]) < 140
-            for i in np.nonzero(near)[0]:
-                hull = cv2.convexHull(both[i])[:, 0, :]
-                nxt = np.roll(hull, -1, axis=0)
-                polys.append((hull[:, None, :] * (1 - tt) + nxt[:, None, :] * tt).reshape(-1, 2))
-            su = self.sun[:2] / max(np.linalg.norm(self.sun[:2]), 1e-9)
-            sv = np.array([-su[1], su[0]])
-            e = 1.0 / max(self.sun[2], 0.2)
-            phi = np.linspace(0, 2 * np.pi, 20, endpoint=False)
-            ring = np.cos(phi)[:, None] * su * e + np.sin(phi)[:, None] * sv
-            for tr in self.trees:
-                c = np.array([tr.x, tr.y]) + self._shadow_d * tr.h
-                sw = tr.sway * math.sin(2 * math.pi * tr.freq * t + tr.phase[0])
-                polys.append(c + self.wind_dir * sw * 0.8 + tr.r * ring)
-            if polys:
-                lens = [len(a) for a in polys]
-                gp = np.concatenate(polys)
-                uvs = cam.world_to_pixel(np.column_stack([gp, np.zeros(len(gp))]))
-                cut = np.cumsum(lens)[:-1]
-                fills = [np.round(a * 16).astype(np.int32) for a in np.split(uvs, cut)]
-                cv2.fillPoly(shadow, fills, 1, lineType=cv2.LINE_8, shift=4)
-        # ---- vehicle bodies, far first
-        for i in draw_order:
+        pr = Projected()
+        if not n:
+            return pr
+        cls_arr = snap["cls"].astype(int)
+        offs = np.zeros(n + 1, int)
+        sizes = np.array([len(_GEOMS[CLASSES[c]].pts) for c in cls_arr])
+        offs[1:] = np.cumsum(sizes)
+        wp = np.empty((offs[-1], 3))
+        for c in np.unique(cls_arr):
+            sel = np.nonzero(cls_arr == c)[0]
+            pu = _GEOMS[CLASSES[c]].pts  # (M, 3)
+            co, si = np.cos(snap["hdg"][sel])[:, None], np.sin(snap["hdg"][sel])[:, None]
+            lx = pu[None, :, 0] * snap["L"][sel][:, None]
+            ly = pu[None, :, 1] * snap["Wd"][sel][:, None]
+            pts = np.stack([snap["x"][sel][:, None] + co * lx - si * ly,
+                            snap["y"][sel][:, None] + si * lx + co * ly,
+                            pu[None, :, 2] * snap["H"][sel][:, None]], axis=-1)
+            idx = (offs[sel][:, None] + np.arange(len(pu))[None, :]).ravel()
+            wp[idx] = pts.reshape(-1, 3)
+        uv_all = cam.world_to_pixel(wp)
+        # face visibility: outward normal towards the camera (all vehicles at once)
+        co, si = np.cos(snap["hdg"]), np.sin(snap["hdg"])
+        nx = _NORMALS[None, :, 0] * co[:, None] - _NORMALS[None, :, 1] * si[:, None]
+        ny = _NORMALS[None, :, 0] * si[:, None] + _NORMALS[None, :, 1] * co[:, None]
+        nz = np.broadcast_to(_NORMALS[None, :, 2], nx.shape)
+        fcx = snap["x"][:, None] + (_FCEN[None, :, 0] * snap["L"][:, None] * co[:, None]
+                                    - _FCEN[None, :, 1] * snap["Wd"][:, None] * si[:, None])
+        fcy = snap["y"][:, None] + (_FCEN[None, :, 0] * snap["L"][:, None] * si[:, None]
+                                    + _FCEN[None, :, 1] * snap["Wd"][:, None] * co[:, None])
+        fcz = _FCEN[None, :, 2] * snap["H"][:, None]
+        face_vis = (nx * (centre[0] - fcx) + ny * (centre[1] - fcy)
+                    + nz * (centre[2] - fcz)) > 0  # (n, 5)
+        nrm = np.stack([nx, ny, nz], -1)  # (n, 5, 3)
+        if p.sun:
+            shade = 0.5 + 0.55 * np.maximum(0.0, nrm @ self.sun)
+        else:
+            shade = 0.72 + 0.28 * np.maximum(0.0, nz)
+        shade[:, 4] *= 1.08
+        body = np.clip(snap["colour"].astype(np.float64)[:, None, :] * shade[..., None], 0, 255)
+        glass = np.clip(np.array([52.0, 46.0, 42.0])[None, None, :] * shade[..., None], 0, 255)
+        # in the image? (u, v inside the frame and the fisheye circle)
+        u, v = uv_all[:, 0], uv_all[:, 1]
+        ok = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+        ui = np.clip(u, 0, W - 1).astype(int)
+        vi = np.clip(v, 0, H - 1).astype(int)
+        ok &= self.circle[vi, ui]
+        seen = np.add.reduceat(ok.astype(int), offs[:-1]) > 0
+        dist = np.hypot(np.hypot(snap["x"] - centre[0], snap["y"] - centre[1]),
+                        snap["H"] / 2 - centre[2])
+        for i in np.argsort(-dist):
+            if seen[i]:
+                pr.in_image.add(int(snap["id"][i]))
+                pr.draw_order.append(int(i))
+        pr.offs, pr.uv, pr.face_vis, pr.body, pr.glass = offs, uv_all, face_vis, body, glass
+        return pr
+
+    def _shadow_mask(self, snap: dict, t: float) -> np.ndarray:
+        """(H, W) uint8, 1 where a vehicle or a tree canopy blocks the sun on the ground (zeros
+        without sun). Vehicles cast the convex hull of their footprint and its copy shifted by
+        their height along the sun."""
+        cam = self.cam
+        shadow = np.zeros((cam.height, cam.width), np.uint8)
+        n = len(snap["x"])
+        if not (self.p.sun and n):
+            return shadow
+        centre = cam.centre
+        polys = []
+        fps_ = box_corners(snap["x"], snap["y"], snap["hdg"], snap["L"], snap["Wd"])
+        tops = fps_ + self._shadow_d[None, None, :] * snap["H"][:, None, None]
+        both = np.concatenate([fps_, tops], axis=1).astype(np.float32)  # (n, 8, 2)
+        k = 6
+        tt = np.linspace(0, 1, k, endpoint=False)[:, None]
+        near = np.hypot(snap["x"] - centre[0], snap["y"] - centre[1]) < 140
+        for i in np.nonzero(near)[0]:
+            hull = cv2.convexHull(both[i])[:, 0, :]
+            nxt = np.roll(hull, -1, axis=0)
+            polys.append((hull[:, None, :] * (1 - tt) + nxt[:, None, :] * tt).reshape(-1, 2))
+        su = self.sun[:2] / max(np.linalg.norm(self.sun[:2]), 1e-9)
+        sv = np.array([-su[1], su[0]])
+        e = 1.0 / max(self.sun[2], 0.2)
+        phi = np.linspace(0, 2 * np.pi, 20, endpoint=False)
+        ring = np.cos(phi)[:, None] * su * e + np.sin(phi)[:, None] * sv
+        for tr in self.trees:
+            c = np.array([tr.x, tr.y]) + self._shadow_d * tr.h
+            sw = tr.sway * math.sin(2 * math.pi * tr.freq * t + tr.phase[0])
+            polys.append(c + self.wind_dir * sw * 0.8 + tr.r * ring)
+        if polys:
+            lens = [len(a) for a in polys]
+            gp = np.concatenate(polys)
+            uvs = cam.world_to_pixel(np.column_stack([gp, np.zeros(len(gp))]))
+            cut = np.cumsum(lens)[:-1]
+            fills = [np.round(a * 16).astype(np.int32) for a in np.split(uvs, cut)]
+            cv2.fillPoly(shadow, fills, 1, lineType=cv2.LINE_8, shift=4)
+        return shadow
+
+    def _paint_vehicles(self, frame: np.ndarray, ids: np.ndarray, snap: dict,
+                        veh: Projected) -> None:
+        """Vehicle faces and their decals (glass, roof boxes) into the frame, far first; the
+        faces themselves (not the decals, which lie on them) into the id buffer."""
+        for i in veh.draw_order:
             gm = _GEOMS[CLASSES[int(snap["cls"][i])]]
-            uv = np.round(uv_all[offs[i]:offs[i + 1]] * 16).astype(np.int32)
-            fv = face_vis[i]
+            uv = np.round(veh.uv[veh.offs[i]:veh.offs[i + 1]] * 16).astype(np.int32)
+            fv = veh.face_vis[i]
             face_polys = []
             for (a, b, fi, kind) in gm.spans_i:
                 if not fv[fi]:
                     continue
                 poly = uv[a:b]
                 if kind == 0:
-                    col = body[i, fi]
+                    col = veh.body[i, fi]
                     face_polys.append(poly)
                 elif kind == 1:  # glass
-                    col = glass[i, fi] * (1.5 if fi == 4 else 1.0)
+                    col = veh.glass[i, fi] * (1.5 if fi == 4 else 1.0)
                 elif kind == 2:  # gap between cab and box
-                    col = body[i, fi] * 0.45
+                    col = veh.body[i, fi] * 0.45
                 else:  # roof box
-                    col = np.minimum(255, body[i, fi] * 0.9 + 30)
+                    col = np.minimum(255, veh.body[i, fi] * 0.9 + 30)
                 cv2.fillPoly(frame, [poly], col.tolist(), cv2.LINE_8, shift=4)
             if face_polys:
                 cv2.fillPoly(ids, face_polys, int(snap["id"][i]), cv2.LINE_8, shift=4)
-        # ---- trees last: they occlude vehicles (and the GT mask) and are not vehicles
+
+    def _paint_trees(self, frame: np.ndarray, ids: np.ndarray,
+                     t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Trees last: they occlude vehicles (and the ground-truth mask) and are not vehicles.
+        Returns the id buffer with the canopies cut out and the mask (255) of what no tree
+        covers."""
+        H, W = self.cam.height, self.cam.width
+        if not self.trees:
+            return ids, np.full((H, W), 255, np.uint8)
+        cam = self.cam
         tmask = np.zeros((H, W), np.uint8)
-        trunk_lines = []
-        if self.trees:
-            rings, trunks = [], []
-            for tr in self.trees:
-                rings.extend(tree_rings(tr, t, self.wind_dir))
-                if tr.h > 2.0:
-                    trunks.append(np.array([[tr.x, tr.y, 0.0], [tr.x, tr.y, tr.h - 0.6 * tr.r]]))
-            lens = [len(r) for r in rings]
-            uvs = cam.world_to_pixel(np.concatenate(rings))
-            polys = [np.round(a * 16).astype(np.int32)
-                     for a in np.split(uvs, np.cumsum(lens)[:-1])]
-            cv2.fillPoly(tmask, polys, 1, cv2.LINE_8, shift=4)
-            cv2.copyTo(self.tree_tex, tmask, frame)
-            if trunks:
-                tuv = cam.world_to_pixel(np.concatenate(trunks))
-                for k in range(len(trunks)):
-                    a, b = tuv[2 * k], tuv[2 * k + 1]
-                    pa, pb = (int(a[0]), int(a[1])), (int(b[0]), int(b[1]))
-                    cv2.line(tmask, pa, pb, 1, 3)
-                    cv2.line(frame, pa, pb, (40, 55, 70), 3)
-                    # the canopy hides the top of its own trunk
-                cv2.copyTo(self.tree_tex, cv2.fillPoly(np.zeros_like(tmask), polys, 1,
-                                                        cv2.LINE_8, shift=4), frame)
-            open_px = cv2.bitwise_not(tmask * 255)
-            ids = cv2.bitwise_and(ids, ids, mask=open_px)
-        else:
-            open_px = np.full((H, W), 255, np.uint8)
-        # ---- visible pixels per vehicle after occlusion (counted inside each box's bbox)
+        rings, trunks = [], []
+        for tr in self.trees:
+            rings.extend(tree_rings(tr, t, self.wind_dir))
+            if tr.h > 2.0:
+                trunks.append(np.array([[tr.x, tr.y, 0.0], [tr.x, tr.y, tr.h - 0.6 * tr.r]]))
+        lens = [len(r) for r in rings]
+        uvs = cam.world_to_pixel(np.concatenate(rings))
+        polys = [np.round(a * 16).astype(np.int32)
+                 for a in np.split(uvs, np.cumsum(lens)[:-1])]
+        cv2.fillPoly(tmask, polys, 1, cv2.LINE_8, shift=4)
+        cv2.copyTo(self.tree_tex, tmask, frame)
+        if trunks:
+            tuv = cam.world_to_pixel(np.concatenate(trunks))
+            for k in range(len(trunks)):
+                a, b = tuv[2 * k], tuv[2 * k + 1]
+                pa, pb = (int(a[0]), int(a[1])), (int(b[0]), int(b[1]))
+                cv2.line(tmask, pa, pb, 1, 3)
+                cv2.line(frame, pa, pb, (40, 55, 70), 3)
+                # the canopy hides the top of its own trunk
+            cv2.copyTo(self.tree_tex, cv2.fillPoly(np.zeros_like(tmask), polys, 1,
+                                                    cv2.LINE_8, shift=4), frame)
+        open_px = cv2.bitwise_not(tmask * 255)
+        return cv2.bitwise_and(ids, ids, mask=open_px), open_px
+
+    def _visible_px(self, ids: np.ndarray, snap: dict, veh: Projected) -> dict[int, int]:
+        """Visible pixels per vehicle after occlusion (counted inside each vehicle's bbox)."""
+        H, W = ids.shape
         vis_px: dict[int, int] = {}
-        for i in draw_order:
+        for i in veh.draw_order:
             vid = int(snap["id"][i])
-            uv = uv_all[offs[i]:offs[i + 1]]
+            uv = veh.uv[veh.offs[i]:veh.offs[i + 1]]
             u0, v0 = np.floor(np.maximum(uv.min(0), 0)).astype(int)
             u1, v1 = np.ceil(np.minimum(uv.max(0) + 1, [W, H])).astype(int)
             if u1 <= u0 or v1 <= v0:
                 vis_px[vid] = 0
                 continue
             vis_px[vid] = int(cv2.countNonZero(cv2.compare(ids[v0:v1, u0:u1], vid, cv2.CMP_EQ)))
-        # ---- light: ambient + direct (blocked by clouds and, on the road, by shadows)
+        return vis_px
+
+    def _light(self, frame: np.ndarray, ids: np.ndarray, shadow: np.ndarray,
+               open_px: np.ndarray, t: float) -> np.ndarray:
+        """Ambient + direct light (blocked by clouds and, on the open road, by shadows) times
+        vignetting, brightness and tint, then the lens blur."""
+        p = self.p
+        H, W = ids.shape
         b, tint = self.brightness(t)
         amb = p.ambient
         cloud = self.cloud_field(t) if p.cloud_cover > 0 else None
@@ -611,12 +670,16 @@ class Renderer:
             gain3 = cv2.merge([gain * float(tint[0]), gain * float(tint[1]),
                                gain * float(tint[2])])
         out = cv2.multiply(frame, gain3, dtype=cv2.CV_8U)
-        out = cv2.GaussianBlur(out, (3, 3), 0.6)  # lens MTF: no razor-sharp polygon edges
-        # ---- sensor noise (more in the dark: a gain-up camera), then clip
-        sigma = p.noise_sigma / max(b, 0.3) ** 0.5
+        return cv2.GaussianBlur(out, (3, 3), 0.6)  # lens MTF: no razor-sharp polygon edges
+
+    def _sensor(self, out: np.ndarray, t: float) -> np.ndarray:
+        """Sensor noise (more in the dark: a gain-up camera), clipped, black outside the
+        image circle."""
+        H, W = out.shape[:2]
+        b, _ = self.brightness(t)
+        sigma = self.p.noise_sigma / max(b, 0.3) ** 0.5
         r = self._noise_rng
         oy, ox = int(r.integers(0, 64)), int(r.integers(0, 64))
         nz = self._noise_unit[oy:oy + H, ox:ox + W]
         out = cv2.addWeighted(out, 1.0, nz, float(sigma) / 8.0, 0.0, dtype=cv2.CV_8U)
-        frame_out = cv2.bitwise_and(out, out, mask=self.circle_u8)
-        return frame_out, ids, vis_px, in_image
+        return cv2.bitwise_and(out, out, mask=self.circle_u8)
