@@ -34,22 +34,22 @@ def main() -> None:
         except (ValueError, SyntaxError):
             kw[k] = v
     p = dataclasses.replace(p, **kw)
-    extra = {"car_bank": a.bank} if a.bank else {}
     t0 = time.perf_counter()
-    sim = export.Simulation(p, a.seed, a.frames / p.fps, **extra)
+    sim = export.Simulation(p, a.seed, a.frames / p.fps, car_bank=a.bank or None)
     setup = time.perf_counter() - t0
     dt = 1.0 / p.fps
-    ms = []
+    ms, cpu = [], []
     for seq in range(sim.n_frames):
         snap = sim.traffic.snapshot()
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         sim.renderer.render(snap, seq * dt)
         ms.append((time.perf_counter() - t1) * 1e3)
+        cpu.append((time.process_time() - c1) * 1e3)
         sim.traffic.step(dt)
     ms.sort()
     print(f"{p.name} {' '.join(a.set) or '(preset as is)'}: render median {statistics.median(ms):.1f} "
-          f"ms, p90 {ms[int(0.9 * (len(ms) - 1))]:.1f} ms over {len(ms)} frames "
-          f"({len(snap['id'])} vehicles), setup {setup:.1f} s")
+          f"ms wall (p90 {ms[int(0.9 * (len(ms) - 1))]:.1f}), {statistics.median(cpu):.1f} ms CPU, "
+          f"over {len(ms)} frames ({len(snap['id'])} vehicles), setup {setup:.1f} s")
 
 
 if __name__ == "__main__":

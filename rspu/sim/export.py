@@ -145,7 +145,15 @@ def gt_mask(ids: np.ndarray, roi255: np.ndarray, notroi85: np.ndarray) -> np.nda
 class Simulation:
     """Traffic + renderer for one preset/seed; ``frames()`` yields everything per frame."""
 
-    def __init__(self, preset: presets.Preset, seed: int, seconds: float) -> None:
+    def __init__(self, preset: presets.Preset, seed: int, seconds: float, *,
+                 car_bank=None) -> None:
+        """``car_bank``: a :class:`.drone.CarBank` (or the path of the drone set, whose
+        training groups are then loaded) for the preset's crop-look cars; without one they
+        are drawn as models."""
+        if isinstance(car_bank, (str, Path)):
+            from .drone import CarBank
+
+            car_bank = CarBank(car_bank)
         self.p = preset
         self.seed = seed
         ss = np.random.SeedSequence(seed)
@@ -154,7 +162,7 @@ class Simulation:
         self.cam = make_camera(preset)
         self.n_frames = max(1, int(round(seconds * preset.fps)))
         self.renderer = Renderer(preset, self.cam, self.traffic.geo, r_render,
-                                 self.n_frames / preset.fps)
+                                 self.n_frames / preset.fps, look_seed=seed, car_bank=car_bank)
         self.cfg = site_config(preset, f"sim-{preset.name}")
         self.frame = LocalFrame.from_site(self.cfg.site)
         self.traffic.run_until(0.0, 1.0 / preset.fps)

@@ -61,6 +61,10 @@ class Preset:
     # harder traffic (defaults keep the original presets' scenes byte for byte)
     jam_gap_m: float = 2.0  # IDM standstill gap between queued vehicles (bumper to bumper)
     dark_frac: float = 0.0  # extra share of vehicles painted a dark colour (body luma < 45)
+    # vehicle looks (the defaults draw every vehicle as the original box)
+    model_frac: float = 0.0  # share of vehicles drawn as lofted models (rspu.sim.vehicles)
+    crop_frac: float = 0.0  # share of cars wearing a real drone photo (needs a car bank)
+    palette: str = "box"  # "real": paint from vehicles.REAL_PALETTE (many dark, white, grey)
 
 
 PRESETS: dict[str, Preset] = {

@@ -18,8 +18,10 @@ import cv2
 import numpy as np
 
 from ..camera import FisheyeCamera
+from .looks import BOX, CROP, MODEL, ModelFrame, VehicleLooks
 from .presets import Preset
 from .scene import CLASSES, Geometry, box_corners
+from .vehicles import VARIANTS
 
 SCORED_RANGE_M = 60.0
 SKY = np.array([228, 212, 196], np.float32)  # BGR
@@ -328,14 +330,19 @@ class Projected:
     glass: np.ndarray = field(default_factory=lambda: np.zeros((0, 5, 3)))  # shaded glass per face
     draw_order: list[int] = field(default_factory=list)  # vehicles in view, far first
     in_image: set[int] = field(default_factory=set)  # their ids
+    kinds: np.ndarray | None = None  # look of each vehicle (None: all boxes)
+    models: ModelFrame | None = None  # projected models of the non-box vehicles
 
 
 class Renderer:
     """Draws frames for one preset/camera; ``render(snap, t)`` (see there)."""
 
     def __init__(self, p: Preset, cam: FisheyeCamera, geo: Geometry, rng: np.random.Generator,
-                 duration_s: float) -> None:
+                 duration_s: float, look_seed: int = 0, car_bank=None) -> None:
+        """``look_seed`` draws each vehicle's look (model variant, gloss, dirt, crop);
+        ``car_bank`` (a :class:`.drone.CarBank`) gives crop-look cars their real photo."""
         self.p, self.cam, self.geo, self.duration = p, cam, geo, max(duration_s, 1e-6)
+        self.looks = VehicleLooks(p, look_seed, car_bank)
         self.sun = sun_vector(p)
         H, Wd = cam.height, cam.width
         self.theta = camera_theta(cam)
@@ -361,6 +368,11 @@ class Renderer:
         self.notroi85 = np.where(self.roi, 0, 85).astype(np.uint8)
         self._noise_rng = rng
         self._shadow_d = -self.sun[:2] / max(self.sun[2], 0.05)  # ground shift per metre height
+        if self.looks.enabled:  # paint texture of model vehicles: dirt, orange peel, wear
+            z1 = cv2.resize(rng.normal(0, 1, (H // 6, Wd // 6)).astype(np.float32), (Wd, H),
+                            interpolation=cv2.INTER_CUBIC)
+            z2 = rng.normal(0, 1, (H, Wd)).astype(np.float32)
+            self._veh_tex = (0.045 * z1 + 0.03 * z2).astype(np.float32)
 
     # ---------------------------------------------------------------- static parts
     def _background(self) -> np.ndarray:
@@ -463,11 +475,16 @@ class Renderer:
         frame = self.background.copy()
         ids = np.zeros((H, W), np.uint16)
         veh = self._project_vehicles(snap)
-        shadow = self._shadow_mask(snap, t)
+        if self.looks.enabled and len(snap["x"]):
+            veh.kinds = self.looks.kinds(snap)
+            sel = [i for i in veh.draw_order if veh.kinds[i] != BOX]
+            veh.models = self.looks.project(self.cam, snap, sel, self.sun if self.p.sun else None)
+        shadow = self._shadow_mask(snap, t, veh)
+        contact = self._contact_shade(snap, veh) if veh.models is not None else None
         self._paint_vehicles(frame, ids, snap, veh)
         ids, open_px = self._paint_trees(frame, ids, t)
         vis_px = self._visible_px(ids, snap, veh)
-        out = self._light(frame, ids, shadow, open_px, t)
+        out = self._light(frame, ids, shadow, open_px, t, contact)
         return self._sensor(out, t), ids, vis_px, veh.in_image
 
     # ---------------------------------------------------------------- render steps
@@ -534,10 +551,11 @@ class Renderer:
         pr.offs, pr.uv, pr.face_vis, pr.body, pr.glass = offs, uv_all, face_vis, body, glass
         return pr
 
-    def _shadow_mask(self, snap: dict, t: float) -> np.ndarray:
+    def _shadow_mask(self, snap: dict, t: float, veh: Projected | None = None) -> np.ndarray:
         """(H, W) uint8, 1 where a vehicle or a tree canopy blocks the sun on the ground (zeros
-        without sun). Vehicles cast the convex hull of their footprint and its copy shifted by
-        their height along the sun."""
+        without sun). A box casts the convex hull of its footprint and its copy shifted by its
+        height along the sun; a model the hull of its chamfered plan, the plan at belt height
+        and its roof, each shifted by its height."""
         cam = self.cam
         shadow = np.zeros((cam.height, cam.width), np.uint8)
         n = len(snap["x"])
@@ -552,7 +570,9 @@ class Renderer:
         tt = np.linspace(0, 1, k, endpoint=False)[:, None]
         near = np.hypot(snap["x"] - centre[0], snap["y"] - centre[1]) < 140
         for i in np.nonzero(near)[0]:
-            hull = cv2.convexHull(both[i])[:, 0, :]
+            model = veh is not None and veh.models is not None and i in veh.models.rows
+            pts = self._model_shadow_pts(snap, veh, i) if model else both[i]
+            hull = cv2.convexHull(pts)[:, 0, :]
             nxt = np.roll(hull, -1, axis=0)
             polys.append((hull[:, None, :] * (1 - tt) + nxt[:, None, :] * tt).reshape(-1, 2))
         su = self.sun[:2] / max(np.linalg.norm(self.sun[:2]), 1e-9)
@@ -573,11 +593,38 @@ class Renderer:
             cv2.fillPoly(shadow, fills, 1, lineType=cv2.LINE_8, shift=4)
         return shadow
 
+    def _model_shadow_pts(self, snap: dict, veh: Projected, i: int) -> np.ndarray:
+        row = veh.models.rows[i]
+        h = float(snap["H"][i])
+        return np.concatenate([row.plan_xy, row.plan_xy + self._shadow_d * 0.6 * h,
+                               row.roof_xy + self._shadow_d * h]).astype(np.float32)
+
+    def _contact_shade(self, snap: dict, veh: Projected) -> np.ndarray:
+        """(H, W) uint8 0..2: the soft dark of the road right under and around model vehicles
+        (sky light blocked by the body: every real car stands on one, sun or not)."""
+        m = np.zeros((self.cam.height, self.cam.width), np.uint8)
+        polys: dict[int, list] = {1: [], 2: []}
+        for i, row in veh.models.rows.items():
+            p = len(row.mesh.plan)
+            polys[1].append(np.round(row.extra_uv[8:8 + p] * 16).astype(np.int32))
+            polys[2].append(np.round(row.extra_uv[8 + p:8 + 2 * p] * 16).astype(np.int32))
+        for lev in (1, 2):  # one convex polygon a call: overlapping ones in one call cancel
+            for poly in polys[lev]:
+                cv2.fillConvexPoly(m, poly, lev, cv2.LINE_8, shift=4)
+        return m
+
     def _paint_vehicles(self, frame: np.ndarray, ids: np.ndarray, snap: dict,
                         veh: Projected) -> None:
         """Vehicle faces and their decals (glass, roof boxes) into the frame, far first; the
         faces themselves (not the decals, which lie on them) into the id buffer."""
         for i in veh.draw_order:
+            if veh.kinds is not None and veh.kinds[i] != BOX:
+                row = veh.models.rows[i]
+                if veh.kinds[i] == MODEL:
+                    self.looks.paint_model(frame, ids, int(snap["id"][i]), row)
+                elif veh.kinds[i] == CROP:
+                    self.looks.paint_crop(frame, ids, self.cam, snap, i, row)
+                continue
             gm = _GEOMS[CLASSES[int(snap["cls"][i])]]
             uv = np.round(veh.uv[veh.offs[i]:veh.offs[i + 1]] * 16).astype(np.int32)
             fv = veh.face_vis[i]
@@ -649,9 +696,10 @@ class Renderer:
         return vis_px
 
     def _light(self, frame: np.ndarray, ids: np.ndarray, shadow: np.ndarray,
-               open_px: np.ndarray, t: float) -> np.ndarray:
+               open_px: np.ndarray, t: float, contact: np.ndarray | None = None) -> np.ndarray:
         """Ambient + direct light (blocked by clouds and, on the open road, by shadows) times
-        vignetting, brightness and tint, then the lens blur."""
+        vignetting, brightness and tint, then the lens blur. With model vehicles also their
+        contact shade on the road and their paint texture."""
         p = self.p
         H, W = ids.shape
         b, tint = self.brightness(t)
@@ -664,6 +712,12 @@ class Renderer:
             shadow = cv2.bitwise_and(shadow, shadow, mask=road)
             cv2.subtract(direct, direct, dst=direct, mask=shadow)
         gain = (direct + amb) * (self.vignette * b)
+        if contact is not None:
+            veh = cv2.compare(ids, 0, cv2.CMP_GT)
+            road = cv2.bitwise_and(cv2.bitwise_not(veh), open_px)
+            shade = cv2.bitwise_and(contact, contact, mask=road).astype(np.float32)
+            tex = cv2.bitwise_and(self._veh_tex, self._veh_tex, mask=veh)
+            gain *= (1.0 - 0.2 * shade) + tex
         if np.allclose(tint, 1.0):
             gain3 = cv2.merge([gain, gain, gain])
         else:

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .presets import Preset
+from .vehicles import real_colour
 
 CLASSES = ("car", "van", "truck", "bus")
 APPROACHES = ("S", "W", "N", "E")  # where a vehicle comes from
@@ -244,6 +245,8 @@ class Traffic:
             "colour": np.zeros((0, 3), np.uint8),
         }
         self.max_stopped_s = 0.0
+        if p.palette == "real":
+            self.look_rng = np.random.default_rng(rng.bit_generator.seed_seq.spawn(1)[0])
 
     # ------------------------------------------------------------------ geometry helpers
     def _at(self, path: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -296,9 +299,12 @@ class Traffic:
                                 sum(w for _, w in COLOURS)))
             col = np.clip(np.array(COLOURS[ci][0]) * rng.uniform(0.9, 1.08) +
                           rng.normal(0, 4, 3), 0, 255).astype(np.uint8)
-            if CLASSES[cls] == "bus" and rng.random() < 0.6:
+            livery = CLASSES[cls] == "bus" and rng.random() < 0.6
+            if livery:
                 col = np.array([30, 190, 235], np.uint8) if rng.random() < 0.5 else \
                     np.array([225, 225, 222], np.uint8)
+            if p.palette == "real" and not livery:
+                col = real_colour(self.look_rng)  # own stream: the traffic stays the same
             if p.dark_frac > 0 and rng.random() < p.dark_frac:  # dark vehicles (dusk, issue 9)
                 base = DARK_COLOURS[int(rng.integers(len(DARK_COLOURS)))]
                 col = np.clip(np.array(base) * rng.uniform(0.8, 1.1), 0, 255).astype(np.uint8)
