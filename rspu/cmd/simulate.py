@@ -15,8 +15,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seconds", type=float, default=120.0, help="clip length (default 120)")
     p.add_argument("--seed", type=int, default=0, help="random seed (same seed = same scene)")
     p.add_argument("--preset", default="default", choices=presets.CHOICES,
-                   help="scene preset; 'random' draws an unseen site from --seed (pole 8-11 m, "
-                        "yaw, tilt 0-4 deg, lens, lanes, traffic, time of day, clouds)")
+                   help="scene preset; 'random' draws an unseen site from --seed (pole 7-12 m, "
+                        "yaw, tilt 0-5 deg, lens, lanes, queues at frame 0, time of day, clouds, "
+                        "vehicle looks, exposure, blur, H.264 bit rate)")
+    p.add_argument("--car-bank", default="", metavar="DRONE_SET",
+                   help="the drone photo set: its training groups' cars dress the preset's "
+                        "crop-look cars (without it they are drawn as models)")
+    p.add_argument("--road-plate", default="", metavar="GRIDSMART_SET",
+                   help="the GridSmart fisheye set: real asphalt texture for the preset's "
+                        "road_detail")
     p.add_argument("--sample-png", default="", help="also save frame N/2 as this PNG")
     p.add_argument("--codec", choices=["auto", "mp4v", "x264"], default="auto",
                    help="auto: libx264 through ffmpeg when it is on PATH, else OpenCV mp4v")
@@ -25,5 +32,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     write_scene(Path(args.out), args.preset, args.seconds, args.seed, sample_png=args.sample_png,
-                codec=args.codec, quiet=args.quiet)
+                codec=args.codec, quiet=args.quiet, car_bank=args.car_bank or None,
+                road_plate=args.road_plate or None)
     return 0

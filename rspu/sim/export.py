@@ -27,14 +27,21 @@ from . import presets
 from .render import SCORED_RANGE_M, Renderer, camera_pose, make_camera, sun_vector
 from .scene import CLASSES, Traffic, compass_deg, luma
 
+DEGRADE_CHUNK = 20  # frames encoded together by Simulation(degrade=True): a 2 s GOP at 10 fps
 REGION_TOL_PX = 2  # silhouettes this close in the image are one region (morphology merges them)
 
 
 class Video:
     """ffmpeg/libx264 through a pipe when available, else cv2.VideoWriter('mp4v')."""
 
-    def __init__(self, path: Path, w: int, h: int, fps: float, codec: str = "auto") -> None:
+    def __init__(self, path: Path, w: int, h: int, fps: float, codec: str = "auto",
+                 kbps: float = 0.0) -> None:
+        """``kbps`` > 0: libx264 at that bit rate (a camera's stream), no B-frames, a key frame
+        every 2 s; 0: constant quality (crf 23)."""
         self.proc = None
+        rate = ["-crf", "23"] if kbps <= 0 else [
+            "-b:v", f"{int(round(kbps))}k", "-maxrate", f"{int(round(kbps * 1.5))}k", "-bufsize",
+            f"{int(round(kbps))}k", "-bf", "0", "-g", str(int(round(2 * fps)))]
         self.codec = "mp4v"
         if codec == "x264" and not shutil.which("ffmpeg"):
             raise RuntimeError("--codec x264 needs ffmpeg on PATH")
@@ -42,7 +49,7 @@ class Video:
             self.proc = subprocess.Popen(
                 ["ffmpeg", "-loglevel", "error", "-y", "-f", "rawvideo", "-pix_fmt", "bgr24",
                  "-s", f"{w}x{h}", "-r", str(fps), "-i", "-", "-c:v", "libx264", "-preset",
-                 "veryfast", "-crf", "23", "-pix_fmt", "yuv420p", str(path)],
+                 "veryfast", *rate, "-pix_fmt", "yuv420p", str(path)],
                 stdin=subprocess.PIPE)
             self.codec = "libx264"
         else:
@@ -146,23 +153,45 @@ class Simulation:
     """Traffic + renderer for one preset/seed; ``frames()`` yields everything per frame."""
 
     def __init__(self, preset: presets.Preset, seed: int, seconds: float, *,
-                 car_bank=None) -> None:
-        """``car_bank``: a :class:`.drone.CarBank` (or the path of the drone set, whose
-        training groups are then loaded) for the preset's crop-look cars; without one they
-        are drawn as models."""
+                 car_bank=None, road_plate=None, degrade: bool = False) -> None:
+        """Options (the defaults change nothing):
+
+        - ``car_bank``: a :class:`.drone.CarBank` (or the path of the drone set, whose
+          training groups are then loaded) for the preset's crop-look cars; without one they
+          are drawn as models.
+        - ``road_plate``: the GridSmart set's path (or a tile from
+          :func:`.roadplate.asphalt_detail`) for the preset's ``road_detail``.
+        - ``degrade``: ``frames()`` yields frames through the camera and encoder the preset
+          draws (``extra["degrade"]``, :mod:`.degrade`; H.264 in chunks of ``DEGRADE_CHUNK``
+          frames)."""
         if isinstance(car_bank, (str, Path)):
             from .drone import CarBank
 
             car_bank = CarBank(car_bank)
+        if isinstance(road_plate, (str, Path)):
+            from .roadplate import asphalt_detail
+
+            road_plate = asphalt_detail(road_plate)
+        self.degrader = None
+        if degrade:
+            from .degrade import Degrader, from_extra
+
+            d = from_extra(preset.extra)
+            self.degrader = Degrader(d, seed, preset.fps) if d.active else None
         self.p = preset
         self.seed = seed
         ss = np.random.SeedSequence(seed)
         r_traffic, r_render = (np.random.default_rng(s) for s in ss.spawn(2))
         self.traffic = Traffic(preset, r_traffic)
+        if preset.queue_start:  # own stream: the rest of the scene is drawn as without it
+            r_queue = np.random.default_rng([int(seed), 0x0E0E])
+            self.traffic.seed_queues(r_queue)
+            self.traffic.all_red_now(r_queue)
         self.cam = make_camera(preset)
         self.n_frames = max(1, int(round(seconds * preset.fps)))
         self.renderer = Renderer(preset, self.cam, self.traffic.geo, r_render,
-                                 self.n_frames / preset.fps, look_seed=seed, car_bank=car_bank)
+                                 self.n_frames / preset.fps, look_seed=seed, car_bank=car_bank,
+                                 road_detail=road_plate)
         self.cfg = site_config(preset, f"sim-{preset.name}")
         self.frame = LocalFrame.from_site(self.cfg.site)
         self.traffic.run_until(0.0, 1.0 / preset.fps)
@@ -199,6 +228,9 @@ class Simulation:
 
     def frames(self):
         """Yield (seq, t_s, frame, ids, objects) and advance the traffic by one frame."""
+        if self.degrader is not None:
+            yield from self._degraded_frames()
+            return
         dt = 1.0 / self.p.fps
         for seq in range(self.n_frames):
             t = seq * dt
@@ -207,18 +239,36 @@ class Simulation:
             yield seq, t, frame, ids, self.objects(snap, vis_px, in_image, ids, t)
             self.traffic.step(dt)
 
+    def _degraded_frames(self):
+        """Frames rendered ``DEGRADE_CHUNK`` at a time, passed through the degrader together
+        (the encoder needs a sequence)."""
+        dt = 1.0 / self.p.fps
+        chunk: list = []
+        for seq in range(self.n_frames):
+            t = seq * dt
+            snap = self.traffic.snapshot()
+            frame, ids, vis_px, in_image = self.renderer.render(snap, t)
+            chunk.append((seq, t, frame, ids, self.objects(snap, vis_px, in_image, ids, t)))
+            self.traffic.step(dt)
+            if len(chunk) == DEGRADE_CHUNK or seq == self.n_frames - 1:
+                out = self.degrader.sequence([c[2] for c in chunk])
+                for (s, tt, _, ii, oo), f in zip(chunk, out):
+                    yield s, tt, f, ii, oo
+                chunk = []
+
 
 SITE_SECTIONS = ("site", "camera", "roi")  # what the scene determines, besides source.fps
 
 
 def write_scene(out: Path, preset: str, seconds: float, seed: int, *, sample_png: str = "",
-                codec: str = "auto", quiet: bool = False) -> None:
+                codec: str = "auto", quiet: bool = False, car_bank=None,
+                road_plate=None) -> None:
     """Render ``seconds`` of ``preset`` with ``seed`` into ``out`` (created). ``preset``
     ``random`` renders the unseen site drawn from ``seed`` (:func:`presets.random_preset`)."""
     p = presets.resolve(preset, seed)
     (out / "groundtruth").mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
-    sim = Simulation(p, seed, seconds)
+    sim = Simulation(p, seed, seconds, car_bank=car_bank, road_plate=road_plate)
     t_setup = time.perf_counter() - t_start
     # only what the scene determines: everything else keeps the reader's defaults
     raw = msgspec.to_builtins(sim.cfg)
@@ -228,7 +278,11 @@ def write_scene(out: Path, preset: str, seconds: float, seed: int, *, sample_png
     roi = sim.renderer.roi
     cv2.imwrite(str(out / "ROI.bmp"), np.where(roi, 255, 0).astype(np.uint8))
     (out / "temporalROI.txt").write_text(f"1 {sim.n_frames}\n")
-    video = Video(out / "video.mp4", p.width, p.height, p.fps, codec)
+    from .degrade import Degrader, from_extra
+
+    deg = from_extra(p.extra)  # the site's camera and encoder (random sites draw one)
+    degrader = Degrader(deg, seed, p.fps) if deg.active else None
+    video = Video(out / "video.mp4", p.width, p.height, p.fps, codec, kbps=deg.h264_kbps)
     pool = ThreadPoolExecutor(1)
     pending: list[Future] = []
     gt_f = open(out / "gt.jsonl", "w")
@@ -242,6 +296,8 @@ def write_scene(out: Path, preset: str, seconds: float, seed: int, *, sample_png
     last = t0
     n = sim.n_frames
     for seq, t, frame, ids, objs in sim.frames():
+        if degrader is not None:
+            frame = degrader.frame(frame)
         mask = gt_mask(ids, sim.renderer.roi255, sim.renderer.notroi85)
         pending.append(pool.submit(write, seq, frame, mask))
         if len(pending) > 6:
@@ -281,6 +337,7 @@ def write_scene(out: Path, preset: str, seconds: float, seed: int, *, sample_png
         "red_s_through": sim.traffic.signals.red_s(0), "warmup_s": p.warmup_s,
         "brightness_end": p.brightness_end, "cloud_cover": p.cloud_cover,
         "noise_sigma": p.noise_sigma, "trees": len(sim.renderer.trees),
+        "degrade": deg.to_dict() if deg.active else None,
         "vehicles_seen": len(stats["ids"]), "max_stopped_s": stats["max_stopped_s"],
         "render_fps": round(fps, 2), "setup_s": round(t_setup, 2),
         "params": dataclasses.asdict(p),  # every preset field (random sites: the drawn site)

@@ -65,6 +65,13 @@ class Preset:
     model_frac: float = 0.0  # share of vehicles drawn as lofted models (rspu.sim.vehicles)
     crop_frac: float = 0.0  # share of cars wearing a real drone photo (needs a car bank)
     palette: str = "box"  # "real": paint from vehicles.REAL_PALETTE (many dark, white, grey)
+    # traffic at frame 0: True = every entry lane holds a standing queue at an all-red, with
+    # free-flowing vehicles behind it (instead of only what the warm-up left)
+    queue_start: bool = False
+    # ground
+    asphalt_bgr: tuple[float, float, float] = (93.0, 95.0, 97.0)  # carriageway base colour
+    grass_bgr: tuple[float, float, float] = (62.0, 118.0, 96.0)  # verges
+    road_detail: float = 0.0  # strength of real asphalt texture (needs a road plate)
 
 
 PRESETS: dict[str, Preset] = {
@@ -106,51 +113,72 @@ PRESETS: dict[str, Preset] = {
 # lens families of the fixed presets (distortion coefficients of r(theta)): random sites scale one
 _LENSES = ((0.01, -0.002, 0.001, -0.0002), (-0.045, 0.012, -0.004, 0.0006),
            (0.03, -0.006, 0.0015, -0.0002))
-TIMES_OF_DAY = ("noon", "afternoon", "dusk", "overcast")
+TIMES_OF_DAY = ("noon", "afternoon", "dusk", "overcast", "low-sun")
 
 
 def random_preset(seed: int) -> Preset:
-    """An unseen site drawn from ``seed``: nobody tuned on it.
+    """An unseen site drawn from ``seed``: nobody tuned on it, and training draws from the same
+    distribution.
 
-    Pole 8-11 m, yaw anywhere, tilt 0-4 deg in any direction, one of three lens families scaled
-    by 0.7-1.3, 2 or 3 lanes, the intersection centre up to 9 m from the pole foot, traffic from
-    light to saturated (250-520 vehicles per lane and hour, 1.0-2.0 m standstill gaps), a time of
-    day (seed mod 4: noon, afternoon, dusk with a low sun and dark vehicles, overcast) and
-    cloudiness. The
-    draw uses its own stream: the scene's traffic and texture still come from ``seed`` as usual.
+    Camera: pole 7-12 m, yaw anywhere, tilt 0-5 deg in any direction, fx 280-318 px, one of three
+    lens families scaled by 0.6-1.4. Road: 2 or 3 lanes, the intersection centre up to 9 m from
+    the pole foot, asphalt from dark to worn light grey, verges from green to dry. Traffic: light
+    to saturated (250-520 vehicles per lane and hour, 1.0-2.0 m standstill gaps) and every entry
+    lane queued at red at frame 0. Light: a time of day (seed mod 5: noon, afternoon, dusk with a
+    5-15 deg sun and dark vehicles, overcast, low sun 5-15 deg in daylight), clouds, 0-24
+    trees. Vehicles: a mix of boxes, models and real crops (shares drawn per site; crops need a
+    car bank, else they are models), real paint with an extra dark share. Camera and encoder:
+    exposure changes, blur, noise and H.264 at 250-4000 kbit/s (``extra["degrade"]``, see
+    :mod:`rspu.sim.degrade`). The draw uses its own stream: the scene's traffic and texture
+    still come from ``seed`` as usual.
     """
+    from .degrade import draw as draw_degradation
+
     r = np.random.default_rng([int(seed), 0x5173])
     u = lambda a, b: float(r.uniform(a, b))  # noqa: E731
     lens = _LENSES[int(r.integers(len(_LENSES)))]
-    k = u(0.7, 1.3)
-    tod = TIMES_OF_DAY[int(seed) % 4]  # consecutive seeds cover every time of day
+    k = u(0.6, 1.4)
+    tod = TIMES_OF_DAY[int(seed) % len(TIMES_OF_DAY)]  # consecutive seeds cover every time
+    tone = u(62.0, 150.0)  # asphalt: fresh and dark .. worn and light
+    warm = u(-4.0, 6.0)
+    dry = u(0.0, 1.0)  # verges: green .. dry
+    box, model, crop = r.dirichlet([1.0, 3.0, 2.0])
     kw: dict = dict(
-        height_m=u(8.0, 11.0), yaw_deg=u(-180.0, 180.0), tilt_deg=u(0.0, 4.0),
-        tilt_azimuth_deg=u(0.0, 360.0), fx=u(282.0, 315.0),
+        height_m=u(7.0, 12.0), yaw_deg=u(-180.0, 180.0), tilt_deg=u(0.0, 5.0),
+        tilt_azimuth_deg=u(0.0, 360.0), fx=u(280.0, 318.0),
         D=tuple(round(c * k, 6) for c in lens), centre_e=u(-9.0, 9.0), centre_n=u(-9.0, 9.0),
         lanes=int(r.choice([2, 3], p=[0.35, 0.65])), arrivals_per_lane_h=u(250.0, 520.0),
         green_through_s=u(15.0, 32.0), green_left_s=u(7.0, 12.0), turn_frac=u(0.15, 0.4),
-        jam_gap_m=u(1.0, 2.0), dark_frac=u(0.0, 0.15), warmup_s=160.0,
-        trees=int(r.integers(6, 21)), sway_amp_m=u(0.2, 0.5), noise_sigma=u(2.0, 3.5),
-        cloud_cover=u(0.0, 0.5), cloud_strength=u(0.2, 0.6), cloud_scale_m=u(60.0, 120.0),
-        wind_mps=(u(-7.0, 7.0), u(-7.0, 7.0)), sun_azimuth_deg=u(0.0, 360.0))
+        jam_gap_m=u(1.0, 2.0), dark_frac=u(0.0, 0.15), warmup_s=1.0, queue_start=True,
+        trees=int(r.integers(0, 25)), sway_amp_m=u(0.2, 0.5), noise_sigma=u(1.5, 4.0),
+        cloud_cover=u(0.0, 0.6), cloud_strength=u(0.2, 0.6), cloud_scale_m=u(50.0, 130.0),
+        wind_mps=(u(-7.0, 7.0), u(-7.0, 7.0)), sun_azimuth_deg=u(0.0, 360.0),
+        model_frac=float(model), crop_frac=float(crop), palette="real",
+        asphalt_bgr=(tone - warm, tone, tone + warm * 0.6),
+        grass_bgr=(62.0 - 22 * dry, 118.0 - 5 * dry, 96.0 + 50 * dry),
+        road_detail=u(0.0, 1.2))
     if tod == "noon":
-        kw.update(sun_elevation_deg=u(45.0, 70.0), ambient=u(0.42, 0.55))
+        kw.update(sun_elevation_deg=u(45.0, 75.0), ambient=u(0.42, 0.55))
     elif tod == "afternoon":
-        kw.update(sun_elevation_deg=u(20.0, 42.0), ambient=u(0.45, 0.58))
+        kw.update(sun_elevation_deg=u(20.0, 45.0), ambient=u(0.45, 0.58))
+    elif tod == "low-sun":
+        kw.update(sun_elevation_deg=u(5.0, 15.0), ambient=u(0.5, 0.62),
+                  tint_end=(u(0.9, 0.97), u(0.95, 1.0), 1.03))
     elif tod == "dusk":
         b0 = u(0.65, 0.9)
         kw.update(sun_elevation_deg=u(5.0, 15.0), ambient=u(0.55, 0.65), brightness_start=b0,
                   brightness_end=b0 * u(0.45, 0.7), tint_end=(u(0.75, 0.85), u(0.88, 0.95), 1.05),
-                  noise_sigma=u(3.5, 4.5), dark_frac=u(0.2, 0.35))
+                  noise_sigma=u(3.5, 5.0), dark_frac=u(0.2, 0.35))
     else:
         kw.update(sun=False, ambient=u(0.32, 0.4), cloud_strength=u(0.8, 1.0),
-                  cloud_cover=u(0.4, 0.6))
+                  cloud_cover=u(0.4, 0.7))
+    deg = draw_degradation(r)
     desc = (f"random site {seed}: {kw['height_m']:.1f} m pole, yaw {kw['yaw_deg']:.0f}, tilt "
             f"{kw['tilt_deg']:.1f} deg, {kw['lanes']} lanes, {kw['arrivals_per_lane_h']:.0f} "
-            f"veh/lane/h, {tod}")
-    return Preset(f"random-{seed}", desc, extra={"time_of_day": tod, "site_seed": int(seed)},
-                  **kw)
+            f"veh/lane/h, {tod}, looks box/model/crop {box:.2f}/{model:.2f}/{crop:.2f}, "
+            f"H.264 {deg.h264_kbps:.0f} kbit/s")
+    return Preset(f"random-{seed}", desc, extra={"time_of_day": tod, "site_seed": int(seed),
+                                                 "degrade": deg.to_dict()}, **kw)
 
 
 def resolve(name: str, seed: int) -> Preset:

@@ -69,8 +69,13 @@ class RoadTexture:
     """Top-down ENU image of the intersection (pole foot at the centre), ``res`` m per pixel."""
 
     def __init__(self, geo: Geometry, rng: np.random.Generator, res: float = 0.075,
-                 half: float = 120.0) -> None:
+                 half: float = 120.0, asphalt: tuple[float, float, float] = (93, 95, 97),
+                 grass: tuple[float, float, float] = (62, 118, 96),
+                 detail: np.ndarray | None = None) -> None:
+        """``asphalt`` / ``grass``: base colours (BGR); ``detail``: a zero-mean texture tile
+        (float32, H x W x 3) of real asphalt added over the carriageway."""
         self.geo, self.res, self.half = geo, res, half
+        self.asphalt, self.grass, self.detail = asphalt, grass, detail
         n = int(round(2 * half / res))
         self.n = n
         self.img = self._draw(rng)
@@ -89,7 +94,7 @@ class RoadTexture:
         g, n = self.geo, self.n
         W, L = g.half_width, g.road_len
         img = np.empty((n, n, 3), np.float32)
-        grass = np.array([62, 118, 96], np.float32)
+        grass = np.array(self.grass, np.float32)
         img[:] = grass
         img += self._noise(rng, 60, 12.0)[..., None] * np.array([0.6, 1.0, 0.8], np.float32)
 
@@ -110,8 +115,10 @@ class RoadTexture:
             rect(ap, -W - sw, W + sw, -L - 10, L + 10, 1.0, mask_walk)
             rect(ap, -W, W, -L - 10, L + 10, 1.0, mask_road)
         walk = np.array([168, 170, 171], np.float32) + self._noise(rng, 300, 6)[..., None]
-        asph = np.array([93, 95, 97], np.float32)
+        asph = np.array(self.asphalt, np.float32)
         asph_img = asph + self._noise(rng, 40, 6)[..., None] + self._noise(rng, 400, 3)[..., None]
+        if self.detail is not None:
+            asph_img += tile_detail(self.detail, n, rng)
         mw, mr = mask_walk[..., None], mask_road[..., None]
         img = img * (1 - mw) + walk * mw
         img = img * (1 - mr) + asph_img * mr
@@ -182,6 +189,22 @@ class RoadTexture:
         grain = rng.normal(0, 4.0, (n, n)).astype(np.float32)
         img += grain[..., None]
         return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def tile_detail(detail: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n, n, 3) float32: the detail tile repeated over the texture, each copy turned by a
+    random multiple of 90 degrees and mirrored at random, so no seam lines up."""
+    th, tw = detail.shape[:2]
+    s = min(th, tw)
+    out = np.empty((n, n, 3), np.float32)
+    for y in range(0, n, s):
+        for x in range(0, n, s):
+            t = np.rot90(detail[:s, :s], int(rng.integers(4)))
+            if rng.random() < 0.5:
+                t = t[:, ::-1]
+            h, w = min(s, n - y), min(s, n - x)
+            out[y:y + h, x:x + w] = t[:h, :w]
+    return out
 
 
 # ---------------------------------------------------------------------------------- vehicles
@@ -338,9 +361,11 @@ class Renderer:
     """Draws frames for one preset/camera; ``render(snap, t)`` (see there)."""
 
     def __init__(self, p: Preset, cam: FisheyeCamera, geo: Geometry, rng: np.random.Generator,
-                 duration_s: float, look_seed: int = 0, car_bank=None) -> None:
+                 duration_s: float, look_seed: int = 0, car_bank=None,
+                 road_detail: np.ndarray | None = None) -> None:
         """``look_seed`` draws each vehicle's look (model variant, gloss, dirt, crop);
-        ``car_bank`` (a :class:`.drone.CarBank`) gives crop-look cars their real photo."""
+        ``car_bank`` (a :class:`.drone.CarBank`) gives crop-look cars their real photo;
+        ``road_detail`` (:func:`.roadplate.asphalt_detail`) real asphalt texture."""
         self.p, self.cam, self.geo, self.duration = p, cam, geo, max(duration_s, 1e-6)
         self.looks = VehicleLooks(p, look_seed, car_bank)
         self.sun = sun_vector(p)
@@ -350,7 +375,11 @@ class Renderer:
         self.circle = (self.theta <= self.theta_max)
         rng_m = cam.range_map
         self.roi = self.circle & (rng_m <= SCORED_RANGE_M)
-        self.tex = RoadTexture(geo, rng)
+        detail = None
+        if road_detail is not None and p.road_detail > 0:
+            detail = road_detail * np.float32(p.road_detail)
+        self.tex = RoadTexture(geo, rng, asphalt=p.asphalt_bgr, grass=p.grass_bgr,
+                               detail=detail)
         self.background = self._background()
         # multiplicative fields: vignetting (0 outside the image circle)
         vig = 1.0 - 0.22 * (self.theta / self.theta_max) ** 4

@@ -295,29 +295,92 @@ class Traffic:
                     move = "straight"  # tight kerb radius: big vehicles go straight
             v_des = vd * float(rng.uniform(0.9, 1.1))
             v0 = v_des if gap > 60 else min(v_des, v_lead)
-            ci = int(rng.choice(len(COLOURS), p=np.array([w for _, w in COLOURS]) /
-                                sum(w for _, w in COLOURS)))
-            col = np.clip(np.array(COLOURS[ci][0]) * rng.uniform(0.9, 1.08) +
-                          rng.normal(0, 4, 3), 0, 255).astype(np.uint8)
-            livery = CLASSES[cls] == "bus" and rng.random() < 0.6
-            if livery:
-                col = np.array([30, 190, 235], np.uint8) if rng.random() < 0.5 else \
-                    np.array([225, 225, 222], np.uint8)
-            if p.palette == "real" and not livery:
-                col = real_colour(self.look_rng)  # own stream: the traffic stays the same
-            if p.dark_frac > 0 and rng.random() < p.dark_frac:  # dark vehicles (dusk, issue 9)
-                base = DARK_COLOURS[int(rng.integers(len(DARK_COLOURS)))]
-                col = np.clip(np.array(base) * rng.uniform(0.8, 1.1), 0, 255).astype(np.uint8)
+            col = self._paint(rng, cls)
             new = {"id": self.next_id, "cls": cls, "L": L, "Wd": float(rng.uniform(w0, w1)),
                    "H": float(rng.uniform(h0, h1)), "path": moves[move], "lane": li,
                    "s": L / 2, "v": v0, "v_des": v_des, "a_max": am, "b": bc, "stopped": 0.0,
                    "committed": False, "colour": col}
             self.next_id += 1
-            for key in self.f:
-                arr = st[key]
-                val = np.asarray(new[key], dtype=arr.dtype)
-                st[key] = np.concatenate([arr, val.reshape((1,) + arr.shape[1:])])
+            self._add(new)
             self._pending[li] -= 1
+
+    def _paint(self, rng: np.random.Generator, cls: int) -> np.ndarray:
+        """Body colour of a new vehicle (box palette, bus liveries, the preset's dark share;
+        ``palette = "real"`` draws from its own stream so the traffic stays the same)."""
+        p = self.p
+        ci = int(rng.choice(len(COLOURS), p=np.array([w for _, w in COLOURS]) /
+                            sum(w for _, w in COLOURS)))
+        col = np.clip(np.array(COLOURS[ci][0]) * rng.uniform(0.9, 1.08) +
+                      rng.normal(0, 4, 3), 0, 255).astype(np.uint8)
+        livery = CLASSES[cls] == "bus" and rng.random() < 0.6
+        if livery:
+            col = np.array([30, 190, 235], np.uint8) if rng.random() < 0.5 else \
+                np.array([225, 225, 222], np.uint8)
+        if p.palette == "real" and not livery:
+            col = real_colour(self.look_rng)
+        if p.dark_frac > 0 and rng.random() < p.dark_frac:  # extra dark vehicles (dusk)
+            base = DARK_COLOURS[int(rng.integers(len(DARK_COLOURS)))]
+            col = np.clip(np.array(base) * rng.uniform(0.8, 1.1), 0, 255).astype(np.uint8)
+        return col
+
+    def _add(self, new: dict) -> None:
+        st = self.st
+        for key in self.f:
+            arr = st[key]
+            val = np.asarray(new[key], dtype=arr.dtype)
+            st[key] = np.concatenate([arr, val.reshape((1,) + arr.shape[1:])])
+
+    def seed_queues(self, rng: np.random.Generator, n_queued: tuple[int, int] = (2, 12),
+                    headway_m: float = 35.0) -> None:
+        """Fill every entry lane now: a standing queue of ``n_queued`` vehicles (uniform) from
+        its stop line back, bumper to bumper at the jam gap, and free-flowing vehicles behind
+        it (exponential spacing, mean ``headway_m``) that brake for it. With
+        :meth:`all_red_now` the clip starts with every approach queued at red."""
+        p = self.p
+        mix = np.asarray(p.class_mix) / sum(p.class_mix)
+        for li, (ap, k) in enumerate(self.lanes_all):
+            moves = self.lane_paths[(ap, k)]
+            front = self.paths[moves["straight"]].s_stop - 0.4
+            n = int(rng.integers(n_queued[0], n_queued[1] + 1))
+            j = 0
+            while front > 12.0:
+                cls = int(rng.choice(4, p=mix))
+                (l0, l1), (w0, w1), (h0, h1), vd, am, bc = _DIMS[CLASSES[cls]]
+                L = float(rng.uniform(l0, l1))
+                move = "straight"
+                if len(moves) > 1 and rng.random() < p.turn_frac:
+                    turns = [m for m in moves if m != "straight"]
+                    move = turns[int(rng.integers(len(turns)))]
+                    if CLASSES[cls] in ("truck", "bus") and move == "right":
+                        move = "straight"
+                queued = j < n
+                if not queued:
+                    front -= float(rng.exponential(headway_m)) + 6.0
+                s = front - L / 2
+                if s - L / 2 < 2.0:
+                    break
+                v_des = vd * float(rng.uniform(0.9, 1.1))
+                self._add({"id": self.next_id, "cls": cls, "L": L,
+                           "Wd": float(rng.uniform(w0, w1)), "H": float(rng.uniform(h0, h1)),
+                           "path": moves[move], "lane": li, "s": s,
+                           "v": 0.0 if queued else v_des * float(rng.uniform(0.5, 0.9)),
+                           "v_des": v_des, "a_max": am, "b": bc,
+                           "stopped": float(rng.uniform(0, 40)) if queued else 0.0,
+                           "committed": False, "colour": self._paint(rng, cls)})
+                self.next_id += 1
+                front = s - L / 2 - (p.jam_gap_m * float(rng.uniform(0.9, 1.3)) if queued
+                                     else 0.0)
+                j += 1
+
+    def all_red_now(self, rng: np.random.Generator) -> None:
+        """Shift the signal plan so an all-red interval (before a random phase) starts now."""
+        sg = self.signals
+        starts, tc = [], 0.0
+        for ph, st_, d in sg.plan:
+            if st_ == "R":
+                starts.append(tc)
+            tc += d
+        sg.offset = (starts[int(rng.integers(len(starts)))] - self.t) % sg.cycle
 
     # ------------------------------------------------------------------ dynamics
     def step(self, dt: float) -> None:
