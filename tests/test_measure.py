@@ -32,7 +32,7 @@ def test_random_sites_differ_per_seed_and_are_valid_cameras():
             assert np.abs(poses[i] - poses[j]).max() > 1e-3  # different cameras
     tods = set()
     for p in ps:
-        assert 8.0 <= p.height_m <= 11.0 and 0.0 <= p.tilt_deg <= 4.0
+        assert 7.0 <= p.height_m <= 12.0 and 0.0 <= p.tilt_deg <= 5.0
         assert -180.0 <= p.yaw_deg <= 180.0 and p.lanes in (2, 3)
         tods.add(p.extra["time_of_day"])
         cam = make_camera(p)

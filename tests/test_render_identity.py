@@ -3,7 +3,9 @@ named preset and of random sites 101-103 hash to what the box renderer produced.
 
 New looks are opt-in preset fields whose defaults must reproduce today's frames; this test is
 what holds them to it. ``python tests/test_render_identity.py --record`` rewrites the hashes
-(only when a change of the default look is intended, and say so in the commit).
+(only when a change of the default look is intended, and say so in the commit);
+``--record-random`` rewrites only the random sites' (when their distribution is changed on
+purpose: for them the test then guards determinism, not the old look).
 """
 
 from __future__ import annotations
@@ -44,9 +46,11 @@ def test_named_looks_render_bit_identical(name, seed):
     assert fingerprint(name, seed) == want
 
 
-if __name__ == "__main__" and "--record" in sys.argv:
-    out = {}
+if __name__ == "__main__" and ("--record" in sys.argv or "--record-random" in sys.argv):
+    out = json.loads(HASHES.read_text()) if HASHES.exists() else {}
     for n, s in cases():
+        if n != "random" and "--record" not in sys.argv:
+            continue
         out[f"{n}-{s}"] = fingerprint(n, s)
         print(n, s, out[f"{n}-{s}"]["frames"][:12], flush=True)
     HASHES.write_text(json.dumps(out, indent=1, sort_keys=True) + "\n")

@@ -31,7 +31,7 @@ def scene_snap(cam_centre: np.ndarray, n: int, rng: np.random.Generator) -> dict
     """n cars (and a van) at 1.5..14 m from the pole foot (a drone photo has no lean: compare
     where the roof leans little), any heading, real paint."""
     d = np.linspace(1.5, 14.0, n)
-    ang = rng.uniform(0, 2 * np.pi, n)
+    ang = rng.uniform(0, 2 * np.pi) + np.arange(n) * 2.39996  # golden angle: spread out
     cls = np.array([CLASSES.index("van") if k == n - 1 else 0 for k in range(n)])
     L = np.where(cls == 0, rng.uniform(4.3, 4.8, n), 5.2)
     W = np.where(cls == 0, rng.uniform(1.75, 1.85, n), 2.0)
@@ -53,8 +53,16 @@ def road_patch(frame: np.ndarray, cam, x: float, y: float, hdg: float, res: floa
     uv = cam.world_to_pixel(np.column_stack([wx.ravel(), wy.ravel(), np.zeros(wx.size)]))
     mx = uv[:, 0].reshape(nv, nu).astype(np.float32)
     my = uv[:, 1].reshape(nv, nu).astype(np.float32)
-    small = cv2.resize(frame, None, fx=1.0, fy=1.0)
-    return cv2.remap(small, mx, my, cv2.INTER_AREA if res > 0.1 else cv2.INTER_LINEAR)
+    return cv2.remap(frame, mx, my, cv2.INTER_LINEAR)
+
+
+def road_patch_at(frame, cam, x, y, hdg, res) -> np.ndarray:
+    """Sampled fine, then area-averaged down to ``res`` (remap alone would alias)."""
+    fine = road_patch(frame, cam, x, y, hdg, min(res, 0.05))
+    if res <= 0.05:
+        return fine
+    size = (int(round(PATCH_M[0] / res)), int(round(PATCH_M[1] / res)))
+    return cv2.resize(fine, size, interpolation=cv2.INTER_AREA)
 
 
 def drone_patches(root: Path, n: int, res: float, rng: np.random.Generator) -> list[np.ndarray]:
@@ -94,8 +102,9 @@ def main() -> None:
     a = ap.parse_args()
     bank = drone.CarBank(a.drone)
     rows: dict[float, list[np.ndarray]] = {0.06: [], a.m_per_px: []}
-    looks = [("box", {}), ("model", {"model_frac": 1.0}),
-             ("crop", {"crop_frac": 1.0})]
+    looks = [("box", {"model_frac": 0.0, "crop_frac": 0.0}),
+             ("model", {"model_frac": 1.0, "crop_frac": 0.0}),
+             ("crop", {"model_frac": 0.0, "crop_frac": 1.0})]
     base = dataclasses.replace(presets.resolve(a.preset, a.seed), trees=0, cloud_cover=0.0,
                                warmup_s=0.0)
     snap = None
@@ -105,7 +114,7 @@ def main() -> None:
             snap = scene_snap(sim.cam.centre, a.n, np.random.default_rng(a.seed))
         frame, *_ = sim.renderer.render(snap, 0.0)
         for res in rows:
-            ps = [road_patch(frame, sim.cam, snap["x"][i], snap["y"][i], snap["hdg"][i], res)
+            ps = [road_patch_at(frame, sim.cam, snap["x"][i], snap["y"][i], snap["hdg"][i], res)
                   for i in range(a.n)]
             rows[res].append((name, ps))
     for res in rows:

@@ -174,7 +174,7 @@ class VehicleLooks:
             (0.18 * dirt[..., None])
         g = np.array([GLOSS.get(int(m), 0.0) for m in mat])[None, :] * gloss * (1 - 0.6 * dirt)
         is_glass = (mat == GLASS)[None, :]
-        k_env = np.where(is_glass, 0.12 + 0.9 * fres, (0.05 + 0.5 * fres) * g)
+        k_env = np.where(is_glass, 0.06 + 0.7 * fres, (0.1 + 0.5 * fres) * g)
         out = base * light[..., None] + sky[None, None, :] * k_env[..., None]
         sharp = np.where(is_glass, glint ** 300, glint ** 60)
         out += 255.0 * (0.9 * sharp * g)[..., None]

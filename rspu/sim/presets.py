@@ -157,6 +157,11 @@ def random_preset(seed: int) -> Preset:
         asphalt_bgr=(tone - warm, tone, tone + warm * 0.6),
         grass_bgr=(62.0 - 22 * dry, 118.0 - 5 * dry, 96.0 + 50 * dry),
         road_detail=u(0.0, 1.2))
+    # the image circle stays within the frame but for a sliver (as the fixed presets' lenses)
+    th = np.radians(Preset.fov_deg / 2)
+    r_edge = kw["fx"] * th * (1 + sum(c * th ** (2 * i + 2) for i, c in enumerate(kw["D"])))
+    if r_edge > 515.0:
+        kw["fx"] *= 515.0 / r_edge
     if tod == "noon":
         kw.update(sun_elevation_deg=u(45.0, 75.0), ambient=u(0.42, 0.55))
     elif tod == "afternoon":

@@ -22,7 +22,7 @@ import numpy as np
 # materials
 PAINT, GLASS, TRIM, TYRE, HEAD, TAIL, FITTING, DARK = range(8)
 # base colours (BGR) of the materials that are not paint
-MAT_BGR = {GLASS: (34, 32, 30), TRIM: (38, 38, 40), TYRE: (26, 26, 28), HEAD: (200, 205, 210),
+MAT_BGR = {GLASS: (26, 24, 23), TRIM: (38, 38, 40), TYRE: (26, 26, 28), HEAD: (200, 205, 210),
            TAIL: (40, 40, 150), FITTING: (150, 152, 155), DARK: (44, 44, 46)}
 GLOSS = {PAINT: 1.0, GLASS: 1.6, TRIM: 0.2, TYRE: 0.0, HEAD: 1.2, TAIL: 0.8, FITTING: 0.5,
          DARK: 0.1}
@@ -163,7 +163,7 @@ def _half(wb, zb, ws, zs, wt, zt) -> list[tuple[float, float]]:
 
 
 def _car(name: str, hood_x: float, roof_x0: float, roof_x1: float, rear_x: float,
-         belt: float, nose_z: float, tail_z: float, roof_w: float = 0.37,
+         belt: float, nose_z: float, tail_z: float, roof_w: float = 0.34,
          bed: bool = False) -> Mesh:
     """A passenger car: lower body (bonnet, belt, trunk) and a greenhouse from the windscreen
     base ``hood_x`` over the roof ``roof_x0..roof_x1`` to the rear window base ``rear_x``."""
@@ -324,9 +324,9 @@ def _bus(name: str) -> Mesh:
 VARIANTS: dict[str, list[tuple[Mesh, float]]] = {
     "car": [
         (_car("sedan", 0.22, 0.05, -0.2, -0.32, 0.62, 0.56, 0.66), 0.36),
-        (_car("hatchback", 0.24, 0.06, -0.36, -0.47, 0.6, 0.55, 0.6, 0.38), 0.24),
-        (_car("suv", 0.27, 0.13, -0.38, -0.47, 0.62, 0.58, 0.62, 0.4), 0.30),
-        (_car("pickup", 0.26, 0.12, -0.06, -0.13, 0.6, 0.58, 0.6, 0.38, bed=True), 0.10),
+        (_car("hatchback", 0.24, 0.06, -0.36, -0.47, 0.6, 0.55, 0.6, 0.35), 0.24),
+        (_car("suv", 0.27, 0.13, -0.38, -0.47, 0.62, 0.58, 0.62, 0.37), 0.30),
+        (_car("pickup", 0.26, 0.12, -0.06, -0.13, 0.6, 0.58, 0.6, 0.36, bed=True), 0.10),
     ],
     "van": [(_van("panel van", False), 0.6), (_van("minibus", True), 0.4)],
     "truck": [(_truck("box truck", False), 0.55), (_truck("tractor-trailer", True), 0.45)],
