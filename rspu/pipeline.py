@@ -21,13 +21,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .camera import FisheyeCamera
 from .config import Config
-from .geo import LocalFrame
+from .geometry.camera import FisheyeCamera
+from .geometry.geo import LocalFrame
+from .geometry.roi import build_roi
 from .interpret.interpreter import Interpreter
 from .messages import TrackBatch, TrackObject
 from .objects import Blob, Detection, Track
-from .roi import build_roi
 from .track.tracker import Tracker
 from .track.travel import TravelLog
 from .vision.background import make_background
@@ -70,7 +70,7 @@ class Pipeline:
         self.detector = BlobDetector(cfg.detection, self.cam.pixel_area_map, self.roi)
         self.localiser = Localiser(cfg.localisation, self.cam)
         self.tracker = Tracker(cfg.tracking)
-        self.interp = Interpreter(cfg, self.cam) if cfg.interpret.enabled else None
+        self.interp = Interpreter(cfg.interpret, cfg.detection, self.cam) if cfg.interpret.enabled else None
         self.travel = TravelLog(cfg.background.hold)
         self._hold: np.ndarray | None = None
         self._shape = shape
@@ -230,3 +230,18 @@ class Pipeline:
 
     def save_background(self, path: str | Path) -> None:
         self.bg.save(str(path))
+
+    # ------------------------------------------------------------------ learned state
+    def state(self) -> dict:
+        """What the pipeline learned beyond the background, kept by ``rspu run --state DIR``
+        across restarts: the scene interpreter's lane field and sun direction (``{}`` while the
+        interpreter is off)."""
+        return {"interpret": self.interp.state()} if self.interp is not None else {}
+
+    def load_state(self, st: dict) -> bool:
+        """Restore what ``state()`` returned in an earlier run. False, and nothing changed, when
+        it does not fit: the interpreter is off, or its raster or version differs."""
+        sub = st.get("interpret")
+        if self.interp is None or not isinstance(sub, dict):
+            return False
+        return self.interp.load_state(sub)

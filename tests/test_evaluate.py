@@ -11,7 +11,9 @@ import numpy as np
 import pytest
 
 from rspu import cli, config, messages
-from rspu import evaluate as ev
+from rspu.eval.inputs import GtFrame, HypFrame
+from rspu.eval.pixels import cdnet_ratios
+from rspu.eval.tracking import EvalParams, evaluate_tracking
 
 # ------------------------------------------------------------------------------ fixtures
 
@@ -19,7 +21,8 @@ from rspu import evaluate as ev
 def write_scene(d: Path, gt: list[list[dict]], tracks: list[list[tuple[int, float, float]]],
                 cfg: config.Config | None = None) -> tuple[Path, Path]:
     """gt[k] = objects of frame k (dicts with id, x_m, y_m, optional extras); tracks[k] =
-    (track_id, x, y) of frame k. Writes gt.jsonl, site.toml and tracks.jsonl."""
+    (track_id, x, y[, heading_deg, speed_mps]) of frame k (heading and speed 0 if not given).
+    Writes gt.jsonl, site.toml and tracks.jsonl."""
     d.mkdir(parents=True, exist_ok=True)
     (d / "site.toml").write_text(config.to_toml(cfg or config.Config()))
     with open(d / "gt.jsonl", "w") as f:
@@ -32,10 +35,12 @@ def write_scene(d: Path, gt: list[list[dict]], tracks: list[list[tuple[int, floa
     with open(tp, "wb") as f:
         for k, objs in enumerate(tracks):
             b = messages.TrackBatch(site="demo", seq=k, capture_ns=k, publish_ns=k, objects=[
-                messages.TrackObject(track_id=t, lat=0.0, lon=0.0, x_m=x, y_m=y, speed_mps=0.0,
-                                     heading_deg=0.0, length_m=4.5, width_m=1.8, stopped=False,
-                                     age_s=0.0, pos_sigma_m=0.3, bbox_px=[0, 0, 1, 1])
-                for t, x, y in objs])
+                messages.TrackObject(track_id=t, lat=0.0, lon=0.0, x_m=x, y_m=y,
+                                     speed_mps=hs[1] if len(hs) > 1 else 0.0,
+                                     heading_deg=hs[0] if hs else 0.0, length_m=4.5, width_m=1.8,
+                                     stopped=False, age_s=0.0, pos_sigma_m=0.3,
+                                     bbox_px=[0, 0, 1, 1])
+                for t, x, y, *hs in objs])
             f.write(messages.to_json(b) + b"\n")
     return d, tp
 
@@ -364,13 +369,13 @@ def test_bad_inputs_exit_2(tmp_path):
 
 
 def test_cdnet_ratio_formulas():
-    r = ev.cdnet_ratios(tp=30, fp=10, tn=50, fn=10)
+    r = cdnet_ratios(tp=30, fp=10, tn=50, fn=10)
     assert r["fnr"] == pytest.approx(10 / 40)  # FN / (TP + FN), not the thesis' FN / (FP + TN)
     assert r["fpr"] == pytest.approx(10 / 60)
     assert r["specificity"] == pytest.approx(50 / 60)
     assert r["pwc"] == pytest.approx(20.0)
     assert r["f_measure"] == pytest.approx(0.75)
-    assert ev.cdnet_ratios(0, 0, 5, 0)["f_measure"] is None
+    assert cdnet_ratios(0, 0, 5, 0)["f_measure"] is None
 
 
 # --------------------------------------------------------------------- end to end + plot
@@ -401,6 +406,24 @@ def test_full_run_with_plot_and_table(tmp_path, capsys):
     assert img is not None and img.shape[0] > 300
 
 
+def test_heading_and_speed_error_of_matched_pairs(tmp_path, capsys):
+    """Heading error: matched pairs whose GT vehicle moves faster than 1 m/s, the difference
+    wrapped to [0, 180] (350 vs 10 deg is 20); speed error: |track - GT| over all matched pairs."""
+    n = 10
+    fast = straight(n, 1, -10.0, 5.0, heading_deg=10.0, speed_mps=5.0)
+    slow = straight(n, 2, 0.0, -8.0, vx=0.0, heading_deg=90.0, speed_mps=0.5)
+    gt = frames_of(fast, slow)
+    tracks = [[(101, o["x_m"], o["y_m"], 350.0, 3.0) if o["id"] == 1
+               else (102, o["x_m"], o["y_m"], 270.0, 0.0) for o in objs] for objs in gt]
+    t = score(tmp_path, gt, tracks)
+    assert t["heading_error_deg"]["n"] == n  # the slow vehicle's pairs have no heading to score
+    assert t["heading_error_deg"]["p95"] == pytest.approx(20.0)
+    assert t["speed_error_mps"]["n"] == 2 * n
+    assert t["speed_error_mps"]["mean"] == pytest.approx((2.0 + 0.5) / 2)
+    assert "heading error p95 20.0 deg (10 matched pairs moving faster than 1 m/s), speed " \
+           "error mean 1.25 m/s (20 matched pairs)" in capsys.readouterr().out
+
+
 def test_speed_1200_frames(tmp_path):
     """1200 frames x 30 objects must evaluate in a few seconds (the task's budget)."""
     import time
@@ -412,10 +435,10 @@ def test_speed_1200_frames(tmp_path):
         ids = np.arange(k // 40, k // 40 + 30)
         a, r = rng.uniform(0, 2 * np.pi, 30), 50 * np.sqrt(rng.uniform(0, 1, 30))
         xy = np.stack([r * np.cos(a), r * np.sin(a)], 1)
-        gt[k] = ev.GtFrame(k, ids, xy, np.full(30, 500.0), np.full(30, 5.0), np.zeros(30))
-        hyp[k] = ev.HypFrame(k, ids + 1000, xy + rng.normal(0, 0.5, (30, 2)))
+        gt[k] = GtFrame(k, ids, xy, np.full(30, 500.0), np.full(30, 5.0), np.zeros(30))
+        hyp[k] = HypFrame(k, ids + 1000, xy + rng.normal(0, 0.5, (30, 2)))
     t0 = time.perf_counter()
-    r = ev.evaluate_tracking(gt, hyp, ev.EvalParams())
+    r = evaluate_tracking(gt, hyp, EvalParams())
     assert time.perf_counter() - t0 < 5.0
     assert r["gt"] == 36000 and r["mota"] > 0.9 and not math.isnan(r["idf1"])
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..camera import FisheyeCamera
+from ..geometry.camera import FisheyeCamera
 from .presets import Preset
 from .scene import CLASSES
 from .vehicles import GLASS, GLOSS, MAT_BGR, PAINT, VARIANTS, Mesh, pick_variant

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ..camera import FisheyeCamera
+from ..geometry.camera import FisheyeCamera
 from .looks import BOX, CROP, MODEL, ModelFrame, VehicleLooks
 from .presets import Preset
 from .scene import CLASSES, Geometry, box_corners
@@ -402,6 +402,11 @@ class Renderer:
                             interpolation=cv2.INTER_CUBIC)
             z2 = rng.normal(0, 1, (H, Wd)).astype(np.float32)
             self._veh_tex = (0.045 * z1 + 0.03 * z2).astype(np.float32)
+
+    @property
+    def shadow_shift(self) -> np.ndarray:
+        """How far (ENU x, y metres) a cast shadow reaches per metre of height."""
+        return self._shadow_d
 
     # ---------------------------------------------------------------- static parts
     def _background(self) -> np.ndarray:
