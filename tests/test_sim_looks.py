@@ -225,3 +225,5 @@ def test_degraded_frames_keep_the_ground_truth():
         assert (s1, t1) == (s2, t2) and o1 == o2 and np.array_equal(i1, i2)
         assert not np.array_equal(f1, f2)
     assert math.isfinite(cv2.PSNR(raw[0][2], deg[0][2]))
+    objs = raw[0][4]
+    assert objs and all(o["look"] in ("box", "model", "crop") for o in objs)

@@ -27,6 +27,7 @@ from . import presets
 from .render import SCORED_RANGE_M, Renderer, camera_pose, make_camera, sun_vector
 from .scene import CLASSES, Traffic, compass_deg, luma
 
+LOOK_NAMES = ("box", "model", "crop")  # by rspu.sim.looks kind
 DEGRADE_CHUNK = 20  # frames encoded together by Simulation(degrade=True): a 2 s GOP at 10 fps
 REGION_TOL_PX = 2  # silhouettes this close in the image are one region (morphology merges them)
 
@@ -206,6 +207,7 @@ class Simulation:
             return []
         extra = difficulty_fields(snap, keep, ids, self.renderer, t) if ids is not None else None
         k = np.array(keep)
+        looks = self.renderer.looks
         lat, lon, _ = self.frame.to_wgs84(snap["x"][k], snap["y"][k], np.zeros(len(k)))
         lat, lon = np.atleast_1d(lat), np.atleast_1d(lon)
         hd = compass_deg(snap["hdg"][k])
@@ -224,6 +226,8 @@ class Simulation:
                         "visible_px": int(vis_px.get(vid, 0))})
             if extra is not None:
                 out[-1].update(extra[n])
+            if looks.enabled:  # which look drew it (a photo's front and back are not known)
+                out[-1]["look"] = LOOK_NAMES[looks.look(vid, int(snap["cls"][i])).kind]
         return out
 
     def frames(self):

@@ -33,6 +33,7 @@ class Look:
     variant: int
     gloss: float  # clear-coat strength (0 matte .. 1 new car)
     dirt: float  # 0 clean .. 1 dirty
+    glass: float = 1.0  # how much of the sky its glass reflects (tinted .. bright)
     crop: int = -1
     flip: bool = False  # crop turned 180 deg (front and back of a photo are not known)
     mirror: bool = False
@@ -81,7 +82,7 @@ class VehicleLooks:
             if name == "car" and u_kind < self.p.crop_frac and self.bank is not None:
                 kind = CROP
         lk = Look(kind, pick_variant(name, float(u_var)), float(r.uniform(0.2, 1.0)),
-                  float(r.beta(1.5, 4.0)))
+                  float(r.beta(1.5, 4.0)), float(np.exp(r.normal(0.0, 0.5))))
         if kind == CROP:
             lk.crop = int(u_crop * len(self.bank)) % len(self.bank)
             lk.flip, lk.mirror = bool(r.random() < 0.5), bool(r.random() < 0.5)
@@ -163,6 +164,7 @@ class VehicleLooks:
         looks = [self.cache[int(snap["id"][i])] for i in ix]
         gloss = np.array([lk.gloss for lk in looks])[:, None]
         dirt = np.array([lk.dirt for lk in looks])[:, None]
+        glass_k = np.array([lk.glass for lk in looks])[:, None]
         paint = snap["colour"][ix].astype(np.float64)[:, None, :]  # (k, 1, 3)
         base = np.broadcast_to(paint, nw.shape).copy()
         for m, bgr in MAT_BGR.items():
@@ -174,7 +176,7 @@ class VehicleLooks:
             (0.18 * dirt[..., None])
         g = np.array([GLOSS.get(int(m), 0.0) for m in mat])[None, :] * gloss * (1 - 0.6 * dirt)
         is_glass = (mat == GLASS)[None, :]
-        k_env = np.where(is_glass, 0.06 + 0.7 * fres, (0.1 + 0.5 * fres) * g)
+        k_env = np.where(is_glass, (0.06 + 0.7 * fres) * glass_k, (0.1 + 0.5 * fres) * g)
         out = base * light[..., None] + sky[None, None, :] * k_env[..., None]
         sharp = np.where(is_glass, glint ** 300, glint ** 60)
         out += 255.0 * (0.9 * sharp * g)[..., None]

@@ -169,14 +169,16 @@ def _car(name: str, hood_x: float, roof_x0: float, roof_x1: float, rear_x: float
     base ``hood_x`` over the roof ``roof_x0..roof_x1`` to the rear window base ``rear_x``."""
     b = _Builder(name)
     lower = [
-        (0.5, _half(0.34, 0.24, 0.38, nose_z - 0.08, 0.28, nose_z - 0.01)),
-        (0.487, _half(0.45, 0.2, 0.47, nose_z - 0.05, 0.37, nose_z + 0.02)),
-        (0.45, _half(0.49, 0.17, 0.5, nose_z - 0.02, 0.42, nose_z + 0.05)),
+        (0.5, _half(0.26, 0.26, 0.3, nose_z - 0.09, 0.22, nose_z - 0.02)),
+        (0.49, _half(0.38, 0.22, 0.41, nose_z - 0.06, 0.32, nose_z + 0.0)),
+        (0.47, _half(0.45, 0.19, 0.47, nose_z - 0.03, 0.39, nose_z + 0.03)),
+        (0.43, _half(0.48, 0.17, 0.495, nose_z - 0.01, 0.42, nose_z + 0.06)),
         (hood_x, _half(0.5, 0.15, 0.5, belt - 0.06, 0.44, belt)),
         (rear_x, _half(0.5, 0.15, 0.5, belt - 0.05, 0.44, belt + 0.01)),
-        (-0.45, _half(0.49, 0.18, 0.5, tail_z - 0.04, 0.42, tail_z)),
-        (-0.487, _half(0.46, 0.21, 0.47, tail_z - 0.07, 0.38, tail_z - 0.01)),
-        (-0.5, _half(0.38, 0.25, 0.4, tail_z - 0.1, 0.3, tail_z - 0.04)),
+        (-0.44, _half(0.48, 0.18, 0.495, tail_z - 0.04, 0.42, tail_z)),
+        (-0.475, _half(0.45, 0.2, 0.47, tail_z - 0.06, 0.39, tail_z - 0.01)),
+        (-0.492, _half(0.39, 0.22, 0.42, tail_z - 0.08, 0.33, tail_z - 0.03)),
+        (-0.5, _half(0.28, 0.25, 0.32, tail_z - 0.1, 0.24, tail_z - 0.05)),
     ]
     last = len(lower) - 2
 
@@ -210,9 +212,9 @@ def _car(name: str, hood_x: float, roof_x0: float, roof_x1: float, rear_x: float
         return GLASS if seg in (0, 2) else PAINT  # windscreen, roof, rear window
 
     b.loft(cab, cmat, -1, -1, k=2)
-    b.plan = np.array([(0.5, 0.38), (0.487, 0.47), (0.45, 0.5), (-0.45, 0.5), (-0.487, 0.47),
-                       (-0.5, 0.4), (-0.5, -0.4), (-0.487, -0.47), (-0.45, -0.5), (0.45, -0.5),
-                       (0.487, -0.47), (0.5, -0.38)])
+    half = [(0.5, 0.3), (0.49, 0.41), (0.47, 0.47), (0.43, 0.495), (-0.44, 0.495),
+            (-0.475, 0.47), (-0.492, 0.42), (-0.5, 0.32)]
+    b.plan = np.array(half + [(x, -y) for x, y in half[::-1]])
     b.cabin = np.array([(roof_x0, roof_w, 1.0), (roof_x1, roof_w, 1.0), (roof_x1, -roof_w, 1.0),
                         (roof_x0, -roof_w, 1.0)])
     return b.build()
