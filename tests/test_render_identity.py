@@ -40,6 +40,7 @@ def fingerprint(name: str, seed: int) -> dict[str, str]:
     return {"frames": hf.hexdigest(), "ids": hi.hexdigest(), "gt": hg.hexdigest()}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name,seed", cases(), ids=[f"{n}-{s}" for n, s in cases()])
 def test_named_looks_render_bit_identical(name, seed):
     want = json.loads(HASHES.read_text())[f"{name}-{seed}"]

@@ -53,6 +53,7 @@ def make_drone_set(root: Path) -> None:
 
 
 # ------------------------------------------------------------------------------ drone set
+@pytest.mark.unit
 def test_footprints_from_yolo_boxes(tmp_path):
     make_drone_set(tmp_path)
     fps = drone.footprints(tmp_path / "labels" / "0_1.txt", 640, 640)
@@ -65,6 +66,7 @@ def test_footprints_from_yolo_boxes(tmp_path):
     assert cut.yaw_deg == 90.0 and cut.partial  # taller than wide, touching the top border
 
 
+@pytest.mark.unit
 def test_car_bank_refuses_measuring_groups(tmp_path):
     make_drone_set(tmp_path)
     for groups in ((5,), (0, 6), (9,)):
@@ -88,6 +90,7 @@ def render_once(seed: int, bank=None, **kw):
     return sim, snap, sim.renderer.render(snap, 0.0)
 
 
+@pytest.mark.slow
 def test_looks_are_deterministic_from_the_seed(tmp_path):
     make_drone_set(tmp_path)
     bank = drone.CarBank(tmp_path)
@@ -104,6 +107,7 @@ def test_looks_are_deterministic_from_the_seed(tmp_path):
 
 @pytest.mark.parametrize("kw,kind", [(dict(model_frac=1.0), MODEL),
                                      (dict(crop_frac=1.0), CROP)])
+@pytest.mark.slow
 def test_model_and_crop_silhouettes_are_whole_and_inside_the_box(tmp_path, kw, kind):
     make_drone_set(tmp_path)
     sim, snap, (frame, ids, vis, inside) = render_once(3, drone.CarBank(tmp_path), **kw)
@@ -131,6 +135,7 @@ def test_model_and_crop_silhouettes_are_whole_and_inside_the_box(tmp_path, kw, k
         assert vv.min() >= cuv[:, 1].min() - 2 and vv.max() <= cuv[:, 1].max() + 2
 
 
+@pytest.mark.slow
 def test_box_look_is_the_default_and_models_change_the_frame():
     sim, _, (f_box, _, _, _) = render_once(3)
     assert not sim.renderer.looks.enabled
@@ -140,6 +145,7 @@ def test_box_look_is_the_default_and_models_change_the_frame():
     assert BOX == 0
 
 
+@pytest.mark.slow
 def test_real_palette_keeps_the_traffic():
     p = replace(presets.get("dense"), warmup_s=30.0)
     a = export.Simulation(p, 2, 0.1).traffic.snapshot()
@@ -152,6 +158,7 @@ def test_real_palette_keeps_the_traffic():
 
 
 # ------------------------------------------------------------------------------ traffic
+@pytest.mark.slow
 def test_queue_start_fills_every_lane_at_an_all_red():
     p = replace(presets.get("default"), queue_start=True, warmup_s=1.0)
     sim = export.Simulation(p, 11, 0.1)
@@ -174,6 +181,7 @@ def frames_for_degrade(n=6) -> list[np.ndarray]:
     return [np.roll(base, 3 * k, axis=1) for k in range(n)]
 
 
+@pytest.mark.unit
 def test_degrade_is_deterministic_from_its_seed():
     d = degrade.Degradation(gain=1.1, gain_jitter=0.03, gain_wander=0.1, gamma=1.1,
                             blur_sigma=0.8, noise_sigma=2.0)
@@ -186,6 +194,7 @@ def test_degrade_is_deterministic_from_its_seed():
     assert degrade.draw(np.random.default_rng(3)) == degrade.draw(np.random.default_rng(3))
 
 
+@pytest.mark.unit
 @pytest.mark.skipif(not shutil.which("ffmpeg"), reason="needs ffmpeg (libx264)")
 def test_h264_degrade_is_deterministic_and_loses_more_at_low_rates():
     fr = frames_for_degrade(10)
@@ -201,6 +210,7 @@ def test_h264_degrade_is_deterministic_and_loses_more_at_low_rates():
 
 
 # ------------------------------------------------------------------------------ random
+@pytest.mark.unit
 def test_random_sites_cover_the_drawn_ranges():
     ps = [presets.random_preset(s) for s in range(101, 121)]
     assert {p.extra["time_of_day"] for p in ps} == set(presets.TIMES_OF_DAY)
@@ -215,6 +225,7 @@ def test_random_sites_cover_the_drawn_ranges():
     assert presets.random_preset(105) == presets.random_preset(105)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not shutil.which("ffmpeg"), reason="random sites encode H.264 (ffmpeg)")
 def test_degraded_frames_keep_the_ground_truth():
     p = replace(presets.random_preset(104), **SMALL)
