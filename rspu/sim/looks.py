@@ -86,7 +86,7 @@ class VehicleLooks:
         if kind == CROP:
             lk.crop = int(u_crop * len(self.bank)) % len(self.bank)
             lk.flip, lk.mirror = bool(r.random() < 0.5), bool(r.random() < 0.5)
-            g = r.uniform(0.85, 1.12) * np.exp(r.normal(0, 0.05, 3))
+            g = r.uniform(0.85, 1.12) * np.exp(r.normal(0, 0.025, 3))
             lk.jitter = (float(g[0]), float(g[1]), float(g[2]))
         self.cache[vid] = lk
         return lk
