@@ -54,7 +54,10 @@ def scene(preset: str, seconds: float, seed: int, *, prefix: str = "scene",
     except ValueError as e:
         print(f"rspu: {e}", file=sys.stderr)
         raise SystemExit(2) from None
-    d = (root or cache_root()) / f"{prefix}-{preset}-{seconds:g}s-seed{seed}"
+    # a random site's folder names the draw of random_preset it holds: when the distribution
+    # changes, older renders of the same seed are not reused
+    name = f"random{presets.RANDOM_VERSION}" if preset == "random" else preset
+    d = (root or cache_root()) / f"{prefix}-{name}-{seconds:g}s-seed{seed}"
     if not usable(d):
         if announce:
             print(f"{announce}: rendering a {seconds:g} s synthetic intersection into {d} (first run only)",

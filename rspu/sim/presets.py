@@ -114,6 +114,7 @@ PRESETS: dict[str, Preset] = {
 _LENSES = ((0.01, -0.002, 0.001, -0.0002), (-0.045, 0.012, -0.004, 0.0006),
            (0.03, -0.006, 0.0015, -0.0002))
 TIMES_OF_DAY = ("noon", "afternoon", "dusk", "overcast", "low-sun")
+RANDOM_VERSION = 2  # bump when random_preset draws differently (cached random scenes: see cache)
 
 
 def random_preset(seed: int) -> Preset:
