@@ -27,6 +27,12 @@ class TrackObject(Struct, kw_only=True):
     age_s: float  # time since the track was first seen
     pos_sigma_m: float  # 1-sigma horizontal position uncertainty
     bbox_px: list[int]  # [x, y, w, h] in the image
+    # detected frames / (frames since the first detection + 1): a new track is never certain
+    confidence: float | None = None
+    vel_sigma_mps: float | None = None  # 1-sigma velocity uncertainty per axis
+    # where heading_deg comes from: "velocity" (direction of travel), "footprint" (the long axis
+    # of a vehicle that never moved: front and back unknown), "none" (no heading yet)
+    heading_from: str = "none"
 
 
 class TrackBatch(Struct, kw_only=True):

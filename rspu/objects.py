@@ -58,6 +58,9 @@ class Track:
     hits: int
     bbox: tuple[int, int, int, int]
     det_index: int = -1  # index of the detection associated in this update, -1 if none
+    frames: int = 0  # tracker updates since the first hit (hits + misses)
+    vel_cov: np.ndarray | None = None  # 2x2 velocity covariance (m^2/s^2)
+    heading_src: str = "none"  # none | yaw (footprint axis, never moved) | velocity
 
     @property
     def age_s(self) -> float:

@@ -40,6 +40,8 @@ HEADING_PRIOR_MIN_HITS = 3
 # a predicted track's image position belongs to a blob inside its box grown by this fraction of
 # the box size on each side
 PRIOR_BOX_MARGIN = 0.25
+# the tracker's heading source as the wire schema names it
+HEADING_FROM = {"velocity": "velocity", "yaw": "footprint"}
 
 
 @dataclass
@@ -216,12 +218,16 @@ class Pipeline:
         objs = []
         for i, t in enumerate(out):
             sig = float(np.sqrt(max(np.trace(t.cov), 0.0) / 2.0))
+            vsig = (None if t.vel_cov is None
+                    else round(float(np.sqrt(max(np.trace(t.vel_cov), 0.0) / 2.0)), 3))
             objs.append(TrackObject(
                 track_id=int(t.id), lat=float(lat[i]), lon=float(lon[i]), x_m=round(float(t.x), 3),
                 y_m=round(float(t.y), 3), speed_mps=round(float(t.speed_mps), 3),
                 heading_deg=round(float(t.heading_deg) % 360.0, 2), length_m=round(float(t.length), 2),
                 width_m=round(float(t.width), 2), stopped=bool(t.stopped), age_s=round(float(t.age_s), 2),
-                pos_sigma_m=round(sig, 3), bbox_px=[int(v) for v in t.bbox]))
+                pos_sigma_m=round(sig, 3), bbox_px=[int(v) for v in t.bbox],
+                confidence=round(t.hits / (max(t.frames, t.hits) + 1), 3), vel_sigma_mps=vsig,
+                heading_from=HEADING_FROM.get(t.heading_src, "none")))
         return objs
 
     # ------------------------------------------------------------------ background state

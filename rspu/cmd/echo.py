@@ -2,7 +2,10 @@
 
 With ``--cpm`` it subscribes to ``rspu/SITE/cpm`` instead, decodes each ETSI CPM (UPER) and
 prints its objects in WGS84 (the message's reference position + each object's East/North offset),
-which is what a vehicle's V2X stack receives.
+which is what a vehicle's V2X stack receives. With ``--ros2`` it subscribes to the site's ROS 2
+topic key (``[ros2] enabled``) as an rmw_zenoh_cpp subscriber would, checks the rmw attachment,
+decodes the CDR ``autoware_perception_msgs/msg/TrackedObjects`` and prints it, and reports the ROS
+2 publishers of that topic as the ROS graph sees them (liveliness tokens).
 
 Also watches the site's liveliness token, so the operator sees at once when the roadside unit
 goes away (``publisher gone``) or comes back. ``SITE`` may be ``*`` (every site: ``rspu/*/...``).
@@ -15,6 +18,7 @@ opened; 3 if ``--timeout`` passed without the batches asked for.
 from __future__ import annotations
 
 import argparse
+import fnmatch
 import json
 import queue
 import signal
@@ -48,9 +52,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--zenoh-config", default="",
                    help="Zenoh JSON5 file applied first (TLS certificates, e.g. "
                         "deploy/zenoh/vehicle.json5)")
-    p.add_argument("--cpm", action="store_true",
-                   help="the site's ETSI CPMs (rspu/SITE/cpm, needs [v2x] cpm = true) instead of "
-                        "its tracks: decoded, objects in WGS84")
+    what = p.add_mutually_exclusive_group()
+    what.add_argument("--cpm", action="store_true",
+                      help="the site's ETSI CPMs (rspu/SITE/cpm, needs [v2x] cpm = true) instead "
+                           "of its tracks: decoded, objects in WGS84")
+    what.add_argument("--ros2", action="store_true",
+                      help="what a ROS 2 vehicle on rmw_zenoh receives (needs [ros2] enabled = "
+                           "true): autoware_perception_msgs/msg/TrackedObjects on the topic below")
+    p.add_argument("--topic", default="",
+                   help="--ros2: the unit's [ros2] topic (default /rspu/SITE/objects)")
+    p.add_argument("--domain", type=int, default=0, help="--ros2: ROS_DOMAIN_ID")
 
 
 def _fmt_batch(b, lat_ms: float, quiet: bool) -> str:
@@ -85,17 +96,40 @@ def main(args: argparse.Namespace) -> int:
         from ..v2x.publisher import cpm_key
 
         topic = cpm_key(args.site)
+    ros_topic = ""
+    if args.ros2:
+        from ..ros2 import show
+        from ..ros2.idl import TRACKED_OBJECTS
+        from ..ros2.rmw import parse_token, ros_token, topic_keyexpr
+
+        site = args.site if args.site == "*" else ros_token(args.site)
+        ros_topic = args.topic or f"/rspu/{site}/objects"
+        topic = topic_keyexpr(args.domain, ros_topic, TRACKED_OBJECTS)
+        alive_key = f"@ros2_lv/{args.domain}/**"
+    else:
+        alive_key = k["alive"]
     q: queue.Queue = queue.Queue(maxsize=1000)
     stop = threading.Event()
 
     def on_sample(s: zenoh.Sample) -> None:  # Zenoh thread: only enqueue
         try:
-            q.put_nowait(("batch", time.time_ns(), s.payload.to_bytes()))
+            q.put_nowait(("batch", time.time_ns(), s.payload.to_bytes(),
+                          s.attachment.to_bytes() if s.attachment is not None else None))
         except queue.Full:
             pass
 
     def on_alive(s: zenoh.Sample) -> None:
-        q.put(("alive", s.kind == zenoh.SampleKind.PUT, str(s.key_expr)))
+        key = str(s.key_expr)
+        if args.ros2:  # the graph's view: only publishers of our topic
+            try:
+                e = parse_token(key)
+            except ValueError:
+                return
+            if e.kind != "MP" or not fnmatch.fnmatchcase(e.topic, ros_topic):
+                return
+            key = (f"ROS 2 node {e.namespace.rstrip('/')}/{e.node_name}, {e.topic} "
+                   f"[{e.ros_type}], gid {e.gid.hex()}")
+        q.put(("alive", s.kind == zenoh.SampleKind.PUT, key))
 
     prev = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGTERM, signal.SIGINT)}
     n = 0
@@ -104,14 +138,18 @@ def main(args: argparse.Namespace) -> int:
     alive_seen: set[str] = set()
     # what arrives and how it is shown: CPMs (decoded to WGS84) or rspu.tracks/1 batches
     if args.cpm:
-        what, decode, as_dict, fmt = ("CPM", lambda data: decode_cpm(data, wgs84=True), to_dict,
+        what, decode, as_dict, fmt = ("CPM", lambda data, _: decode_cpm(data, wgs84=True), to_dict,
                                       format_cpm)
+    elif args.ros2:
+        what, decode, as_dict, fmt = ("ROS 2 message", show.decode, show.to_dict,
+                                      show.format_received)
     else:
-        what, decode, as_dict, fmt = "batch", from_msgpack, msgspec.to_builtins, _fmt_batch
+        what, decode, as_dict, fmt = ("batch", lambda data, _: from_msgpack(data),
+                                      msgspec.to_builtins, _fmt_batch)
     try:
         with zenoh.open(zenoh_config(zc, listen=False)) as session:
             sub = session.declare_subscriber(topic, on_sample)
-            live = session.liveliness().declare_subscriber(k["alive"], on_alive, history=True)
+            live = session.liveliness().declare_subscriber(alive_key, on_alive, history=True)
             print(f"rspu echo: {topic} via {args.mode} {','.join(endpoints)}", file=sys.stderr,
                   flush=True)
             t0 = time.monotonic()
@@ -120,7 +158,7 @@ def main(args: argparse.Namespace) -> int:
             while not stop.is_set():
                 now = time.monotonic()
                 if args.timeout and n < want and now - t0 >= args.timeout:
-                    print(f"rspu echo: timeout: {n} of {want} batch(es) on {k['tracks']} in "
+                    print(f"rspu echo: timeout: {n} of {want} batch(es) on {topic} in "
                           f"{args.timeout:g} s ({'publisher alive' if alive_seen else 'no publisher seen'})",
                           file=sys.stderr, flush=True)
                     rc = EXIT_TIMEOUT
@@ -128,8 +166,8 @@ def main(args: argparse.Namespace) -> int:
                 if n == 0 and now >= next_note:
                     next_note = now + WAIT_NOTE_S
                     who = (f"publisher alive ({', '.join(sorted(alive_seen))}) but no batch yet"
-                           if alive_seen else f"no publisher on {k['alive']} yet")
-                    print(f"rspu echo: waiting {now - t0:.0f} s for {k['tracks']}: {who} "
+                           if alive_seen else f"no publisher on {alive_key} yet")
+                    print(f"rspu echo: waiting {now - t0:.0f} s for {topic}: {who} "
                           f"(endpoint {','.join(endpoints)}, mode {args.mode}; is `rspu run` up "
                           "and reachable?)", file=sys.stderr, flush=True)
                 try:
@@ -141,9 +179,9 @@ def main(args: argparse.Namespace) -> int:
                     (alive_seen.add if item[1] else alive_seen.discard)(item[2])
                     print(f"publisher {state} ({item[2]})", file=sys.stderr, flush=True)
                     continue
-                _, recv_ns, data = item
+                _, recv_ns, data, att = item
                 try:
-                    msg = decode(data)
+                    msg = decode(data, att)
                 except Exception as e:  # noqa: BLE001 - a foreign payload must not end the client
                     print(f"undecodable {what}: {e}", file=sys.stderr)
                     continue

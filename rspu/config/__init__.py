@@ -46,6 +46,7 @@ from .worker import WorkerConfig
 from .log import LogConfig
 from .v2x import V2xConfig
 from .interpret import InterpretConfig
+from .ros2 import Ros2Config
 from .schema import Config
 from .migrate import MOVED, get_dotted, check_moved, migrate, deep_copy
 from .load import from_dict, read_toml, SITE_SECTIONS, load, with_overrides
@@ -94,6 +95,7 @@ __all__ = [
     "LogConfig",
     "V2xConfig",
     "InterpretConfig",
+    "Ros2Config",
     "Config",
     "MOVED",
     "get_dotted",

@@ -12,6 +12,7 @@ from .log import LogConfig
 from .metrics import MetricsConfig
 from .output import OutputConfig
 from .roi import RoiConfig
+from .ros2 import Ros2Config
 from .site import SiteConfig
 from .source import SourceConfig
 from .tracking import TrackingConfig
@@ -38,3 +39,4 @@ class Config(Section):
     log: LogConfig = LogConfig()
     v2x: V2xConfig = V2xConfig()
     interpret: InterpretConfig = InterpretConfig()
+    ros2: Ros2Config = Ros2Config()

@@ -8,6 +8,8 @@ This module is wiring only; each unit has one job:
 * :class:`~rspu.service.publish.TrackPublisher`: Zenoh.
 * :class:`~rspu.v2x.publisher.CpmPublisher`: ETSI CPMs on ``rspu/<site>/cpm`` (``[v2x] cpm``),
   on a thread of its own, fed each batch after the tracks batch was put.
+* :class:`~rspu.ros2.publisher.Ros2Publisher`: the same batch as a ROS 2 TrackedObjects message
+  over rmw_zenoh (``[ros2] enabled``), likewise on a thread of its own.
 
 The asyncio loop (uvloop) only does bookkeeping: it never waits on vision work or on a blocking
 read. A frame arrives from the ingest thread, goes to the worker when it is idle (else it waits,
@@ -91,6 +93,7 @@ class Daemon:
         self._capture_mono: dict[int, float] = {}  # seq -> monotonic capture time (in flight)
         self._t_started = time.monotonic()
         self.cpm = _cpm_publisher(cfg, self.metrics) if cfg.v2x.cpm else None
+        self.ros2 = _ros2_publisher(cfg, self.metrics) if cfg.ros2.enabled else None
 
     def status(self) -> dict:
         """Health JSON (the status queryable calls this on a Zenoh thread: reads only)."""
@@ -178,6 +181,8 @@ class Daemon:
         self.health.published(max(lat, 0.0), len(r.batch.objects))
         if self.cpm is not None:
             self.cpm.submit(r.batch)  # after the put; a deque append, the CPM thread does the rest
+        if self.ros2 is not None:
+            self.ros2.submit(r.batch)  # likewise
         self._last_publish = time.monotonic()
         if not self.notifier.ready_sent:
             self.notifier.ready(f"publishing on rspu/{self.cfg.site.id}/tracks")
@@ -301,6 +306,12 @@ class Daemon:
                     except Exception as e:  # noqa: BLE001 - CPMs are optional; tracks go on
                         log.error("v2x: cannot publish CPMs: %s", e)
                         self.cpm = None
+                if self.ros2 is not None:
+                    try:
+                        await loop.run_in_executor(None, self.ros2.start, self.publisher.session)
+                    except Exception as e:  # noqa: BLE001 - ROS 2 is optional; tracks go on
+                        log.error("ros2: cannot publish TrackedObjects: %s", e)
+                        self.ros2 = None
                 return True
             except PublishError as e:
                 if "Unable to connect" not in str(e):
@@ -324,6 +335,8 @@ class Daemon:
         self.publisher.undeclare_token()  # liveliness first: watchers see us go at once
         if self.cpm is not None:
             await bounded(self.cpm.close, 0.5)
+        if self.ros2 is not None:
+            await bounded(self.ros2.close, 0.5)
         await bounded(self.publisher.close, 0.5)
         await self.supervisor.stop()
         self.metrics.close()
@@ -345,6 +358,18 @@ def _cpm_publisher(cfg: Config, metrics: Metrics):
 
     return CpmPublisher(make_stream, cfg.site.id, on_sent=on_sent,
                         on_dropped=metrics.cpm_dropped.inc)
+
+
+def _ros2_publisher(cfg: Config, metrics: Metrics):
+    from ..ros2.publisher import Ros2Publisher
+
+    def on_sent(nbytes: int, encode_s: float) -> None:  # ROS 2 thread
+        metrics.ros2_messages.inc()
+        metrics.ros2_bytes.inc(nbytes)
+        metrics.ros2_encode.observe(encode_s)
+
+    return Ros2Publisher(cfg.ros2, cfg.site.id, localisation=cfg.localisation, on_sent=on_sent,
+                         on_dropped=metrics.ros2_dropped.inc)
 
 
 def _loop_factory():

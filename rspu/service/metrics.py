@@ -81,6 +81,15 @@ TABLE: tuple[MetricDef, ...] = (
     MetricDef("cpm_encode", "histogram", "rspu_cpm_encode_seconds",
               "Generation rules + encoding of one CPM event on the CPM thread (off the tracks path)",
               buckets=STAGE_BUCKETS),
+    MetricDef("ros2_messages", "counter", "rspu_ros2_messages",
+              "ROS 2 TrackedObjects messages put on the rmw_zenoh topic key; [ros2] enabled = true"),
+    MetricDef("ros2_bytes", "counter", "rspu_ros2_bytes",
+              "CDR bytes of the published ROS 2 messages"),
+    MetricDef("ros2_dropped", "counter", "rspu_ros2_dropped",
+              "Track batches the ROS 2 thread skipped because it was behind (none expected)"),
+    MetricDef("ros2_encode", "histogram", "rspu_ros2_encode_seconds",
+              "Mapping + CDR encoding of one batch on the ROS 2 thread (off the tracks path)",
+              buckets=STAGE_BUCKETS),
 )
 
 

@@ -79,6 +79,7 @@ class _Meta:
     stopped_since: float = math.inf  # time the stopped flag last became True
     overlap_since: float = math.inf  # time this track started sitting on an older one
     det_index: int = -1
+    frames: int = 1  # updates since the first hit (hits + all misses)
 
 
 def _meas_covs(dets: list[Detection], cfg: MeasurementConfig, scale: float = 1.0
@@ -293,6 +294,7 @@ class Tracker:
         for i, m in enumerate(self._meta):
             j = matched.get(i, -1)
             m.det_index = j
+            m.frames += 1
             if j >= 0:
                 m.hits += 1
                 m.misses = 0
@@ -570,6 +572,7 @@ class Tracker:
         """Track objects from combined states; ``matched`` None = a prediction (no "lost")."""
         xs = xc[:, :4].tolist()
         covs = pc[:, :2, :2].copy()
+        vcovs = pc[:, 2:4, 2:4].copy()
         out = []
         for i, m in enumerate(self._meta):
             x, y, vx, vy = xs[i]
@@ -584,7 +587,8 @@ class Tracker:
                     id=m.id, state=state, x=x, y=y, vx=vx, vy=vy, cov=covs[i],
                     length=m.length, width=m.width, heading_deg=m.heading, speed_mps=m.speed,
                     stopped=m.stopped, first_t=m.first_t, last_t=m.last_t, hits=m.hits,
-                    bbox=m.bbox, det_index=m.det_index if matched else -1,
+                    bbox=m.bbox, det_index=m.det_index if matched else -1, frames=m.frames,
+                    vel_cov=vcovs[i], heading_src=m.heading_src,
                 )
             )
         return out
