@@ -36,6 +36,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "site.toml, learned background); delete a folder to render it again")
     p.add_argument("--cpm", action="store_true",
                    help="also publish ETSI CPMs on rspu/<site>/cpm ([v2x] cpm = true)")
+    p.add_argument("--ros2", action="store_true",
+                   help="also publish ROS 2 TrackedObjects over rmw_zenoh ([ros2] enabled = true)")
     p.add_argument("--replay", action="store_true",
                    help="process the clip once as fast as possible instead of running live")
 
@@ -56,6 +58,8 @@ def main(args: argparse.Namespace) -> int:
     cfg = demo_config(scene, args.zenoh_listen, args.metrics)
     if args.cpm:
         cfg = config_mod.with_overrides(cfg, {"v2x": {"cpm": True, "station_id": 1}})
+    if args.ros2:
+        cfg = config_mod.with_overrides(cfg, {"ros2": {"enabled": True}})
     if args.replay:
         from .replay import run_replay
 
@@ -75,6 +79,8 @@ def main(args: argparse.Namespace) -> int:
         f"  subscribe  rspu echo {site} --connect {args.zenoh_listen}",
         f"  status     Zenoh get rspu/{site}/status",
         *([f"  cpm        rspu echo {site} --cpm --connect {args.zenoh_listen}"] if args.cpm
+          else []),
+        *([f"  ros2       rspu echo {site} --ros2 --connect {args.zenoh_listen}"] if args.ros2
           else []),
         f"  metrics    http://{args.metrics}/metrics" if args.metrics else "  metrics    disabled",
         f"  preview    {cfg.output.preview_path} (annotated frame, refreshed every "

@@ -139,6 +139,9 @@ def measure(video: Path, cfg: config_mod.Config, seconds: float, skip: int, work
         "exporter_mean_ms": metrics.get("rspu_frame_latency_seconds_sum", 0.0) / max(n_pub, 1) * 1e3,
         "subscriber_mean_all_ms": float(np.mean([(t - b.capture_ns) / 1e6 for t, b in batches])),
         "stage_mean_ms": stages,
+        # side outputs published from their own threads (0 when off)
+        "side_messages": {"cpm": metrics.get("rspu_cpm_messages_total", 0.0),
+                          "ros2": metrics.get("rspu_ros2_messages_total", 0.0)},
     }
 
 
@@ -169,6 +172,9 @@ def main(args: argparse.Namespace) -> int:
           f"subscriber (capture->receive) {r['subscriber_mean_all_ms']:.1f} ms")
     print("worker/daemon stage means (ms): " + ", ".join(f"{k} {v:.2f}" for k, v in
                                                           r["stage_mean_ms"].items()))
+    side = {k: v for k, v in r["side_messages"].items() if v}
+    if side:
+        print("also published: " + ", ".join(f"{k} {v:.0f} messages" for k, v in side.items()))
     if args.json:
         Path(args.json).write_text(json.dumps(r, indent=2))
     return 0
