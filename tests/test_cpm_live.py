@@ -14,14 +14,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 import zenoh
+from test_daemon import REPO, free_port, scrape, start_daemon, stop_daemon, wait_for, write_config
+from zenoh_fixture import zconf
 
-from rspu.geo import LocalFrame
+from rspu.geometry.geo import LocalFrame
 from rspu.messages import from_msgpack
 from rspu.v2x.cpm import timestamp_its
 from rspu.v2x.decode import decode
 from rspu.v2x.publisher import ENCODING_NAME
-from test_daemon import REPO, free_port, scrape, start_daemon, stop_daemon, wait_for, write_config
-from zenoh_fixture import zconf
 
 SITE = "cpm1"
 
@@ -178,7 +178,7 @@ def test_live_cpm_agrees_with_tracks(tmp_path: Path) -> None:
 
 def test_replay_writes_the_cpms_as_hex_lines(tmp_path: Path) -> None:
     from rspu import config
-    from rspu.cmd.replay import run_replay
+    from rspu.offline.replay import run_replay
 
     video = make_video(tmp_path / "v.mp4", 320, 4.0)
     cfg_path = write_config(tmp_path, video, 320, metrics="", zenoh_sec={"mode": "peer"},
