@@ -24,8 +24,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("rspu.cmd.eval", "score tracks and masks against ground truth (CLEAR-MOT, pixels)"),
     "bench": ("rspu.cmd.bench", "background methods side by side: accuracy and per-stage time"),
     "latency": ("rspu.cmd.latency", "measure the live service's capture->receive latency end to end"),
-    "echo": ("rspu.cmd.echo", "subscribe to a site's tracks (or --cpm its CPMs) and print them"),
+    "echo": ("rspu.cmd.echo", "subscribe to a site's tracks (or --cpm its CPMs, --ros2 its ROS 2 "
+                              "messages) and print them"),
     "cpm-bench": ("rspu.cmd.cpm_bench", "ETSI CPM size and encode time for 1/10/50 objects"),
+    "ros2-bench": ("rspu.cmd.ros2_bench",
+                   "ROS 2 TrackedObjects size and encode time for 1/10/50 objects"),
     "calibrate": ("rspu.cmd.calibrate", "estimate the camera pose/intrinsics and check it on a frame"),
     "calib-bench": ("rspu.cmd.calib_bench", "pose-from-GCP accuracy on random cameras"),
     "router": ("rspu.cmd.router", "run a Zenoh router session that units and vehicles connect to"),

@@ -277,7 +277,7 @@ def test_ros2_section_errors_name_the_key() -> None:
         assert e.value.path == key, (raw, e.value)
     c = config.from_dict({"ros2": {"enabled": True, "topic": "objects", "namespace": "/v"}})
     assert c.ros2.enabled and Ros2Names.from_config(c.ros2, "s").topic == "/v/objects"
-    assert config.undocumented() == [] if hasattr(config, "undocumented") else True
+    assert not [k for k in config.undocumented() if k.startswith("ros2")]
 
 
 def test_publisher_thread_drops_the_oldest_when_behind_and_numbers_what_it_sends() -> None:

@@ -143,6 +143,47 @@ def test_vehicle_put_on_unit_keys_is_refused(pki, router):
         unit.close()
 
 
+def test_ros2_topic_and_graph_tokens_pass_for_units_and_not_from_vehicles(pki, router):
+    """What [ros2] puts on the wire (rmw_zenoh keys) crosses the secured router like the tracks:
+    a unit's TrackedObjects and its ROS graph tokens reach a vehicle; a vehicle's put on the
+    same topic key is dropped."""
+    from rspu import config
+    from rspu.ros2.publisher import Ros2Names
+
+    tmp, ep = router["tmp"], router["ep"]
+    names = Ros2Names.from_config(config.Ros2Config(enabled=True), "north")
+    unit = _open(client_conf("unit.json5", pki / "good", tmp, ep))
+    veh = _open(client_conf("vehicle.json5", pki / "good", tmp, ep))
+    other = _open(client_conf("vehicle.json5", pki / "good", tmp, ep))
+    try:
+        got, tokens, at_other = [], [], []
+        veh.declare_subscriber(names.key, lambda s: got.append(s.payload.to_bytes()))
+        veh.liveliness().declare_subscriber("@ros2_lv/0/**", lambda s: tokens.append(
+            str(s.key_expr)), history=True)
+        other.declare_subscriber(names.key, lambda s: at_other.append(s.payload.to_bytes()))
+        held = [unit.liveliness().declare_token(t) for t in names.tokens(str(unit.zid()))]
+        time.sleep(0.5)
+        veh.put(names.key, b"spoofed")
+        for i in range(3):
+            unit.put(names.key, b"msg%d" % i, attachment=b"\x00" * 33)
+        deadline = time.monotonic() + 5
+        while (len(got) < 3 or len(tokens) < 2) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.3)
+        # (the spoofing session hears its own put locally; nobody behind the router does)
+        want = [b"msg0", b"msg1", b"msg2"]
+        assert [g for g in got if g != b"spoofed"] == want and at_other == want, (got, at_other)
+        assert sorted(tokens) == sorted(names.tokens(str(unit.zid()))), tokens
+        replies = list(veh.liveliness().get("@ros2_lv/0/**", timeout=3))  # rmw_zenoh's startup query
+        assert len([r for r in replies if r.ok]) == 2
+        for t in held:
+            t.undeclare()
+    finally:
+        other.close()
+        veh.close()
+        unit.close()
+
+
 @pytest.mark.parametrize("who", ["other-ca", "no-certificate", "plaintext-tcp"])
 def test_uncertified_client_cannot_connect(pki, router, who):
     tmp, ep = router["tmp"], router["ep"]

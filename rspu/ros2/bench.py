@@ -1,4 +1,4 @@
-"""``python -m rspu.ros2.bench``: size and cost of one ROS 2 TrackedObjects message.
+"""Size and cost of one ROS 2 TrackedObjects message (``rspu ros2-bench`` prints them).
 
 Cost = what the ROS 2 thread does per batch: the field mapping (UUIDs, classes, covariances) and
 the CDR encoding, from a ``rspu.tracks/1`` batch to the payload bytes. Median and p95 over
@@ -7,7 +7,6 @@ the CDR encoding, from a ``rspu.tracks/1`` batch to the payload bytes. Median an
 
 from __future__ import annotations
 
-import argparse
 import time
 
 import numpy as np
@@ -44,17 +43,5 @@ def measure(n: int, repeat: int) -> dict:
             "general_encoder_ms": float(np.median(general) * 1e3)}
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m rspu.ros2.bench", description=__doc__)
-    p.add_argument("--repeat", type=int, default=2000)
-    args = p.parse_args(argv)
-    print("objects  bytes  map+encode ms (median)  p95 ms  encode of the full message ms")
-    for n in (1, 10, 50):
-        r = measure(n, args.repeat)
-        print(f"{r['objects']:7d}  {r['bytes']:5d}  {r['median_ms']:22.3f}  {r['p95_ms']:6.3f}"
-              f"  {r['general_encoder_ms']:29.3f}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+def run(repeat: int = 2000) -> list[dict]:
+    return [measure(n, repeat) for n in (1, 10, 50)]

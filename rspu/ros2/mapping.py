@@ -50,25 +50,38 @@ FORGET_AFTER_S = 60.0  # a track id unseen this long is forgotten (tracks are lo
 
 _ETSI_TO_AUTOWARE = {etsi.PASSENGER_CAR: cdr.CAR, etsi.LIGHT_TRUCK: cdr.TRUCK,
                      etsi.HEAVY_TRUCK: cdr.TRUCK, etsi.BUS: cdr.BUS}
-_AVAILABILITY = {"velocity": cdr.AVAILABLE, "footprint": cdr.SIGN_UNKNOWN}
 Z_SIGMA_M = 0.25
 TILT_SIGMA_RAD = 0.05
 FOOTPRINT_YAW_SIGMA_RAD = math.radians(10.0)
 UNESTIMATED_TWIST_VAR = 0.1 ** 2
 UNKNOWN_VEL_VAR = 1e4  # a batch from a producer without vel_sigma_mps
 UNKNOWN_CONFIDENCE = 0.5  # ... or without confidence
+_PI2 = math.pi ** 2
+_Z_VAR, _TILT_VAR, _U = Z_SIGMA_M ** 2, TILT_SIGMA_RAD ** 2, UNESTIMATED_TWIST_VAR
 
 
 def object_uuid(site: str, track_id: int, start_ms: int) -> uuid.UUID:
     return uuid.uuid5(UUID_NAMESPACE, f"{site}/{track_id}/{start_ms}")
 
 
-def classify(length_m: float) -> list[tuple[int, float]]:
+def _autoware(etsi_classes: tuple[tuple[int, int], ...]) -> list[tuple[int, float]]:
     out = []
-    for code, conf in etsi.classify(length_m):
+    for code, conf in etsi_classes:
         label = _ETSI_TO_AUTOWARE.get(code, cdr.UNKNOWN)
         out.append((label, 1.0 if label == cdr.UNKNOWN else conf / 100.0))
     return out
+
+
+_CLASSES: dict[tuple, list[tuple[int, float]]] = {}
+
+
+def classify(length_m: float) -> list[tuple[int, float]]:
+    """Autoware (label, probability) pairs of the footprint's size class (shared, do not modify)."""
+    key = tuple(etsi.classify(length_m))
+    got = _CLASSES.get(key)
+    if got is None:
+        got = _CLASSES[key] = _autoware(key)
+    return got
 
 
 class ObjectIds:
@@ -99,10 +112,6 @@ class ObjectIds:
         return len(self._ids)
 
 
-def _yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
-    return (0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw))
-
-
 class TrackedObjectsMapper:
     """Batches -> TrackedObjects for one site (holds the UUID memory)."""
 
@@ -130,33 +139,36 @@ class TrackedObjectsMapper:
                                      objects=[c.expand() for c in self.objects(batch)])
 
     def object(self, o: TrackObject, capture_ns: int) -> cdr.CompactObject:
-        length, width = float(o.length_m), float(o.width_m)
+        length = o.length_m
         height = height_for_length(length, self._loc)
-        avail = _AVAILABILITY.get(o.heading_from, cdr.UNAVAILABLE)
-        speed = float(o.speed_mps)
-        vsig = float(o.vel_sigma_mps) if o.vel_sigma_mps is not None else math.inf
-        if avail == cdr.UNAVAILABLE:
-            quat, yaw_var = (0.0, 0.0, 0.0, 1.0), math.pi ** 2
+        speed = o.speed_mps
+        vsig = o.vel_sigma_mps
+        vs2 = vsig * vsig if vsig is not None else UNKNOWN_VEL_VAR
+        src = o.heading_from
+        if src == "velocity":
+            avail = cdr.AVAILABLE
+            yaw = math.radians(90.0 - o.heading_deg)
+            quat = (0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw))
+            yaw_var = min(vs2 / (speed * speed), _PI2) if speed > 0.0 else _PI2
+        elif src == "footprint":
+            avail = cdr.SIGN_UNKNOWN
+            yaw = math.radians(90.0 - o.heading_deg)
+            quat = (0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw))
+            yaw_var = FOOTPRINT_YAW_SIGMA_RAD ** 2
         else:
-            quat = _yaw_quaternion(math.radians(90.0 - float(o.heading_deg)))
-            if avail == cdr.AVAILABLE:
-                yaw_var = min((vsig / speed) ** 2 if speed > 0 else math.inf, math.pi ** 2)
-            else:
-                yaw_var = FOOTPRINT_YAW_SIGMA_RAD ** 2
-        ps2 = float(o.pos_sigma_m) ** 2
-        vs2 = vsig ** 2 if math.isfinite(vsig) else UNKNOWN_VEL_VAR
-        u = UNESTIMATED_TWIST_VAR
+            avail, quat, yaw_var = cdr.UNAVAILABLE, (0.0, 0.0, 0.0, 1.0), _PI2
+        ps2 = o.pos_sigma_m * o.pos_sigma_m
         return cdr.CompactObject(
             self.ids.get(o, capture_ns),
-            float(o.confidence if o.confidence is not None else UNKNOWN_CONFIDENCE),
+            o.confidence if o.confidence is not None else UNKNOWN_CONFIDENCE,
             classify(length),
-            (float(o.x_m), float(o.y_m), 0.5 * height),
+            (o.x_m, o.y_m, 0.5 * height),
             quat,
-            (ps2, ps2, Z_SIGMA_M ** 2, TILT_SIGMA_RAD ** 2, TILT_SIGMA_RAD ** 2, yaw_var),
+            (ps2, ps2, _Z_VAR, _TILT_VAR, _TILT_VAR, yaw_var),
             speed,
-            (vs2, vs2, u, u, u, u),
+            (vs2, vs2, _U, _U, _U, _U),
             avail,
-            bool(o.stopped),
+            o.stopped,
             cdr.BOUNDING_BOX,
-            (length, width, height),
+            (length, o.width_m, height),
         )
