@@ -123,8 +123,8 @@ def fully_qualified(topic: str, namespace: str) -> str:
     """A relative topic resolves under the node's namespace (``~`` substitution not supported)."""
     if topic.startswith("/"):
         return topic
-    ns = namespace.rstrip("/")
-    return f"{ns if ns.startswith('/') or not ns else '/' + ns}/{topic}"
+    ns = namespace.strip("/")
+    return f"/{ns}/{topic}" if ns else f"/{topic}"
 
 
 def mangle(name: str) -> str:
