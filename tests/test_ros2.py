@@ -296,3 +296,25 @@ def test_publisher_thread_drops_the_oldest_when_behind_and_numbers_what_it_sends
     p.close()
     assert len(sent) + sum(dropped) == 50 and p.dropped == sum(dropped) > 0
     assert p.sequence_number == len(sent) and p.errors == 0
+
+
+def test_what_echo_prints_of_a_received_sample() -> None:
+    from rspu.ros2 import show
+
+    t0 = 1_797_000_000_000_000_000
+    m = TrackedObjectsMapper("north")
+    payload = m.encode(_batch([_obj(1), _obj(2, heading_from="footprint", stopped=True)], t0))
+    gid = bytes(range(16))
+    r = show.decode(payload, rmw.attachment(5, t0 + 1000, gid))
+    assert (r.sequence_number, r.capture_ns, r.gid) == (5, t0, gid)
+    d = show.to_dict(r)
+    assert d["frame_id"] == "map" and d["gid"] == gid.hex() and len(d["objects"]) == 2
+    o = d["objects"][1]
+    assert o["orientation_availability"] == "SIGN_UNKNOWN" and o["is_stationary"] is True
+    assert o["classification"] == [{"label": "CAR", "probability": 0.7}]
+    assert o["yaw_deg"] == pytest.approx(0.0) and o["position"][:2] == [12.345, -6.789]
+    text = show.format_received(r, 12.5, quiet=False)
+    assert text.splitlines()[0].startswith("ros2 seq      5  objects   2")
+    assert "stationary" in text.splitlines()[2] and "AVAILABLE" in text.splitlines()[1]
+    with pytest.raises(ValueError):
+        show.decode(payload, None)  # rmw_zenoh drops a sample without attachment; so do we
