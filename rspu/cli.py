@@ -32,6 +32,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "calibrate": ("rspu.cmd.calibrate", "estimate the camera pose/intrinsics and check it on a frame"),
     "calib-bench": ("rspu.cmd.calib_bench", "pose-from-GCP accuracy on random cameras"),
     "router": ("rspu.cmd.router", "run a Zenoh router session that units and vehicles connect to"),
+    "router-acl": ("rspu.cmd.router_acl",
+                   "write the site router's access rules: each unit writes only its own site's keys"),
     "check-config": ("rspu.cmd.check_config",
                      "validate a config file (exit 0 if good, 2 if not); --explain every key"),
 }

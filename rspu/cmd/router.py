@@ -3,7 +3,8 @@
 Units (``[zenoh] mode = "client"``, ``connect = ["tcp/ROUTER:7447"]``) and vehicles connect to it;
 it routes ``rspu/**`` between them. Routers can be chained (``--connect`` to another router).
 TLS with mutual authentication and access control come from a Zenoh JSON5 file (``--config``,
-examples in ``deploy/zenoh/``); ``--listen``/``--connect`` given here replace the file's endpoints.
+examples in ``deploy/zenoh/``); ``--listen``/``--connect`` given here replace the file's endpoints,
+``--acl`` (the rules ``rspu router-acl`` writes per site) replaces its ``access_control``.
 
 It is a plain Zenoh session in ``router`` mode (eclipse-zenoh's Python package; no ``zenohd``
 binary needed). Multicast scouting is off unless ``--multicast``. Runs until SIGTERM/SIGINT,
@@ -33,6 +34,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="another router to connect to, repeatable")
     p.add_argument("--config", "-c", default="",
                    help="Zenoh JSON5 config file applied first (TLS, access control)")
+    p.add_argument("--acl", default="", metavar="FILE",
+                   help="access rules written by `rspu router-acl` (JSON5): replace the config "
+                        "file's access_control")
     p.add_argument("--multicast", action="store_true", help="enable multicast scouting")
 
 
@@ -41,6 +45,9 @@ def build_config(args: argparse.Namespace):
 
     conf = zenoh.Config.from_file(args.config) if args.config else zenoh.Config()
     conf.insert_json5("mode", json.dumps("router"))
+    if args.acl:
+        with open(args.acl, encoding="utf-8") as f:
+            conf.insert_json5("access_control", f.read())
     listen = args.listen
     if listen is None:
         try:
@@ -61,6 +68,19 @@ def build_config(args: argparse.Namespace):
     return conf, listen
 
 
+def access_summary(conf) -> str:
+    """One phrase on the access control in force (an operator who forgot ``--acl`` sees it)."""
+    try:
+        acl = json.loads(conf.get_json("access_control")) or {}
+    except Exception:  # noqa: BLE001 - absent key
+        acl = {}
+    if not acl.get("enabled"):
+        return "access control off"
+    subjects = [cn for s in acl.get("subjects") or [] for cn in s.get("cert_common_names") or []]
+    return (f"access control on (default {acl.get('default_permission', 'deny')}, "
+            f"{len(acl.get('rules') or [])} rules for {len(subjects)} certificate names)")
+
+
 def main(args: argparse.Namespace) -> int:
     import zenoh
 
@@ -72,8 +92,8 @@ def main(args: argparse.Namespace) -> int:
         except (zenoh.ZError, OSError, ValueError) as e:
             from ..service.publish import zenoh_error_text
 
-            print(f"rspu router: config error: {args.config or '<arguments>'}: "
-                  f"{zenoh_error_text(e)}", file=sys.stderr)
+            where = ", ".join(f for f in (args.config, args.acl) if f) or "<arguments>"
+            print(f"rspu router: config error: {where}: {zenoh_error_text(e)}", file=sys.stderr)
             return EXIT_CONFIG
         try:
             session = zenoh.open(conf)
@@ -88,8 +108,8 @@ def main(args: argparse.Namespace) -> int:
         with session:
             zid = str(session.info.zid())
             print(f"rspu router {zid}: listening on {', '.join(listen or ['(config file)'])}"
-                  + (f", connecting to {', '.join(args.connect)}" if args.connect else ""),
-                  file=sys.stderr, flush=True)
+                  + (f", connecting to {', '.join(args.connect)}" if args.connect else "")
+                  + f"; {access_summary(conf)}", file=sys.stderr, flush=True)
             while not stop.wait(0.5):
                 pass
             print("rspu router: stopping", file=sys.stderr, flush=True)

@@ -59,6 +59,11 @@ class Ros2Names:
                 rmw.publisher_token(self.domain_id, zid, NODE_ID, PUBLISHER_ID, self.namespace,
                                     self.node, self.topic, TRACKED_OBJECTS, self.qos))
 
+    def token_patterns(self) -> tuple[str, str]:
+        """``tokens`` for any session and ids: this node's entries in the ROS graph (ACL rules)."""
+        return (rmw.node_token_pattern(self.domain_id, self.namespace, self.node),
+                rmw.publisher_token_pattern(self.domain_id, self.namespace, self.node, self.topic))
+
 
 class Ros2Publisher:
     """Owns the ROS 2 thread, the tokens and the Zenoh publisher declared on the service's session."""

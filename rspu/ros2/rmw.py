@@ -156,6 +156,21 @@ def publisher_token(domain_id: int, zid: str, node_id: int, entity_id: int, name
                      qos_to_keyexpr(qos)])
 
 
+def node_token_pattern(domain_id: int, namespace: str, node: str, enclave: str = "/") -> str:
+    """Every node token of ``namespace``/``node`` whatever the session and ids (an ACL rule)."""
+    ns = namespace if namespace.startswith("/") else "/" + namespace
+    return "/".join([ADMIN_SPACE, str(domain_id), "*", "*", "*", NODE, mangle(enclave or "/"),
+                     mangle(ns), mangle(node)])
+
+
+def publisher_token_pattern(domain_id: int, namespace: str, node: str, fq_topic: str,
+                            enclave: str = "/") -> str:
+    """Every publisher token of that node on ``fq_topic`` (any type, hash, QoS, ids)."""
+    ns = namespace if namespace.startswith("/") else "/" + namespace
+    return "/".join([ADMIN_SPACE, str(domain_id), "*", "*", "*", PUBLISHER, mangle(enclave or "/"),
+                     mangle(ns), mangle(node), mangle(fq_topic), "**"])
+
+
 def gid(liveliness_keyexpr: str) -> bytes:
     """rmw_zenoh's entity GID: XXH3-128 of the liveliness key expression, (low64, high64) LE."""
     import xxhash
