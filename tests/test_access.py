@@ -44,6 +44,7 @@ def site_config(tmp_path: Path, site: str, ros2: dict) -> Path:
     return p
 
 
+@pytest.mark.unit
 def test_each_unit_writes_its_own_keys_only(tmp_path):
     east = site_config(tmp_path, "east-3", {"enabled": True, "domain_id": 7,
                                              "namespace": "/city", "node_name": "cam_e3",
@@ -84,6 +85,7 @@ def test_each_unit_writes_its_own_keys_only(tmp_path):
         ["rspu-unit-east-3"]
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("items, why", [
     (["north", "north"], "north and north"),
     (["north-1", "north_1"], "north-1 and north_1"),  # the same ROS names (rspu_north_1)
@@ -98,6 +100,7 @@ def test_units_whose_keys_overlap_are_refused(tmp_path, items, why):
     assert why in str(e.value)
 
 
+@pytest.mark.unit
 def test_site_ids_that_cannot_name_a_certificate_are_refused():
     assert access.units_from_args(["n" * access.MAX_SITE])
     for bad in ("n" * (access.MAX_SITE + 1), "a b", "a/b", "x*"):
@@ -107,6 +110,7 @@ def test_site_ids_that_cannot_name_a_certificate_are_refused():
         access.access_control([])
 
 
+@pytest.mark.service
 def test_shipped_example_is_what_the_generator_writes():
     """deploy/zenoh/acl.json5 is `rspu router-acl north south`, byte for byte (no drift)."""
     r = subprocess.run([sys.executable, "-m", "rspu", "router-acl", "north", "south"],
@@ -118,6 +122,7 @@ def test_shipped_example_is_what_the_generator_writes():
         access.units_from_args(["north", "south"]))
 
 
+@pytest.mark.service
 def test_cli_errors_exit_2_and_never_overwrite_an_input(tmp_path):
     cfg = site_config(tmp_path, "north", {})
     before = cfg.read_bytes()

@@ -18,7 +18,9 @@ from rspu.messages import TrackBatch, TrackObject
 from rspu.ros2 import cdr, idl, rmw
 from rspu.ros2.mapping import TrackedObjectsMapper, object_uuid
 from rspu.ros2.publisher import Ros2Names
-from ros2_reference import deserialize, official_hashes, ros_share, typestore
+from tests.helpers.ros2_reference import deserialize, official_hashes, ros_share, typestore
+
+pytestmark = pytest.mark.unit
 
 TRACKED_OBJECTS_HASH = "RIHS01_3559bd4e62ce8a4d96e32720c02bbe656cc090bb2b3f3f91f52a7c3ab095417a"
 

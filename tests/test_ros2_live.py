@@ -12,14 +12,18 @@ import uuid
 from collections import defaultdict
 from pathlib import Path
 
+import pytest
 import zenoh
 
 from rspu.messages import from_msgpack
 from rspu.ros2 import rmw
-from ros2_reference import deserialize
-from test_cpm_live import make_video
-from test_daemon import REPO, free_port, scrape, start_daemon, stop_daemon, wait_for, write_config
-from zenoh_fixture import zconf
+from tests.helpers.daemon import REPO, scrape, start_daemon, stop_daemon, write_config
+from tests.helpers.net import free_port, wait_for
+from tests.helpers.ros2_reference import deserialize
+from tests.helpers.video import make_video
+from tests.helpers.zenoh_conf import zconf
+
+pytestmark = pytest.mark.service
 
 HASH = "RIHS01_3559bd4e62ce8a4d96e32720c02bbe656cc090bb2b3f3f91f52a7c3ab095417a"
 TYPE = "autoware_perception_msgs::msg::dds_::TrackedObjects_"
@@ -158,6 +162,4 @@ def test_two_units_publish_tracked_objects_as_rmw_zenoh_does(tmp_path: Path) -> 
 
 
 def pytest_approx(v: float, rel: float = 1e-6):
-    import pytest
-
     return pytest.approx(v, rel=rel, abs=1e-6)

@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import socket
 import subprocess
 import sys
 import time
@@ -22,17 +21,14 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from tests.helpers.net import free_port, wait_for
+
 ROOT = Path(__file__).resolve().parent.parent
 ZDIR = ROOT / "deploy" / "zenoh"
 CERTS_IN_EXAMPLES = "/etc/rspu/zenoh/certs/"
 
-pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl not installed")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+pytestmark = [pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl not installed"),
+              pytest.mark.service]
 
 
 def _env() -> dict:
@@ -131,15 +127,6 @@ def listen(session, key: str = "rspu/**") -> tuple[list[bytes], list[str]]:
     session.liveliness().declare_subscriber(key, lambda s: alive.append(str(s.key_expr)),
                                             history=True)
     return got, alive
-
-
-def wait_for(cond, timeout: float) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.05)
-    return bool(cond())
 
 
 def test_certified_unit_and_vehicle_connect_and_exchange(pki, router):
@@ -460,8 +447,8 @@ def test_real_units_and_echo_over_tls_through_rspu_router(pki, router, tmp_path)
     with config_file = unit.json5 pointing at its own certificate, [ros2] on) publish through
     the TLS router; `rspu echo --zenoh-config vehicle.json5` receives each site's tracks and
     north's ROS 2 messages; echo with the intruder's certificate cannot even open its session."""
-    sys.path.insert(0, str(ROOT / "tests"))
-    from test_daemon import make_video, write_config
+    from tests.helpers.daemon import write_config
+    from tests.helpers.video import make_video
 
     video = make_video(tmp_path / "v.mp4", 160, 3.0)
     procs = []

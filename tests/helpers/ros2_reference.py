@@ -10,7 +10,7 @@ import json
 import sys
 from pathlib import Path
 
-MSG_DIR = Path(__file__).parent / "data" / "ros2" / "autoware_perception_msgs"
+MSG_DIR = Path(__file__).resolve().parents[1] / "data" / "ros2" / "autoware_perception_msgs"
 TRACKED_OBJECTS = "autoware_perception_msgs/msg/TrackedObjects"
 
 
