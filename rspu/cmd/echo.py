@@ -2,7 +2,10 @@
 
 With ``--cpm`` it subscribes to ``rspu/SITE/cpm`` instead, decodes each ETSI CPM (UPER) and
 prints its objects in WGS84 (the message's reference position + each object's East/North offset),
-which is what a vehicle's V2X stack receives.
+which is what a vehicle's V2X stack receives. With ``--ros2`` it subscribes to the site's ROS 2
+topic key (``[ros2] enabled``) as an rmw_zenoh_cpp subscriber would, checks the rmw attachment,
+decodes the CDR ``autoware_perception_msgs/msg/TrackedObjects`` and prints it, and reports the ROS
+2 publishers of that topic as the ROS graph sees them (their liveliness tokens).
 
 Also watches the site's liveliness token, so the operator sees at once when the roadside unit
 goes away (``publisher gone``) or comes back. ``SITE`` may be ``*`` (every site: ``rspu/*/...``).
@@ -15,6 +18,7 @@ opened; 3 if ``--timeout`` passed without the batches asked for.
 from __future__ import annotations
 
 import argparse
+import fnmatch
 import json
 import queue
 import signal
@@ -53,9 +57,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--zenoh-config", default="",
                    help="Zenoh JSON5 file applied first (TLS certificates, e.g. "
                         "deploy/zenoh/vehicle.json5)")
-    p.add_argument("--cpm", action="store_true",
-                   help="the site's ETSI CPMs (rspu/SITE/cpm, needs [v2x] cpm = true) instead of "
-                        "its tracks: decoded, objects in WGS84")
+    what = p.add_mutually_exclusive_group()
+    what.add_argument("--cpm", action="store_true",
+                      help="the site's ETSI CPMs (rspu/SITE/cpm, needs [v2x] cpm = true) instead "
+                           "of its tracks: decoded, objects in WGS84")
+    what.add_argument("--ros2", action="store_true",
+                      help="what a ROS 2 vehicle on rmw_zenoh receives (needs [ros2] enabled = "
+                           "true): autoware_perception_msgs/msg/TrackedObjects on the topic below")
+    p.add_argument("--topic", default="",
+                   help="--ros2: the unit's [ros2] topic (default /rspu/SITE/objects)")
+    p.add_argument("--domain", type=int, default=0, help="--ros2: ROS_DOMAIN_ID")
 
 
 def _fmt_batch(b, lat_ms: float, quiet: bool) -> str:
@@ -70,30 +81,61 @@ def _fmt_batch(b, lat_ms: float, quiet: bool) -> str:
 
 @dataclass
 class Stream:
-    """What is subscribed to and how it is shown: CPMs (decoded to WGS84) or rspu.tracks/1
-    batches."""
+    """What is subscribed to and how it is shown: rspu.tracks/1 batches, CPMs (decoded to WGS84)
+    or ROS 2 TrackedObjects (CDR + rmw attachment)."""
 
-    what: str  # "CPM" or "batch", for messages
+    what: str  # "batch", "CPM" or "ROS 2 message", for messages
     topic: str
-    decode: Callable[[bytes], Any]
+    decode: Callable[[bytes, bytes | None], Any]  # (payload, attachment) -> message
     as_dict: Callable[[Any], dict]
     fmt: Callable[[Any, float, bool], str]
+    alive_key: str  # the liveliness key expression that says a publisher is there
+    # liveliness key -> what to print about it; None: not a publisher of this stream
+    alive_label: Callable[[str], str | None] = lambda key: key
 
     @classmethod
-    def of(cls, site: str, cpm: bool) -> Stream:
+    def of(cls, site: str, cpm: bool = False, ros2: bool = False, topic: str = "",
+           domain: int = 0) -> Stream:
+        from ..service.publish import keys
+
+        alive = keys(site)["alive"]
         if cpm:
             from ..v2x.decode import decode as decode_cpm
             from ..v2x.decode import format_cpm, to_dict
             from ..v2x.publisher import cpm_key
 
-            return cls("CPM", cpm_key(site), lambda data: decode_cpm(data, wgs84=True), to_dict,
-                       format_cpm)
+            return cls("CPM", cpm_key(site), lambda data, _: decode_cpm(data, wgs84=True),
+                       to_dict, format_cpm, alive)
+        if ros2:
+            return cls._ros2(site, topic, domain)
         import msgspec
 
         from ..messages import from_msgpack
-        from ..service.publish import keys
 
-        return cls("batch", keys(site)["tracks"], from_msgpack, msgspec.to_builtins, _fmt_batch)
+        return cls("batch", keys(site)["tracks"], lambda data, _: from_msgpack(data),
+                   msgspec.to_builtins, _fmt_batch, alive)
+
+    @classmethod
+    def _ros2(cls, site: str, topic: str, domain: int) -> Stream:
+        from ..ros2 import show
+        from ..ros2.idl import TRACKED_OBJECTS
+        from ..ros2.rmw import PUBLISHER, parse_token, ros_token, topic_keyexpr
+
+        ros_topic = topic or f"/rspu/{site if site == '*' else ros_token(site)}/objects"
+
+        def label(key: str) -> str | None:  # the ROS graph's view: publishers of our topic
+            try:
+                e = parse_token(key)
+            except ValueError:
+                return None
+            if e.kind != PUBLISHER or not fnmatch.fnmatchcase(e.topic, ros_topic):
+                return None
+            return (f"ROS 2 node {e.namespace.rstrip('/')}/{e.node_name}, {e.topic} "
+                    f"[{e.ros_type}], gid {e.gid.hex()}")
+
+        return cls("ROS 2 message", topic_keyexpr(domain, ros_topic, TRACKED_OBJECTS),
+                   show.decode, show.to_dict, show.format_received, f"@ros2_lv/{domain}/**",
+                   label)
 
 
 def session_config(args: argparse.Namespace) -> tuple[ZenohConfig, list[str]]:
@@ -121,15 +163,19 @@ class Echo:
         self.alive_seen: set[str] = set()
 
     def on_sample(self, s) -> None:  # Zenoh thread: only enqueue
+        att = s.attachment
         try:
-            self.q.put_nowait(("batch", time.time_ns(), s.payload.to_bytes()))
+            self.q.put_nowait(("batch", time.time_ns(), s.payload.to_bytes(),
+                               att.to_bytes() if att is not None else None))
         except queue.Full:
             pass
 
     def on_alive(self, s) -> None:
         import zenoh
 
-        self.q.put(("alive", s.kind == zenoh.SampleKind.PUT, str(s.key_expr)))
+        label = self.stream.alive_label(str(s.key_expr))
+        if label is not None:
+            self.q.put(("alive", s.kind == zenoh.SampleKind.PUT, label))
 
     def run(self, stop: threading.Event) -> int:
         """Until stopped, ``--count`` messages or ``--timeout``; the exit code."""
@@ -150,22 +196,22 @@ class Echo:
                 continue
             if item[0] == "alive":
                 self.liveliness(item[1], item[2])
-            elif self.show(item[1], item[2]):
+            elif self.show(item[1], item[2], item[3]):
                 self.n += 1
                 if self.args.count and self.n >= self.args.count:
                     break
         return 0
 
     def say_timeout(self, want: int) -> None:
-        print(f"rspu echo: timeout: {self.n} of {want} batch(es) on {self.keys['tracks']} in "
+        print(f"rspu echo: timeout: {self.n} of {want} batch(es) on {self.stream.topic} in "
               f"{self.args.timeout:g} s "
               f"({'publisher alive' if self.alive_seen else 'no publisher seen'})",
               file=sys.stderr, flush=True)
 
     def say_waiting(self, waited_s: float) -> None:
         who = (f"publisher alive ({', '.join(sorted(self.alive_seen))}) but no batch yet"
-               if self.alive_seen else f"no publisher on {self.keys['alive']} yet")
-        print(f"rspu echo: waiting {waited_s:.0f} s for {self.keys['tracks']}: {who} "
+               if self.alive_seen else f"no publisher on {self.stream.alive_key} yet")
+        print(f"rspu echo: waiting {waited_s:.0f} s for {self.stream.topic}: {who} "
               f"(endpoint {','.join(self.endpoints)}, mode {self.args.mode}; is `rspu run` up "
               "and reachable?)", file=sys.stderr, flush=True)
 
@@ -173,12 +219,12 @@ class Echo:
         (self.alive_seen.add if alive else self.alive_seen.discard)(key)
         print(f"publisher {'alive' if alive else 'gone'} ({key})", file=sys.stderr, flush=True)
 
-    def show(self, recv_ns: int, data: bytes) -> bool:
+    def show(self, recv_ns: int, data: bytes, attachment: bytes | None = None) -> bool:
         """Print one message; False if it could not be decoded (a foreign payload must not end
         the client)."""
         st = self.stream
         try:
-            msg = st.decode(data)
+            msg = st.decode(data, attachment)
         except Exception as e:  # noqa: BLE001
             print(f"undecodable {st.what}: {e}", file=sys.stderr)
             return False
@@ -202,7 +248,8 @@ def main(args: argparse.Namespace) -> int:
 
     zc, endpoints = session_config(args)
     k = keys(args.site)
-    stream = Stream.of(args.site, args.cpm)
+    stream = Stream.of(args.site, cpm=args.cpm, ros2=args.ros2, topic=args.topic,
+                       domain=args.domain)
     echo = Echo(args, stream, k, endpoints)
     stop = threading.Event()
     prev = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGTERM, signal.SIGINT)}
@@ -210,7 +257,7 @@ def main(args: argparse.Namespace) -> int:
     try:
         with zenoh.open(zenoh_config(zc, listen=False)) as session:
             sub = session.declare_subscriber(stream.topic, echo.on_sample)
-            live = session.liveliness().declare_subscriber(k["alive"], echo.on_alive,
+            live = session.liveliness().declare_subscriber(stream.alive_key, echo.on_alive,
                                                            history=True)
             print(f"rspu echo: {stream.topic} via {args.mode} {','.join(endpoints)}",
                   file=sys.stderr, flush=True)
