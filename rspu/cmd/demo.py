@@ -31,6 +31,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--zenoh-listen", default="tcp/127.0.0.1:7447",
                    help="Zenoh endpoint the demo listens on (`rspu echo demo-...` connects here)")
     p.add_argument("--metrics", default="127.0.0.1:9108", help="HOST:PORT, empty to disable")
+    p.add_argument("--view", default="127.0.0.1:8088",
+                   help="HOST:PORT of the live view page (video, map, health), empty to disable")
     p.add_argument("--cache", default=str(scenes.cache_root()),
                    help="where generated scenes are kept and reused (clip, ground truth, "
                         "site.toml, learned background); delete a folder to render it again")
@@ -40,8 +42,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="process the clip once as fast as possible instead of running live")
 
 
-def demo_config(scene: Path, zenoh_listen: str, metrics: str) -> config_mod.Config:
+def demo_config(scene: Path, zenoh_listen: str, metrics: str,
+                view: str = "127.0.0.1:8088") -> config_mod.Config:
     return config_mod.with_overrides(config_mod.load(scene / "site.toml", site=False), {
+        "view": {"enabled": bool(view), **({"listen": view} if view else {})},
         "source": {"url": str(scene / "video.mp4"), "realtime": True, "loop": True},
         "zenoh": {"mode": "peer", "listen": [zenoh_listen], "connect": []},
         "metrics": {"listen": metrics},
@@ -53,7 +57,7 @@ def demo_config(scene: Path, zenoh_listen: str, metrics: str) -> config_mod.Conf
 def main(args: argparse.Namespace) -> int:
     scene = scenes.scene(args.preset, args.seconds, args.seed, prefix="demo",
                          root=Path(args.cache), announce="demo")
-    cfg = demo_config(scene, args.zenoh_listen, args.metrics)
+    cfg = demo_config(scene, args.zenoh_listen, args.metrics, args.view)
     if args.cpm:
         cfg = config_mod.with_overrides(cfg, {"v2x": {"cpm": True, "station_id": 1}})
     if args.replay:
@@ -77,6 +81,8 @@ def main(args: argparse.Namespace) -> int:
         *([f"  cpm        rspu echo {site} --cpm --connect {args.zenoh_listen}"] if args.cpm
           else []),
         f"  metrics    http://{args.metrics}/metrics" if args.metrics else "  metrics    disabled",
+        f"  live view  http://{args.view}/ (video, map, health)" if args.view
+        else "  live view  disabled",
         f"  preview    {cfg.output.preview_path} (annotated frame, refreshed every "
         f"{cfg.output.preview_every_s:g} s)",
         f"  truth      {scene / 'gt.jsonl'}",

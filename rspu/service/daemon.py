@@ -8,6 +8,8 @@ This module is wiring only; each unit has one job:
 * :class:`~rspu.service.publish.TrackPublisher`: Zenoh.
 * :class:`~rspu.v2x.publisher.CpmPublisher`: ETSI CPMs on ``rspu/<site>/cpm`` (``[v2x] cpm``),
   on a thread of its own, fed each batch after the tracks batch was put.
+* :class:`~rspu.service.view.View`: the live view page (``[view]``), handed each published
+  batch and the ring slot of its frame; it draws only while someone watches.
 
 The asyncio loop (uvloop) only does bookkeeping: it never waits on vision work or on a blocking
 read. A frame arrives from the ingest thread, goes to the worker when it is idle (else it waits,
@@ -91,10 +93,21 @@ class Daemon:
         self._capture_mono: dict[int, float] = {}  # seq -> monotonic capture time (in flight)
         self._t_started = time.monotonic()
         self.cpm = _cpm_publisher(cfg, self.metrics) if cfg.v2x.cpm else None
+        self._links: tuple[int, bool] = (0, False)  # Zenoh peers, a tracks subscriber matches
+        self.view = None
+        if cfg.view.enabled:
+            from .view import View
+
+            self.view = View(cfg, self.metrics, self.status, self.supervisor)
+            self.supervisor.on_masked = self.view.on_masked
 
     def status(self) -> dict:
         """Health JSON (the status queryable calls this on a Zenoh thread: reads only)."""
-        return self.health.status(self.ingest.stats(), self.supervisor.view())
+        s = self.health.status(self.ingest.stats(), self.supervisor.view())
+        s["zenoh"] = {"peers": self._links[0], "subscribers": self._links[1]}
+        s["publishers"] = {"tracks": self.publisher.session is not None,
+                           "cpm": self.cpm is not None, "ros2": False}
+        return s
 
     # ================================================================ frames
     def _on_frame(self, frame: Frame, arrive_ns: int) -> None:
@@ -127,7 +140,7 @@ class Daemon:
         if self.ingest.stale(arrive_ns):
             self.health.dropped(self.supervisor.state)
             return
-        ok = self.supervisor.submit(frame)
+        ok = self.supervisor.submit(frame, self.view is not None and self.view.wants_mask())
         if ok and frame.capture_mono:
             self._capture_mono[frame.seq] = frame.capture_mono
             if len(self._capture_mono) > 64:  # results that never came (worker restarts)
@@ -178,6 +191,8 @@ class Daemon:
         self.health.published(max(lat, 0.0), len(r.batch.objects))
         if self.cpm is not None:
             self.cpm.submit(r.batch)  # after the put; a deque append, the CPM thread does the rest
+        if self.view is not None:
+            self.view.on_batch(r.batch, r.slot)  # after the put; no drawing here
         self._last_publish = time.monotonic()
         if not self.notifier.ready_sent:
             self.notifier.ready(f"publishing on rspu/{self.cfg.site.id}/tracks")
@@ -227,8 +242,23 @@ class Daemon:
             return 2
         if addr:
             log.info("metrics on http://%s:%d/metrics", addr[0], addr[1])
+        # 1b. the live view: an aid, not the product; a port in use leaves it off, tracks go on
+        if self.view is not None:
+            from .view import ViewError
+
+            try:
+                host, port = await self.view.start()
+                scheme = "https" if cfg.view.tls_certificate else "http"
+                log.info("live view on %s://%s:%d/", scheme, host, port)
+            except ViewError as e:
+                log.warning("%s; the live view is off, tracks are published as usual", e)
+                await self.view.stop()
+                self.supervisor.on_masked = None
+                self.view = None
         # 2. Zenoh (client mode: a router not up yet is retried, not fatal)
         if not await self._open_zenoh():
+            if self.view is not None:
+                await self.view.stop()
             self.metrics.close()
             self.supervisor.cleanup()
             return 0 if self._stop.is_set() else 2
@@ -267,6 +297,9 @@ class Daemon:
                 now, worker_ok=self.supervisor.beating(now), source_up=source_up,
                 last_result_age=(now - self._last_publish) if self._last_publish else None)
             if now >= next_refresh:
+                self._links = self.publisher.links()
+                self.metrics.zenoh_peers.set(self._links[0])
+                self.metrics.zenoh_subscribers.set(int(self._links[1]))
                 self.health.refresh(st, self.supervisor.view())
                 next_refresh = now + REFRESH_S
                 self._notify_status(now, source_up)
@@ -325,6 +358,8 @@ class Daemon:
         if self.cpm is not None:
             await bounded(self.cpm.close, 0.5)
         await bounded(self.publisher.close, 0.5)
+        if self.view is not None:
+            await self.view.stop()  # before the ring is freed: no slot is pinned after this
         await self.supervisor.stop()
         self.metrics.close()
         self.notifier.close()

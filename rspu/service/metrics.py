@@ -81,6 +81,21 @@ TABLE: tuple[MetricDef, ...] = (
     MetricDef("cpm_encode", "histogram", "rspu_cpm_encode_seconds",
               "Generation rules + encoding of one CPM event on the CPM thread (off the tracks path)",
               buckets=STAGE_BUCKETS),
+    MetricDef("zenoh_peers", "gauge", "rspu_zenoh_peers",
+              "Zenoh peers and routers the session is connected to"),
+    MetricDef("zenoh_subscribers", "gauge", "rspu_zenoh_subscribers",
+              "1 while at least one subscriber matches rspu/<site>/tracks, else 0"),
+    MetricDef("view_clients", "gauge", "rspu_view_clients",
+              "Open connections to the live view page by kind (stream: MJPEG, websocket)",
+              labels=("kind",)),
+    MetricDef("view_frames_encoded", "counter", "rspu_view_frames_encoded",
+              "Annotated frames the live view encoded (one per frame and overlay set, only while "
+              "a stream is open)"),
+    MetricDef("view_encode", "histogram", "rspu_view_encode_seconds",
+              "Drawing + JPEG encoding of one live-view frame, on the view's thread",
+              buckets=STAGE_BUCKETS),
+    MetricDef("view_clients_dropped", "counter", "rspu_view_clients_dropped",
+              "Live-view clients dropped because their socket took nothing for 3 s"),
 )
 
 
@@ -119,6 +134,8 @@ class Metrics:
             self.frames.labels(outcome=o)
         for s in STAGES:
             self.stage.labels(stage=s)
+        for k in ("stream", "websocket"):
+            self.view_clients.labels(kind=k)
         self.build_info.labels(version=__version__).set(1)
         self.worker_healthy.set(0)
         self._server: ThreadingHTTPServer | None = None

@@ -135,6 +135,18 @@ class TrackPublisher:
         self.published += 1
         return batch.publish_ns, t1 - t0, t2 - t1
 
+    def links(self) -> tuple[int, bool]:
+        """(peers + routers connected, whether a subscriber matches the tracks key); on the
+        loop, once a second: both are quick reads of the session's state."""
+        s, pub = self.session, self._pub
+        if s is None or pub is None:
+            return 0, False
+        try:
+            n = sum(1 for _ in s.info.peers_zid()) + sum(1 for _ in s.info.routers_zid())
+            return n, bool(pub.matching_status.matching)
+        except zenoh.ZError:
+            return 0, False
+
     # -- queryables (Zenoh threads) ------------------------------------------------------------
     def _on_tracks_query(self, query: zenoh.Query) -> None:
         with self._lock:

@@ -28,7 +28,7 @@ from .health import Health, WorkerView
 from .metrics import Metrics
 from .source import Frame
 from .shm import sweep_stale_rings
-from .worker import (Fatal, FrameRing, FromWorker, LearnedState, Ready, Result, Saved,
+from .worker import (Fatal, FrameRing, FromWorker, LearnedState, Masked, Ready, Result, Saved,
                      WorkerProcess, warm_up)
 
 log = logging.getLogger("rspu.daemon")
@@ -63,6 +63,10 @@ class Supervisor:
         self._cfg_bytes = msgspec.msgpack.encode(cfg)
         self.loop: asyncio.AbstractEventLoop | None = None
         self.ring: FrameRing | None = None
+        # the live view's label planes, one per ring slot (only when [view] is enabled)
+        self.masks: FrameRing | None = None
+        self.on_masked: Callable[[int, int], None] | None = None  # (slot, seq), on the loop
+        self._pins: dict[int, int] = {}  # slot -> readers outside the worker (the live view)
         self.worker: WorkerProcess | None = None
         self.state = "starting"  # starting | ready | restarting | unhealthy | stopped
         self.error = ""
@@ -112,16 +116,44 @@ class Supervisor:
         return self._bg_loaded or self._frames >= max(self.cfg.background.bootstrap_frames, 1)
 
     # ------------------------------------------------------------------ frames
-    def submit(self, frame: Frame) -> bool:
-        """Copy the frame into a free ring slot and hand it to the worker."""
+    def submit(self, frame: Frame, want_mask: bool = False) -> bool:
+        """Copy the frame into a free ring slot and hand it to the worker (``want_mask``: the
+        worker also writes the frame's labels to the mask ring after its reply)."""
         assert self.ring is not None and self.worker is not None
-        busy = {self._last_slot} if self._last_slot is not None else set()
+        busy = set(self._pins)
+        if self._last_slot is not None:
+            busy.add(self._last_slot)
         slot = self.ring.write(frame.image, busy)
-        if not self.worker.submit(slot, frame.seq, frame.capture_ns):
+        if not self.worker.submit(slot, frame.seq, frame.capture_ns,
+                                  want_mask and self.masks is not None):
             return False
         self.in_flight = InFlight(slot, frame.seq, frame.capture_ns, time.monotonic(),
                                   time.time_ns())
         return True
+
+    @property
+    def last_slot(self) -> int | None:
+        """The slot of the last result: it holds the frame that batch came from, untouched until
+        the next result (a pin keeps it longer)."""
+        return self._last_slot
+
+    def pin(self, slot: int) -> bool:
+        """Keep ``slot`` (and its mask plane) from being overwritten until :meth:`unpin`, so a
+        reader on another thread can use it in place. False when the ring is too small to spare
+        it (the last result's slot, the pin and the next frame need three slots)."""
+        if self.ring is None or slot not in range(self.ring.slots):
+            return False
+        if slot not in self._pins and len(set(self._pins) | {slot}) + 2 > self.ring.slots:
+            return False
+        self._pins[slot] = self._pins.get(slot, 0) + 1
+        return True
+
+    def unpin(self, slot: int) -> None:
+        n = self._pins.get(slot, 0) - 1
+        if n > 0:
+            self._pins[slot] = n
+        else:
+            self._pins.pop(slot, None)
 
     # ------------------------------------------------------------------ start
     async def start(self) -> bool:
@@ -131,6 +163,8 @@ class Supervisor:
         cam = self.cfg.camera
         sweep_stale_rings()  # rings of a daemon that was SIGKILLed
         self.ring = FrameRing.create(self.cfg.worker.ring_slots, (cam.height, cam.width, 3))
+        if self.cfg.view.enabled:  # pages are committed only once a mask is written
+            self.masks = FrameRing.create(self.cfg.worker.ring_slots, (cam.height, cam.width, 1))
         await self.loop.run_in_executor(None, warm_up)
         task = self.loop.create_task(self._spawn())
         stop = self.loop.create_task(self._stop.wait())
@@ -160,7 +194,8 @@ class Supervisor:
             except RuntimeError:
                 pass
 
-        wp = WorkerProcess(self._cfg_bytes, self.ring, bg, on_message, on_exit, self.learned)
+        wp = WorkerProcess(self._cfg_bytes, self.ring, bg, on_message, on_exit, self.learned,
+                           self.masks)
         self.worker = wp
         self.state = "starting" if self.state != "unhealthy" else "unhealthy"
         self._ready_fut = loop.create_future()
@@ -206,6 +241,9 @@ class Supervisor:
                 log.warning("background save to %s failed: %s; retrying every %.0f s", msg.path,
                             msg.error, self.cfg.worker.background_save_s)
             _resolve(self._saved_fut, msg.ok)
+        elif isinstance(msg, Masked):
+            if self.on_masked is not None:
+                self.on_masked(msg.slot, msg.seq)
         elif isinstance(msg, LearnedState):
             self.learned = msg.data
             if self.on_learned is not None:
@@ -355,6 +393,9 @@ class Supervisor:
         if self.ring is not None:
             self.ring.close(unlink=True)
             self.ring = None
+        if self.masks is not None:
+            self.masks.close(unlink=True)
+            self.masks = None
         self.cleanup()
 
     def cleanup(self) -> None:

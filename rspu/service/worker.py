@@ -41,6 +41,7 @@ class Job(msgspec.Struct, tag="job", array_like=True):
     slot: int
     seq: int
     capture_ns: int
+    want_mask: bool = False  # the live view wants this frame's mask (written after the reply)
 
 
 class Save(msgspec.Struct, tag="save", array_like=True):
@@ -79,6 +80,14 @@ class Fatal(msgspec.Struct, tag="fatal", array_like=True):
     error: str
 
 
+class Masked(msgspec.Struct, tag="masked", array_like=True):
+    """The frame's labels (vehicle 255, shadow 128) are in the mask ring's ``slot`` (the live
+    view asked for them with ``Job.want_mask``); sent after the frame's Result."""
+
+    slot: int
+    seq: int
+
+
 ToWorker = Union[Job, Save, Stop]
 
 
@@ -99,7 +108,7 @@ class LearnedState(msgspec.Struct, tag="learned", array_like=True):
     data: bytes
 
 
-FromWorker = Union[Ready, Result, Saved, Fatal, Beat, LearnedState]
+FromWorker = Union[Ready, Result, Saved, Fatal, Beat, LearnedState, Masked]
 
 
 def _enc_hook(obj: object) -> object:
@@ -186,8 +195,22 @@ def _save_background(img: np.ndarray, path: str) -> None:
     write_image_atomic(path, img, [cv2.IMWRITE_PNG_COMPRESSION, 1], durable=True)
 
 
+def write_labels(dst: np.ndarray, vehicle: np.ndarray, shadow: np.ndarray | None) -> None:
+    """One uint8 plane for the live view: vehicle 255, shadow-like 128 (the shadow mask is at the
+    model's scale: nearest-neighbour up), else 0. cv2 primitives, about 1 ms at 960x960."""
+    h, w = dst.shape[:2]
+    out = dst.reshape(h, w)
+    if shadow is None:
+        np.copyto(out, vehicle.reshape(h, w))
+        return
+    sh = shadow if shadow.shape[:2] == (h, w) else cv2.resize(shadow, (w, h),
+                                                                interpolation=cv2.INTER_NEAREST)
+    cv2.max(vehicle.reshape(h, w), cv2.bitwise_and(sh, 128), dst=out)
+
+
 def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, int, int],
-                background_path: str, conn: Connection, learned: bytes = b"") -> None:
+                background_path: str, conn: Connection, learned: bytes = b"",
+                mask_ring_name: str = "") -> None:
     """Entry point of the spawned worker: build the Pipeline, then serve jobs until Stop/EOF."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C goes to the daemon, which stops us
     t0 = time.perf_counter()
@@ -204,6 +227,8 @@ def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, 
 
         cfg = msgspec.msgpack.decode(cfg_bytes, type=Config)
         ring = FrameRing.attach(ring_name, slots, shape)
+        masks = FrameRing.attach(mask_ring_name, slots, (shape[0], shape[1], 1)) \
+            if mask_ring_name else None
         bg = load_start_background(background_path, (shape[0], shape[1]))
         pipe = Pipeline(cfg, background=bg)
     except Exception as e:  # noqa: BLE001 - report why we cannot start, then exit
@@ -275,6 +300,15 @@ def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, 
                                           time.time_ns(), f"{type(e).__name__}: {e}"))
             with send_lock:
                 conn.send_bytes(data)
+            # the live view's labels: after the reply (never on the latency path), before the
+            # update replaces what classify saw; only for the frames the view asked for
+            if msg.want_mask and masks is not None and res is not None:
+                try:
+                    write_labels(masks.view(msg.slot), res.mask, pipe.bg.shadow_mask)
+                    send(Masked(msg.slot, msg.seq))
+                except Exception as e:  # noqa: BLE001 - the view goes without this mask
+                    print(f"rspu worker: view mask failed: {type(e).__name__}: {e}",
+                          file=sys.stderr)
             # the background update is not needed for this frame's tracks: after the reply
             t_learn = time.perf_counter()
             try:
@@ -317,6 +351,8 @@ def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, 
                     send(Saved(msg.save_path, False, str(e)))
             break
     ring.close(unlink=False)
+    if masks is not None:
+        masks.close(unlink=False)
     conn.close()
 
 
@@ -359,11 +395,13 @@ class WorkerProcess:
 
     def __init__(self, cfg_bytes: bytes, ring: FrameRing, background_path: str,
                  on_message: Callable[[FromWorker], None],
-                 on_exit: Callable[[int | None], None], learned: bytes = b"") -> None:
+                 on_exit: Callable[[int | None], None], learned: bytes = b"",
+                 masks: FrameRing | None = None) -> None:
         self._parent, child = self._ctx.Pipe(duplex=True)
         self.proc = self._ctx.Process(
             target=worker_main, name="rspu-worker", daemon=True,
-            args=(cfg_bytes, ring.name, ring.slots, ring.shape, background_path, child, learned))
+            args=(cfg_bytes, ring.name, ring.slots, ring.shape, background_path, child, learned,
+                  masks.name if masks is not None else ""))
         self._child = child
         self._on_message, self._on_exit = on_message, on_exit
         self._send_lock = threading.Lock()
@@ -410,8 +448,8 @@ class WorkerProcess:
         except (OSError, ValueError, BrokenPipeError):
             return False
 
-    def submit(self, slot: int, seq: int, capture_ns: int) -> bool:
-        return self._send(Job(slot, seq, capture_ns))
+    def submit(self, slot: int, seq: int, capture_ns: int, want_mask: bool = False) -> bool:
+        return self._send(Job(slot, seq, capture_ns, want_mask))
 
     def save(self, path: str) -> bool:
         return self._send(Save(path))

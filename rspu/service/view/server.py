@@ -1,0 +1,457 @@
+"""The live view's web server (aiohttp, on the daemon's own asyncio loop).
+
+Where the pictures come from: the frame a batch was computed from is still in its shared-memory
+ring slot when the batch arrives (the supervisor keeps the last result's slot untouched). The view
+*pins* that slot so no new frame is written there, draws and encodes it on its own thread straight
+from shared memory, and unpins it: no frame is copied between processes, pickled or touched by
+the worker for the view. Masks exist only inside the worker: when a page shows the mask tint, the
+next job asks for it (``Job.want_mask``) and the worker copies its labels into a second ring
+after it has sent the batch (off the latency path), then says so (``Masked``).
+
+The encoder runs only while a video stream is open, at most ``[view] fps``, once per frame per
+distinct set of overlays, whatever the number of viewers. Every client is fed newest-first: a
+slow one skips frames, one whose socket accepts nothing for ``STALL_S`` is dropped, so a stalled
+reader holds at most one frame.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from importlib import resources
+from typing import Protocol
+
+import msgspec
+import numpy as np
+from aiohttp import web
+
+from ...camera import FisheyeCamera
+from ...config import VIEW_LAYERS, Config
+from ...messages import TrackBatch
+from ..metrics import Metrics
+from .auth import Gate, tls_context
+from .draw import Overlay, annotate, build_overlay, encode, lane_arrows
+
+log = logging.getLogger("rspu.view")
+
+STALL_S = 3.0  # a client whose socket took nothing for this long is dropped
+MASK_WAIT_S = 0.3  # how long a frame waits for its mask before it is drawn without
+LANES_CHECK_S = 5.0  # how often the learned lane field is looked for
+BOUNDARY = "rspu-frame"
+
+
+class ViewError(Exception):
+    """The page cannot be served (address in use, unreadable certificate)."""
+
+
+class FrameSource(Protocol):
+    """What the view needs of the supervisor: the ring, the last result's slot, pins."""
+
+    ring: object | None
+    masks: object | None
+    learned: bytes
+
+    @property
+    def last_slot(self) -> int | None: ...
+
+    def pin(self, slot: int) -> bool: ...
+
+    def unpin(self, slot: int) -> None: ...
+
+
+@dataclass
+class Latest:
+    slot: int
+    batch: TrackBatch
+    masked: bool = False
+
+
+class Newest:
+    """The newest value and a way to wait for a newer one (no queue: waiters see only the last)."""
+
+    def __init__(self) -> None:
+        self.id = 0
+        self.value: object = None
+        self._ev = asyncio.Event()
+
+    def put(self, value: object) -> None:
+        self.id += 1
+        self.value = value
+        ev, self._ev = self._ev, asyncio.Event()
+        ev.set()
+
+    async def after(self, seen: int) -> tuple[int, object]:
+        while self.id <= seen:
+            await self._ev.wait()
+        return self.id, self.value
+
+
+def parse_layers(q: str | None, default: list[str]) -> frozenset[str]:
+    if q is None:
+        return frozenset(default)
+    got = frozenset(x for x in q.split(",") if x)
+    bad = sorted(got - set(VIEW_LAYERS))
+    if bad:
+        raise web.HTTPBadRequest(text=f"unknown layer(s) {', '.join(bad)}; known: "
+                                      f"{', '.join(VIEW_LAYERS)}\n")
+    return got
+
+
+class View:
+    def __init__(self, cfg: Config, metrics: Metrics, status: Callable[[], dict],
+                 source: FrameSource) -> None:
+        self.cfg, self.vc = cfg, cfg.view
+        self.metrics, self._status, self.source = metrics, status, source
+        self.cam = FisheyeCamera.from_config(cfg.camera)
+        self.overlay: Overlay | None = None
+        self.gate = Gate(self.vc)
+        self.latest: Latest | None = None
+        self._results = Newest()  # a new batch (or its mask) arrived
+        self._frames: dict[frozenset[str], Newest] = {}  # encoded JPEG per overlay set
+        self._streams: dict[frozenset[str], int] = {}  # open video streams per overlay set
+        self._ws: set[_WsClient] = set()
+        self._wake = asyncio.Event()  # the set of streams changed
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="rspu-view")
+        self._snapshot_lock = asyncio.Lock()
+        self._mask_until = 0.0  # monotonic: ask the worker for masks until then
+        self._next_frame = 0.0  # monotonic: the encoder's next slot at [view] fps
+        self._learned_seen: bytes | None = None
+        self._learned_lanes: list[np.ndarray] = []
+        self._runner: web.AppRunner | None = None
+        self._encoder: asyncio.Task | None = None
+        self._closing = False
+        self._page = resources.files(__package__).joinpath("index.html").read_text("utf-8")
+
+    # ------------------------------------------------------------------ daemon side (loop)
+    def on_batch(self, batch: TrackBatch, slot: int) -> None:
+        """A published batch; its frame is in ``slot``. Cheap: no drawing here."""
+        self.latest = Latest(slot, batch)
+        self._results.put(None)
+        if self._ws:
+            data = msgspec.json.encode(batch).decode()  # once for every page
+            for c in self._ws:
+                c.offer(data)
+
+    def on_masked(self, slot: int, seq: int) -> None:
+        lt = self.latest
+        if lt is not None and lt.slot == slot and lt.batch.seq == seq:
+            lt.masked = True
+            self._results.put(None)
+
+    def wants_mask(self) -> bool:
+        """Should the next frame's job ask the worker for its labels? Only while someone looks at
+        the mask tint, and only around the encoder's next slot."""
+        now = time.monotonic()
+        if now < self._mask_until:
+            return True
+        if not any("mask" in k for k in self._streams):
+            return False
+        return now >= self._next_frame - 1.5 / self.cfg.source.fps
+
+    # ------------------------------------------------------------------ lifecycle
+    async def start(self) -> tuple[str, int]:
+        loop = asyncio.get_running_loop()
+        self.overlay = await loop.run_in_executor(self._pool, build_overlay, self.cfg, self.cam)
+        app = web.Application(middlewares=[self.gate.middleware], client_max_size=4096)
+        app.router.add_get("/", self._index)
+        app.router.add_get("/stream.mjpeg", self._stream)
+        app.router.add_get("/snapshot.png", self._snapshot)
+        app.router.add_get("/ws", self._websocket)
+        app.router.add_get("/health", self._health)
+        host, _, port_s = self.vc.listen.rpartition(":")
+        host = host.strip("[]")
+        try:
+            ssl_ctx = tls_context(self.vc)
+        except (OSError, ValueError) as e:
+            raise ViewError(f"view.tls_certificate: cannot load the TLS files: {e}") from None
+        self._runner = web.AppRunner(app, access_log=None, handle_signals=False,
+                                    shutdown_timeout=0.2)
+        await self._runner.setup()
+        site = web.TCPSite(self._runner, host, int(port_s), ssl_context=ssl_ctx,
+                           reuse_address=True)
+        try:
+            await site.start()
+        except OSError as e:
+            await self._runner.cleanup()
+            self._runner = None
+            raise ViewError(f"view.listen {self.vc.listen}: cannot bind "
+                            f"({e.strerror or e})") from None
+        self._encoder = loop.create_task(self._encode_loop())
+        addr = self._runner.addresses[0]
+        return addr[0], addr[1]
+
+    async def stop(self) -> None:
+        """Before the ring goes: the encoder is done with every pinned slot when this returns."""
+        self._closing = True
+        for nw in self._frames.values():
+            nw.put(None)
+        for c in list(self._ws):
+            c.offer(None)
+        self._results.put(None)
+        self._wake.set()
+        if self._encoder is not None:
+            try:
+                await asyncio.wait_for(self._encoder, 1.0)
+            except (asyncio.TimeoutError, asyncio.CancelledError):
+                pass
+        if self._runner is not None:
+            try:
+                await asyncio.wait_for(self._runner.cleanup(), 1.0)
+            except asyncio.TimeoutError:
+                log.warning("view: clients did not close within 1 s")
+            self._runner = None
+        self._pool.shutdown(wait=False)
+
+    # ------------------------------------------------------------------ encoder
+    async def _encode_loop(self) -> None:
+        seen = 0
+        next_lanes = 0.0
+        while not self._closing:
+            keys = [k for k, n in self._streams.items() if n > 0]
+            if not keys:  # nobody watches: no work at all
+                self._wake.clear()
+                await self._wake.wait()
+                continue
+            now = time.monotonic()
+            if now < self._next_frame:
+                await asyncio.sleep(self._next_frame - now)
+                continue
+            seen, _ = await self._results.after(seen)
+            lt = self.latest
+            if lt is None or self._closing:
+                continue
+            if any("mask" in k for k in keys) and not lt.masked:
+                lt = await self._wait_mask(lt)
+            if now >= next_lanes:
+                next_lanes = now + LANES_CHECK_S
+                await self._refresh_lanes()
+            self._next_frame = time.monotonic() + 1.0 / self.vc.fps
+            out = await self._render(lt, keys, "jpeg")
+            if out is None:
+                continue
+            for k, data in out.items():
+                self._frames.setdefault(k, Newest()).put(data)
+
+    async def _wait_mask(self, lt: Latest) -> Latest:
+        end = time.monotonic() + MASK_WAIT_S
+        seen = self._results.id
+        while not lt.masked and time.monotonic() < end:
+            try:
+                seen, _ = await asyncio.wait_for(self._results.after(seen),
+                                                 end - time.monotonic())
+            except asyncio.TimeoutError:
+                break
+            if self.latest is not None and self.latest.masked:
+                return self.latest
+        return lt
+
+    async def _render(self, lt: Latest, keys: list[frozenset[str]], fmt: str
+                      ) -> dict[frozenset[str], bytes] | None:
+        """Pin the batch's slot, draw + encode on the view's thread, unpin."""
+        src = self.source
+        ring, masks = src.ring, src.masks
+        if ring is None or src.last_slot != lt.slot:
+            return None  # the slot no longer holds this batch's frame (worker restarted)
+        pinned = src.pin(lt.slot)
+        frame = ring.view(lt.slot)  # type: ignore[attr-defined]
+        labels = masks.view(lt.slot) if masks is not None and lt.masked else None  # type: ignore
+        if not pinned:  # a ring too small to spare a slot: copy (the only copy on the loop)
+            frame = frame.copy()
+            labels = None if labels is None else labels.copy()
+        t0 = time.perf_counter()
+        try:
+            out = await asyncio.get_running_loop().run_in_executor(
+                self._pool, self._draw, frame, labels, lt.batch, keys, fmt)
+        finally:
+            if pinned:
+                src.unpin(lt.slot)
+        if fmt == "jpeg":
+            self.metrics.view_frames_encoded.inc(len(keys))
+            self.metrics.view_encode.observe((time.perf_counter() - t0) / max(len(keys), 1))
+        return out
+
+    def _draw(self, frame, labels, batch, keys, fmt):  # view thread
+        assert self.overlay is not None
+        return {k: encode(annotate(frame, labels, batch, self.cam, self.overlay, k,
+                                   self._learned_lanes), fmt, self.vc.jpeg_quality)
+                for k in keys}
+
+    async def _refresh_lanes(self) -> None:
+        data = getattr(self.source, "learned", b"")
+        if not data or data is self._learned_seen:
+            return
+        self._learned_seen = data
+        try:
+            self._learned_lanes = await asyncio.get_running_loop().run_in_executor(
+                self._pool, _lanes_from_learned, data, self.cfg, self.cam)
+        except Exception as e:  # noqa: BLE001 - the configured lanes are still drawn
+            log.debug("view: learned lane field not usable: %s", e)
+
+    # ------------------------------------------------------------------ handlers
+    async def _index(self, request: web.Request) -> web.Response:
+        ov = self.overlay
+        site = {"site": self.cfg.site.id, "fps": self.vc.fps, "trail_s": self.vc.trail_s,
+                "layers": list(VIEW_LAYERS), "default_layers": list(self.vc.layers),
+                "range_m": ov.range_m if ov else 60.0, "roi_enu": ov.roi_enu if ov else [],
+                "lanes_enu": ov.lanes_enu if ov else [],
+                "pole_enu": [float(v) for v in self.cam.pole_foot[:2]],
+                "width": self.cfg.camera.width, "height": self.cfg.camera.height}
+        body = self._page.replace("{{SITE_JSON}}", json.dumps(site).replace("</", "<\\/"))
+        return web.Response(text=body, content_type="text/html",
+                            headers={"Cache-Control": "no-store",
+                                     "Content-Security-Policy": _CSP,
+                                     "X-Content-Type-Options": "nosniff",
+                                     "Referrer-Policy": "no-referrer"})
+
+    async def _stream(self, request: web.Request) -> web.StreamResponse:
+        key = parse_layers(request.query.get("layers"), self.vc.layers)
+        resp = web.StreamResponse(headers={
+            "Content-Type": f"multipart/x-mixed-replace; boundary={BOUNDARY}",
+            "Cache-Control": "no-store", "X-Content-Type-Options": "nosniff"})
+        await resp.prepare(request)
+        nw = self._frames.setdefault(key, Newest())
+        self._streams[key] = self._streams.get(key, 0) + 1
+        self._count_clients()
+        self._wake.set()
+        seen = nw.id if nw.value is None else nw.id - 1  # the current frame at once
+        try:
+            while not self._closing:
+                seen, data = await nw.after(seen)
+                if data is None:
+                    continue
+                part = (f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: "
+                        f"{len(data)}\r\n\r\n").encode() + data + b"\r\n"  # type: ignore
+                if not await _write_or_drop(request, resp.write(part), self.metrics, "stream"):
+                    break
+        except (ConnectionError, asyncio.CancelledError):
+            pass
+        finally:
+            self._streams[key] -= 1
+            if not self._streams[key]:
+                del self._streams[key]
+            self._count_clients()
+        return resp
+
+    async def _snapshot(self, request: web.Request) -> web.Response:
+        key = parse_layers(request.query.get("layers"), self.vc.layers)
+        async with self._snapshot_lock:  # one PNG at a time, whoever asks
+            lt = self.latest
+            if "mask" in key:
+                self._mask_until = time.monotonic() + 2 * MASK_WAIT_S + 2.0 / self.cfg.source.fps
+                seen = self._results.id
+                end = time.monotonic() + 2.0
+                while time.monotonic() < end and not (self.latest and self.latest.masked):
+                    try:
+                        seen, _ = await asyncio.wait_for(self._results.after(seen),
+                                                         end - time.monotonic())
+                    except asyncio.TimeoutError:
+                        break
+                lt = self.latest
+            out = await self._render(lt, [key], "png") if lt is not None else None
+        if out is None:
+            raise web.HTTPServiceUnavailable(text="no frame processed yet\n")
+        assert lt is not None
+        name = f"rspu-{self.cfg.site.id}-{lt.batch.seq}.png"
+        return web.Response(body=out[key], content_type="image/png", headers={
+            "Content-Disposition": f'attachment; filename="{name}"', "Cache-Control": "no-store"})
+
+    async def _websocket(self, request: web.Request) -> web.WebSocketResponse:
+        ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=1024)
+        await ws.prepare(request)
+        c = _WsClient()
+        if self.latest is not None:
+            c.offer(msgspec.json.encode(self.latest.batch).decode())
+        self._ws.add(c)
+        self._count_clients()
+        sender = asyncio.get_running_loop().create_task(c.send_loop(request, ws, self.metrics))
+        try:
+            async for _ in ws:  # read-only: what a page sends is ignored
+                pass
+        finally:
+            self._ws.discard(c)
+            self._count_clients()
+            sender.cancel()
+        return ws
+
+    async def _health(self, request: web.Request) -> web.Response:
+        s = self._status()
+        lt = self.latest
+        s["frame_age_s"] = None if lt is None else round(
+            max(time.time_ns() - lt.batch.capture_ns, 0) / 1e9, 3)
+        s["view"] = {"streams": sum(self._streams.values()), "websockets": len(self._ws),
+                     "fps": self.vc.fps}
+        return web.json_response(s, headers={"Cache-Control": "no-store"})
+
+    def _count_clients(self) -> None:
+        self.metrics.view_clients.labels(kind="stream").set(sum(self._streams.values()))
+        self.metrics.view_clients.labels(kind="websocket").set(len(self._ws))
+
+
+class _WsClient:
+    """One page's WebSocket: the newest batch waits to be sent, older ones are replaced."""
+
+    def __init__(self) -> None:
+        self.pending: str | None = None
+        self.closed = False
+        self.ev = asyncio.Event()
+
+    def offer(self, data: str | None) -> None:
+        if data is None:
+            self.closed = True
+        self.pending = data
+        self.ev.set()
+
+    async def send_loop(self, request: web.Request, ws: web.WebSocketResponse,
+                        metrics: Metrics) -> None:
+        try:
+            while True:
+                await self.ev.wait()
+                self.ev.clear()
+                data, self.pending = self.pending, None
+                if self.closed:
+                    await ws.close()
+                    return
+                if data is not None and not await _write_or_drop(
+                        request, ws.send_str(data), metrics, "websocket"):
+                    return
+        except (ConnectionError, RuntimeError):
+            pass
+
+
+async def _write_or_drop(request: web.Request, write, metrics: Metrics, kind: str) -> bool:
+    """Write, or drop a client that took nothing for STALL_S (its socket buffer is full)."""
+    try:
+        await asyncio.wait_for(write, STALL_S)
+        return True
+    except asyncio.TimeoutError:
+        metrics.view_clients_dropped.inc()
+        log.info("view: %s client %s dropped (took nothing for %.0f s)", kind, request.remote,
+                 STALL_S)
+        if request.transport is not None:
+            request.transport.abort()
+        return False
+
+
+def _lanes_from_learned(data: bytes, cfg: Config, cam: FisheyeCamera) -> list[np.ndarray]:
+    """The learned lane field in the worker's learned state (the scene interpreter's
+    ``{"lanes": ...}``, at the top or under ``interpret``), as pixel segments."""
+    from ...interpret.lanes import LaneField
+    from ...io.state import decode_value
+
+    st = decode_value(data)
+    for cand in (st, st.get("interpret") if isinstance(st, dict) else None):
+        if isinstance(cand, dict) and isinstance(cand.get("lanes"), dict):
+            lf = LaneField(cam.pole_foot, cfg.interpret.range_m)
+            if lf.load_state(cand["lanes"]):
+                return lane_arrows(lf, cam)
+    return []
+
+
+_CSP = ("default-src 'none'; img-src 'self' blob: data:; connect-src 'self'; "
+        "style-src 'unsafe-inline'; script-src 'unsafe-inline'; base-uri 'none'; "
+        "form-action 'none'; frame-ancestors 'none'")
