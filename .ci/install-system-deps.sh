@@ -5,7 +5,8 @@
 #  - ffmpeg (libx264) to make H.264 test clips like real cameras send,
 #  - prometheus (Debian package) for the metrics scrape test,
 #  - systemd (systemd-analyze verify), iproute2 (network namespaces), openssl (test
-#    certificates), faketime (wall-clock jump test).
+#    certificates), faketime (wall-clock jump test),
+#  - chromium (headless) for the live view's browser test (driven over DevTools, no npm).
 # Idempotent and quiet: does nothing when every package is already installed.
 set -euo pipefail
 export DEBIAN_FRONTEND=noninteractive
@@ -24,6 +25,7 @@ PKGS=(
   iproute2
   openssl
   faketime
+  chromium
 )
 
 missing=()

@@ -2,9 +2,12 @@
 # Make a private CA and the certificates of a site network (Zenoh TLS with mutual auth).
 #   deploy/zenoh/make-certs.sh OUTDIR [ROUTER_HOST ...]
 # Writes OUTDIR/ca.pem (+ ca.key: keep it offline), router.{pem,key}, unit.{pem,key},
-# vehicle.{pem,key}. The common names are what deploy/zenoh/router.json5's access control
-# matches: CN=rspu-unit may publish on rspu/**, CN=rspu-vehicle may only subscribe and query.
-# ROUTER_HOST: names/addresses the router is reached by (SAN; default localhost 127.0.0.1).
+# vehicle.{pem,key}, viewer.{pem,key}. The common names are what deploy/zenoh/router.json5's
+# access control matches: CN=rspu-unit may publish on rspu/**, CN=rspu-vehicle may only
+# subscribe and query; CN=rspu-viewer opens a unit's live view page ([view] tls_client_names),
+# which serves HTTPS with view.{pem,key} (same SAN as the router: list the units' names too).
+# ROUTER_HOST: names/addresses the router (and a unit's live view) is reached by (SAN; default
+# localhost 127.0.0.1).
 set -eu
 out=${1:?usage: make-certs.sh OUTDIR [ROUTER_HOST ...]}
 shift
@@ -33,5 +36,7 @@ leaf() {  # name CN extendedKeyUsage
 leaf router rspu-router serverAuth,clientAuth "$san"
 leaf unit rspu-unit clientAuth "DNS:rspu-unit"
 leaf vehicle rspu-vehicle clientAuth "DNS:rspu-vehicle"
-chmod 0644 ca.pem router.pem unit.pem vehicle.pem
-echo "certificates in $out: ca.pem router.pem unit.pem vehicle.pem (+ keys)"
+leaf viewer rspu-viewer clientAuth "DNS:rspu-viewer"
+leaf view rspu-view serverAuth "$san"
+chmod 0644 ca.pem router.pem unit.pem vehicle.pem viewer.pem view.pem
+echo "certificates in $out: ca.pem router.pem unit.pem vehicle.pem viewer.pem view.pem (+ keys)"

@@ -34,6 +34,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seconds", type=float, default=30.0, help="how long to measure")
     p.add_argument("--skip", type=int, default=0,
                    help="ignore batches with seq below this (default: bootstrap + 10 frames)")
+    p.add_argument("--viewers", type=int, default=0, metavar="N",
+                   help="N live-view page clients (MJPEG stream + batches WebSocket + health) "
+                        "watch the daemon while it is measured")
     p.add_argument("--json", help="write the numbers here")
 
 
@@ -64,14 +67,17 @@ def _scrape(port: int) -> dict[str, float]:
     return out
 
 
-def measure(video: Path, cfg: config_mod.Config, seconds: float, skip: int, workdir: Path) -> dict:
+def measure(video: Path, cfg: config_mod.Config, seconds: float, skip: int, workdir: Path,
+            viewers: int = 0) -> dict:
     """Run the daemon on ``video`` for ``seconds`` and return the subscriber's numbers."""
     import zenoh
 
     from ..messages import TrackBatch
     from .progress import Progress
 
-    zp, sp, mp = _free_port(), _free_port(), _free_port()
+    from ..service.view.load import Viewers
+
+    zp, sp, mp, vp = _free_port(), _free_port(), _free_port(), _free_port()
     run = config_mod.with_overrides(cfg, {
         "source": {"url": str(video), "realtime": True, "loop": True},
         # the subscriber listens, the daemon connects to it: nothing is published before the
@@ -80,6 +86,8 @@ def measure(video: Path, cfg: config_mod.Config, seconds: float, skip: int, work
                   "connect": [f"tcp/127.0.0.1:{sp}"], "multicast_scouting": False,
                   "config_file": ""},
         "metrics": {"listen": f"127.0.0.1:{mp}"},
+        "view": {"enabled": True, "listen": f"127.0.0.1:{vp}", "token": "",
+                 "tls_certificate": "", "tls_private_key": "", "tls_client_ca": ""},
         "background": {"save_path": ""},
         "output": {"preview_path": ""},
     })
@@ -100,6 +108,7 @@ def measure(video: Path, cfg: config_mod.Config, seconds: float, skip: int, work
                 time.sleep(0.1)
             if not got:
                 raise SystemExit(f"rspu latency: no batch arrived; daemon log: {log_path}")
+            watchers = Viewers(f"http://127.0.0.1:{vp}", viewers).start()
             prog = Progress(int(seconds * cfg.source.fps), "latency")
             t0, n0 = time.monotonic(), len(got)
             while time.monotonic() - t0 < seconds and proc.poll() is None:
@@ -107,6 +116,7 @@ def measure(video: Path, cfg: config_mod.Config, seconds: float, skip: int, work
                 prog.update(len(got) - n0 - prog.n)
             prog.close()
             metrics = _scrape(mp)
+            watchers.stop()
             scraped_ns = time.time_ns()
             time.sleep(0.5)  # batches published before the scrape are still on their way
         finally:
@@ -139,6 +149,11 @@ def measure(video: Path, cfg: config_mod.Config, seconds: float, skip: int, work
         "exporter_mean_ms": metrics.get("rspu_frame_latency_seconds_sum", 0.0) / max(n_pub, 1) * 1e3,
         "subscriber_mean_all_ms": float(np.mean([(t - b.capture_ns) / 1e6 for t, b in batches])),
         "stage_mean_ms": stages,
+        "viewers": viewers, "viewer_frames": watchers.frames, "viewer_batches": watchers.batches,
+        "viewer_errors": watchers.errors[:5],
+        "view_frames_encoded": metrics.get("rspu_view_frames_encoded_total", 0.0),
+        "view_encode_mean_ms": metrics.get("rspu_view_encode_seconds_sum", 0.0)
+        / max(metrics.get("rspu_view_encode_seconds_count", 0.0), 1) * 1e3,
     }
 
 
@@ -158,7 +173,7 @@ def main(args: argparse.Namespace) -> int:
     cfg = config_mod.load(cfg_path)
     skip = args.skip or (cfg.background.bootstrap_frames + 10)
     with tempfile.TemporaryDirectory(prefix="rspu-latency-") as tmp:
-        r = measure(video, cfg, args.seconds, skip, Path(tmp))
+        r = measure(video, cfg, args.seconds, skip, Path(tmp), args.viewers)
     L = r["latency_ms"]
     print(f"{r['width']}x{r['height']} at {r['fps']:g} FPS, {r['steady_batches']} batches after "
           f"frame {skip}: capture->receive p50 {L['p50']:.1f} ms, p90 {L['p90']:.1f} ms, "
@@ -169,6 +184,11 @@ def main(args: argparse.Namespace) -> int:
           f"subscriber (capture->receive) {r['subscriber_mean_all_ms']:.1f} ms")
     print("worker/daemon stage means (ms): " + ", ".join(f"{k} {v:.2f}" for k, v in
                                                           r["stage_mean_ms"].items()))
+    if args.viewers:
+        print(f"{args.viewers} live-view viewers: video frames received {r['viewer_frames']}, "
+              f"batches {r['viewer_batches']}; frames encoded {r['view_frames_encoded']:.0f} "
+              f"(mean {r['view_encode_mean_ms']:.1f} ms each, on the view's thread)"
+              + (f"; errors: {r['viewer_errors']}" if r["viewer_errors"] else ""))
     if args.json:
         Path(args.json).write_text(json.dumps(r, indent=2))
     return 0

@@ -17,13 +17,13 @@ from ...camera import FisheyeCamera
 from ...config import Config
 from ...messages import TrackBatch
 from ...roi import build_roi
-from ..preview import _footprint, _label
+from ..preview import _label
 
 GRID_M = 10.0  # calibration grid spacing on the road
 VEHICLE = (0, 255, 255)
 STOPPED = (0, 0, 255)
-TINT_VEHICLE = np.array((0, 200, 0), np.float32)  # BGR
-TINT_SHADOW = np.array((200, 60, 0), np.float32)
+TINT_VEHICLE = np.array((0, 200, 0), np.uint8)  # BGR
+TINT_SHADOW = np.array((200, 60, 0), np.uint8)
 ROI_COLOUR = (255, 160, 0)
 GRID_COLOUR = (200, 200, 200)
 LANE_COLOUR = (255, 0, 255)
@@ -132,58 +132,106 @@ def lane_arrows(lanes, cam: FisheyeCamera, step: int = 2) -> list[np.ndarray]:
     return out
 
 
-def _tint(img: np.ndarray, sel: np.ndarray, colour: np.ndarray) -> None:
-    if sel.any():
-        img[sel] = (0.45 * img[sel] + 0.55 * colour).astype(np.uint8)
-
-
-def annotate(frame: np.ndarray, labels: np.ndarray | None, batch: TrackBatch,
-             cam: FisheyeCamera, ov: Overlay, layers: frozenset[str],
-             learned_lanes: list[np.ndarray] | None = None) -> np.ndarray:
-    """A new image: ``frame`` (never written: it is the shared-memory slot) with ``layers``."""
-    img = frame.copy()
-    if "mask" in layers and labels is not None:
-        lab = labels.reshape(labels.shape[0], labels.shape[1])
-        _tint(img, lab == 255, TINT_VEHICLE)
-        _tint(img, lab == 128, TINT_SHADOW)
-    if "grid" in layers:
-        cv2.polylines(img, ov.grid_px, False, GRID_COLOUR, 1, cv2.LINE_AA)
-        for text, org in ov.grid_labels:
-            _label(img, text, org, GRID_COLOUR, 0.35)
-    if "roi" in layers:
-        cv2.polylines(img, ov.roi_px, True, ROI_COLOUR, 2, cv2.LINE_AA)
-    if "lanes" in layers:
-        lanes = ov.lanes_px + (learned_lanes or [])
-        if lanes:
-            cv2.polylines(img, lanes, False, LANE_COLOUR, 1, cv2.LINE_AA)
-    if "tracks" in layers:
-        for o in batch.objects:
-            _track(img, o, cam)
-    cv2.drawMarker(img, ov.pole_px, (255, 0, 255), cv2.MARKER_CROSS, 14, 2)
-    _label(img, f"{batch.site}  frame {batch.seq}  {len(batch.objects)} vehicles", (10, 24),
-           (255, 255, 255), 0.6)
-    return img
-
-
-def _track(img: np.ndarray, o, cam: FisheyeCamera) -> None:
-    """Footprint (bent by the lens like the road), heading arrow, id and speed."""
-    uv = cam.world_to_pixel(_footprint(o))
-    if not np.isfinite(uv).all():
+def _tint(img: np.ndarray, labels: np.ndarray, value: int, colour: np.ndarray) -> None:
+    """Blend ``colour`` into the pixels labelled ``value``, inside their bounding box only."""
+    sel = cv2.compare(labels, value, cv2.CMP_EQ)
+    x, y, w, h = cv2.boundingRect(sel)
+    if w == 0 or h == 0:
         return
-    col = STOPPED if o.stopped else VEHICLE
-    cv2.polylines(img, [np.round(uv).astype(np.int32)], True, col, 2, cv2.LINE_AA)
-    if not o.stopped:
-        h = math.radians(o.heading_deg)
-        reach = max(o.length_m, 0.5) / 2 + 2.0
-        ends = cam.world_to_pixel(np.array([[o.x_m, o.y_m, 0.0],
-                                            [o.x_m + reach * math.sin(h),
-                                             o.y_m + reach * math.cos(h), 0.0]]))
-        if np.isfinite(ends).all():
-            a, b = (tuple(int(v) for v in p) for p in np.round(ends))
-            cv2.arrowedLine(img, a, b, col, 2, cv2.LINE_AA, tipLength=0.35)
-    x, y, _, _ = o.bbox_px
-    text = f"#{o.track_id} {o.speed_mps * 3.6:.0f} km/h {o.heading_deg:.0f}deg"
-    _label(img, text + (" STOP" if o.stopped else ""), (int(x), max(int(y) - 4, 12)), col)
+    roi, m = img[y:y + h, x:x + w], sel[y:y + h, x:x + w]
+    solid = np.empty_like(roi)
+    solid[:] = colour
+    cv2.copyTo(cv2.addWeighted(roi, 0.45, solid, 0.55, 0.0), m, roi)
+
+
+STATIC = ("grid", "roi", "lanes")
+
+
+class Painter:
+    """Draws frames for one camera. The static overlays of each combination are rendered once
+    into an image and a mask (composited with one ``cv2.copyTo``, ~1 ms); the tracks are
+    projected through the lens in one call for all of them."""
+
+    def __init__(self, cam: FisheyeCamera, ov: Overlay) -> None:
+        self.cam, self.ov = cam, ov
+        self._static: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        self.learned_lanes: list[np.ndarray] = []
+
+    def set_learned_lanes(self, lanes: list[np.ndarray]) -> None:
+        self.learned_lanes = lanes
+        self._static.clear()
+
+    def _static_layer(self, layers: frozenset[str]) -> tuple[np.ndarray, np.ndarray] | None:
+        key = tuple(k for k in STATIC if k in layers)
+        if not key:
+            return None
+        if key not in self._static:
+            ov = self.ov
+            img = np.zeros((self.cam.height, self.cam.width, 3), np.uint8)
+            if "grid" in key:
+                cv2.polylines(img, ov.grid_px, False, GRID_COLOUR, 1, cv2.LINE_AA)
+                for text, org in ov.grid_labels:
+                    _label(img, text, org, GRID_COLOUR, 0.35)
+            if "roi" in key:
+                cv2.polylines(img, ov.roi_px, True, ROI_COLOUR, 2, cv2.LINE_AA)
+            if "lanes" in key and (ov.lanes_px or self.learned_lanes):
+                cv2.polylines(img, ov.lanes_px + self.learned_lanes, False, LANE_COLOUR, 1,
+                              cv2.LINE_AA)
+            mask = np.where((img > 0).any(axis=2), 255, 0).astype(np.uint8)
+            self._static[key] = (img, mask)
+        return self._static[key]
+
+    def annotate(self, frame: np.ndarray, labels: np.ndarray | None, batch: TrackBatch,
+                 layers: frozenset[str]) -> np.ndarray:
+        """A new image: ``frame`` (never written: it is the shared-memory slot) with ``layers``."""
+        img = frame.copy()
+        if "mask" in layers and labels is not None:
+            lab = labels.reshape(labels.shape[0], labels.shape[1])
+            _tint(img, lab, 255, TINT_VEHICLE)
+            _tint(img, lab, 128, TINT_SHADOW)
+        st = self._static_layer(layers)
+        if st is not None:
+            cv2.copyTo(st[0], st[1], img)
+        if "tracks" in layers and batch.objects:
+            self._tracks(img, batch.objects)
+        cv2.drawMarker(img, self.ov.pole_px, (255, 0, 255), cv2.MARKER_CROSS, 14, 2)
+        _label(img, f"{batch.site}  frame {batch.seq}  {len(batch.objects)} vehicles", (10, 24),
+               (255, 255, 255), 0.6)
+        return img
+
+    def _tracks(self, img: np.ndarray, objs: list) -> None:
+        """Footprints (bent by the lens like the road), heading arrows, ids and speeds."""
+        n, k = len(objs), 6  # k points per footprint side
+        a = np.array([(o.x_m, o.y_m, math.radians(o.heading_deg), max(o.length_m, 0.5),
+                       max(o.width_m, 0.5), max(o.length_m, 0.5) / 2 + 2.0) for o in objs])
+        u = np.stack([np.sin(a[:, 2]), np.cos(a[:, 2])], axis=1)  # along the heading
+        v = np.stack([u[:, 1], -u[:, 0]], axis=1)
+        c = a[:, :2]
+        sgn = np.array([(1, 1), (1, -1), (-1, -1), (-1, 1)], np.float64)
+        corners = (c[:, None, :] + sgn[None, :, 0:1] * (a[:, None, 3:4] / 2) * u[:, None, :]
+                   + sgn[None, :, 1:2] * (a[:, None, 4:5] / 2) * v[:, None, :])  # (n, 4, 2)
+        t = np.arange(k)[:, None] / k
+        nxt = np.roll(corners, -1, axis=1)
+        ring = (corners[:, :, None, :] + (nxt - corners)[:, :, None, :] * t).reshape(n, 4 * k, 2)
+        tips = c + a[:, 5:6] * u
+        pts = np.concatenate([ring.reshape(-1, 2), c, tips])
+        uv = self.cam.world_to_pixel(np.column_stack([pts, np.zeros(len(pts))]))
+        rings = uv[:n * 4 * k].reshape(n, 4 * k, 2)
+        cen, tip = uv[n * 4 * k:n * 4 * k + n], uv[n * 4 * k + n:]
+        scale = 0.5 if img.shape[1] >= 640 else 0.4
+        for i, o in enumerate(objs):
+            if not np.isfinite(rings[i]).all():
+                continue
+            col = STOPPED if o.stopped else VEHICLE
+            cv2.polylines(img, [np.round(rings[i]).astype(np.int32)], True, col, 2, cv2.LINE_AA)
+            if not o.stopped and np.isfinite(cen[i]).all() and np.isfinite(tip[i]).all():
+                cv2.arrowedLine(img, (int(cen[i][0]), int(cen[i][1])),
+                                (int(tip[i][0]), int(tip[i][1])), col, 2, cv2.LINE_AA,
+                                tipLength=0.35)
+            x, y, _, _ = o.bbox_px
+            text = f"#{o.track_id} {o.speed_mps * 3.6:.0f} km/h {o.heading_deg:.0f}deg"
+            _label(img, text + (" STOP" if o.stopped else ""), (int(x), max(int(y) - 4, 12)),
+                   col, scale)
 
 
 def encode(img: np.ndarray, fmt: str, quality: int = 80) -> bytes:

@@ -19,6 +19,9 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import os
+import socket
+import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -35,11 +38,14 @@ from ...config import VIEW_LAYERS, Config
 from ...messages import TrackBatch
 from ..metrics import Metrics
 from .auth import Gate, tls_context
-from .draw import Overlay, annotate, build_overlay, encode, lane_arrows
+from .draw import Overlay, Painter, build_overlay, encode, lane_arrows
 
 log = logging.getLogger("rspu.view")
 
 STALL_S = 3.0  # a client whose socket took nothing for this long is dropped
+# the kernel's send buffer per client: fixed (no autotuning to megabytes), so a reader that
+# stops shows up as a write that does not finish within STALL_S, not as buffered video
+SNDBUF = 256 * 1024
 MASK_WAIT_S = 0.3  # how long a frame waits for its mask before it is drawn without
 LANES_CHECK_S = 5.0  # how often the learned lane field is looked for
 BOUNDARY = "rspu-frame"
@@ -121,7 +127,7 @@ class View:
         self._mask_until = 0.0  # monotonic: ask the worker for masks until then
         self._next_frame = 0.0  # monotonic: the encoder's next slot at [view] fps
         self._learned_seen: bytes | None = None
-        self._learned_lanes: list[np.ndarray] = []
+        self.painter: Painter | None = None
         self._runner: web.AppRunner | None = None
         self._encoder: asyncio.Task | None = None
         self._closing = False
@@ -157,6 +163,9 @@ class View:
     async def start(self) -> tuple[str, int]:
         loop = asyncio.get_running_loop()
         self.overlay = await loop.run_in_executor(self._pool, build_overlay, self.cfg, self.cam)
+        self.painter = Painter(self.cam, self.overlay)
+        # the view's thread yields to the loop and the worker when the CPU is short
+        await loop.run_in_executor(self._pool, _lower_priority)
         app = web.Application(middlewares=[self.gate.middleware], client_max_size=4096)
         app.router.add_get("/", self._index)
         app.router.add_get("/stream.mjpeg", self._stream)
@@ -276,10 +285,9 @@ class View:
         return out
 
     def _draw(self, frame, labels, batch, keys, fmt):  # view thread
-        assert self.overlay is not None
-        return {k: encode(annotate(frame, labels, batch, self.cam, self.overlay, k,
-                                   self._learned_lanes), fmt, self.vc.jpeg_quality)
-                for k in keys}
+        assert self.painter is not None
+        return {k: encode(self.painter.annotate(frame, labels, batch, k), fmt,
+                          self.vc.jpeg_quality) for k in keys}
 
     async def _refresh_lanes(self) -> None:
         data = getattr(self.source, "learned", b"")
@@ -287,10 +295,13 @@ class View:
             return
         self._learned_seen = data
         try:
-            self._learned_lanes = await asyncio.get_running_loop().run_in_executor(
-                self._pool, _lanes_from_learned, data, self.cfg, self.cam)
+            await asyncio.get_running_loop().run_in_executor(self._pool, self._load_lanes, data)
         except Exception as e:  # noqa: BLE001 - the configured lanes are still drawn
             log.debug("view: learned lane field not usable: %s", e)
+
+    def _load_lanes(self, data: bytes) -> None:  # view thread: the painter is not drawing now
+        assert self.painter is not None
+        self.painter.set_learned_lanes(_lanes_from_learned(data, self.cfg, self.cam))
 
     # ------------------------------------------------------------------ handlers
     async def _index(self, request: web.Request) -> web.Response:
@@ -313,6 +324,7 @@ class View:
         resp = web.StreamResponse(headers={
             "Content-Type": f"multipart/x-mixed-replace; boundary={BOUNDARY}",
             "Cache-Control": "no-store", "X-Content-Type-Options": "nosniff"})
+        _bound_send_buffer(request)
         await resp.prepare(request)
         nw = self._frames.setdefault(key, Newest())
         self._streams[key] = self._streams.get(key, 0) + 1
@@ -362,6 +374,7 @@ class View:
 
     async def _websocket(self, request: web.Request) -> web.WebSocketResponse:
         ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=1024)
+        _bound_send_buffer(request)
         await ws.prepare(request)
         c = _WsClient()
         if self.latest is not None:
@@ -420,6 +433,24 @@ class _WsClient:
                         request, ws.send_str(data), metrics, "websocket"):
                     return
         except (ConnectionError, RuntimeError):
+            pass
+
+
+def _lower_priority() -> None:
+    """nice +10 for this thread only (Linux: a thread id is a process id to setpriority)."""
+    try:
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, min(os.getpriority(os.PRIO_PROCESS, tid) + 10, 19))
+    except (OSError, AttributeError):
+        pass
+
+
+def _bound_send_buffer(request: web.Request) -> None:
+    sock = request.transport.get_extra_info("socket") if request.transport else None
+    if sock is not None:
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SNDBUF)
+        except OSError:
             pass
 
 
