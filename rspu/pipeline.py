@@ -21,13 +21,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .camera import FisheyeCamera
 from .config import Config
-from .geo import LocalFrame
+from .geometry.camera import FisheyeCamera
+from .geometry.geo import LocalFrame
+from .geometry.roi import build_roi
 from .interpret.interpreter import Interpreter
 from .messages import TrackBatch, TrackObject
 from .objects import Blob, Detection, Track
-from .roi import build_roi
 from .track.tracker import Tracker
 from .track.travel import TravelLog
 from .vision.background import make_background
@@ -70,7 +70,7 @@ class Pipeline:
         self.detector = BlobDetector(cfg.detection, self.cam.pixel_area_map, self.roi)
         self.localiser = Localiser(cfg.localisation, self.cam)
         self.tracker = Tracker(cfg.tracking)
-        self.interp = Interpreter(cfg, self.cam) if cfg.interpret.enabled else None
+        self.interp = Interpreter(cfg.interpret, cfg.detection, self.cam) if cfg.interpret.enabled else None
         self.travel = TravelLog(cfg.background.hold)
         self._hold: np.ndarray | None = None
         self._shape = shape

@@ -13,7 +13,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def test_eval_plot_without_matplotlib_exits_2_with_the_install_hint(monkeypatch, capsys, tmp_path):
-    from rspu import evaluate
+    from rspu.cmd import eval as evaluate
 
     monkeypatch.setitem(sys.modules, "matplotlib", None)  # as after a plain `pip install .`
     called = []
@@ -36,7 +36,7 @@ def test_demo_help_documents_every_option_with_defaults():
 
 
 def test_preview_labels_drawn_once_and_a_legend():
-    from rspu.camera import FisheyeCamera
+    from rspu.geometry.camera import FisheyeCamera
     from rspu.messages import TrackBatch
     from rspu.service.preview import annotate
 

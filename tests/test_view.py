@@ -320,7 +320,7 @@ def test_tls_client_certificates(tmp_path, certs):
 # ----------------------------------------------------------------------------- the real browser
 @pytest.fixture(scope="module")
 def demo_scene(tmp_path_factory):
-    from rspu.cmd import scenes
+    from rspu.sim import cache as scenes
 
     root = tmp_path_factory.mktemp("scenes")
     return root, scenes.scene("default", 12.0, 7, prefix="demo", root=root)

@@ -13,10 +13,10 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ...camera import FisheyeCamera
+from ...geometry.camera import FisheyeCamera
 from ...config import Config
 from ...messages import TrackBatch
-from ...roi import build_roi
+from ...geometry.roi import build_roi
 from ..preview import _label
 
 GRID_M = 10.0  # calibration grid spacing on the road

@@ -33,7 +33,7 @@ import msgspec
 import numpy as np
 from aiohttp import web
 
-from ...camera import FisheyeCamera
+from ...geometry.camera import FisheyeCamera
 from ...config import VIEW_LAYERS, Config
 from ...messages import TrackBatch
 from ..metrics import Metrics
