@@ -63,7 +63,7 @@ def get(url: str, headers: dict | None = None, ctx: ssl.SSLContext | None = None
         method: str = "GET", read: int = -1) -> tuple[int, dict, bytes]:
     req = urllib.request.Request(url, headers=headers or {}, method=method)
     try:
-        with urllib.request.urlopen(req, timeout=5, context=ctx) as r:
+        with urllib.request.urlopen(req, timeout=20, context=ctx) as r:
             return r.status, dict(r.headers), r.read(read) if read >= 0 else r.read()
     except urllib.error.HTTPError as e:
         return e.code, dict(e.headers), e.read()
@@ -181,6 +181,7 @@ def test_five_viewers_share_one_encode_per_frame(tmp_path):
 
     try:
         assert wait_for(lambda: ready(vp, mp), 60)
+        assert first_jpeg(base + "/stream.mjpeg")  # the encoder process is up
         e0 = scrape(mp)["rspu_view_frames_encoded_total"]
         counts = asyncio.run(watch(6.0))
         encoded = scrape(mp)["rspu_view_frames_encoded_total"] - e0

@@ -234,6 +234,21 @@ class Painter:
                    col, scale)
 
 
+def lanes_from_learned(data: bytes, cfg: Config, cam: FisheyeCamera) -> list[np.ndarray]:
+    """The learned lane field in the worker's learned state (the scene interpreter's
+    ``{"lanes": ...}``, at the top or under ``interpret``), as pixel segments."""
+    from ...interpret.lanes import LaneField
+    from ...io.state import decode_value
+
+    st = decode_value(data)
+    for cand in (st, st.get("interpret") if isinstance(st, dict) else None):
+        if isinstance(cand, dict) and isinstance(cand.get("lanes"), dict):
+            lf = LaneField(cam.pole_foot, cfg.interpret.range_m)
+            if lf.load_state(cand["lanes"]):
+                return lane_arrows(lf, cam)
+    return []
+
+
 def encode(img: np.ndarray, fmt: str, quality: int = 80) -> bytes:
     if fmt == "png":
         ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 3])

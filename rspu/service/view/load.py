@@ -1,10 +1,13 @@
 """Page clients without a browser, for measurements (``rspu latency --viewers N``): each one does
 what the page does — reads the MJPEG stream, the batches WebSocket and /health once a second —
-on a thread of its own, so the daemon under test sees real viewers."""
+on a thread of its own, so the daemon under test sees real viewers. They stand for laptops at
+the other end of a tunnel: on the unit their thread runs at nice 19, so what they spend parsing
+video is not charged to the unit."""
 
 from __future__ import annotations
 
 import asyncio
+import os
 import threading
 import time
 
@@ -31,6 +34,10 @@ class Viewers:
             self._thread.join(5)
 
     def _run(self) -> None:
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
+        except OSError:
+            pass
         asyncio.run(self._main())
 
     async def _main(self) -> None:

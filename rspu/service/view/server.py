@@ -2,9 +2,10 @@
 
 Where the pictures come from: the frame a batch was computed from is still in its shared-memory
 ring slot when the batch arrives (the supervisor keeps the last result's slot untouched). The view
-*pins* that slot so no new frame is written there, draws and encodes it on its own thread straight
-from shared memory, and unpins it: no frame is copied between processes, pickled or touched by
-the worker for the view. Masks exist only inside the worker: when a page shows the mask tint, the
+*pins* that slot so no new frame is written there, has the encoder process (``encoder.py``, which
+attaches to the same ring) draw and encode it straight from shared memory, and unpins it: no
+frame is copied between processes, pickled or touched by the worker for the view, and no drawing
+runs under the daemon's GIL. Masks exist only inside the worker: when a page shows the mask tint, the
 next job asks for it (``Job.want_mask``) and the worker copies its labels into a second ring
 after it has sent the batch (off the latency path), then says so (``Masked``).
 
@@ -19,9 +20,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
-import os
 import socket
-import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -30,7 +29,6 @@ from importlib import resources
 from typing import Protocol
 
 import msgspec
-import numpy as np
 from aiohttp import web
 
 from ...geometry.camera import FisheyeCamera
@@ -38,7 +36,8 @@ from ...config import VIEW_LAYERS, Config
 from ...messages import TrackBatch
 from ..metrics import Metrics
 from .auth import Gate, tls_context
-from .draw import Overlay, Painter, build_overlay, encode, lane_arrows
+from .draw import Overlay, build_overlay
+from .encoder import EncodeJob, EncoderProcess
 
 log = logging.getLogger("rspu.view")
 
@@ -47,7 +46,6 @@ STALL_S = 3.0  # a client whose socket took nothing for this long is dropped
 # stops shows up as a write that does not finish within STALL_S, not as buffered video
 SNDBUF = 256 * 1024
 MASK_WAIT_S = 0.3  # how long a frame waits for its mask before it is drawn without
-LANES_CHECK_S = 5.0  # how often the learned lane field is looked for
 BOUNDARY = "rspu-frame"
 
 
@@ -127,7 +125,8 @@ class View:
         self._mask_until = 0.0  # monotonic: ask the worker for masks until then
         self._next_frame = 0.0  # monotonic: the encoder's next slot at [view] fps
         self._learned_seen: bytes | None = None
-        self.painter: Painter | None = None
+        self._enc: EncoderProcess | None = None  # started at the first frame someone wants
+        self._small_ring_warned = False
         self._runner: web.AppRunner | None = None
         self._encoder: asyncio.Task | None = None
         self._closing = False
@@ -163,9 +162,6 @@ class View:
     async def start(self) -> tuple[str, int]:
         loop = asyncio.get_running_loop()
         self.overlay = await loop.run_in_executor(self._pool, build_overlay, self.cfg, self.cam)
-        self.painter = Painter(self.cam, self.overlay)
-        # the view's thread yields to the loop and the worker when the CPU is short
-        await loop.run_in_executor(self._pool, _lower_priority)
         app = web.Application(middlewares=[self.gate.middleware], client_max_size=4096)
         app.router.add_get("/", self._index)
         app.router.add_get("/stream.mjpeg", self._stream)
@@ -214,12 +210,16 @@ class View:
             except asyncio.TimeoutError:
                 log.warning("view: clients did not close within 1 s")
             self._runner = None
+        try:
+            await asyncio.wait_for(asyncio.get_running_loop().run_in_executor(
+                self._pool, self._stop_encoder), 2.0)
+        except asyncio.TimeoutError:
+            log.warning("view: encoder did not stop within 2 s")
         self._pool.shutdown(wait=False)
 
     # ------------------------------------------------------------------ encoder
     async def _encode_loop(self) -> None:
         seen = 0
-        next_lanes = 0.0
         while not self._closing:
             keys = [k for k, n in self._streams.items() if n > 0]
             if not keys:  # nobody watches: no work at all
@@ -236,9 +236,6 @@ class View:
                 continue
             if any("mask" in k for k in keys) and not lt.masked:
                 lt = await self._wait_mask(lt)
-            if now >= next_lanes:
-                next_lanes = now + LANES_CHECK_S
-                await self._refresh_lanes()
             self._next_frame = time.monotonic() + 1.0 / self.vc.fps
             out = await self._render(lt, keys, "jpeg")
             if out is None:
@@ -261,50 +258,66 @@ class View:
 
     async def _render(self, lt: Latest, keys: list[frozenset[str]], fmt: str
                       ) -> dict[frozenset[str], bytes] | None:
-        """Pin the batch's slot, draw + encode on the view's thread, unpin."""
+        """Pin the batch's slot, have the encoder process draw + encode it, unpin."""
         src = self.source
-        ring, masks = src.ring, src.masks
-        if ring is None or src.last_slot != lt.slot:
+        if src.ring is None or src.last_slot != lt.slot:
             return None  # the slot no longer holds this batch's frame (worker restarted)
-        pinned = src.pin(lt.slot)
-        frame = ring.view(lt.slot)  # type: ignore[attr-defined]
-        labels = masks.view(lt.slot) if masks is not None and lt.masked else None  # type: ignore
-        if not pinned:  # a ring too small to spare a slot: copy (the only copy on the loop)
-            frame = frame.copy()
-            labels = None if labels is None else labels.copy()
-        t0 = time.perf_counter()
+        if not src.pin(lt.slot):
+            if not self._small_ring_warned:
+                self._small_ring_warned = True
+                log.warning("view: worker.ring_slots = %d leaves no slot to show a frame from "
+                            "(needs >= 3); the page shows the map and the health only",
+                            src.ring.slots)  # type: ignore[attr-defined]
+            return None
+        learned = getattr(src, "learned", b"")
+        fresh = b""
+        if learned and learned is not self._learned_seen:
+            self._learned_seen, fresh = learned, learned
+        job = EncodeJob(lt.slot, lt.masked, lt.batch, [sorted(k) for k in keys], fmt, fresh)
         try:
-            out = await asyncio.get_running_loop().run_in_executor(
-                self._pool, self._draw, frame, labels, lt.batch, keys, fmt)
+            out = await asyncio.get_running_loop().run_in_executor(self._pool, self._encode, job)
         finally:
-            if pinned:
-                src.unpin(lt.slot)
+            src.unpin(lt.slot)
+        if out is None:
+            return None
         if fmt == "jpeg":
             self.metrics.view_frames_encoded.inc(len(keys))
-            self.metrics.view_encode.observe((time.perf_counter() - t0) / max(len(keys), 1))
+            self.metrics.view_encode.observe(out.seconds)
+        return dict(zip(keys, out.images))
+
+    def _start_encoder(self) -> None:
+        """On the view's thread; once there is a ring (the first client's page load starts it,
+        so the process is ready by the time its video is asked for)."""
+        if (self._enc is None or not self._enc.alive()) and self.source.ring is not None:
+            self._enc = EncoderProcess(msgspec.msgpack.encode(self.cfg), self.source.ring,
+                                       self.source.masks)  # type: ignore[arg-type]
+
+    def _warm(self) -> None:
+        if self._enc is None and self.source.ring is not None and not self._closing:
+            asyncio.get_running_loop().run_in_executor(self._pool, self._start_encoder)
+
+    def _encode(self, job: EncodeJob):  # the view's thread: blocks on the pipe, not on the GIL
+        try:
+            self._start_encoder()
+            assert self._enc is not None
+            out = self._enc.encode(job)
+        except (OSError, EOFError, TimeoutError) as e:
+            log.warning("view: encoder failed (%s); a new one starts with the next frame", e)
+            self._stop_encoder()
+            return None
+        if out.error:
+            log.warning("view: frame %d not drawn: %s", job.batch.seq, out.error)
+            return None
         return out
 
-    def _draw(self, frame, labels, batch, keys, fmt):  # view thread
-        assert self.painter is not None
-        return {k: encode(self.painter.annotate(frame, labels, batch, k), fmt,
-                          self.vc.jpeg_quality) for k in keys}
-
-    async def _refresh_lanes(self) -> None:
-        data = getattr(self.source, "learned", b"")
-        if not data or data is self._learned_seen:
-            return
-        self._learned_seen = data
-        try:
-            await asyncio.get_running_loop().run_in_executor(self._pool, self._load_lanes, data)
-        except Exception as e:  # noqa: BLE001 - the configured lanes are still drawn
-            log.debug("view: learned lane field not usable: %s", e)
-
-    def _load_lanes(self, data: bytes) -> None:  # view thread: the painter is not drawing now
-        assert self.painter is not None
-        self.painter.set_learned_lanes(_lanes_from_learned(data, self.cfg, self.cam))
+    def _stop_encoder(self) -> None:
+        if self._enc is not None:
+            self._enc.stop()
+            self._enc = None
 
     # ------------------------------------------------------------------ handlers
     async def _index(self, request: web.Request) -> web.Response:
+        self._warm()
         ov = self.overlay
         site = {"site": self.cfg.site.id, "fps": self.vc.fps, "trail_s": self.vc.trail_s,
                 "layers": list(VIEW_LAYERS), "default_layers": list(self.vc.layers),
@@ -344,8 +357,9 @@ class View:
             pass
         finally:
             self._streams[key] -= 1
-            if not self._streams[key]:
+            if not self._streams[key]:  # the last viewer of these overlays: keep no old frame
                 del self._streams[key]
+                self._frames.pop(key, None)
             self._count_clients()
         return resp
 
@@ -436,15 +450,6 @@ class _WsClient:
             pass
 
 
-def _lower_priority() -> None:
-    """nice +10 for this thread only (Linux: a thread id is a process id to setpriority)."""
-    try:
-        tid = threading.get_native_id()
-        os.setpriority(os.PRIO_PROCESS, tid, min(os.getpriority(os.PRIO_PROCESS, tid) + 10, 19))
-    except (OSError, AttributeError):
-        pass
-
-
 def _bound_send_buffer(request: web.Request) -> None:
     sock = request.transport.get_extra_info("socket") if request.transport else None
     if sock is not None:
@@ -466,21 +471,6 @@ async def _write_or_drop(request: web.Request, write, metrics: Metrics, kind: st
         if request.transport is not None:
             request.transport.abort()
         return False
-
-
-def _lanes_from_learned(data: bytes, cfg: Config, cam: FisheyeCamera) -> list[np.ndarray]:
-    """The learned lane field in the worker's learned state (the scene interpreter's
-    ``{"lanes": ...}``, at the top or under ``interpret``), as pixel segments."""
-    from ...interpret.lanes import LaneField
-    from ...io.state import decode_value
-
-    st = decode_value(data)
-    for cand in (st, st.get("interpret") if isinstance(st, dict) else None):
-        if isinstance(cand, dict) and isinstance(cand.get("lanes"), dict):
-            lf = LaneField(cam.pole_foot, cfg.interpret.range_m)
-            if lf.load_state(cand["lanes"]):
-                return lane_arrows(lf, cam)
-    return []
 
 
 _CSP = ("default-src 'none'; img-src 'self' blob: data:; connect-src 'self'; "
