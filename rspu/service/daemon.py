@@ -9,7 +9,7 @@ This module is wiring only; each unit has one job:
 * :class:`~rspu.v2x.publisher.CpmPublisher`: ETSI CPMs on ``rspu/<site>/cpm`` (``[v2x] cpm``),
   on a thread of its own, fed each batch after the tracks batch was put.
 * :class:`~rspu.service.view.View`: the live view page (``[view]``), handed each published
-  batch and the ring slot of its frame; it draws only while someone watches.
+  batch and the ring slot of its frame; its encoder process draws only while someone watches.
 
 The asyncio loop (uvloop) only does bookkeeping: it never waits on vision work or on a blocking
 read. A frame arrives from the ingest thread, goes to the worker when it is idle (else it waits,
@@ -96,7 +96,7 @@ class Daemon:
         self._links: tuple[int, bool] = (0, False)  # Zenoh peers, a tracks subscriber matches
         self.view = None
         if cfg.view.enabled:
-            from .view import View
+            from .view.server import View
 
             self.view = View(cfg, self.metrics, self.status, self.supervisor)
             self.supervisor.on_masked = self.view.on_masked
@@ -106,7 +106,9 @@ class Daemon:
         s = self.health.status(self.ingest.stats(), self.supervisor.view())
         s["zenoh"] = {"peers": self._links[0], "subscribers": self._links[1]}
         s["publishers"] = {"tracks": self.publisher.session is not None,
-                           "cpm": self.cpm is not None, "ros2": False}
+                           "cpm": self.cpm is not None,
+                           # the ROS 2 publisher, where this build has one ([ros2] enabled)
+                           "ros2": getattr(self, "ros2", None) is not None}
         return s
 
     # ================================================================ frames
@@ -244,7 +246,7 @@ class Daemon:
             log.info("metrics on http://%s:%d/metrics", addr[0], addr[1])
         # 1b. the live view: an aid, not the product; a port in use leaves it off, tracks go on
         if self.view is not None:
-            from .view import ViewError
+            from .view.server import ViewError
 
             try:
                 host, port = await self.view.start()

@@ -42,9 +42,21 @@ class Overlay:
     pole_px: tuple[int, int] = (0, 0)
     range_m: float = 60.0
 
-    @property
-    def has_lanes(self) -> bool:
-        return bool(self.lanes_px)
+    def pixels(self) -> dict:
+        """The pixel side as plain lists (for the encoder process, msgpack)."""
+        return {"roi": [p.tolist() for p in self.roi_px], "grid": [p.tolist() for p in self.grid_px],
+                "labels": [[t, list(o)] for t, o in self.grid_labels],
+                "lanes": [p.tolist() for p in self.lanes_px], "pole": list(self.pole_px)}
+
+    @classmethod
+    def from_pixels(cls, d: dict) -> "Overlay":
+        def arr(p: list) -> np.ndarray:
+            return np.asarray(p, np.int32)
+
+        return cls(roi_px=[arr(p) for p in d["roi"]], grid_px=[arr(p) for p in d["grid"]],
+                   grid_labels=[(t, (int(o[0]), int(o[1]))) for t, o in d["labels"]],
+                   lanes_px=[arr(p) for p in d["lanes"]], pole_px=(int(d["pole"][0]),
+                                                                  int(d["pole"][1])))
 
 
 def _project(cam: FisheyeCamera, xy: np.ndarray, valid: np.ndarray | None = None
@@ -235,18 +247,18 @@ class Painter:
 
 
 def lanes_from_learned(data: bytes, cfg: Config, cam: FisheyeCamera) -> list[np.ndarray]:
-    """The learned lane field in the worker's learned state (the scene interpreter's
-    ``{"lanes": ...}``, at the top or under ``interpret``), as pixel segments."""
+    """The lane field in the worker's learned state (``Pipeline.state()``: ``{"interpret":
+    {"lanes": ...}}`` while the scene interpreter runs), as pixel segments; [] without one."""
     from ...interpret.lanes import LaneField
     from ...io.state import decode_value
 
     st = decode_value(data)
-    for cand in (st, st.get("interpret") if isinstance(st, dict) else None):
-        if isinstance(cand, dict) and isinstance(cand.get("lanes"), dict):
-            lf = LaneField(cam.pole_foot, cfg.interpret.range_m)
-            if lf.load_state(cand["lanes"]):
-                return lane_arrows(lf, cam)
-    return []
+    sub = st.get("interpret") if isinstance(st, dict) else None
+    lanes = sub.get("lanes") if isinstance(sub, dict) else None
+    if not isinstance(lanes, dict):
+        return []
+    lf = LaneField(cam.pole_foot, cfg.interpret.range_m)
+    return lane_arrows(lf, cam) if lf.load_state(lanes) else []
 
 
 def encode(img: np.ndarray, fmt: str, quality: int = 80) -> bytes:

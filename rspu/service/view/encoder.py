@@ -24,7 +24,8 @@ from ..worker import FrameRing, WorkerProcess
 
 log = logging.getLogger("rspu.view")
 
-JOB_TIMEOUT_S = 5.0  # an encoder that has not answered by then is killed and replaced
+JOB_TIMEOUT_S = 10.0  # an encoder that has not answered a job by then is killed and replaced
+START_TIMEOUT_S = 60.0  # ... or has not said it is ready (a loaded box forks and imports slowly)
 
 
 class EncodeJob(msgspec.Struct, array_like=True):
@@ -47,7 +48,7 @@ _dec_job = msgspec.msgpack.Decoder(EncodeJob)
 _dec_out = msgspec.msgpack.Decoder(Encoded)
 
 
-def encoder_main(cfg_bytes: bytes, ring_name: str, masks_name: str, slots: int,
+def encoder_main(cfg_bytes: bytes, overlay: bytes, ring_name: str, masks_name: str, slots: int,
                  shape: tuple[int, int, int], conn: Connection) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the daemon stops us
     try:
@@ -55,13 +56,18 @@ def encoder_main(cfg_bytes: bytes, ring_name: str, masks_name: str, slots: int,
     except OSError:
         pass
     from ...geometry.camera import FisheyeCamera
-    from .draw import Painter, build_overlay, encode, lanes_from_learned
+    from .draw import Overlay, Painter, encode, lanes_from_learned
 
     cfg = msgspec.msgpack.decode(cfg_bytes, type=Config)
     cam = FisheyeCamera.from_config(cfg.camera)
-    painter = Painter(cam, build_overlay(cfg, cam))
+    # the overlay the daemon projected once (projecting it again costs a second or more)
+    painter = Painter(cam, Overlay.from_pixels(msgspec.msgpack.decode(overlay)))
     ring = FrameRing.attach(ring_name, slots, shape)
     masks = FrameRing.attach(masks_name, slots, (shape[0], shape[1], 1)) if masks_name else None
+    try:
+        conn.send_bytes(b"ready")
+    except (OSError, ValueError):
+        return
     while True:
         try:
             job = _dec_job.decode(conn.recv_bytes())
@@ -90,14 +96,18 @@ def encoder_main(cfg_bytes: bytes, ring_name: str, masks_name: str, slots: int,
 class EncoderProcess:
     """The encoder and its pipe; every call blocks (the view calls them on its own thread)."""
 
-    def __init__(self, cfg_bytes: bytes, ring: FrameRing, masks: FrameRing | None) -> None:
+    def __init__(self, cfg_bytes: bytes, overlay: bytes, ring: FrameRing,
+                 masks: FrameRing | None) -> None:
         ctx = WorkerProcess._ctx
         self._conn, child = ctx.Pipe(duplex=True)
         self.proc = ctx.Process(target=encoder_main, name="rspu-view-encoder", daemon=True,
-                                args=(cfg_bytes, ring.name, masks.name if masks else "",
+                                args=(cfg_bytes, overlay, ring.name, masks.name if masks else "",
                                       ring.slots, ring.shape, child))
         self.proc.start()
         child.close()
+        if not self._conn.poll(START_TIMEOUT_S) or self._conn.recv_bytes() != b"ready":
+            self.stop()
+            raise TimeoutError(f"view encoder not ready after {START_TIMEOUT_S} s")
 
     def encode(self, job: EncodeJob) -> Encoded:
         self._conn.send_bytes(_enc.encode(job))

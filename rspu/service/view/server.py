@@ -45,6 +45,7 @@ STALL_S = 3.0  # a client whose socket took nothing for this long is dropped
 # the kernel's send buffer per client: fixed (no autotuning to megabytes), so a reader that
 # stops shows up as a write that does not finish within STALL_S, not as buffered video
 SNDBUF = 256 * 1024
+ENCODER_RETRY_S = 10.0  # a failed encoder process is replaced no sooner than this
 MASK_WAIT_S = 0.3  # how long a frame waits for its mask before it is drawn without
 BOUNDARY = "rspu-frame"
 
@@ -127,6 +128,7 @@ class View:
         self._learned_seen: bytes | None = None
         self._enc: EncoderProcess | None = None  # started at the first frame someone wants
         self._small_ring_warned = False
+        self._enc_retry_at = 0.0
         self._runner: web.AppRunner | None = None
         self._encoder: asyncio.Task | None = None
         self._closing = False
@@ -287,14 +289,27 @@ class View:
 
     def _start_encoder(self) -> None:
         """On the view's thread; once there is a ring (the first client's page load starts it,
-        so the process is ready by the time its video is asked for)."""
-        if (self._enc is None or not self._enc.alive()) and self.source.ring is not None:
-            self._enc = EncoderProcess(msgspec.msgpack.encode(self.cfg), self.source.ring,
-                                       self.source.masks)  # type: ignore[arg-type]
+        so the process is ready by the time its video is asked for). After a failure the next
+        one starts ENCODER_RETRY_S later at the earliest: a failing encoder never loops."""
+        if self._enc is not None and self._enc.alive():
+            return
+        if self.source.ring is None or time.monotonic() < self._enc_retry_at:
+            raise TimeoutError("no encoder yet")
+        assert self.overlay is not None
+        self._enc_retry_at = time.monotonic() + ENCODER_RETRY_S
+        self._enc = EncoderProcess(msgspec.msgpack.encode(self.cfg),
+                                   msgspec.msgpack.encode(self.overlay.pixels()),
+                                   self.source.ring, self.source.masks)  # type: ignore[arg-type]
 
     def _warm(self) -> None:
         if self._enc is None and self.source.ring is not None and not self._closing:
-            asyncio.get_running_loop().run_in_executor(self._pool, self._start_encoder)
+            asyncio.get_running_loop().run_in_executor(self._pool, self._start_quietly)
+
+    def _start_quietly(self) -> None:
+        try:
+            self._start_encoder()
+        except (OSError, EOFError, TimeoutError) as e:
+            log.debug("view: encoder not started yet: %s", e)
 
     def _encode(self, job: EncodeJob):  # the view's thread: blocks on the pipe, not on the GIL
         try:
@@ -302,7 +317,9 @@ class View:
             assert self._enc is not None
             out = self._enc.encode(job)
         except (OSError, EOFError, TimeoutError) as e:
-            log.warning("view: encoder failed (%s); a new one starts with the next frame", e)
+            if self._enc is not None:
+                log.warning("view: encoder failed (%s); a new one in %.0f s at the earliest", e,
+                            ENCODER_RETRY_S)
             self._stop_encoder()
             return None
         if out.error:
