@@ -24,10 +24,13 @@ import pytest
 import zenoh
 
 from rspu.messages import from_msgpack
-from test_daemon import free_port, make_video, scrape, start_daemon, wait_for, write_config
-from zenoh_fixture import zconf
+from tests.helpers import browser
+from tests.helpers.daemon import scrape, start_daemon, write_config
+from tests.helpers.net import free_port, wait_for
+from tests.helpers.video import make_video
+from tests.helpers.zenoh_conf import zconf
 
-import browser
+pytestmark = pytest.mark.service
 
 REPO = Path(__file__).resolve().parents[1]
 TOKEN = "0123456789abcdef-test-token"
@@ -327,6 +330,7 @@ def demo_scene(tmp_path_factory):
     return root, scenes.scene("default", 12.0, 7, prefix="demo", root=root)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not browser.available(), reason="Debian chromium not installed "
                                                      "(.ci/install-system-deps.sh)")
 def test_chromium_shows_the_frame_and_as_many_vehicles_as_the_batch(tmp_path, demo_scene):
