@@ -7,6 +7,8 @@
 #   ca.pem, unit.pem, unit.key (CN rspu-unit-SITE): copy it to that unit's /etc/rspu/zenoh/certs/.
 # The router's access rules (rspu router-acl SITE...) let CN=rspu-unit-SITE write only
 # rspu/SITE/** and its ROS 2 keys; CN=rspu-vehicle may only subscribe and query.
+# viewer.{pem,key} (CN rspu-viewer) opens a unit's live view page ([view] tls_client_names),
+# which serves HTTPS with view.{pem,key} (same SAN as the router: list the units' names too).
 # ROUTER_HOST: names/addresses the router is reached by (SAN; default localhost; 127.0.0.1 always).
 # SITE: the unit's [site] id (letters, digits, _ and -; at most 54 characters).
 set -eu
@@ -63,6 +65,8 @@ leaf() {  # file-stem CN extendedKeyUsage subjectAltName
 }
 leaf router rspu-router serverAuth,clientAuth "$san"
 leaf vehicle rspu-vehicle clientAuth "DNS:rspu-vehicle"
+leaf viewer rspu-viewer clientAuth "DNS:rspu-viewer"
+leaf view rspu-view serverAuth "$san"
 for site in "$@"; do
   mkdir -p "units/$site"
   chmod 0755 units "units/$site"

@@ -17,6 +17,7 @@ from .site import SiteConfig
 from .source import SourceConfig
 from .tracking import TrackingConfig
 from .v2x import V2xConfig
+from .view import ViewConfig
 from .worker import WorkerConfig
 from .zenoh import ZenohConfig
 
@@ -40,3 +41,4 @@ class Config(Section):
     v2x: V2xConfig = V2xConfig()
     interpret: InterpretConfig = InterpretConfig()
     ros2: Ros2Config = Ros2Config()
+    view: ViewConfig = ViewConfig()
