@@ -34,17 +34,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--zenoh-listen", default="tcp/127.0.0.1:7447",
                    help="Zenoh endpoint the demo listens on (`rspu echo demo-...` connects here)")
     p.add_argument("--metrics", default="127.0.0.1:9108", help="HOST:PORT, empty to disable")
+    p.add_argument("--view", default="127.0.0.1:8088",
+                   help="HOST:PORT of the live view page (video, map, health), empty to disable")
     p.add_argument("--cache", default=str(cache.cache_root()),
                    help="where generated scenes are kept and reused (clip, ground truth, "
                         "site.toml, learned background); delete a folder to render it again")
     p.add_argument("--cpm", action="store_true",
                    help="also publish ETSI CPMs on rspu/<site>/cpm ([v2x] cpm = true)")
+    p.add_argument("--ros2", action="store_true",
+                   help="also publish ROS 2 TrackedObjects over rmw_zenoh ([ros2] enabled = true)")
     p.add_argument("--replay", action="store_true",
                    help="process the clip once as fast as possible instead of running live")
 
 
-def demo_config(scene: Path, zenoh_listen: str, metrics: str) -> config_mod.Config:
+def demo_config(scene: Path, zenoh_listen: str, metrics: str,
+                view: str = "127.0.0.1:8088") -> config_mod.Config:
     return config_mod.with_overrides(config_mod.load(scene / "site.toml", site=False), {
+        "view": {"enabled": bool(view), **({"listen": view} if view else {})},
         "source": {"url": str(scene / "video.mp4"), "realtime": True, "loop": True},
         "zenoh": {"mode": "peer", "listen": [zenoh_listen], "connect": []},
         "metrics": {"listen": metrics},
@@ -56,9 +62,11 @@ def demo_config(scene: Path, zenoh_listen: str, metrics: str) -> config_mod.Conf
 def main(args: argparse.Namespace) -> int:
     scene = cache.scene(args.preset, args.seconds, args.seed, prefix="demo",
                          root=Path(args.cache), announce="demo")
-    cfg = demo_config(scene, args.zenoh_listen, args.metrics)
+    cfg = demo_config(scene, args.zenoh_listen, args.metrics, args.view)
     if args.cpm:
         cfg = config_mod.with_overrides(cfg, {"v2x": {"cpm": True, "station_id": 1}})
+    if args.ros2:
+        cfg = config_mod.with_overrides(cfg, {"ros2": {"enabled": True}})
     if args.replay:
         from ..offline.replay import run_replay
 
@@ -79,7 +87,11 @@ def main(args: argparse.Namespace) -> int:
         f"  status     rspu status {site} --connect {args.zenoh_listen}",
         *([f"  cpm        rspu echo {site} --cpm --connect {args.zenoh_listen}"] if args.cpm
           else []),
+        *([f"  ros2       rspu echo {site} --ros2 --connect {args.zenoh_listen}"] if args.ros2
+          else []),
         f"  metrics    http://{args.metrics}/metrics" if args.metrics else "  metrics    disabled",
+        f"  live view  http://{args.view}/ (video, map, health)" if args.view
+        else "  live view  disabled",
         f"  preview    {cfg.output.preview_path} (annotated frame, refreshed every "
         f"{cfg.output.preview_every_s:g} s)",
         f"  truth      {scene / 'gt.jsonl'}",

@@ -47,6 +47,8 @@ from .worker import WorkerConfig
 from .log import LogConfig
 from .v2x import V2xConfig
 from .interpret import InterpretConfig
+from .ros2 import Ros2Config
+from .view import VIEW_LAYERS, ViewConfig, is_loopback_listen
 from .schema import Config
 from .migrate import MOVED, get_dotted, check_moved, migrate, deep_copy
 from .load import from_dict, read_toml, SITE_SECTIONS, load, with_overrides
@@ -96,6 +98,10 @@ __all__ = [
     "LogConfig",
     "V2xConfig",
     "InterpretConfig",
+    "Ros2Config",
+    "VIEW_LAYERS",
+    "ViewConfig",
+    "is_loopback_listen",
     "Config",
     "MOVED",
     "get_dotted",

@@ -45,6 +45,7 @@ class Job(msgspec.Struct, tag="job", array_like=True):
     slot: int
     seq: int
     capture_ns: int
+    want_mask: bool = False  # the live view wants this frame's mask (written after the reply)
 
 
 class Save(msgspec.Struct, tag="save", array_like=True):
@@ -83,6 +84,14 @@ class Fatal(msgspec.Struct, tag="fatal", array_like=True):
     error: str
 
 
+class Masked(msgspec.Struct, tag="masked", array_like=True):
+    """The frame's labels (vehicle 255, shadow 128) are in the mask ring's ``slot`` (the live
+    view asked for them with ``Job.want_mask``); sent after the frame's Result."""
+
+    slot: int
+    seq: int
+
+
 ToWorker = Union[Job, Save, Stop]
 
 
@@ -103,7 +112,7 @@ class LearnedState(msgspec.Struct, tag="learned", array_like=True):
     data: bytes
 
 
-FromWorker = Union[Ready, Result, Saved, Fatal, Beat, LearnedState]
+FromWorker = Union[Ready, Result, Saved, Fatal, Beat, LearnedState, Masked]
 
 
 def _enc_hook(obj: object) -> object:
@@ -190,6 +199,19 @@ def _save_background(img: np.ndarray, path: str) -> None:
     write_image_atomic(path, img, [cv2.IMWRITE_PNG_COMPRESSION, 1], durable=True)
 
 
+def write_labels(dst: np.ndarray, vehicle: np.ndarray, shadow: np.ndarray | None) -> None:
+    """One uint8 plane for the live view: vehicle 255, shadow-like 128 (the shadow mask is at the
+    model's scale: nearest-neighbour up), else 0. cv2 primitives, about 1 ms at 960x960."""
+    h, w = dst.shape[:2]
+    out = dst.reshape(h, w)
+    if shadow is None:
+        np.copyto(out, vehicle.reshape(h, w))
+        return
+    sh = shadow if shadow.shape[:2] == (h, w) else cv2.resize(shadow, (w, h),
+                                                                interpolation=cv2.INTER_NEAREST)
+    cv2.max(vehicle.reshape(h, w), cv2.bitwise_and(sh, 128), dst=out)
+
+
 def restore_learned(pipe: Pipeline, learned: bytes) -> bool:
     """Hand the pipeline what an earlier worker (or run) learned; never fatal: a state that no
     longer fits is simply learned again. Says which it was on stderr (the service log)."""
@@ -240,8 +262,8 @@ class WorkerLoop:
     preview, both after the reply), periodic saves (off the frame path) and the final stop."""
 
     def __init__(self, pipe: Pipeline, ring: FrameRing, chan: Channel, preview_path: str,
-                 preview_every_s: float) -> None:
-        self.pipe, self.ring, self.chan = pipe, ring, chan
+                 preview_every_s: float, masks: FrameRing | None = None) -> None:
+        self.pipe, self.ring, self.chan, self.masks = pipe, ring, chan, masks
         self.preview, self.preview_every_s, self.next_preview = preview_path, preview_every_s, 0.0
         self.learn_s: float | None = None  # the previous frame's background update
         self.saver: threading.Thread | None = None
@@ -264,6 +286,8 @@ class WorkerLoop:
     # ------------------------------------------------------------------ jobs
     def job(self, msg: Job) -> None:
         out, res = self.process(msg)
+        if msg.want_mask and res is not None:
+            self.write_mask(msg, res)
         self.learn()  # the background update is not needed for this frame's tracks
         # after the reply, so it never adds latency; the daemon keeps this slot untouched
         if (self.preview and out is not None and out.batch is not None
@@ -302,6 +326,17 @@ class WorkerLoop:
             self.learn_s = None
             print(f"rspu worker: background update failed: {type(e).__name__}: {e}",
                   file=sys.stderr)
+
+    def write_mask(self, msg: Job, res: FrameResult) -> None:
+        """The live view's labels: after the reply (never on the latency path), before the
+        update replaces what classify saw; only for the frames the view asked for."""
+        if self.masks is None:
+            return
+        try:
+            write_labels(self.masks.view(msg.slot), res.mask, self.pipe.bg.shadow_mask)
+            self.chan.send(Masked(msg.slot, msg.seq))
+        except Exception as e:  # noqa: BLE001 - the view goes without this mask
+            print(f"rspu worker: view mask failed: {type(e).__name__}: {e}", file=sys.stderr)
 
     def write_preview(self, msg: Job, out: Result, res: FrameResult | None) -> None:
         try:
@@ -383,7 +418,8 @@ def stop_with_the_daemon() -> None:
 
 
 def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, int, int],
-                background_path: str, conn: Connection, learned: bytes = b"") -> None:
+                background_path: str, conn: Connection, learned: bytes = b"",
+                mask_ring_name: str = "") -> None:
     """Entry point of the spawned worker: build the Pipeline, say Ready, serve until Stop/EOF."""
     stop_with_the_daemon()
     t0 = time.perf_counter()
@@ -394,6 +430,8 @@ def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, 
 
         cfg = msgspec.msgpack.decode(cfg_bytes, type=Config)
         ring = FrameRing.attach(ring_name, slots, shape)
+        masks = FrameRing.attach(mask_ring_name, slots, (shape[0], shape[1], 1)) \
+            if mask_ring_name else None
         bg = load_start_background(background_path, (shape[0], shape[1]))
         pipe = Pipeline(cfg, background=bg)
     except Exception as e:  # noqa: BLE001 - report why we cannot start, then exit
@@ -406,8 +444,11 @@ def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, 
         restore_learned(pipe, learned)
     chan.send(Ready(os.getpid(), time.perf_counter() - t0, bg is not None))
     start_heartbeat(chan)
-    WorkerLoop(pipe, ring, chan, cfg.output.preview_path, cfg.output.preview_every_s).serve()
+    WorkerLoop(pipe, ring, chan, cfg.output.preview_path, cfg.output.preview_every_s,
+               masks).serve()
     ring.close(unlink=False)
+    if masks is not None:
+        masks.close(unlink=False)
     conn.close()
 
 
@@ -453,11 +494,13 @@ class WorkerProcess:
 
     def __init__(self, cfg_bytes: bytes, ring: FrameRing, background_path: str,
                  on_message: Callable[[FromWorker], None],
-                 on_exit: Callable[[int | None], None], learned: bytes = b"") -> None:
+                 on_exit: Callable[[int | None], None], learned: bytes = b"",
+                 masks: FrameRing | None = None) -> None:
         self._parent, child = self._ctx.Pipe(duplex=True)
         self.proc = self._ctx.Process(
             target=worker_main, name="rspu-worker", daemon=True,
-            args=(cfg_bytes, ring.name, ring.slots, ring.shape, background_path, child, learned))
+            args=(cfg_bytes, ring.name, ring.slots, ring.shape, background_path, child, learned,
+                  masks.name if masks is not None else ""))
         self._child = child
         self._on_message, self._on_exit = on_message, on_exit
         self._send_lock = threading.Lock()
@@ -504,8 +547,8 @@ class WorkerProcess:
         except (OSError, ValueError, BrokenPipeError):
             return False
 
-    def submit(self, slot: int, seq: int, capture_ns: int) -> bool:
-        return self._send(Job(slot, seq, capture_ns))
+    def submit(self, slot: int, seq: int, capture_ns: int, want_mask: bool = False) -> bool:
+        return self._send(Job(slot, seq, capture_ns, want_mask))
 
     def save(self, path: str) -> bool:
         return self._send(Save(path))

@@ -12,14 +12,16 @@ noise. The id buffer gives exact ground-truth masks and visible pixel counts aft
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
 from ..geometry.camera import FisheyeCamera
+from .looks import BOX, CROP, MODEL, ModelFrame, VehicleLooks
 from .presets import Preset
 from .scene import CLASSES, Geometry, box_corners
+from .vehicles import VARIANTS
 
 SCORED_RANGE_M = 60.0
 SKY = np.array([228, 212, 196], np.float32)  # BGR
@@ -67,8 +69,13 @@ class RoadTexture:
     """Top-down ENU image of the intersection (pole foot at the centre), ``res`` m per pixel."""
 
     def __init__(self, geo: Geometry, rng: np.random.Generator, res: float = 0.075,
-                 half: float = 120.0) -> None:
+                 half: float = 120.0, asphalt: tuple[float, float, float] = (93, 95, 97),
+                 grass: tuple[float, float, float] = (62, 118, 96),
+                 detail: np.ndarray | None = None) -> None:
+        """``asphalt`` / ``grass``: base colours (BGR); ``detail``: a zero-mean texture tile
+        (float32, H x W x 3) of real asphalt added over the carriageway."""
         self.geo, self.res, self.half = geo, res, half
+        self.asphalt, self.grass, self.detail = asphalt, grass, detail
         n = int(round(2 * half / res))
         self.n = n
         self.img = self._draw(rng)
@@ -87,7 +94,7 @@ class RoadTexture:
         g, n = self.geo, self.n
         W, L = g.half_width, g.road_len
         img = np.empty((n, n, 3), np.float32)
-        grass = np.array([62, 118, 96], np.float32)
+        grass = np.array(self.grass, np.float32)
         img[:] = grass
         img += self._noise(rng, 60, 12.0)[..., None] * np.array([0.6, 1.0, 0.8], np.float32)
 
@@ -108,8 +115,10 @@ class RoadTexture:
             rect(ap, -W - sw, W + sw, -L - 10, L + 10, 1.0, mask_walk)
             rect(ap, -W, W, -L - 10, L + 10, 1.0, mask_road)
         walk = np.array([168, 170, 171], np.float32) + self._noise(rng, 300, 6)[..., None]
-        asph = np.array([93, 95, 97], np.float32)
+        asph = np.array(self.asphalt, np.float32)
         asph_img = asph + self._noise(rng, 40, 6)[..., None] + self._noise(rng, 400, 3)[..., None]
+        if self.detail is not None:
+            asph_img += tile_detail(self.detail, n, rng)
         mw, mr = mask_walk[..., None], mask_road[..., None]
         img = img * (1 - mw) + walk * mw
         img = img * (1 - mr) + asph_img * mr
@@ -180,6 +189,22 @@ class RoadTexture:
         grain = rng.normal(0, 4.0, (n, n)).astype(np.float32)
         img += grain[..., None]
         return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def tile_detail(detail: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n, n, 3) float32: the detail tile repeated over the texture, each copy turned by a
+    random multiple of 90 degrees and mirrored at random, so no seam lines up."""
+    th, tw = detail.shape[:2]
+    s = min(th, tw)
+    out = np.empty((n, n, 3), np.float32)
+    for y in range(0, n, s):
+        for x in range(0, n, s):
+            t = np.rot90(detail[:s, :s], int(rng.integers(4)))
+            if rng.random() < 0.5:
+                t = t[:, ::-1]
+            h, w = min(s, n - y), min(s, n - x)
+            out[y:y + h, x:x + w] = t[:h, :w]
+    return out
 
 
 # ---------------------------------------------------------------------------------- vehicles
@@ -317,12 +342,32 @@ def tree_rings(tr: Tree, t: float, wind_dir: np.ndarray) -> list[np.ndarray]:
 
 
 # ---------------------------------------------------------------------------------- renderer
+@dataclass
+class Projected:
+    """One frame's vehicles after projection (see ``Renderer._project_vehicles``)."""
+
+    offs: np.ndarray = field(default_factory=lambda: np.zeros(1, int))  # i: uv[offs[i]:offs[i+1]]
+    uv: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # every face-loop point
+    face_vis: np.ndarray = field(default_factory=lambda: np.zeros((0, 5), bool))  # (n, 5)
+    body: np.ndarray = field(default_factory=lambda: np.zeros((0, 5, 3)))  # shaded paint per face
+    glass: np.ndarray = field(default_factory=lambda: np.zeros((0, 5, 3)))  # shaded glass per face
+    draw_order: list[int] = field(default_factory=list)  # vehicles in view, far first
+    in_image: set[int] = field(default_factory=set)  # their ids
+    kinds: np.ndarray | None = None  # look of each vehicle (None: all boxes)
+    models: ModelFrame | None = None  # projected models of the non-box vehicles
+
+
 class Renderer:
     """Draws frames for one preset/camera; ``render(snap, t)`` (see there)."""
 
     def __init__(self, p: Preset, cam: FisheyeCamera, geo: Geometry, rng: np.random.Generator,
-                 duration_s: float) -> None:
+                 duration_s: float, look_seed: int = 0, car_bank=None,
+                 road_detail: np.ndarray | None = None) -> None:
+        """``look_seed`` draws each vehicle's look (model variant, gloss, dirt, crop);
+        ``car_bank`` (a :class:`.drone.CarBank`) gives crop-look cars their real photo;
+        ``road_detail`` (:func:`.roadplate.asphalt_detail`) real asphalt texture."""
         self.p, self.cam, self.geo, self.duration = p, cam, geo, max(duration_s, 1e-6)
+        self.looks = VehicleLooks(p, look_seed, car_bank)
         self.sun = sun_vector(p)
         H, Wd = cam.height, cam.width
         self.theta = camera_theta(cam)
@@ -330,7 +375,11 @@ class Renderer:
         self.circle = (self.theta <= self.theta_max)
         rng_m = cam.range_map
         self.roi = self.circle & (rng_m <= SCORED_RANGE_M)
-        self.tex = RoadTexture(geo, rng)
+        detail = None
+        if road_detail is not None and p.road_detail > 0:
+            detail = road_detail * np.float32(p.road_detail)
+        self.tex = RoadTexture(geo, rng, asphalt=p.asphalt_bgr, grass=p.grass_bgr,
+                               detail=detail)
         self.background = self._background()
         # multiplicative fields: vignetting (0 outside the image circle)
         vig = 1.0 - 0.22 * (self.theta / self.theta_max) ** 4
@@ -348,6 +397,11 @@ class Renderer:
         self.notroi85 = np.where(self.roi, 0, 85).astype(np.uint8)
         self._noise_rng = rng
         self._shadow_d = -self.sun[:2] / max(self.sun[2], 0.05)  # ground shift per metre height
+        if self.looks.enabled:  # paint texture of model vehicles: dirt, orange peel, wear
+            z1 = cv2.resize(rng.normal(0, 1, (H // 6, Wd // 6)).astype(np.float32), (Wd, H),
+                            interpolation=cv2.INTER_CUBIC)
+            z2 = rng.normal(0, 1, (H, Wd)).astype(np.float32)
+            self._veh_tex = (0.045 * z1 + 0.03 * z2).astype(np.float32)
 
     @property
     def shadow_shift(self) -> np.ndarray:
@@ -446,160 +500,242 @@ class Renderer:
 
     def render(self, snap: dict, t: float) -> tuple[np.ndarray, np.ndarray, dict[int, int], set]:
         """One frame. Returns (frame BGR uint8, id buffer uint16 of vehicle ids, visible px per
-        vehicle id, ids whose box reaches into the image circle)."""
-        cam, p = self.cam, self.p
-        H, W = cam.height, cam.width
+        vehicle id, ids whose box reaches into the image circle).
+
+        The steps, in the order they paint: project the vehicles, cast sun shadows into a mask,
+        paint the vehicle bodies far first, the trees over them, count what stays visible,
+        light the frame, and pass it through the sensor."""
+        H, W = self.cam.height, self.cam.width
         frame = self.background.copy()
         ids = np.zeros((H, W), np.uint16)
-        shadow = np.zeros((H, W), np.uint8)
+        veh = self._project_vehicles(snap)
+        if self.looks.enabled and len(snap["x"]):
+            veh.kinds = self.looks.kinds(snap)
+            sel = [i for i in veh.draw_order if veh.kinds[i] != BOX]
+            veh.models = self.looks.project(self.cam, snap, sel, self.sun if self.p.sun else None)
+        shadow = self._shadow_mask(snap, t, veh)
+        contact = self._contact_shade(snap, veh) if veh.models is not None else None
+        self._paint_vehicles(frame, ids, snap, veh)
+        ids, open_px = self._paint_trees(frame, ids, t)
+        vis_px = self._visible_px(ids, snap, veh)
+        out = self._light(frame, ids, shadow, open_px, t, contact)
+        return self._sensor(out, t), ids, vis_px, veh.in_image
+
+    # ---------------------------------------------------------------- render steps
+    def _project_vehicles(self, snap: dict) -> Projected:
+        """Every face loop of every vehicle projected in one call, which faces look at the
+        camera, their shaded colours, and the painter's order (far first) of those in view."""
+        cam, p = self.cam, self.p
+        H, W = cam.height, cam.width
         n = len(snap["x"])
         centre = cam.centre
-        # ---- vehicles: project every face loop of every vehicle in one call
-        in_image: set[int] = set()
-        draw_order: list[int] = []
-        if n:
-            cls_arr = snap["cls"].astype(int)
-            offs = np.zeros(n + 1, int)
-            sizes = np.array([len(_GEOMS[CLASSES[c]].pts) for c in cls_arr])
-            offs[1:] = np.cumsum(sizes)
-            wp = np.empty((offs[-1], 3))
-            for c in np.unique(cls_arr):
-                sel = np.nonzero(cls_arr == c)[0]
-                pu = _GEOMS[CLASSES[c]].pts  # (M, 3)
-                co, si = np.cos(snap["hdg"][sel])[:, None], np.sin(snap["hdg"][sel])[:, None]
-                lx = pu[None, :, 0] * snap["L"][sel][:, None]
-                ly = pu[None, :, 1] * snap["Wd"][sel][:, None]
-                pts = np.stack([snap["x"][sel][:, None] + co * lx - si * ly,
-                                snap["y"][sel][:, None] + si * lx + co * ly,
-                                pu[None, :, 2] * snap["H"][sel][:, None]], axis=-1)
-                idx = (offs[sel][:, None] + np.arange(len(pu))[None, :]).ravel()
-                wp[idx] = pts.reshape(-1, 3)
-            uv_all = cam.world_to_pixel(wp)
-            # face visibility: outward normal towards the camera (all vehicles at once)
-            co, si = np.cos(snap["hdg"]), np.sin(snap["hdg"])
-            nx = _NORMALS[None, :, 0] * co[:, None] - _NORMALS[None, :, 1] * si[:, None]
-            ny = _NORMALS[None, :, 0] * si[:, None] + _NORMALS[None, :, 1] * co[:, None]
-            nz = np.broadcast_to(_NORMALS[None, :, 2], nx.shape)
-            fcx = snap["x"][:, None] + (_FCEN[None, :, 0] * snap["L"][:, None] * co[:, None]
-                                        - _FCEN[None, :, 1] * snap["Wd"][:, None] * si[:, None])
-            fcy = snap["y"][:, None] + (_FCEN[None, :, 0] * snap["L"][:, None] * si[:, None]
-                                        + _FCEN[None, :, 1] * snap["Wd"][:, None] * co[:, None])
-            fcz = _FCEN[None, :, 2] * snap["H"][:, None]
-            face_vis = (nx * (centre[0] - fcx) + ny * (centre[1] - fcy)
-                        + nz * (centre[2] - fcz)) > 0  # (n, 5)
-            nrm = np.stack([nx, ny, nz], -1)  # (n, 5, 3)
-            if p.sun:
-                shade = 0.5 + 0.55 * np.maximum(0.0, nrm @ self.sun)
-            else:
-                shade = 0.72 + 0.28 * np.maximum(0.0, nz)
-            shade[:, 4] *= 1.08
-            body = np.clip(snap["colour"].astype(np.float64)[:, None, :] * shade[..., None], 0, 255)
-            glass = np.clip(np.array([52.0, 46.0, 42.0])[None, None, :] * shade[..., None], 0, 255)
-            # in the image? (u, v inside the frame and the fisheye circle)
-            u, v = uv_all[:, 0], uv_all[:, 1]
-            ok = (u >= 0) & (u < W) & (v >= 0) & (v < H)
-            ui = np.clip(u, 0, W - 1).astype(int)
-            vi = np.clip(v, 0, H - 1).astype(int)
-            ok &= self.circle[vi, ui]
-            seen = np.add.reduceat(ok.astype(int), offs[:-1]) > 0
-            dist = np.hypot(np.hypot(snap["x"] - centre[0], snap["y"] - centre[1]),
-                            snap["H"] / 2 - centre[2])
-            for i in np.argsort(-dist):
-                if seen[i]:
-                    in_image.add(int(snap["id"][i]))
-                    draw_order.append(int(i))
-        # ---- sun shadows (road only; drawn into a mask, applied with the light field)
-        if p.sun and n:
-            polys = []
-            fps_ = box_corners(snap["x"], snap["y"], snap["hdg"], snap["L"], snap["Wd"])
-            tops = fps_ + self._shadow_d[None, None, :] * snap["H"][:, None, None]
-            both = np.concatenate([fps_, tops], axis=1).astype(np.float32)  # (n, 8, 2)
-            k = 6
-            tt = np.linspace(0, 1, k, endpoint=False)[:, None]
-            near = np.hypot(snap["x"] - centre[0], snap["y"] - centre[1]) < 140
-            for i in np.nonzero(near)[0]:
-                hull = cv2.convexHull(both[i])[:, 0, :]
-                nxt = np.roll(hull, -1, axis=0)
-                polys.append((hull[:, None, :] * (1 - tt) + nxt[:, None, :] * tt).reshape(-1, 2))
-            su = self.sun[:2] / max(np.linalg.norm(self.sun[:2]), 1e-9)
-            sv = np.array([-su[1], su[0]])
-            e = 1.0 / max(self.sun[2], 0.2)
-            phi = np.linspace(0, 2 * np.pi, 20, endpoint=False)
-            ring = np.cos(phi)[:, None] * su * e + np.sin(phi)[:, None] * sv
-            for tr in self.trees:
-                c = np.array([tr.x, tr.y]) + self._shadow_d * tr.h
-                sw = tr.sway * math.sin(2 * math.pi * tr.freq * t + tr.phase[0])
-                polys.append(c + self.wind_dir * sw * 0.8 + tr.r * ring)
-            if polys:
-                lens = [len(a) for a in polys]
-                gp = np.concatenate(polys)
-                uvs = cam.world_to_pixel(np.column_stack([gp, np.zeros(len(gp))]))
-                cut = np.cumsum(lens)[:-1]
-                fills = [np.round(a * 16).astype(np.int32) for a in np.split(uvs, cut)]
-                cv2.fillPoly(shadow, fills, 1, lineType=cv2.LINE_8, shift=4)
-        # ---- vehicle bodies, far first
-        for i in draw_order:
+        pr = Projected()
+        if not n:
+            return pr
+        cls_arr = snap["cls"].astype(int)
+        offs = np.zeros(n + 1, int)
+        sizes = np.array([len(_GEOMS[CLASSES[c]].pts) for c in cls_arr])
+        offs[1:] = np.cumsum(sizes)
+        wp = np.empty((offs[-1], 3))
+        for c in np.unique(cls_arr):
+            sel = np.nonzero(cls_arr == c)[0]
+            pu = _GEOMS[CLASSES[c]].pts  # (M, 3)
+            co, si = np.cos(snap["hdg"][sel])[:, None], np.sin(snap["hdg"][sel])[:, None]
+            lx = pu[None, :, 0] * snap["L"][sel][:, None]
+            ly = pu[None, :, 1] * snap["Wd"][sel][:, None]
+            pts = np.stack([snap["x"][sel][:, None] + co * lx - si * ly,
+                            snap["y"][sel][:, None] + si * lx + co * ly,
+                            pu[None, :, 2] * snap["H"][sel][:, None]], axis=-1)
+            idx = (offs[sel][:, None] + np.arange(len(pu))[None, :]).ravel()
+            wp[idx] = pts.reshape(-1, 3)
+        uv_all = cam.world_to_pixel(wp)
+        # face visibility: outward normal towards the camera (all vehicles at once)
+        co, si = np.cos(snap["hdg"]), np.sin(snap["hdg"])
+        nx = _NORMALS[None, :, 0] * co[:, None] - _NORMALS[None, :, 1] * si[:, None]
+        ny = _NORMALS[None, :, 0] * si[:, None] + _NORMALS[None, :, 1] * co[:, None]
+        nz = np.broadcast_to(_NORMALS[None, :, 2], nx.shape)
+        fcx = snap["x"][:, None] + (_FCEN[None, :, 0] * snap["L"][:, None] * co[:, None]
+                                    - _FCEN[None, :, 1] * snap["Wd"][:, None] * si[:, None])
+        fcy = snap["y"][:, None] + (_FCEN[None, :, 0] * snap["L"][:, None] * si[:, None]
+                                    + _FCEN[None, :, 1] * snap["Wd"][:, None] * co[:, None])
+        fcz = _FCEN[None, :, 2] * snap["H"][:, None]
+        face_vis = (nx * (centre[0] - fcx) + ny * (centre[1] - fcy)
+                    + nz * (centre[2] - fcz)) > 0  # (n, 5)
+        nrm = np.stack([nx, ny, nz], -1)  # (n, 5, 3)
+        if p.sun:
+            shade = 0.5 + 0.55 * np.maximum(0.0, nrm @ self.sun)
+        else:
+            shade = 0.72 + 0.28 * np.maximum(0.0, nz)
+        shade[:, 4] *= 1.08
+        body = np.clip(snap["colour"].astype(np.float64)[:, None, :] * shade[..., None], 0, 255)
+        glass = np.clip(np.array([52.0, 46.0, 42.0])[None, None, :] * shade[..., None], 0, 255)
+        # in the image? (u, v inside the frame and the fisheye circle)
+        u, v = uv_all[:, 0], uv_all[:, 1]
+        ok = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+        ui = np.clip(u, 0, W - 1).astype(int)
+        vi = np.clip(v, 0, H - 1).astype(int)
+        ok &= self.circle[vi, ui]
+        seen = np.add.reduceat(ok.astype(int), offs[:-1]) > 0
+        dist = np.hypot(np.hypot(snap["x"] - centre[0], snap["y"] - centre[1]),
+                        snap["H"] / 2 - centre[2])
+        for i in np.argsort(-dist):
+            if seen[i]:
+                pr.in_image.add(int(snap["id"][i]))
+                pr.draw_order.append(int(i))
+        pr.offs, pr.uv, pr.face_vis, pr.body, pr.glass = offs, uv_all, face_vis, body, glass
+        return pr
+
+    def _shadow_mask(self, snap: dict, t: float, veh: Projected | None = None) -> np.ndarray:
+        """(H, W) uint8, 1 where a vehicle or a tree canopy blocks the sun on the ground (zeros
+        without sun). A box casts the convex hull of its footprint and its copy shifted by its
+        height along the sun; a model the hull of its chamfered plan, the plan at belt height
+        and its roof, each shifted by its height."""
+        cam = self.cam
+        shadow = np.zeros((cam.height, cam.width), np.uint8)
+        n = len(snap["x"])
+        if not (self.p.sun and n):
+            return shadow
+        centre = cam.centre
+        polys = []
+        fps_ = box_corners(snap["x"], snap["y"], snap["hdg"], snap["L"], snap["Wd"])
+        tops = fps_ + self._shadow_d[None, None, :] * snap["H"][:, None, None]
+        both = np.concatenate([fps_, tops], axis=1).astype(np.float32)  # (n, 8, 2)
+        k = 6
+        tt = np.linspace(0, 1, k, endpoint=False)[:, None]
+        near = np.hypot(snap["x"] - centre[0], snap["y"] - centre[1]) < 140
+        for i in np.nonzero(near)[0]:
+            model = veh is not None and veh.models is not None and i in veh.models.rows
+            pts = self._model_shadow_pts(snap, veh, i) if model else both[i]
+            hull = cv2.convexHull(pts)[:, 0, :]
+            nxt = np.roll(hull, -1, axis=0)
+            polys.append((hull[:, None, :] * (1 - tt) + nxt[:, None, :] * tt).reshape(-1, 2))
+        su = self.sun[:2] / max(np.linalg.norm(self.sun[:2]), 1e-9)
+        sv = np.array([-su[1], su[0]])
+        e = 1.0 / max(self.sun[2], 0.2)
+        phi = np.linspace(0, 2 * np.pi, 20, endpoint=False)
+        ring = np.cos(phi)[:, None] * su * e + np.sin(phi)[:, None] * sv
+        for tr in self.trees:
+            c = np.array([tr.x, tr.y]) + self._shadow_d * tr.h
+            sw = tr.sway * math.sin(2 * math.pi * tr.freq * t + tr.phase[0])
+            polys.append(c + self.wind_dir * sw * 0.8 + tr.r * ring)
+        if polys:
+            lens = [len(a) for a in polys]
+            gp = np.concatenate(polys)
+            uvs = cam.world_to_pixel(np.column_stack([gp, np.zeros(len(gp))]))
+            cut = np.cumsum(lens)[:-1]
+            fills = [np.round(a * 16).astype(np.int32) for a in np.split(uvs, cut)]
+            cv2.fillPoly(shadow, fills, 1, lineType=cv2.LINE_8, shift=4)
+        return shadow
+
+    def _model_shadow_pts(self, snap: dict, veh: Projected, i: int) -> np.ndarray:
+        row = veh.models.rows[i]
+        h = float(snap["H"][i])
+        return np.concatenate([row.plan_xy, row.plan_xy + self._shadow_d * 0.6 * h,
+                               row.roof_xy + self._shadow_d * h]).astype(np.float32)
+
+    def _contact_shade(self, snap: dict, veh: Projected) -> np.ndarray:
+        """(H, W) uint8 0..2: the soft dark of the road right under and around model vehicles
+        (sky light blocked by the body: every real car stands on one, sun or not)."""
+        m = np.zeros((self.cam.height, self.cam.width), np.uint8)
+        polys: dict[int, list] = {1: [], 2: []}
+        for i, row in veh.models.rows.items():
+            p = len(row.mesh.plan)
+            polys[1].append(np.round(row.extra_uv[8:8 + p] * 16).astype(np.int32))
+            polys[2].append(np.round(row.extra_uv[8 + p:8 + 2 * p] * 16).astype(np.int32))
+        for lev in (1, 2):  # one convex polygon a call: overlapping ones in one call cancel
+            for poly in polys[lev]:
+                cv2.fillConvexPoly(m, poly, lev, cv2.LINE_8, shift=4)
+        return m
+
+    def _paint_vehicles(self, frame: np.ndarray, ids: np.ndarray, snap: dict,
+                        veh: Projected) -> None:
+        """Vehicle faces and their decals (glass, roof boxes) into the frame, far first; the
+        faces themselves (not the decals, which lie on them) into the id buffer."""
+        for i in veh.draw_order:
+            if veh.kinds is not None and veh.kinds[i] != BOX:
+                row = veh.models.rows[i]
+                if veh.kinds[i] == MODEL:
+                    self.looks.paint_model(frame, ids, int(snap["id"][i]), row)
+                elif veh.kinds[i] == CROP:
+                    self.looks.paint_crop(frame, ids, self.cam, snap, i, row)
+                continue
             gm = _GEOMS[CLASSES[int(snap["cls"][i])]]
-            uv = np.round(uv_all[offs[i]:offs[i + 1]] * 16).astype(np.int32)
-            fv = face_vis[i]
+            uv = np.round(veh.uv[veh.offs[i]:veh.offs[i + 1]] * 16).astype(np.int32)
+            fv = veh.face_vis[i]
             face_polys = []
             for (a, b, fi, kind) in gm.spans_i:
                 if not fv[fi]:
                     continue
                 poly = uv[a:b]
                 if kind == 0:
-                    col = body[i, fi]
+                    col = veh.body[i, fi]
                     face_polys.append(poly)
                 elif kind == 1:  # glass
-                    col = glass[i, fi] * (1.5 if fi == 4 else 1.0)
+                    col = veh.glass[i, fi] * (1.5 if fi == 4 else 1.0)
                 elif kind == 2:  # gap between cab and box
-                    col = body[i, fi] * 0.45
+                    col = veh.body[i, fi] * 0.45
                 else:  # roof box
-                    col = np.minimum(255, body[i, fi] * 0.9 + 30)
+                    col = np.minimum(255, veh.body[i, fi] * 0.9 + 30)
                 cv2.fillPoly(frame, [poly], col.tolist(), cv2.LINE_8, shift=4)
             if face_polys:
                 cv2.fillPoly(ids, face_polys, int(snap["id"][i]), cv2.LINE_8, shift=4)
-        # ---- trees last: they occlude vehicles (and the GT mask) and are not vehicles
+
+    def _paint_trees(self, frame: np.ndarray, ids: np.ndarray,
+                     t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Trees last: they occlude vehicles (and the ground-truth mask) and are not vehicles.
+        Returns the id buffer with the canopies cut out and the mask (255) of what no tree
+        covers."""
+        H, W = self.cam.height, self.cam.width
+        if not self.trees:
+            return ids, np.full((H, W), 255, np.uint8)
+        cam = self.cam
         tmask = np.zeros((H, W), np.uint8)
-        trunk_lines = []
-        if self.trees:
-            rings, trunks = [], []
-            for tr in self.trees:
-                rings.extend(tree_rings(tr, t, self.wind_dir))
-                if tr.h > 2.0:
-                    trunks.append(np.array([[tr.x, tr.y, 0.0], [tr.x, tr.y, tr.h - 0.6 * tr.r]]))
-            lens = [len(r) for r in rings]
-            uvs = cam.world_to_pixel(np.concatenate(rings))
-            polys = [np.round(a * 16).astype(np.int32)
-                     for a in np.split(uvs, np.cumsum(lens)[:-1])]
-            cv2.fillPoly(tmask, polys, 1, cv2.LINE_8, shift=4)
-            cv2.copyTo(self.tree_tex, tmask, frame)
-            if trunks:
-                tuv = cam.world_to_pixel(np.concatenate(trunks))
-                for k in range(len(trunks)):
-                    a, b = tuv[2 * k], tuv[2 * k + 1]
-                    pa, pb = (int(a[0]), int(a[1])), (int(b[0]), int(b[1]))
-                    cv2.line(tmask, pa, pb, 1, 3)
-                    cv2.line(frame, pa, pb, (40, 55, 70), 3)
-                    # the canopy hides the top of its own trunk
-                cv2.copyTo(self.tree_tex, cv2.fillPoly(np.zeros_like(tmask), polys, 1,
-                                                        cv2.LINE_8, shift=4), frame)
-            open_px = cv2.bitwise_not(tmask * 255)
-            ids = cv2.bitwise_and(ids, ids, mask=open_px)
-        else:
-            open_px = np.full((H, W), 255, np.uint8)
-        # ---- visible pixels per vehicle after occlusion (counted inside each box's bbox)
+        rings, trunks = [], []
+        for tr in self.trees:
+            rings.extend(tree_rings(tr, t, self.wind_dir))
+            if tr.h > 2.0:
+                trunks.append(np.array([[tr.x, tr.y, 0.0], [tr.x, tr.y, tr.h - 0.6 * tr.r]]))
+        lens = [len(r) for r in rings]
+        uvs = cam.world_to_pixel(np.concatenate(rings))
+        polys = [np.round(a * 16).astype(np.int32)
+                 for a in np.split(uvs, np.cumsum(lens)[:-1])]
+        cv2.fillPoly(tmask, polys, 1, cv2.LINE_8, shift=4)
+        cv2.copyTo(self.tree_tex, tmask, frame)
+        if trunks:
+            tuv = cam.world_to_pixel(np.concatenate(trunks))
+            for k in range(len(trunks)):
+                a, b = tuv[2 * k], tuv[2 * k + 1]
+                pa, pb = (int(a[0]), int(a[1])), (int(b[0]), int(b[1]))
+                cv2.line(tmask, pa, pb, 1, 3)
+                cv2.line(frame, pa, pb, (40, 55, 70), 3)
+                # the canopy hides the top of its own trunk
+            cv2.copyTo(self.tree_tex, cv2.fillPoly(np.zeros_like(tmask), polys, 1,
+                                                    cv2.LINE_8, shift=4), frame)
+        open_px = cv2.bitwise_not(tmask * 255)
+        return cv2.bitwise_and(ids, ids, mask=open_px), open_px
+
+    def _visible_px(self, ids: np.ndarray, snap: dict, veh: Projected) -> dict[int, int]:
+        """Visible pixels per vehicle after occlusion (counted inside each vehicle's bbox)."""
+        H, W = ids.shape
         vis_px: dict[int, int] = {}
-        for i in draw_order:
+        for i in veh.draw_order:
             vid = int(snap["id"][i])
-            uv = uv_all[offs[i]:offs[i + 1]]
+            uv = veh.uv[veh.offs[i]:veh.offs[i + 1]]
             u0, v0 = np.floor(np.maximum(uv.min(0), 0)).astype(int)
             u1, v1 = np.ceil(np.minimum(uv.max(0) + 1, [W, H])).astype(int)
             if u1 <= u0 or v1 <= v0:
                 vis_px[vid] = 0
                 continue
             vis_px[vid] = int(cv2.countNonZero(cv2.compare(ids[v0:v1, u0:u1], vid, cv2.CMP_EQ)))
-        # ---- light: ambient + direct (blocked by clouds and, on the road, by shadows)
+        return vis_px
+
+    def _light(self, frame: np.ndarray, ids: np.ndarray, shadow: np.ndarray,
+               open_px: np.ndarray, t: float, contact: np.ndarray | None = None) -> np.ndarray:
+        """Ambient + direct light (blocked by clouds and, on the open road, by shadows) times
+        vignetting, brightness and tint, then the lens blur. With model vehicles also their
+        contact shade on the road and their paint texture."""
+        p = self.p
+        H, W = ids.shape
         b, tint = self.brightness(t)
         amb = p.ambient
         cloud = self.cloud_field(t) if p.cloud_cover > 0 else None
@@ -610,18 +746,28 @@ class Renderer:
             shadow = cv2.bitwise_and(shadow, shadow, mask=road)
             cv2.subtract(direct, direct, dst=direct, mask=shadow)
         gain = (direct + amb) * (self.vignette * b)
+        if contact is not None:
+            veh = cv2.compare(ids, 0, cv2.CMP_GT)
+            road = cv2.bitwise_and(cv2.bitwise_not(veh), open_px)
+            shade = cv2.bitwise_and(contact, contact, mask=road).astype(np.float32)
+            tex = cv2.bitwise_and(self._veh_tex, self._veh_tex, mask=veh)
+            gain *= (1.0 - 0.2 * shade) + tex
         if np.allclose(tint, 1.0):
             gain3 = cv2.merge([gain, gain, gain])
         else:
             gain3 = cv2.merge([gain * float(tint[0]), gain * float(tint[1]),
                                gain * float(tint[2])])
         out = cv2.multiply(frame, gain3, dtype=cv2.CV_8U)
-        out = cv2.GaussianBlur(out, (3, 3), 0.6)  # lens MTF: no razor-sharp polygon edges
-        # ---- sensor noise (more in the dark: a gain-up camera), then clip
-        sigma = p.noise_sigma / max(b, 0.3) ** 0.5
+        return cv2.GaussianBlur(out, (3, 3), 0.6)  # lens MTF: no razor-sharp polygon edges
+
+    def _sensor(self, out: np.ndarray, t: float) -> np.ndarray:
+        """Sensor noise (more in the dark: a gain-up camera), clipped, black outside the
+        image circle."""
+        H, W = out.shape[:2]
+        b, _ = self.brightness(t)
+        sigma = self.p.noise_sigma / max(b, 0.3) ** 0.5
         r = self._noise_rng
         oy, ox = int(r.integers(0, 64)), int(r.integers(0, 64))
         nz = self._noise_unit[oy:oy + H, ox:ox + W]
         out = cv2.addWeighted(out, 1.0, nz, float(sigma) / 8.0, 0.0, dtype=cv2.CV_8U)
-        frame_out = cv2.bitwise_and(out, out, mask=self.circle_u8)
-        return frame_out, ids, vis_px, in_image
+        return cv2.bitwise_and(out, out, mask=self.circle_u8)
