@@ -96,12 +96,12 @@ def table(d: dict) -> str:
                      "overwritten; never a traceback or a password"))
         sig = b.get("signals", [])
         if sig:
-            first = [s["sent_at_s"] for s in sig if s["at"] in ("handlers", "0.2")]
+            first = [s["sent_at_s"] for s in sig if s["at"] == "handlers"]
             clean = sum(s["rc"] == 0 for s in sig)
             rows.append((f"SIGTERM/SIGINT/SIGHUP to rspu run or its process group, {len(sig)} "
                          "moments (from the first the process can catch, to a running unit)",
-                         f"exit 0 in {clean}/{len(sig)}; earliest caught "
-                         f"{min(first, default=0):.2f}-{max(first, default=0):.2f} s after exec",
+                         f"exit 0 in {clean}/{len(sig)}; caught from "
+                         f"{min(first, default=0):.2f} s after exec on",
                          "exit 0, state saved, no leaked shared memory, no worker crash logged"))
     s = d.get("soak")
     if s:
