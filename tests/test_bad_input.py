@@ -220,6 +220,8 @@ CASES: list[Case] = [
          r"url = \"rtsp://\*\*\*@10\.0\.0\.9/live\""),
     Case("7", "check-config {site:source.url=\"rtsp://cam:PASSWORD@10.0.0.9/x?token=PASSWORD\"} "
          "--explain", 0, r"token=\*\*\*"),
+    Case("7", "check-config {site:view.token=\"PASSWORD-view-token\"} --explain", 0,
+         r"token = \"\*\*\*\""),
     # 4. signals and stops keep what was learned ---------------------------------------------------
     Case("4", "run --config {live} --state {t}/state", 0, STOPPED, sig="TERM",
          at="handlers"),

@@ -13,9 +13,12 @@ from typing import Annotated
 from msgspec import Meta, Struct
 
 
-def doc(text: str) -> Meta:
-    """The one-line description of a config field (shown by ``rspu check-config --explain``)."""
-    return Meta(description=text)
+def doc(text: str, *, secret: bool = False) -> Meta:
+    """The one-line description of a config field (shown by ``rspu check-config --explain``).
+
+    ``secret``: the value is a credential; ``--explain`` and every other printer of the config
+    show it as ``***`` (see :func:`rspu.config.explain.is_secret`)."""
+    return Meta(description=text, extra={"secret": True} if secret else None)
 
 
 Lat = Annotated[float, Meta(ge=-90.0, le=90.0)]

@@ -27,7 +27,9 @@ def explain(cfg: Config | None = None) -> str:
             lines.append(f"[{name}]" + (f"  # {head[0]}" if head else ""))
         for f in scalars:
             text = _description(hints[f.name])
-            value = toml_value(msgspec.to_builtins(getattr(obj, f.name)))
+            raw = getattr(obj, f.name)
+            value = toml_value("***" if raw and is_secret(hints[f.name]) else
+                               msgspec.to_builtins(raw))
             lines.append(f"{f.name} = {value}" + (f"  # {text}" if text else ""))
         for f in fields:
             sub = getattr(obj, f.name)
@@ -43,6 +45,12 @@ def _description(tp: object) -> str:
         if isinstance(m, Meta) and m.description:
             return m.description
     return ""
+
+
+def is_secret(tp: object) -> bool:
+    """True for a field declared with ``doc(..., secret=True)`` (a credential: never printed)."""
+    return any(isinstance(m, Meta) and (m.extra or {}).get("secret")
+               for m in getattr(tp, "__metadata__", ()))
 
 
 def undocumented() -> list[str]:

@@ -36,7 +36,8 @@ class ViewConfig(Section):
                                                                             "lanes"])
     token: Annotated[str, Meta(max_length=256),
                      doc("shared secret (>= 16 characters): open http://HOST:PORT/?token=... once "
-                         "(a cookie keeps it) or send Authorization: Bearer; \"\" = none")] = ""
+                         "(a cookie keeps it) or send Authorization: Bearer; \"\" = none",
+                         secret=True)] = ""
     tls_certificate: Annotated[str, doc("PEM certificate of the page (HTTPS); with "
                                         "tls_private_key and tls_client_ca")] = ""
     tls_private_key: Annotated[str, doc("PEM private key of tls_certificate")] = ""
