@@ -28,6 +28,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "cpm-bench": ("rspu.cmd.cpm_bench", "ETSI CPM size and encode time for 1/10/50 objects"),
     "calibrate": ("rspu.cmd.calibrate", "estimate the camera pose/intrinsics and check it on a frame"),
     "router": ("rspu.cmd.router", "run a Zenoh router session that units and vehicles connect to"),
+    "train": ("rspu.cmd.train", "render training data and train the footprint detector (extra [train])"),
+    "detect": ("rspu.cmd.detect", "detect vehicles in images (top-down photos or calibrated frames), JSON lines"),
     "check-config": ("rspu.cmd.check_config",
                      "validate a config file (exit 0 if good, 2 if not); --explain every key"),
 }

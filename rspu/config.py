@@ -289,6 +289,17 @@ class BackgroundConfig(_S):
 class DetectionConfig(_S):
     """Blobs from the mask (rspu.vision.detect) and the footprints kept (rspu.pipeline)."""
 
+    method: Annotated[Literal["contour", "learned"],
+                      doc("contour = footprints from the background model's silhouettes (the "
+                          "thesis' method); learned = the footprint network on the road-plane "
+                          "image (rspu.detector; the background model is not run)")] = "contour"
+    model: Annotated[str, doc("learned: the ONNX model file (its .json description beside "
+                              "it); empty = the model shipped with rspu")] = ""
+    backend: Annotated[Literal["opencv", "onnxruntime"],
+                       doc("learned: what runs the network (onnxruntime only if installed)")
+                       ] = "opencv"
+    score_threshold: Annotated[Unit, doc("learned: smallest centre score reported as a vehicle "
+                                         "(0 = the model's own)")] = 0.0
     morph_open_px: Annotated[NonNegInt, doc("opening kernel before contours (px)")] = 3
     morph_close_px: Annotated[NonNegInt, doc("closing kernel before contours (px)")] = 7
     fill_holes: Annotated[bool, doc("fill holes inside blobs (also in the output mask)")] = True

@@ -35,6 +35,8 @@ class Detection:
     blob: Blob | None = None
     height: float = 1.5  # vehicle height the localiser assumed (m)
     track_id: int = -1  # the track a seeded scene-interpreter hypothesis came from
+    score: float = 1.0  # detector confidence in [0, 1] (the learned detector's peak score)
+    cls: str = ""  # vehicle class if the detector names one (car, van, truck, bus)
 
 
 @dataclass

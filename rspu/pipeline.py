@@ -3,10 +3,15 @@
 replay, the daemon's worker, bench and the tests all call this unchanged. State (background
 model, tracks) lives in the instance; nothing here does I/O except ``save_background``.
 
-Order per frame: background (with the previous frame's confirmed vehicles held out of learning)
--> blobs (split by the tracker's predictions) -> footprints on the road (heading prior from the
-matching predicted track) -> scene interpreter (a region one footprint does not explain -> the
-vehicles that do, seeded by the predicted tracks, whose ids they carry) -> tracker update -> WGS84.
+Order per frame (``[detection] method = "contour"``): background (with the previous frame's
+confirmed vehicles held out of learning) -> blobs (split by the tracker's predictions) ->
+footprints on the road (heading prior from the matching predicted track) -> scene interpreter (a
+region one footprint does not explain -> the vehicles that do, seeded by the predicted tracks,
+whose ids they carry) -> tracker update -> WGS84.
+
+``method = "learned"``: the footprint network (rspu.detector) reads the frame itself, so no
+background model runs (nothing can absorb a waiting vehicle) -> tracker update -> WGS84; the
+output mask is the detections' 3-D boxes as the camera sees them, drawn only when asked for.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ import numpy as np
 
 from .camera import FisheyeCamera
 from .config import Config
+from .detector.stage import LearnedDetector
 from .geo import LocalFrame
 from .interpret.interpreter import Interpreter
 from .messages import TrackBatch, TrackObject
@@ -66,7 +72,15 @@ class Pipeline:
         self.frame = LocalFrame.from_site(cfg.site)
         self.roi = build_roi(cfg.roi, self.cam)
         shape = (cfg.camera.height, cfg.camera.width)
-        self.bg = make_background(cfg.background, shape, roi=self.roi, initial=background)
+        self.learned: LearnedDetector | None = None
+        if cfg.detection.method == "learned":
+            dc = cfg.detection
+            self.learned = LearnedDetector(self.cam, dc.model or None, dc.backend,
+                                           dc.score_threshold or None,
+                                           range_m=cfg.roi.max_range_m)
+            self.bg = None
+        else:
+            self.bg = make_background(cfg.background, shape, roi=self.roi, initial=background)
         self.detector = BlobDetector(cfg.detection, self.cam.pixel_area_map, self.roi)
         self.localiser = Localiser(cfg.localisation, self.cam)
         self.tracker = Tracker(cfg.tracking)
@@ -94,6 +108,8 @@ class Pipeline:
             raise ValueError(f"frame is {frame.shape[1]}x{frame.shape[0]}, camera config says "
                              f"{self._shape[1]}x{self._shape[0]}")
         t = seq / self.cfg.source.fps if t is None else t
+        if self.learned is not None:
+            return self._process_learned(frame, seq, capture_ns, t)
         tm: dict[str, float] = {}
         self.learn()  # a deferred update of the previous frame, if any
         t0 = time.perf_counter()
@@ -151,6 +167,24 @@ class Pipeline:
             out_mask = partial(self.detector.filled, mask)
         return FrameResult(batch, out_mask, timings=tm, n_detections=len(dets), tracks=out)
 
+    def _process_learned(self, frame: np.ndarray, seq: int, capture_ns: int, t: float
+                         ) -> FrameResult:
+        tm: dict[str, float] = {}
+        t0 = time.perf_counter()
+        dets = self.learned.detect(frame)
+        t1 = time.perf_counter()
+        tm["detection"] = t1 - t0
+        self.tracker.update(dets, t)
+        out = self.tracker.reportable()
+        t2 = time.perf_counter()
+        tm["tracking"] = t2 - t1
+        objs = self._objects(out)
+        tm["geo"] = time.perf_counter() - t2
+        batch = TrackBatch(site=self.cfg.site.id, seq=seq, capture_ns=capture_ns, publish_ns=0,
+                           objects=objs)
+        return FrameResult(batch, partial(self.learned.footprint_mask, dets), timings=tm,
+                           n_detections=len(dets), tracks=out)
+
     def _executor(self) -> ThreadPoolExecutor:
         if self._pool is None:
             self._pool = ThreadPoolExecutor(1, thread_name_prefix="rspu-learn")
@@ -163,7 +197,7 @@ class Pipeline:
 
     def learn(self) -> None:
         """The last frame's deferred work: hold mask of its vehicles, background update."""
-        if self._pending is None:
+        if self._pending is None or self.bg is None:
             return
         out, dets = self._pending
         self._pending = None
@@ -225,8 +259,16 @@ class Pipeline:
         return objs
 
     # ------------------------------------------------------------------ background state
+    @property
+    def has_background(self) -> bool:
+        """False in the learned path: there is no background model to save or restore."""
+        return self.bg is not None
+
     def background_image(self) -> np.ndarray:
+        if self.bg is None:
+            return np.zeros(self._shape + (3,), np.uint8)
         return self.bg.background()
 
     def save_background(self, path: str | Path) -> None:
-        self.bg.save(str(path))
+        if self.bg is not None:
+            self.bg.save(str(path))

@@ -36,6 +36,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "site.toml, learned background); delete a folder to render it again")
     p.add_argument("--cpm", action="store_true",
                    help="also publish ETSI CPMs on rspu/<site>/cpm ([v2x] cpm = true)")
+    p.add_argument("--detector", choices=("contour", "learned"), default=None,
+                   help="[detection] method: contour (background model + silhouettes) or "
+                        "learned (the footprint network); default: the config default")
     p.add_argument("--replay", action="store_true",
                    help="process the clip once as fast as possible instead of running live")
 
@@ -56,6 +59,8 @@ def main(args: argparse.Namespace) -> int:
     cfg = demo_config(scene, args.zenoh_listen, args.metrics)
     if args.cpm:
         cfg = config_mod.with_overrides(cfg, {"v2x": {"cpm": True, "station_id": 1}})
+    if args.detector:
+        cfg = config_mod.with_overrides(cfg, {"detection": {"method": args.detector}})
     if args.replay:
         from .replay import run_replay
 

@@ -363,8 +363,10 @@ def serve(cfg: Config, *, status_line: bool = False, stop: threading.Event | Non
     startup error such as the metrics port in use)."""
     import prometheus_client
 
+    from ..detector.model import check as check_model
     from . import logs
 
+    check_model(cfg.detection)  # a bad model file: ConfigError (exit 2) before the worker starts
     if not logging.getLogger("rspu").handlers:  # a caller (the demo) that did not set up logging
         logs.setup(cfg.log.format, cfg.log.level)
     prometheus_client.disable_created_metrics()

@@ -1,0 +1,205 @@
+"""``rspu detect``: the footprint detector on single images, one JSON line per image.
+
+``rspu detect IMAGE... --top-down M_PER_PX`` takes straight-down photos at a known scale (a drone
+photo); ``rspu detect FRAME... --config site.toml`` fisheye frames of a calibrated site (their
+vehicles also get ``east_m``/``north_m``). Per image:
+``{"image": NAME, "vehicles": [{"u", "v", "length_m", "width_m", "yaw_deg", "class", "score"}]}``
+with u, v the footprint centre in that image's pixels and yaw the long axis clockwise from the
+image's up direction (top-down) or from north (fisheye). ``--draw DIR`` writes annotated images;
+``--labels DIR`` (YOLO ``cls cx cy w h`` files named like the images) scores top-down photos:
+a match is a centre within ``--match-m`` (1.0 m); recall and precision per image group
+(the name's prefix before ``_``) and for the group ranges of ``--report``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("images", nargs="+", help="image files, or folders of them")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--top-down", type=float, metavar="M_PER_PX",
+                   help="the images look straight down at this many metres per pixel")
+    g.add_argument("--config", help="the site config of the fisheye camera the frames come from")
+    p.add_argument("--model", default="", help="ONNX model (default: [detection] model, or the "
+                                               "shipped one)")
+    p.add_argument("--threshold", type=float, default=0.0,
+                   help="smallest score reported (default: the model's own)")
+    p.add_argument("--out", help="write the JSON lines here instead of stdout")
+    p.add_argument("--draw", metavar="DIR", help="write annotated images (PNG) into DIR")
+    p.add_argument("--labels", metavar="DIR",
+                   help="top-down: YOLO label files <image stem>.txt: score the detections")
+    p.add_argument("--match-m", type=float, default=1.0, help="--labels: match distance (m)")
+    p.add_argument("--report", default="0-4,5-9",
+                   help="--labels: group ranges to sum up (default 0-4,5-9)")
+
+
+IMAGE_EXT = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
+
+
+def _images(items: list[str]) -> list[Path]:
+    out = []
+    for it in items:
+        p = Path(it)
+        if p.is_dir():
+            out += sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_EXT)
+        else:
+            out.append(p)
+    return out
+
+
+def main(args: argparse.Namespace) -> int:
+    from ..detector.backend import make_backend
+    from ..detector.model import load_spec
+
+    paths = _images(args.images)
+    missing = [p for p in paths if not p.is_file()]
+    if missing:
+        print(f"rspu detect: {missing[0]}: no such image", file=sys.stderr)
+        return 2
+    if args.draw:
+        d = Path(args.draw).resolve()
+        if any(p.resolve().parent == d for p in paths):
+            print(f"rspu detect: --draw {args.draw}: is where the input images are (outputs "
+                  "never overwrite inputs)", file=sys.stderr)
+            return 2
+        d.mkdir(parents=True, exist_ok=True)
+    if args.top_down is not None and not (args.top_down > 0 and math.isfinite(args.top_down)):
+        print("rspu detect: --top-down: metres per pixel must be > 0", file=sys.stderr)
+        return 2
+    if args.labels and args.top_down is None:
+        print("rspu detect: --labels scores top-down photos (needs --top-down)", file=sys.stderr)
+        return 2
+    cfg = None
+    model = args.model
+    if args.config:
+        from .. import config as config_mod
+
+        cfg = config_mod.load(args.config, site=False)
+        model = model or cfg.detection.model
+        backend = cfg.detection.backend
+    else:
+        backend = "opencv"
+    spec = load_spec(model or None)
+    thr = args.threshold or spec.threshold
+    out = open(args.out, "w") if args.out else sys.stdout
+    counts: dict[str, list[int]] = {}
+    try:
+        if cfg is not None:
+            from ..camera import FisheyeCamera
+            from ..detector.stage import LearnedDetector
+
+            det = LearnedDetector(FisheyeCamera.from_config(cfg.camera), model or None, backend,
+                                  thr, range_m=cfg.roi.max_range_m)
+            for p in paths:
+                img = _read(p)
+                if img is None:
+                    return 2
+                if img.shape[:2] != (cfg.camera.height, cfg.camera.width):
+                    print(f"rspu detect: {p}: {img.shape[1]}x{img.shape[0]}, the camera of "
+                          f"{args.config} is {cfg.camera.width}x{cfg.camera.height}",
+                          file=sys.stderr)
+                    return 2
+                dets = det.detect(img)
+                uv = det.cam.world_to_pixel(np.array([[d.x, d.y, 0.0] for d in dets])) \
+                    if dets else np.zeros((0, 2))
+                veh = [{"u": round(float(uv[i, 0]), 1), "v": round(float(uv[i, 1]), 1),
+                        "east_m": round(d.x, 2), "north_m": round(d.y, 2),
+                        "length_m": round(d.length, 2), "width_m": round(d.width, 2),
+                        "yaw_deg": round(float(d.yaw_deg or 0.0), 1), "class": d.cls,
+                        "score": round(d.score, 3)} for i, d in enumerate(dets)]
+                out.write(json.dumps({"image": p.name, "vehicles": veh}) + "\n")
+                if args.draw:
+                    from ..detector.draw import draw_fisheye
+
+                    cv2.imwrite(str(Path(args.draw) / f"{p.stem}.png"),
+                                draw_fisheye(img, det.cam, dets))
+        else:
+            from ..detector.topdown import detect_photo, match_photo, read_yolo
+
+            be = make_backend(backend, spec.path, spec.size)
+            for p in paths:
+                img = _read(p)
+                if img is None:
+                    return 2
+                vs = detect_photo(be.infer, img, args.top_down, spec.cell_m, spec.size, thr)
+                veh = [{"u": round(v.u, 1), "v": round(v.v, 1), "length_m": round(v.length_m, 2),
+                        "width_m": round(v.width_m, 2), "yaw_deg": round(v.yaw_deg, 1),
+                        "class": v.cls, "score": round(v.score, 3)} for v in vs]
+                out.write(json.dumps({"image": p.name, "vehicles": veh}) + "\n")
+                lab = None
+                if args.labels:
+                    h, w = img.shape[:2]
+                    lab = read_yolo(Path(args.labels) / f"{p.stem}.txt", w, h)
+                    tp, fp, fn = match_photo(vs, lab, w, h, args.top_down, args.match_m)
+                    c = counts.setdefault(p.stem.split("_")[0], [0, 0, 0, 0])
+                    c[0] += tp
+                    c[1] += fp
+                    c[2] += fn
+                    c[3] += 1
+                if args.draw:
+                    from ..detector.draw import draw_top_down
+
+                    cv2.imwrite(str(Path(args.draw) / f"{p.stem}.png"),
+                                draw_top_down(img, vs, args.top_down, lab))
+    finally:
+        if args.out:
+            out.close()
+    if args.labels:
+        rep = sys.stdout if args.out else sys.stderr
+        rep.write(score_table(counts, args.report, args.match_m) + "\n")
+    return 0
+
+
+def _read(p: Path) -> np.ndarray | None:
+    img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+    if img is None:
+        print(f"rspu detect: {p}: not an image OpenCV can read", file=sys.stderr)
+    return img
+
+
+def _ranges(spec: str) -> list[tuple[str, set[str]]]:
+    out = []
+    for part in spec.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        if "-" in part:
+            a, b = part.split("-", 1)
+            out.append((part, {str(k) for k in range(int(a), int(b) + 1)}))
+        else:
+            out.append((part, {part}))
+    return out
+
+
+def score_table(counts: dict[str, list[int]], report: str, match_m: float) -> str:
+    """Recall/precision per group and per range of groups."""
+    def row(name: str, c: list[int]) -> str:
+        tp, fp, fn, n = c
+        r = tp / (tp + fn) if tp + fn else float("nan")
+        pr = tp / (tp + fp) if tp + fp else float("nan")
+        return f"{name:<10} {n:6d} {tp + fn:6d} {tp:6d} {fp:6d} {fn:6d} {r:7.3f} {pr:7.3f}"
+
+    lines = [f"top-down scoring (match: centre within {match_m:g} m; a car cut by the border: "
+             "against our box clipped to the image)",
+             f"{'group':<10} {'images':>6} {'cars':>6} {'tp':>6} {'fp':>6} {'fn':>6} "
+             f"{'recall':>7} {'precis':>7}"]
+    key = lambda g: (0, int(g)) if g.isdigit() else (1, g)  # noqa: E731
+    for g in sorted(counts, key=key):
+        lines.append(row(g, counts[g]))
+    for name, gs in _ranges(report):
+        tot = [0, 0, 0, 0]
+        for g, c in counts.items():
+            if g in gs:
+                tot = [a + b for a, b in zip(tot, c)]
+        if tot[3]:
+            lines.append(row(f"groups {name}", tot))
+    return "\n".join(lines)

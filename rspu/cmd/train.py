@@ -1,0 +1,84 @@
+"""``rspu train``: render training data with the simulator and train the footprint network.
+
+Needs the optional extra ``[train]`` (PyTorch, onnx); running the unit never does. Every
+option of :class:`rspu.train.loop.TrainConfig` is a flag (``--sites 64``, ``--widths
+16,32,48,96``, ``--drone DIR``, ...). Deterministic from ``--seed``; run again with the same
+flags to resume after the last finished epoch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import fields
+from pathlib import Path
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from dataclasses import MISSING
+
+    # the defaults live in TrainConfig; importing it needs torch, so they are read lazily
+    p.add_argument("--out", default="runs/footprint", help="output folder (checkpoint, "
+                   "curves.png, model_card.md, footprint.onnx)")
+    p.add_argument("--install", action="store_true",
+                   help="copy the exported model into the package's rspu/models/ when done")
+    for name in _FLAGS:
+        p.add_argument(f"--{name.replace('_', '-')}", dest=name, default=MISSING,
+                       help=argparse.SUPPRESS if name in _HIDDEN else None)
+
+
+_FLAGS = ("cache", "seed", "first_site", "sites", "frames_per_site", "spacing_s", "val_sites",
+          "val_frames", "grid", "cell_m", "crop", "batch", "epochs", "samples_per_epoch", "lr",
+          "weight_decay", "photo_frac", "drone", "drone_m_per_px", "drone_train_groups",
+          "drone_val_groups", "widths", "head", "workers", "loader_workers", "threads")
+_HIDDEN: tuple[str, ...] = ()
+
+
+def main(args: argparse.Namespace) -> int:
+    from dataclasses import MISSING
+
+    try:
+        from ..train.loop import TrainConfig, train
+    except ImportError as e:
+        print(f"rspu train: needs the training extra ({e.name} missing): "
+              "pip install 'rspu[train]' (on this machine: pip install torch==2.13.0 onnx)",
+              file=sys.stderr)
+        return 2
+    kw: dict = {"out": args.out}
+    types = {f.name: f for f in fields(TrainConfig)}
+    for name in _FLAGS:
+        v = getattr(args, name)
+        if v is MISSING:
+            continue
+        d = TrainConfig().__getattribute__(name)
+        try:
+            if isinstance(d, list):
+                kw[name] = [int(x) for x in str(v).split(",") if x.strip()]
+            elif isinstance(d, bool):
+                kw[name] = str(v).lower() in ("1", "true", "yes")
+            else:
+                kw[name] = type(d)(v)
+        except ValueError:
+            print(f"rspu train: --{name.replace('_', '-')}: not a {type(d).__name__}: {v!r}",
+                  file=sys.stderr)
+            return 2
+    assert set(kw) <= set(types)
+    cfg = TrainConfig(**kw)
+    if cfg.drone and not (Path(cfg.drone) / "images").is_dir():
+        print(f"rspu train: --drone {cfg.drone}: no images/ folder there", file=sys.stderr)
+        return 2
+    try:
+        onnx = train(cfg)
+    except ValueError as e:
+        print(f"rspu train: {e}", file=sys.stderr)
+        return 2
+    print(f"train: wrote {onnx} and {onnx.with_suffix('.json')}; card {Path(cfg.out) / 'model_card.md'}")
+    if args.install:
+        import shutil
+
+        from ..detector.model import MODELS_DIR
+
+        for src in (onnx, onnx.with_suffix(".json"), Path(cfg.out) / "model_card.md"):
+            shutil.copyfile(src, MODELS_DIR / src.name)
+        print(f"train: installed into {MODELS_DIR}")
+    return 0

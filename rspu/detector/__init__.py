@@ -1,0 +1,1 @@
+"""The learned footprint detector: road-plane grid, network backends, decode, the pipeline stage."""

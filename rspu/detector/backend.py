@@ -1,0 +1,72 @@
+"""Inference backends: one small interface, OpenCV's DNN module by default.
+
+Pre- and post-processing (grid, decode) live above the backends, so a backend only runs the
+network on a ready blob. ``opencv`` needs nothing beyond the opencv wheel the unit already
+uses; ``onnxruntime`` is used only if it is installed and asked for.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Protocol
+
+import cv2
+import numpy as np
+
+from .model import ModelError
+
+
+class Backend(Protocol):
+    name: str
+
+    def infer(self, blob: np.ndarray) -> np.ndarray:
+        """(1, C, S, S) float32 -> (N_OUT, S/4, S/4) float32."""
+        ...
+
+
+class OpenCvBackend:
+    name = "opencv"
+
+    def __init__(self, path: Path, size: int) -> None:
+        try:
+            self.net = cv2.dnn.readNetFromONNX(str(path))
+        except cv2.error as e:
+            msg = str(e).strip().splitlines()[-1] if str(e).strip() else "unreadable"
+            raise ModelError(f"{path}: OpenCV cannot load the model ({msg})") from None
+        try:  # one forward at start: a model that loads but cannot run fails here, not later
+            self.infer(np.zeros((1, 6, size, size), np.float32))
+        except cv2.error as e:
+            raise ModelError(f"{path}: the model does not run ({str(e).strip()[-200:]})") from None
+
+    def infer(self, blob: np.ndarray) -> np.ndarray:
+        self.net.setInput(blob)
+        return self.net.forward()[0]
+
+
+class OnnxRuntimeBackend:
+    name = "onnxruntime"
+
+    def __init__(self, path: Path, size: int, threads: int = 2) -> None:
+        try:
+            import onnxruntime as ort
+        except ImportError:
+            raise ModelError("[detection] backend = \"onnxruntime\": onnxruntime is not "
+                             "installed") from None
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = threads
+        try:
+            self.sess = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+        except Exception as e:
+            raise ModelError(f"{path}: onnxruntime cannot load the model ({e})") from None
+        self.input = self.sess.get_inputs()[0].name
+
+    def infer(self, blob: np.ndarray) -> np.ndarray:
+        return self.sess.run(None, {self.input: blob})[0][0]
+
+
+def make_backend(name: str, path: Path, size: int) -> Backend:
+    if name == "opencv":
+        return OpenCvBackend(path, size)
+    if name == "onnxruntime":
+        return OnnxRuntimeBackend(path, size)
+    raise ModelError(f"unknown backend {name!r}")

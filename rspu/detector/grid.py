@@ -1,0 +1,169 @@
+"""The network's input: a frame resampled onto a north-up grid on the road plane.
+
+Why the road plane: there a car is the same size everywhere and the net only has to learn one
+appearance per class (plus the outward lean of tall parts, which the position channels give it).
+The map cell centre -> fisheye pixel is computed once per camera (``FisheyeCamera``) and turned
+into OpenCV's fixed-point form, so one ``cv2.remap`` resamples a frame.
+
+Anti-aliasing: near the pole a 0.375 m cell spans ~12 fisheye pixels, at the rim a pixel spans
+several cells. Sampling the full-resolution frame everywhere would alias the near field, so each
+cell reads the level of an image pyramid (full, 1/2, 1/4, 1/8 size by 2x2 averaging, packed side by side into one
+atlas image) that has at least one pixel per cell; the remap then reads the atlas.
+
+Grid: column = (x - x0) / cell, row = (y0 - y) / cell, the pole foot at the grid centre; cell
+centres at +0.5.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from ..camera import FisheyeCamera
+from .layout import IN_CH
+
+N_LEVELS = 4
+
+
+def _atlas_layout(w: int, h: int, levels: int = N_LEVELS) -> tuple[tuple[int, int], list]:
+    """Atlas size (width, height) and each level's (x, y, w, h): level 0 on the left, the
+    smaller ones stacked in a column to its right."""
+    rects = [(0, 0, w, h)]
+    x, y = w, 0
+    lw, lh = w, h
+    for _ in range(1, levels):
+        lw, lh = (lw + 1) // 2, (lh + 1) // 2
+        rects.append((x, y, lw, lh))
+        y += lh
+    return (w + (w + 1) // 2, max(h, y)), rects
+
+
+class RoadGrid:
+    """A square grid of ``size`` cells of ``cell_m`` metres centred on the pole foot."""
+
+    def __init__(self, size: int, cell_m: float, camera: FisheyeCamera | None = None,
+                 height_m: float | None = None) -> None:
+        self.size = int(size)
+        self.cell = float(cell_m)
+        self.half_m = 0.5 * self.size * self.cell
+        self.cam = camera
+        P = np.zeros(2) if camera is None else camera.pole_foot.astype(np.float64)
+        self.P = P
+        self.Hc = float(height_m if height_m is not None else
+                        (camera.height_m if camera is not None else 10.0))
+        self.x0 = P[0] - self.half_m
+        self.y0 = P[1] + self.half_m
+        c = (np.arange(self.size) + 0.5) * self.cell - self.half_m
+        self.east = np.broadcast_to(c[None, :], (self.size, self.size))   # x - P per cell
+        self.north = np.broadcast_to(-c[:, None], (self.size, self.size))  # y - P per cell
+        self.valid = np.ones((self.size, self.size), bool)
+        self._maps: tuple[np.ndarray, np.ndarray] | None = None
+        self._atlas: np.ndarray | None = None
+        self._rects: list = []
+        if camera is not None:
+            self._build_maps(camera)
+
+    # ------------------------------------------------------------------ coordinates
+    def to_cell(self, xy: np.ndarray) -> np.ndarray:
+        """ENU (N,2) -> continuous (col, row) in cells (cell centres at +0.5)."""
+        xy = np.asarray(xy, np.float64).reshape(-1, 2)
+        return np.stack([(xy[:, 0] - self.x0) / self.cell, (self.y0 - xy[:, 1]) / self.cell], 1)
+
+    def to_enu(self, cr: np.ndarray) -> np.ndarray:
+        cr = np.asarray(cr, np.float64).reshape(-1, 2)
+        return np.stack([self.x0 + cr[:, 0] * self.cell, self.y0 - cr[:, 1] * self.cell], 1)
+
+    def position_channels(self, lean: bool = True) -> np.ndarray:
+        """(2, S, S) float32: east and north offset from the pole foot over the camera height
+        (zeros for a top-down photo: no lean)."""
+        if not lean:
+            return np.zeros((2, self.size, self.size), np.float32)
+        return np.stack([self.east / self.Hc, self.north / self.Hc]).astype(np.float32)
+
+    # ------------------------------------------------------------------ fisheye -> grid
+    def _build_maps(self, cam: FisheyeCamera) -> None:
+        n = self.size
+        ex = self.P[0] + self.east
+        ny = self.P[1] + self.north
+        pw = np.stack([ex.ravel(), ny.ravel(), np.zeros(n * n)], axis=1)
+        uv = cam.world_to_pixel(pw).reshape(n, n, 2)
+        w, h = cam.width, cam.height
+        r = np.hypot(self.east, self.north)
+        ok = (np.isfinite(uv).all(axis=2) & (uv[..., 0] >= 0) & (uv[..., 0] <= w - 1)
+              & (uv[..., 1] >= 0) & (uv[..., 1] <= h - 1) & (r <= self.half_m))
+        # the lens circle: a ray beyond the lens limit has no pixel (camera.ground_map NaN)
+        ui = np.clip(np.rint(np.nan_to_num(uv[..., 0])).astype(int), 0, w - 1)
+        vi = np.clip(np.rint(np.nan_to_num(uv[..., 1])).astype(int), 0, h - 1)
+        gm = cam.ground_map[vi, ui]
+        ok &= np.isfinite(gm).all(axis=2)
+        area = cam.pixel_area_map[vi, ui].astype(np.float64)
+        px_per_cell = np.sqrt(self.cell ** 2 / np.where(np.isfinite(area) & (area > 0), area, 1e9))
+        level = np.clip(np.floor(np.log2(np.maximum(px_per_cell, 1.0))), 0, N_LEVELS - 1)
+        level = level.astype(int)
+        (aw, ah), rects = _atlas_layout(w, h)
+        scale = 2.0 ** level
+        ox = np.array([rc[0] for rc in rects], float)[level]
+        oy = np.array([rc[1] for rc in rects], float)[level]
+        mu = (uv[..., 0] + 0.5) / scale - 0.5 + ox
+        mv = (uv[..., 1] + 0.5) / scale - 0.5 + oy
+        mu = np.where(ok, mu, -10.0).astype(np.float32)
+        mv = np.where(ok, mv, -10.0).astype(np.float32)
+        self._maps = cv2.convertMaps(mu, mv, cv2.CV_16SC2)
+        self._atlas = np.zeros((ah, aw, 3), np.uint8)
+        self._rects = rects
+        self.valid = ok
+        self.level = level
+
+    def resample(self, frame: np.ndarray) -> np.ndarray:
+        """A BGR fisheye frame -> (S, S, 3) uint8 on the grid (0 where the grid sees nothing)."""
+        if self._maps is None:
+            raise ValueError("this grid has no camera: use resample_top_down")
+        a = self._atlas
+        x, y, w, h = self._rects[0]
+        if frame.shape[0] != h or frame.shape[1] != w:
+            raise ValueError(f"frame is {frame.shape[1]}x{frame.shape[0]}, the grid's camera "
+                             f"is {w}x{h}")
+        a[y:y + h, x:x + w] = frame
+        prev = frame
+        for x, y, w, h in self._rects[1:]:  # 2x2 area averaging: OpenCV's fast path
+            prev = cv2.resize(prev, (w, h), interpolation=cv2.INTER_AREA)
+            a[y:y + h, x:x + w] = prev
+        m1, m2 = self._maps
+        return cv2.remap(a, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                         borderValue=0)
+
+    # ------------------------------------------------------------------ blob
+    def blob(self, img: np.ndarray, valid: np.ndarray | None = None, lean: bool = True,
+             out: np.ndarray | None = None) -> np.ndarray:
+        """(1, IN_CH, S, S) float32 network input from a grid image (see ``layout``)."""
+        s = self.size
+        if out is None:
+            out = np.empty((1, IN_CH, s, s), np.float32)
+        v = self.valid if valid is None else valid
+        out[0, :3] = img.transpose(2, 0, 1)
+        out[0, :3] *= 1.0 / 255.0
+        out[0, :3] -= 0.5
+        out[0, :3] *= v[None]
+        out[0, 3:5] = self.position_channels(lean)
+        out[0, 5] = v
+        return out
+
+
+def top_down_to_grid(img: np.ndarray, m_per_px: float, cell_m: float) -> np.ndarray:
+    """Rescale a straight-down photo to the grid's cell size (area averaging when shrinking)."""
+    f = m_per_px / cell_m
+    h, w = img.shape[:2]
+    nw, nh = max(1, int(round(w * f))), max(1, int(round(h * f)))
+    interp = cv2.INTER_AREA if f < 1 else cv2.INTER_LINEAR
+    return cv2.resize(img, (nw, nh), interpolation=interp)
+
+
+def tiles(n: int, size: int, overlap: int) -> list[int]:
+    """Start offsets of windows of ``size`` covering ``n`` cells with at least ``overlap``."""
+    if n <= size:
+        return [0]
+    step = size - overlap
+    k = math.ceil((n - size) / step)
+    return [min(i * step, n - size) for i in range(k + 1)]

@@ -1,0 +1,80 @@
+"""The shipped model and its sidecar description, checked once at start.
+
+``<name>.onnx`` comes with ``<name>.json`` (written by ``rspu train``): the static input shape,
+cell size, classes, the score threshold and the file's sha256. A missing, unreadable or
+altered file is a :class:`ModelError` naming the path before the first frame, never an error
+per frame.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..config import ConfigError
+from .layout import CLASSES, IN_CH, N_OUT
+
+MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
+DEFAULT_MODEL = MODELS_DIR / "footprint.onnx"
+
+
+class ModelError(ConfigError):
+    """The model file cannot be used: a config error of ``detection.model`` (exit 2 in every
+    command) whose reason names the file and why."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__("detection.model", reason)
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    path: Path
+    size: int  # input grid cells per side
+    cell_m: float
+    threshold: float
+    classes: tuple[str, ...]
+
+
+def resolve(path: str | Path | None) -> Path:
+    return DEFAULT_MODEL if not path else Path(path).expanduser()
+
+
+def load_spec(path: str | Path | None) -> ModelSpec:
+    p = resolve(path)
+    side = p.with_suffix(".json")
+    if not p.is_file():
+        raise ModelError(f"{p}: model file not found")
+    if not side.is_file():
+        raise ModelError(f"{side}: the model's description (written by rspu train beside "
+                         f"{p.name}) not found")
+    try:
+        d = json.loads(side.read_text())
+        shape = [int(v) for v in d["input"]]
+        cell = float(d["cell_m"])
+        want = d.get("sha256")
+        classes = tuple(d.get("classes", CLASSES))
+        thr = float(d.get("threshold", 0.3))
+    except (ValueError, KeyError, TypeError) as e:
+        raise ModelError(f"{side}: not a model description ({e})") from None
+    if len(shape) != 4 or shape[1] != IN_CH or shape[2] != shape[3] or shape[2] % 16:
+        raise ModelError(f"{side}: input shape {shape} is not (1, {IN_CH}, S, S), S % 16 == 0")
+    if int(d.get("outputs", N_OUT)) != N_OUT or classes != CLASSES:
+        raise ModelError(f"{side}: outputs/classes do not match this rspu version")
+    got = hashlib.sha256(p.read_bytes()).hexdigest()
+    if want and got != want:
+        raise ModelError(f"{p}: checksum {got[:12]}.. differs from {side.name}'s "
+                         f"{str(want)[:12]}..: the file is damaged or not the described model")
+    return ModelSpec(p, shape[2], cell, thr, classes)
+
+
+def check(detection_cfg) -> None:
+    """At start, before any frame (``rspu run`` checks in the parent, not the worker): the
+    learned path's model must load and run; raises :class:`ModelError`."""
+    if getattr(detection_cfg, "method", "contour") != "learned":
+        return
+    from .backend import make_backend
+
+    spec = load_spec(detection_cfg.model or None)
+    make_backend(detection_cfg.backend, spec.path, spec.size)

@@ -1,0 +1,111 @@
+"""The learned detection stage: fisheye frame -> vehicle footprints (``Detection``s) in ENU.
+
+frame -> road-plane grid (one remap) -> network (a backend) -> peaks -> footprints in metres,
+each with a position covariance, its class height and an image box from projecting its 3-D box
+through the camera (what the tracker carries as ``bbox_px``). Loading checks the model once
+(:mod:`rspu.detector.model`): a bad file stops the start, not a frame.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from ..camera import FisheyeCamera
+from ..objects import Detection
+from .backend import Backend, make_backend
+from .decode import Boxes, decode, footprint_corners
+from .grid import RoadGrid
+from .layout import CLASS_HEIGHT_M, CLASSES
+from .model import ModelSpec, load_spec
+
+# a detection's position sigma: a floor plus a share of the footprint size (a long vehicle's
+# centre is less certain along its axis), grown for weak peaks
+SIGMA_FLOOR_M = 0.25
+SIGMA_PER_M = 0.04
+
+
+class LearnedDetector:
+    def __init__(self, camera: FisheyeCamera, model: str | None = None, backend: str = "opencv",
+                 threshold: float | None = None, range_m: float = 65.0) -> None:
+        self.spec: ModelSpec = load_spec(model)
+        self.cam = camera
+        self.grid = RoadGrid(self.spec.size, self.spec.cell_m, camera)
+        self.backend: Backend = make_backend(backend, self.spec.path, self.spec.size)
+        self.threshold = self.spec.threshold if threshold is None else float(threshold)
+        self.range_m = range_m
+        self._blob = self.grid.blob(np.zeros((self.spec.size, self.spec.size, 3), np.uint8))
+        self.last_grid: np.ndarray | None = None  # the last frame's grid image (drawing)
+
+    def boxes(self, frame: np.ndarray) -> Boxes:
+        img = self.grid.resample(frame)
+        self.last_grid = img
+        self.grid.blob(img, out=self._blob)
+        return decode(self.backend.infer(self._blob), self.threshold)
+
+    def detect(self, frame: np.ndarray) -> list[Detection]:
+        return self.to_detections(self.boxes(frame))
+
+    def to_detections(self, b: Boxes) -> list[Detection]:
+        if not len(b):
+            return []
+        xy = self.grid.to_enu(np.stack([b.col, b.row], 1))
+        r = np.hypot(xy[:, 0] - self.grid.P[0], xy[:, 1] - self.grid.P[1])
+        keep = r <= self.range_m
+        b, xy = b.select(keep), xy[keep]
+        n = len(b)
+        if not n:
+            return []
+        hs = np.array([CLASS_HEIGHT_M[CLASSES[int(c)]] for c in b.cls])
+        corners = np.stack([footprint_corners(xy[i, 0], xy[i, 1], float(b.yaw_deg[i]),
+                                              float(b.length[i]), float(b.width[i]))
+                            for i in range(n)])  # (n, 4, 2)
+        pts = np.concatenate([np.concatenate([corners, np.zeros((n, 4, 1))], 2),
+                              np.concatenate([corners, hs[:, None, None].repeat(4, 1)], 2)], 1)
+        uv = self.cam.world_to_pixel(pts.reshape(-1, 3)).reshape(n, 8, 2)
+        W, H = self.cam.width, self.cam.height
+        out = []
+        for i in range(n):
+            u = uv[i]
+            u = u[np.isfinite(u).all(1)]
+            if len(u):
+                x0, y0 = np.clip(u.min(0), 0, [W - 1, H - 1])
+                x1, y1 = np.clip(u.max(0), 0, [W - 1, H - 1])
+            else:
+                x0 = y0 = x1 = y1 = 0.0
+            bbox = (int(x0), int(y0), max(1, int(math.ceil(x1 - x0))), max(1, int(math.ceil(y1 - y0))))
+            L, Wd = float(b.length[i]), float(b.width[i])
+            s_w = SIGMA_FLOOR_M + SIGMA_PER_M * Wd
+            s_l = SIGMA_FLOOR_M + SIGMA_PER_M * L
+            grow = 1.0 + max(0.0, 0.6 - float(b.score[i]))
+            a = math.radians(float(b.yaw_deg[i]))
+            ax = np.array([math.sin(a), math.cos(a)])
+            pe = np.array([ax[1], -ax[0]])
+            cov = (grow ** 2) * (s_l ** 2 * np.outer(ax, ax) + s_w ** 2 * np.outer(pe, pe))
+            out.append(Detection(x=float(xy[i, 0]), y=float(xy[i, 1]), cov=cov, length=L,
+                                 width=Wd, yaw_deg=float(b.yaw_deg[i]), bbox=bbox,
+                                 area_px=float((x1 - x0) * (y1 - y0)), height=float(hs[i]),
+                                 score=float(b.score[i]), cls=CLASSES[int(b.cls[i])]))
+        return out
+
+    def footprint_mask(self, dets: list[Detection]) -> np.ndarray:
+        """uint8 0/255 image mask of the detections' 3-D boxes as the camera sees them (the
+        learned path's foreground mask, for mask outputs and pixel scoring)."""
+        m = np.zeros((self.cam.height, self.cam.width), np.uint8)
+        for d in dets:
+            F = footprint_corners(d.x, d.y, d.yaw_deg or 0.0, d.length, d.width)
+            F = _subdivide(F, 4)
+            pts = np.concatenate([np.c_[F, np.zeros(len(F))], np.c_[F, np.full(len(F), d.height)]])
+            uv = self.cam.world_to_pixel(pts)
+            uv = uv[np.isfinite(uv).all(1)]
+            if len(uv) >= 3:
+                hull = cv2.convexHull(np.round(uv * 16).astype(np.int32))
+                cv2.fillConvexPoly(m, hull, 255, cv2.LINE_8, shift=4)
+        return m
+
+
+def _subdivide(F: np.ndarray, k: int) -> np.ndarray:
+    t = np.linspace(0, 1, k, endpoint=False)[:, None]
+    return np.concatenate([F[i] * (1 - t) + F[(i + 1) % len(F)] * t for i in range(len(F))])

@@ -1,0 +1,123 @@
+"""Straight-down photos at a known scale (drone images): detection and scoring.
+
+A photo is scaled to the model's cell size and laid into the model's fixed input (tiles with
+overlap if it is larger), with position channels 0: a straight-down view has no lean. Results
+come back in the photo's pixels.
+
+Scoring against YOLO labels (one ``cls cx cy w h`` line per car, normalised): a match is a
+detected centre within ``match_m`` of a labelled centre (Hungarian, one to one). A labelled car
+cut by the image border has the centre of its visible part as its label, so it is compared with
+the centre of our box clipped to the image.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+BORDER_PX = 1.5  # a label box this close to the image edge is cut by it
+
+
+def read_yolo(path: Path, w: int, h: int) -> np.ndarray:
+    """(N, 5): centre x, y, box width, height (pixels) and 1 if the box touches the border."""
+    rows = []
+    if Path(path).exists():
+        for line in Path(path).read_text().splitlines():
+            p = line.split()
+            if len(p) < 5:
+                continue
+            cx, cy, bw, bh = (float(v) for v in p[1:5])
+            cx, cy, bw, bh = cx * w, cy * h, bw * w, bh * h
+            cut = (cx - bw / 2 <= BORDER_PX or cy - bh / 2 <= BORDER_PX
+                   or cx + bw / 2 >= w - BORDER_PX or cy + bh / 2 >= h - BORDER_PX)
+            rows.append([cx, cy, bw, bh, float(cut)])
+    return np.asarray(rows, np.float64).reshape(-1, 5)
+
+
+@dataclass
+class PhotoVehicle:
+    u: float  # footprint centre, photo pixels (continuous: the image spans 0..width)
+    v: float
+    length_m: float
+    width_m: float
+    yaw_deg: float  # long axis, clockwise from the photo's up direction, [0, 180)
+    cls: str
+    score: float
+
+    def box_px(self, m_per_px: float) -> tuple[float, float, float, float]:
+        """Axis-aligned extent (x0, y0, x1, y1) of the rotated footprint in pixels."""
+        a = math.radians(self.yaw_deg)
+        L, W = self.length_m / m_per_px, self.width_m / m_per_px
+        hx = 0.5 * (abs(L * math.sin(a)) + abs(W * math.cos(a)))
+        hy = 0.5 * (abs(L * math.cos(a)) + abs(W * math.sin(a)))
+        return self.u - hx, self.v - hy, self.u + hx, self.v + hy
+
+
+def match_photo(dets: list[PhotoVehicle], labels: np.ndarray, w: int, h: int, m_per_px: float,
+                match_m: float = 1.0) -> tuple[int, int, int]:
+    """(true positives, false positives, false negatives) of one photo."""
+    if not len(dets) or not len(labels):
+        return 0, len(dets), len(labels)
+    d = np.zeros((len(labels), len(dets)))
+    for j, v in enumerate(dets):
+        x0, y0, x1, y1 = v.box_px(m_per_px)
+        cu = 0.5 * (max(x0, 0.0) + min(x1, float(w)))
+        cv = 0.5 * (max(y0, 0.0) + min(y1, float(h)))
+        for i, (lx, ly, _, _, cut) in enumerate(labels):
+            u, vv = (cu, cv) if cut else (v.u, v.v)
+            d[i, j] = math.hypot(u - lx, vv - ly) * m_per_px
+    big = 1e6
+    r, c = linear_sum_assignment(np.where(d <= match_m, d, big))
+    tp = int(np.sum(d[r, c] <= match_m))
+    return tp, len(dets) - tp, len(labels) - tp
+
+
+def detect_photo(infer, img: np.ndarray, m_per_px: float, cell_m: float, size: int | None,
+                 threshold: float = 0.3, overlap: int = 32) -> list[PhotoVehicle]:
+    """Detect vehicles in a straight-down photo. ``infer(blob) -> (N_OUT, h, w)`` runs the
+    network on one (1, IN_CH, S, S) blob; ``size`` = the model's fixed input size (tiles of it
+    with ``overlap`` cells), or None for a network that takes any multiple of 16."""
+    from .decode import decode
+    from .grid import tiles, top_down_to_grid
+    from .layout import CLASSES, IN_CH
+
+    small = top_down_to_grid(img, m_per_px, cell_m)
+    h, w = small.shape[:2]
+    if size is None:
+        sh, sw = -(-h // 16) * 16, -(-w // 16) * 16
+        starts = [(0, 0)]
+    else:
+        sh = sw = size
+        starts = [(y, x) for y in tiles(h, size, overlap) for x in tiles(w, size, overlap)]
+    f = m_per_px / cell_m  # cells per photo pixel
+    found: list[tuple[float, PhotoVehicle]] = []
+    for y0, x0 in starts:
+        tile = small[y0:y0 + sh, x0:x0 + sw]
+        th, tw = tile.shape[:2]
+        blob = np.zeros((1, IN_CH, sh, sw), np.float32)
+        blob[0, :3, :th, :tw] = tile.transpose(2, 0, 1) * (1.0 / 255.0) - 0.5
+        blob[0, 5, :th, :tw] = 1.0
+        b = decode(infer(blob), threshold)
+        for k in range(len(b)):
+            c, r = float(b.col[k]), float(b.row[k])
+            if not (0 <= c < tw and 0 <= r < th):
+                continue
+            # a tile's margin is trusted less than the neighbouring tile's middle
+            edge = min(c, r, tw - c, th - r) if len(starts) > 1 else 1e9
+            found.append((edge, PhotoVehicle(
+                u=(c + x0) / f, v=(r + y0) / f, length_m=float(b.length[k]),
+                width_m=float(b.width[k]), yaw_deg=float(b.yaw_deg[k]),
+                cls=CLASSES[int(b.cls[k])], score=float(b.score[k]))))
+    if len(starts) == 1:
+        return [v for _, v in found]
+    # overlapping tiles: keep the detection farthest from its tile's edge among close ones
+    found.sort(key=lambda t: -t[0])
+    out: list[PhotoVehicle] = []
+    for _, v in found:
+        if all(math.hypot(v.u - o.u, v.v - o.v) * m_per_px > 1.5 for o in out):
+            out.append(v)
+    return out

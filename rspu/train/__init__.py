@@ -1,0 +1,1 @@
+"""Training the footprint detector (needs the [train] extra: PyTorch, onnx)."""

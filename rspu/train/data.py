@@ -1,0 +1,146 @@
+"""Training data: rendered random sites (exact footprints) and real top-down photos.
+
+A rendered site is a folder in the cache: ``site.json`` (camera, the drawn preset, per-frame
+ground truth) and the sampled fisheye frames as JPEG (quality 95), so any grid (or the fisheye
+image itself) can be built from the same samples. Frames are spread in time (``spacing_s``
+apart, traffic stepped in between without rendering), so a site gives different queues and
+light, not 30 copies of one moment. A folder whose ``site.json`` exists is complete (it is
+written last) and is reused.
+
+Sites come from ``--preset random`` seeds outside 1-120 (101-120 are the validation and
+benchmark sites; 1-3 the standard presets' seeds).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..detector.layout import CLASSES
+
+RESERVED_SEEDS = range(1, 121)  # the standard presets' seeds and the validation/benchmark sites
+# per object: x, y (ENU m), length, width (m), heading (deg clockwise from north), class index,
+# height (m), visible pixels in the fisheye frame
+OBJ_FIELDS = ("x", "y", "length", "width", "heading", "cls", "height", "visible_px")
+
+
+def renderer_tag() -> str:
+    """A short hash of the simulator's sources: a changed renderer renders new samples
+    instead of reusing ones drawn by the old one."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for p in sorted((Path(__file__).resolve().parent.parent / "sim").glob("*.py")):
+        h.update(p.name.encode())
+        h.update(p.read_bytes())
+    return f"sim-{h.hexdigest()[:10]}"
+
+
+def site_dir(root: Path, seed: int, frames: int, spacing_s: float) -> Path:
+    return root / f"site-{seed}-{frames}x{spacing_s:g}s"
+
+
+def render_site(root: Path, seed: int, frames: int, spacing_s: float,
+                allow_reserved: bool = False) -> Path:
+    """Render ``frames`` samples of the random site ``seed`` (cached). Returns its folder."""
+    from ..sim import presets
+    from ..sim.export import Simulation
+
+    if seed in RESERVED_SEEDS and not allow_reserved:
+        raise ValueError(f"seed {seed} is reserved for validation and benchmarks (1-120)")
+    d = site_dir(root, seed, frames, spacing_s)
+    if (d / "site.json").exists():
+        return d
+    d.mkdir(parents=True, exist_ok=True)
+    p = presets.resolve("random", seed)
+    fps = p.fps
+    step = max(1, int(round(spacing_s * fps)))
+    sim = Simulation(p, seed, frames * step / fps)
+    cam = sim.cam
+    out_frames = []
+    dt = 1.0 / fps
+    for k in range(frames):
+        t = k * step * dt
+        snap = sim.traffic.snapshot()
+        img, ids, vis, inim = sim.renderer.render(snap, t)
+        objs = sim.objects(snap, vis, inim)
+        name = f"f{k:03d}.jpg"
+        cv2.imwrite(str(d / name), img, [cv2.IMWRITE_JPEG_QUALITY, 95])
+        rows = [[o["x_m"], o["y_m"], o["length_m"], o["width_m"], o["heading_deg"],
+                 CLASSES.index(o["cls"]), o["height_m"], o["visible_px"]] for o in objs]
+        out_frames.append({"file": name, "t_s": round(t, 2), "objects": rows})
+        for _ in range(step):
+            sim.traffic.step(dt)
+    meta = {"seed": seed, "frames": out_frames, "fields": list(OBJ_FIELDS),
+            "camera": {"K": cam.K.tolist(), "D": cam.D.tolist(), "rvec": cam.rvec.tolist(),
+                       "tvec": cam.t.tolist(), "width": cam.width, "height": cam.height},
+            "preset": {k: v for k, v in asdict(p).items() if k != "extra"} | dict(p.extra)}
+    tmp = d / "site.json.tmp"
+    tmp.write_text(json.dumps(meta) + "\n")
+    os.replace(tmp, d / "site.json")
+    return d
+
+
+def _render_one(args: tuple) -> tuple[int, float]:
+    root, seed, frames, spacing, allow = args
+    t0 = time.perf_counter()
+    render_site(Path(root), seed, frames, spacing, allow)
+    return seed, time.perf_counter() - t0
+
+
+def render_sites(root: Path, seeds: list[int], frames: int, spacing_s: float, workers: int = 2,
+                 allow_reserved: bool = False, label: str = "render") -> list[Path]:
+    """Render (or reuse) every site, ``workers`` processes at a time, with a progress line."""
+    from ..cmd.progress import Progress
+
+    todo = [s for s in seeds if not (site_dir(root, s, frames, spacing_s) / "site.json").exists()]
+    if todo:
+        prog = Progress(len(todo), f"{label} {len(todo)} sites x {frames} frames")
+        jobs = [(str(root), s, frames, spacing_s, allow_reserved) for s in todo]
+        if workers <= 1:
+            for j in jobs:
+                _render_one(j)
+                prog.update()
+        else:
+            with ProcessPoolExecutor(workers) as ex:
+                for _ in ex.map(_render_one, jobs):
+                    prog.update()
+        prog.close()
+    return [site_dir(root, s, frames, spacing_s) for s in seeds]
+
+
+def load_site(d: Path) -> dict:
+    return json.loads((d / "site.json").read_text())
+
+
+def site_camera(meta: dict):
+    from ..camera import FisheyeCamera
+
+    c = meta["camera"]
+    return FisheyeCamera.from_pose(c["K"], c["D"], c["rvec"], c["tvec"], c["width"], c["height"])
+
+
+# ------------------------------------------------------------------------------ drone photos
+def drone_images(root: Path, groups: tuple[int, ...]) -> list[Path]:
+    """The photos of the given groups (``<group>_<n>.jpg``), sorted for determinism."""
+    out = []
+    for p in sorted((root / "images").glob("*.jpg")):
+        try:
+            g = int(p.stem.split("_")[0])
+        except ValueError:
+            continue
+        if g in groups:
+            out.append(p)
+    return out
+
+
+def log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)

@@ -1,0 +1,452 @@
+"""``rspu train``: render the data, train the footprint network on the CPU, export ONNX.
+
+Deterministic from ``seed``: every sample is drawn from a generator seeded by (seed, epoch,
+index), the network's initial weights from ``seed``. Resumable: a checkpoint after every epoch
+(``checkpoint.pt`` in the output folder: weights, optimiser, schedule, history); a run started
+again with the same arguments continues after the last finished epoch. Writes the loss and
+validation curves (``curves.png``), ``model_card.md``, ``history.json`` and the exported model
+(``footprint.onnx`` + ``footprint.json``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import platform
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..detector.layout import CLASSES, IN_CH, N_OUT, OUT_CLS, OUT_HEAT, OUT_OFF, OUT_SIZE, OUT_YAW
+from . import data, samples
+from .net import build
+
+
+@dataclass
+class TrainConfig:
+    out: str = "runs/footprint"
+    cache: str = ""  # rendered sites (default: <rspu cache>/train)
+    seed: int = 0
+    first_site: int = 1001
+    sites: int = 64
+    frames_per_site: int = 32
+    spacing_s: float = 4.0
+    val_sites: list[int] = field(default_factory=lambda: list(range(111, 117)))
+    val_frames: int = 8
+    grid: int = 320
+    cell_m: float = 0.375
+    crop: int = 192
+    batch: int = 16
+    epochs: int = 12
+    samples_per_epoch: int = 3200
+    lr: float = 2e-3
+    weight_decay: float = 1e-4
+    photo_frac: float = 0.25
+    drone: str = ""  # drone-nadir-cars folder ("" = no photos)
+    drone_m_per_px: float = 0.049
+    drone_train_groups: list[int] = field(default_factory=lambda: [0, 1, 2, 3, 4])
+    drone_val_groups: list[int] = field(default_factory=lambda: [5, 6, 7, 8, 9])
+    widths: list[int] = field(default_factory=lambda: [16, 32, 48, 96])
+    head: int = 32
+    workers: int = 2  # rendering processes
+    loader_workers: int = 1
+    threads: int = 2
+
+    def data_key(self) -> dict:
+        """What the trained weights depend on (a resumed run must match it)."""
+        d = asdict(self)
+        for k in ("out", "cache", "workers", "loader_workers", "threads", "epochs"):
+            d.pop(k)
+        return d
+
+
+# ------------------------------------------------------------------------------ dataset
+class SampleSet(torch.utils.data.Dataset):
+    def __init__(self, cfg: TrainConfig, frames: list, photos: list) -> None:
+        self.cfg, self.frames, self.photos = cfg, frames, photos
+        self.epoch = 0
+
+    def __len__(self) -> int:
+        return self.cfg.samples_per_epoch
+
+    def __getitem__(self, i: int):
+        c = self.cfg
+        rng = np.random.default_rng([c.seed, self.epoch, i])
+        if self.photos and rng.random() < c.photo_frac:
+            x, meta = samples.photo_sample(self.photos, rng, c.crop)
+        else:
+            fr = self.frames[int(rng.integers(len(self.frames)))]
+            x, meta = samples.sim_sample(fr, rng, c.grid, c.crop, c.cell_m)
+        t = samples.targets_for(meta, c.crop, c.cell_m)
+        return (torch.from_numpy(x), torch.from_numpy(t["heat"]), torch.from_numpy(t["weight"]),
+                torch.from_numpy(t["reg"]), torch.from_numpy(t["reg_w"]),
+                torch.from_numpy(t["cls"]))
+
+
+# ------------------------------------------------------------------------------ loss
+def losses(out: torch.Tensor, heat, weight, reg, reg_w, cls) -> dict[str, torch.Tensor]:
+    """CenterNet's penalty-reduced focal loss on the heatmap; weighted L1 on offset, log size,
+    axis; cross-entropy on the class; each normalised by the number of objects."""
+    logit = out[:, OUT_HEAT]
+    p = torch.sigmoid(logit).clamp(1e-4, 1 - 1e-4)
+    pos = (heat >= 0.999).float()
+    n_pos = pos.sum().clamp(min=1.0)
+    lp = -torch.log(p) * (1 - p) ** 2 * pos
+    ln = -torch.log(1 - p) * p ** 2 * (1 - heat) ** 4 * (1 - pos) * weight
+    l_heat = (lp.sum() + ln.sum()) / n_pos
+    w = reg_w
+    wsum = w.sum().clamp(min=1.0)
+    l1 = lambda a, b: (torch.abs(a - b).sum(1) * w).sum() / wsum  # noqa: E731
+    l_off = l1(out[:, OUT_OFF], reg[:, 0:2])
+    l_size = l1(out[:, OUT_SIZE], reg[:, 2:4])
+    l_yaw = l1(out[:, OUT_YAW], reg[:, 4:6])
+    ce = nn.functional.cross_entropy(out[:, OUT_CLS], cls.clamp(min=0), reduction="none")
+    l_cls = (ce * w * (cls >= 0)).sum() / wsum
+    total = l_heat + l_off + l_size + l_yaw + 0.5 * l_cls
+    return {"total": total, "heat": l_heat, "off": l_off, "size": l_size, "yaw": l_yaw,
+            "cls": l_cls}
+
+
+# ------------------------------------------------------------------------------ validation
+def _match(gt_xy: np.ndarray, det_xy: np.ndarray, gate: float):
+    from scipy.optimize import linear_sum_assignment
+
+    if not len(gt_xy) or not len(det_xy):
+        return np.zeros(0, int), np.zeros(0, int), np.zeros(0)
+    d = np.hypot(gt_xy[:, None, 0] - det_xy[None, :, 0], gt_xy[:, None, 1] - det_xy[None, :, 1])
+    r, c = linear_sum_assignment(np.where(d <= gate, d, 1e6))
+    ok = d[r, c] <= gate
+    return r[ok], c[ok], d[r[ok], c[ok]]
+
+
+def validate_sim(model: nn.Module, frames: list, cfg: TrainConfig, threshold: float = 0.3,
+                 range_m: float = 60.0) -> dict:
+    """Recall/precision (centre within 1.0 m, and 0.5 m), position error, recall per class,
+    on whole validation grids (no augmentation)."""
+    from ..detector.decode import decode
+
+    model.eval()
+    half = 0.5 * cfg.grid * cfg.cell_m
+    tp = fp = fn = tp05 = 0
+    errs: list[float] = []
+    per_cls = np.zeros((len(CLASSES), 2))
+    with torch.no_grad():
+        for fr in frames:
+            x = samples._assemble(fr.img, fr.valid, *_pos(cfg, fr.hc), _NoAug())
+            out = model(torch.from_numpy(x)[None])[0].numpy()
+            b = decode(out, threshold)
+            dx = b.col * cfg.cell_m - half
+            dy = half - b.row * cfg.cell_m
+            det = np.stack([dx, dy], 1)
+            det = det[np.hypot(det[:, 0], det[:, 1]) <= range_m + 1.0]
+            o = fr.objs
+            r = np.hypot(o[:, 0], o[:, 1])
+            care = (r <= range_m) & (o[:, 7] >= samples.MIN_VISIBLE_PX)
+            dont = ~care & (r <= range_m + 3.0)
+            g = o[care]
+            gi, di, dd = _match(g[:, :2], det, 1.0)
+            # detections matching a don't-care vehicle are not false positives
+            left = np.setdiff1d(np.arange(len(det)), di)
+            _, dj, _ = _match(o[dont][:, :2], det[left], 1.0)
+            fp += len(left) - len(dj) - int(np.sum(np.hypot(det[left, 0], det[left, 1]) > range_m))
+            tp += len(gi)
+            fn += len(g) - len(gi)
+            tp05 += int(np.sum(dd <= 0.5))
+            errs.extend(dd.tolist())
+            for k in range(len(CLASSES)):
+                m = g[:, 5] == k
+                per_cls[k, 1] += m.sum()
+                per_cls[k, 0] += np.isin(np.nonzero(m)[0], gi).sum()
+    rec = tp / max(tp + fn, 1)
+    return {"recall": rec, "precision": tp / max(tp + fp, 1), "recall_0.5m": tp05 / max(tp + fn, 1),
+            "err_mean_m": float(np.mean(errs)) if errs else float("nan"),
+            "err_p95_m": float(np.percentile(errs, 95)) if errs else float("nan"),
+            "gt": tp + fn, "per_class_recall": {c: (per_cls[k, 0] / per_cls[k, 1]
+                                                    if per_cls[k, 1] else None)
+                                                for k, c in enumerate(CLASSES)}}
+
+
+class _NoAug:
+    """Stands in for the generator in ``samples.appearance``: no change (random() = 1)."""
+
+    def random(self) -> float:
+        return 1.0
+
+    def uniform(self, a, b, size=None):
+        return np.ones(size) if size is not None else 1.0
+
+
+def _pos(cfg: TrainConfig, hc: float) -> tuple[np.ndarray, np.ndarray]:
+    from ..detector.grid import RoadGrid
+
+    g = RoadGrid(cfg.grid, cfg.cell_m, height_m=hc)
+    pc = g.position_channels()
+    return pc[0], pc[1]
+
+
+def validate_photos(model: nn.Module, root: Path, groups: list[int], cfg: TrainConfig,
+                    threshold: float = 0.3) -> dict:
+    """Recall/precision on real top-down photos (match: centre within 1.0 m)."""
+    import cv2
+
+    from ..detector.topdown import detect_photo, match_photo, read_yolo
+
+    model.eval()
+    tp = fp = fn = 0
+
+    def infer(blob):
+        with torch.no_grad():
+            return model(torch.from_numpy(blob))[0].numpy()
+
+    for p in data.drone_images(root, tuple(groups)):
+        img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+        h, w = img.shape[:2]
+        lab = read_yolo(root / "labels" / f"{p.stem}.txt", w, h)
+        dets = detect_photo(infer, img, cfg.drone_m_per_px, cfg.cell_m, None, threshold)
+        a, b, c = match_photo(dets, lab, w, h, cfg.drone_m_per_px)
+        tp, fp, fn = tp + a, fp + b, fn + c
+    return {"recall": tp / max(tp + fn, 1), "precision": tp / max(tp + fp, 1), "cars": tp + fn}
+
+
+# ------------------------------------------------------------------------------ run
+def _log(msg: str) -> None:
+    data.log(f"train: {msg}")
+
+
+def prepare(cfg: TrainConfig) -> tuple[list, list, list]:
+    """Render (cached) and load the training and validation frames and photos."""
+    from ..cmd.scenes import cache_root
+
+    root = (Path(cfg.cache) if cfg.cache else cache_root() / "train") / data.renderer_tag()
+    root.mkdir(parents=True, exist_ok=True)
+    seeds = list(range(cfg.first_site, cfg.first_site + cfg.sites))
+    bad = [s for s in seeds if s in data.RESERVED_SEEDS]
+    if bad:
+        raise ValueError(f"training sites {bad[0]}.. overlap the reserved seeds 1-120")
+    t0 = time.perf_counter()
+    dirs = data.render_sites(root, seeds, cfg.frames_per_site, cfg.spacing_s, cfg.workers)
+    vdirs = data.render_sites(root, cfg.val_sites, cfg.val_frames, 9.0, cfg.workers,
+                              allow_reserved=True, label="render validation")
+    t1 = time.perf_counter()
+    frames = samples.load_sim_frames(dirs, cfg.grid, cfg.cell_m)
+    vframes = samples.load_sim_frames(vdirs, cfg.grid, cfg.cell_m)
+    photos = []
+    if cfg.drone:
+        droot = Path(cfg.drone)
+        photos = samples.load_photos(data.drone_images(droot, tuple(cfg.drone_train_groups)),
+                                     droot / "labels", cfg.drone_m_per_px, cfg.cell_m)
+    _log(f"data: {len(frames)} frames of {len(dirs)} sites, {len(vframes)} validation frames, "
+         f"{len(photos)} photos (render {t1 - t0:.0f} s, load {time.perf_counter() - t1:.0f} s)")
+    return frames, vframes, photos
+
+
+def train(cfg: TrainConfig) -> Path:
+    from ..cmd.progress import Progress
+
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(cfg.threads)
+    t_start = time.perf_counter()
+    frames, vframes, photos = prepare(cfg)
+    t_data = time.perf_counter() - t_start
+    torch.manual_seed(cfg.seed)
+    model = build({"in_ch": IN_CH, "widths": cfg.widths, "head": cfg.head})
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    steps_per_epoch = cfg.samples_per_epoch // cfg.batch
+    total = steps_per_epoch * cfg.epochs
+    warm = max(1, min(200, total // 10))
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda s: min(1.0, (s + 1) / warm) * 0.5 * (1 + math.cos(math.pi * min(s, total) / total)))
+    hist: dict = {"epochs": [], "data_s": t_data, "train_s": 0.0}
+    ck = out / "checkpoint.pt"
+    start = 0
+    if ck.exists():
+        st = torch.load(ck, weights_only=False)
+        if st["key"] != cfg.data_key():
+            raise SystemExit(f"rspu train: {ck} was made with other settings; use another --out "
+                             "or delete it")
+        model.load_state_dict(st["model"])
+        opt.load_state_dict(st["opt"])
+        sched.load_state_dict(st["sched"])
+        hist = st["hist"]
+        hist["data_s"] = hist.get("data_s", 0.0) + t_data
+        start = st["epoch"] + 1
+        _log(f"resuming after epoch {start} from {ck}")
+    ds = SampleSet(cfg, frames, photos)
+    for epoch in range(start, cfg.epochs):
+        ds.epoch = epoch
+        dl = torch.utils.data.DataLoader(ds, batch_size=cfg.batch, shuffle=False,
+                                         num_workers=cfg.loader_workers, drop_last=True)
+        model.train()
+        prog = Progress(steps_per_epoch * cfg.batch, f"train epoch {epoch + 1}/{cfg.epochs}")
+        t0 = time.perf_counter()
+        acc: dict[str, float] = {}
+        n = 0
+        for x, heat, weight, reg, reg_w, cls in dl:
+            ls = losses(model(x), heat, weight, reg, reg_w, cls)
+            opt.zero_grad()
+            ls["total"].backward()
+            nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+            opt.step()
+            sched.step()
+            for k, v in ls.items():
+                acc[k] = acc.get(k, 0.0) + float(v.detach())
+            n += 1
+            prog.update(cfg.batch, f"loss {acc['total'] / n:.3f}")
+        prog.close(f"loss {acc.get('total', 0) / max(n, 1):.3f}")
+        dt = time.perf_counter() - t0
+        ev = {"epoch": epoch + 1, "train_s": dt, "samples_per_s": n * cfg.batch / dt,
+              "loss": {k: v / max(n, 1) for k, v in acc.items()}}
+        ev["val"] = validate_sim(model, vframes, cfg)
+        if cfg.drone:
+            ev["photos"] = validate_photos(model, Path(cfg.drone), cfg.drone_val_groups, cfg)
+        hist["epochs"].append(ev)
+        hist["train_s"] = hist.get("train_s", 0.0) + dt
+        _log(_epoch_line(ev))
+        tmp = out / "checkpoint.pt.tmp"
+        torch.save({"model": model.state_dict(), "opt": opt.state_dict(),
+                    "sched": sched.state_dict(), "epoch": epoch, "hist": hist,
+                    "key": cfg.data_key()}, tmp)
+        os.replace(tmp, ck)
+        (out / "history.json").write_text(json.dumps(hist, indent=1, default=float) + "\n")
+        plot_curves(hist, out / "curves.png")
+    hist["total_s"] = time.perf_counter() - t_start
+    onnx = export(model, cfg, out)
+    write_card(cfg, hist, frames, vframes, photos, out, onnx)
+    return onnx
+
+
+def _epoch_line(ev: dict) -> str:
+    v = ev["val"]
+    s = (f"epoch {ev['epoch']}: loss {ev['loss']['total']:.3f} (heat {ev['loss']['heat']:.3f}), "
+         f"{ev['samples_per_s']:.0f} samples/s; validation sites recall {v['recall']:.3f} "
+         f"precision {v['precision']:.3f} (0.5 m: {v['recall_0.5m']:.3f}), error "
+         f"{v['err_mean_m']:.2f} m")
+    if "photos" in ev:
+        s += f"; photos recall {ev['photos']['recall']:.3f} precision {ev['photos']['precision']:.3f}"
+    return s
+
+
+def plot_curves(hist: dict, path: Path) -> None:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return
+    ep = [e["epoch"] for e in hist["epochs"]]
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    for k in ("total", "heat", "off", "size", "yaw", "cls"):
+        ax[0].plot(ep, [e["loss"][k] for e in hist["epochs"]], label=k)
+    ax[0].set_yscale("log")
+    ax[0].set_xlabel("epoch")
+    ax[0].set_title("training loss")
+    ax[0].legend()
+    ax[1].plot(ep, [e["val"]["recall"] for e in hist["epochs"]], "b-", label="sim recall")
+    ax[1].plot(ep, [e["val"]["precision"] for e in hist["epochs"]], "b--", label="sim precision")
+    ax[1].plot(ep, [e["val"]["recall_0.5m"] for e in hist["epochs"]], "b:", label="sim recall 0.5 m")
+    if hist["epochs"] and "photos" in hist["epochs"][0]:
+        ax[1].plot(ep, [e["photos"]["recall"] for e in hist["epochs"]], "r-", label="photo recall")
+        ax[1].plot(ep, [e["photos"]["precision"] for e in hist["epochs"]], "r--",
+                   label="photo precision")
+    ax[1].set_ylim(0, 1)
+    ax[1].set_xlabel("epoch")
+    ax[1].set_title("validation (centre within 1 m)")
+    ax[1].legend()
+    ax[1].grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------------------ export
+def export(model: nn.Module, cfg: TrainConfig, out: Path, name: str = "footprint") -> Path:
+    """ONNX with a static (1, IN_CH, grid, grid) input, BatchNorm folded, plus the sidecar
+    ``<name>.json`` the runtime reads (input shape, cell size, classes, checksum)."""
+    model.eval()
+    x = torch.zeros(1, IN_CH, cfg.grid, cfg.grid)
+    path = out / f"{name}.onnx"
+    torch.onnx.export(model, x, str(path), input_names=["grid"], output_names=["heads"],
+                      opset_version=13, do_constant_folding=True, dynamo=False)
+    _fold_onnx(path)
+    spec = {"format": "rspu.footprint/1", "input": [1, IN_CH, cfg.grid, cfg.grid],
+            "cell_m": cfg.cell_m, "outputs": N_OUT, "stride": 4, "classes": list(CLASSES),
+            "threshold": 0.3, "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+            "bytes": path.stat().st_size, "network": model.config}
+    (out / f"{name}.json").write_text(json.dumps(spec, indent=1) + "\n")
+    return path
+
+
+def _fold_onnx(path: Path) -> None:
+    """Keep the file lean: the exporter already folds BatchNorm into convolutions in eval
+    mode with constant folding; only check the graph."""
+    import onnx
+
+    onnx.checker.check_model(onnx.load(str(path)))
+
+
+def write_card(cfg: TrainConfig, hist: dict, frames: list, vframes: list, photos: list,
+               out: Path, onnx: Path) -> None:
+    last = hist["epochs"][-1] if hist["epochs"] else None
+    n_obj = sum(int((f.objs[:, 7] >= samples.MIN_VISIBLE_PX).sum()) for f in frames)
+    n_par = "?"
+    try:
+        import onnx as _o
+
+        m = _o.load(str(onnx))
+        n_par = sum(int(np.prod(t.dims)) for t in m.graph.initializer)
+    except Exception:
+        pass
+    lines = [
+        "# Footprint detector model card", "",
+        f"- network: {json.dumps(cfg.widths)} channels at strides 2/4/8/16, decoder {cfg.head}, "
+        f"heads at stride 4; {n_par} parameters; input {IN_CH}x{cfg.grid}x{cfg.grid} "
+        f"(road-plane grid, {cfg.cell_m} m cells = {cfg.grid * cfg.cell_m:g} m square)",
+        f"- ONNX: `{onnx.name}`, {onnx.stat().st_size / 1e6:.2f} MB, sha256 in `{onnx.stem}.json`",
+        f"- training data: random sites seeds {cfg.first_site}-{cfg.first_site + cfg.sites - 1} "
+        f"({cfg.sites} sites x {cfg.frames_per_site} frames, {cfg.spacing_s:g} s apart: "
+        f"{len(frames)} frames, {n_obj} visible vehicles)"
+        + (f"; drone photos groups {cfg.drone_train_groups} ({len(photos)} photos, "
+           f"{cfg.photo_frac:.0%} of samples)" if photos else ""),
+        f"- validation: random sites {cfg.val_sites} ({len(vframes)} frames)"
+        + (f"; drone photos groups {cfg.drone_val_groups}" if cfg.drone else ""),
+        f"- training: {len(hist['epochs'])} epochs x {cfg.samples_per_epoch} samples "
+        f"({cfg.crop}x{cfg.crop} crops, batch {cfg.batch}), AdamW lr {cfg.lr:g}, cosine; seed "
+        f"{cfg.seed}",
+        f"- time on this machine ({platform.processor() or platform.machine()}, "
+        f"{os.cpu_count()} cores, {cfg.threads} threads): data {hist.get('data_s', 0) / 60:.1f} "
+        f"min, training {hist.get('train_s', 0) / 60:.1f} min, total "
+        f"{hist.get('total_s', 0) / 60:.1f} min (load average at the end "
+        f"{os.getloadavg()[0]:.1f})", "",
+        "| epoch | loss | sim recall | sim precision | recall 0.5 m | error m | photo recall | photo precision |",
+        "|---|---|---|---|---|---|---|---|"]
+    for e in hist["epochs"]:
+        v, p = e["val"], e.get("photos", {})
+        lines.append(f"| {e['epoch']} | {e['loss']['total']:.3f} | {v['recall']:.3f} | "
+                     f"{v['precision']:.3f} | {v['recall_0.5m']:.3f} | {v['err_mean_m']:.2f} | "
+                     f"{p.get('recall', float('nan')):.3f} | {p.get('precision', float('nan')):.3f} |")
+    if last:
+        pc = last["val"]["per_class_recall"]
+        lines += ["", "Validation recall per class (last epoch): "
+                  + ", ".join(f"{k} {v:.3f}" if v is not None else f"{k} -" for k, v in pc.items())]
+    lines += ["", "Reproduce: `rspu train " + " ".join(_cli_args(cfg)) + "`", ""]
+    (out / "model_card.md").write_text("\n".join(lines))
+
+
+def _cli_args(cfg: TrainConfig) -> list[str]:
+    d = TrainConfig()
+    out = []
+    for k, v in asdict(cfg).items():
+        if k in ("out", "cache", "workers", "loader_workers", "threads"):
+            continue
+        if v != getattr(d, k):
+            vv = ",".join(map(str, v)) if isinstance(v, list) else v
+            out.append(f"--{k.replace('_', '-')} {vv}")
+    return out
