@@ -46,6 +46,8 @@ VARIANTS: dict[str, dict[str, dict]] = {
     "thesis": {"background": {"method": "cascade"}, "localisation": {"method": "chassis"}},
     # the cascade with the scene interpreter (off by default; before/after in one run)
     "interp": {"background": {"method": "cascade"}, "interpret": {"enabled": True}},
+    # the footprint network on the frame (rspu.detector): no background model, no silhouettes
+    "learned": {"detection": {"method": "learned"}},
 }
 
 

@@ -49,15 +49,16 @@ def site_dir(root: Path, seed: int, frames: int, spacing_s: float) -> Path:
 
 
 def render_site(root: Path, seed: int, frames: int, spacing_s: float,
-                allow_reserved: bool = False) -> Path:
-    """Render ``frames`` samples of the random site ``seed`` (cached). Returns its folder."""
+                allow_reserved: bool = False, masks: bool = False) -> Path:
+    """Render ``frames`` samples of the random site ``seed`` (cached; with ``masks`` a cached
+    site without vehicle masks is rendered again). Returns its folder."""
     from ..sim import presets
     from ..sim.export import Simulation
 
     if seed in RESERVED_SEEDS and not allow_reserved:
         raise ValueError(f"seed {seed} is reserved for validation and benchmarks (1-120)")
     d = site_dir(root, seed, frames, spacing_s)
-    if (d / "site.json").exists():
+    if (d / "site.json").exists() and (not masks or (d / "m000.png").exists()):
         return d
     d.mkdir(parents=True, exist_ok=True)
     p = presets.resolve("random", seed)
@@ -74,6 +75,8 @@ def render_site(root: Path, seed: int, frames: int, spacing_s: float,
         objs = sim.objects(snap, vis, inim)
         name = f"f{k:03d}.jpg"
         cv2.imwrite(str(d / name), img, [cv2.IMWRITE_JPEG_QUALITY, 95])
+        # the true vehicle pixels: the perfect background labels (the label-channel ceiling)
+        cv2.imwrite(str(d / f"m{k:03d}.png"), cv2.compare(ids, 0, cv2.CMP_GT))
         rows = [[o["x_m"], o["y_m"], o["length_m"], o["width_m"], o["heading_deg"],
                  CLASSES.index(o["cls"]), o["height_m"], o["visible_px"]] for o in objs]
         out_frames.append({"file": name, "t_s": round(t, 2), "objects": rows})
@@ -90,21 +93,26 @@ def render_site(root: Path, seed: int, frames: int, spacing_s: float,
 
 
 def _render_one(args: tuple) -> tuple[int, float]:
-    root, seed, frames, spacing, allow = args
+    root, seed, frames, spacing, allow, masks = args
     t0 = time.perf_counter()
-    render_site(Path(root), seed, frames, spacing, allow)
+    render_site(Path(root), seed, frames, spacing, allow, masks)
     return seed, time.perf_counter() - t0
 
 
 def render_sites(root: Path, seeds: list[int], frames: int, spacing_s: float, workers: int = 2,
-                 allow_reserved: bool = False, label: str = "render") -> list[Path]:
+                 allow_reserved: bool = False, label: str = "render", masks: bool = False
+                 ) -> list[Path]:
     """Render (or reuse) every site, ``workers`` processes at a time, with a progress line."""
     from ..cmd.progress import Progress
 
-    todo = [s for s in seeds if not (site_dir(root, s, frames, spacing_s) / "site.json").exists()]
+    def done(s: int) -> bool:
+        d = site_dir(root, s, frames, spacing_s)
+        return (d / "site.json").exists() and (not masks or (d / "m000.png").exists())
+
+    todo = [s for s in seeds if not done(s)]
     if todo:
         prog = Progress(len(todo), f"{label} {len(todo)} sites x {frames} frames")
-        jobs = [(str(root), s, frames, spacing_s, allow_reserved) for s in todo]
+        jobs = [(str(root), s, frames, spacing_s, allow_reserved, masks) for s in todo]
         if workers <= 1:
             for j in jobs:
                 _render_one(j)

@@ -52,6 +52,8 @@ class TrainConfig:
     drone_m_per_px: float = 0.049
     drone_train_groups: list[int] = field(default_factory=lambda: [0, 1, 2, 3, 4])
     drone_val_groups: list[int] = field(default_factory=lambda: [5, 6, 7, 8, 9])
+    view: str = "grid"  # grid = the road-plane grid; fisheye = the half-size fisheye image
+    labels: int = 0  # 1: the true vehicle pixels as an extra channel (the background-label ceiling)
     widths: list[int] = field(default_factory=lambda: [16, 32, 48, 96])
     head: int = 32
     workers: int = 2  # rendering processes
@@ -80,6 +82,10 @@ class SampleSet(torch.utils.data.Dataset):
         rng = np.random.default_rng([c.seed, self.epoch, i])
         if self.photos and rng.random() < c.photo_frac:
             x, meta = samples.photo_sample(self.photos, rng, c.crop)
+        elif c.view == "fisheye":
+            from .fisheye import fisheye_sample
+
+            x, meta = fisheye_sample(self.frames[int(rng.integers(len(self.frames)))], rng, c.crop)
         else:
             fr = self.frames[int(rng.integers(len(self.frames)))]
             x, meta = samples.sim_sample(fr, rng, c.grid, c.crop, c.cell_m)
@@ -138,7 +144,8 @@ def validate_sim(model: nn.Module, frames: list, cfg: TrainConfig, threshold: fl
     per_cls = np.zeros((len(CLASSES), 2))
     with torch.no_grad():
         for fr in frames:
-            x = samples._assemble(fr.img, fr.valid, *_pos(cfg, fr.hc), _NoAug())
+            extra = None if fr.label is None else [fr.label.astype(np.float32) / 255.0]
+            x = samples._assemble(fr.img, fr.valid, *_pos(cfg, fr.hc), _NoAug(), extra)
             out = model(torch.from_numpy(x)[None])[0].numpy()
             b = decode(out, threshold)
             dx = b.col * cfg.cell_m - half
@@ -230,14 +237,23 @@ def prepare(cfg: TrainConfig) -> tuple[list, list, list]:
     if bad:
         raise ValueError(f"training sites {bad[0]}.. overlap the reserved seeds 1-120")
     t0 = time.perf_counter()
-    dirs = data.render_sites(root, seeds, cfg.frames_per_site, cfg.spacing_s, cfg.workers)
+    if cfg.view not in ("grid", "fisheye"):
+        raise ValueError(f"--view {cfg.view!r}: grid or fisheye")
+    masks = bool(cfg.labels)
+    dirs = data.render_sites(root, seeds, cfg.frames_per_site, cfg.spacing_s, cfg.workers,
+                             masks=masks)
     vdirs = data.render_sites(root, cfg.val_sites, cfg.val_frames, 9.0, cfg.workers,
-                              allow_reserved=True, label="render validation")
+                              allow_reserved=True, label="render validation", masks=masks)
     t1 = time.perf_counter()
-    frames = samples.load_sim_frames(dirs, cfg.grid, cfg.cell_m)
-    vframes = samples.load_sim_frames(vdirs, cfg.grid, cfg.cell_m)
+    if cfg.view == "fisheye":
+        from .fisheye import load_fisheye_frames
+
+        frames, vframes = load_fisheye_frames(dirs), load_fisheye_frames(vdirs)
+    else:
+        frames = samples.load_sim_frames(dirs, cfg.grid, cfg.cell_m, bool(cfg.labels))
+        vframes = samples.load_sim_frames(vdirs, cfg.grid, cfg.cell_m, bool(cfg.labels))
     photos = []
-    if cfg.drone:
+    if cfg.drone and cfg.photo_frac > 0:
         droot = Path(cfg.drone)
         photos = samples.load_photos(data.drone_images(droot, tuple(cfg.drone_train_groups)),
                                      droot / "labels", cfg.drone_m_per_px, cfg.cell_m)
@@ -256,7 +272,8 @@ def train(cfg: TrainConfig) -> Path:
     frames, vframes, photos = prepare(cfg)
     t_data = time.perf_counter() - t_start
     torch.manual_seed(cfg.seed)
-    model = build({"in_ch": IN_CH, "widths": cfg.widths, "head": cfg.head})
+    model = build({"in_ch": IN_CH + int(bool(cfg.labels)), "widths": cfg.widths,
+                   "head": cfg.head})
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     steps_per_epoch = cfg.samples_per_epoch // cfg.batch
     total = steps_per_epoch * cfg.epochs
@@ -303,8 +320,13 @@ def train(cfg: TrainConfig) -> Path:
         dt = time.perf_counter() - t0
         ev = {"epoch": epoch + 1, "train_s": dt, "samples_per_s": n * cfg.batch / dt,
               "loss": {k: v / max(n, 1) for k, v in acc.items()}}
-        ev["val"] = validate_sim(model, vframes, cfg)
-        if cfg.drone:
+        if cfg.view == "fisheye":
+            from .fisheye import validate_fisheye
+
+            ev["val"] = validate_fisheye(model, vframes)
+        else:
+            ev["val"] = validate_sim(model, vframes, cfg)
+        if cfg.drone and cfg.view == "grid" and not cfg.labels:
             ev["photos"] = validate_photos(model, Path(cfg.drone), cfg.drone_val_groups, cfg)
         hist["epochs"].append(ev)
         hist["train_s"] = hist.get("train_s", 0.0) + dt
@@ -317,6 +339,9 @@ def train(cfg: TrainConfig) -> Path:
         (out / "history.json").write_text(json.dumps(hist, indent=1, default=float) + "\n")
         plot_curves(hist, out / "curves.png")
     hist["total_s"] = time.perf_counter() - t_start
+    if cfg.view != "grid" or cfg.labels:  # a comparison run: its numbers are the result
+        (out / "history.json").write_text(json.dumps(hist, indent=1, default=float) + "\n")
+        return out / "history.json"
     onnx = export(model, cfg, out)
     write_card(cfg, hist, frames, vframes, photos, out, onnx)
     return onnx
@@ -352,7 +377,7 @@ def plot_curves(hist: dict, path: Path) -> None:
     ax[1].plot(ep, [e["val"]["recall"] for e in hist["epochs"]], "b-", label="sim recall")
     ax[1].plot(ep, [e["val"]["precision"] for e in hist["epochs"]], "b--", label="sim precision")
     ax[1].plot(ep, [e["val"]["recall_0.5m"] for e in hist["epochs"]], "b:", label="sim recall 0.5 m")
-    if hist["epochs"] and "photos" in hist["epochs"][0]:
+    if hist["epochs"] and "photos" in hist["epochs"][-1]:
         ax[1].plot(ep, [e["photos"]["recall"] for e in hist["epochs"]], "r-", label="photo recall")
         ax[1].plot(ep, [e["photos"]["precision"] for e in hist["epochs"]], "r--",
                    label="photo precision")

@@ -36,6 +36,7 @@ class SimFrame:
     valid: np.ndarray  # (S, S) uint8 0/1
     hc: float  # camera height (m)
     objs: np.ndarray  # (N, 8): east, north (m from the pole foot), L, W, heading, cls, H, vis
+    label: np.ndarray | None = None  # (S, S) uint8 true vehicle pixels (the labels ceiling)
 
 
 @dataclass
@@ -45,7 +46,8 @@ class Photo:
     m_per_cell: float
 
 
-def load_sim_frames(site_dirs: list[Path], size: int, cell_m: float) -> list[SimFrame]:
+def load_sim_frames(site_dirs: list[Path], size: int, cell_m: float, labels: bool = False
+                    ) -> list[SimFrame]:
     from .data import load_site, site_camera
 
     out = []
@@ -55,12 +57,16 @@ def load_sim_frames(site_dirs: list[Path], size: int, cell_m: float) -> list[Sim
         grid = RoadGrid(size, cell_m, cam)
         valid = grid.valid.astype(np.uint8)
         P = cam.pole_foot
-        for fr in meta["frames"]:
+        for k, fr in enumerate(meta["frames"]):
             frame = cv2.imread(str(d / fr["file"]), cv2.IMREAD_COLOR)
             o = np.asarray(fr["objects"], np.float64).reshape(-1, 8)
             o[:, 0] -= P[0]
             o[:, 1] -= P[1]
-            out.append(SimFrame(grid.resample(frame), valid, grid.Hc, o))
+            lab = None
+            if labels:
+                m = cv2.imread(str(d / f"m{k:03d}.png"), cv2.IMREAD_GRAYSCALE)
+                lab = grid.resample(cv2.merge([m, m, m]))[..., 0]
+            out.append(SimFrame(grid.resample(frame), valid, grid.Hc, o, lab))
     return out
 
 
@@ -129,6 +135,10 @@ def sim_sample(fr: SimFrame, rng: np.random.Generator, size: int, crop: int, cel
         x0 = y0 = 0
     img = _warp(fr.img, ang, flip, size, x0, y0, crop, cv2.INTER_LINEAR)
     val = _warp(fr.valid, ang, flip, size, x0, y0, crop, cv2.INTER_NEAREST)
+    extra = None
+    if fr.label is not None:
+        extra = [_warp(fr.label, ang, flip, size, x0, y0, crop, cv2.INTER_LINEAR)
+                 .astype(np.float32) / 255.0]
     cc, rr = col - x0, row - y0
     inside = (cc >= 0) & (cc < crop) & (rr >= 0) & (rr < crop)
     seen = o[:, 7] >= MIN_VISIBLE_PX
@@ -139,7 +149,7 @@ def sim_sample(fr: SimFrame, rng: np.random.Generator, size: int, crop: int, cel
     g = (np.arange(crop) + 0.5) * cell_m - half
     east = (g + x0 * cell_m)[None, :].repeat(crop, 0) / fr.hc
     north = -(g + y0 * cell_m)[:, None].repeat(crop, 1) / fr.hc
-    return _assemble(img, val, east, north, rng), {"objs": objs, "ignore": ign}
+    return _assemble(img, val, east, north, rng, extra), {"objs": objs, "ignore": ign}
 
 
 def photo_sample(photos: list[Photo], rng: np.random.Generator, crop: int,
@@ -199,13 +209,15 @@ def photo_sample(photos: list[Photo], rng: np.random.Generator, crop: int,
 
 # ------------------------------------------------------------------------------ appearance
 def _assemble(img: np.ndarray, val: np.ndarray, east: np.ndarray, north: np.ndarray,
-              rng: np.random.Generator) -> np.ndarray:
+              rng: np.random.Generator, extra: list[np.ndarray] | None = None) -> np.ndarray:
     img = appearance(img, val, rng)
-    x = np.empty((IN_CH,) + img.shape[:2], np.float32)
+    x = np.empty((IN_CH + len(extra or ()),) + img.shape[:2], np.float32)
     v = val.astype(np.float32)
     x[:3] = img.transpose(2, 0, 1).astype(np.float32) * (1.0 / 255.0) - 0.5
     x[:3] *= v[None]
     x[3], x[4], x[5] = east, north, v
+    for i, e in enumerate(extra or ()):
+        x[IN_CH + i] = e * v
     return x
 
 

@@ -23,7 +23,8 @@ MIN_SIGMA = 0.6  # output cells
 def make_targets(objs: np.ndarray, ignore: np.ndarray, size_in: int, cell_m: float,
                  stride: int = STRIDE) -> dict[str, np.ndarray]:
     """``objs`` (N, 6): col, row (input cells), length, width (m), heading (deg clockwise from
-    north, grid north up), class index. ``ignore`` (M, 4): col, row, length, width of
+    north, grid north up), class index; an optional 7th column gives the metres per input cell
+    at the object where that varies (the fisheye view). ``ignore`` (M, 4): col, row, length, width of
     don't-care objects. Returns heat (H, W), weight (H, W), reg (6, H, W) = dx, dy, log L,
     log W, sin 2a, cos 2a, reg_w (H, W), cls (H, W) int64 (-1 = none)."""
     n = size_in // stride
@@ -38,16 +39,19 @@ def make_targets(objs: np.ndarray, ignore: np.ndarray, size_in: int, cell_m: flo
         cx, cy = col / stride - 0.5, row / stride - 0.5
         r = 0.5 * max(L, W) / oc + 1.0
         weight[(xx - cx) ** 2 + (yy - cy) ** 2 <= r * r] = 0.0
-    objs = np.asarray(objs, np.float64).reshape(-1, 6)
+    objs = np.asarray(objs, np.float64)
+    objs = objs.reshape(-1, objs.shape[1] if objs.ndim == 2 and objs.shape[1] == 7 else 6)
+    if objs.shape[1] == 6:
+        objs = np.c_[objs, np.full(len(objs), cell_m)]
     # larger objects first: a small one drawn later keeps its own regression cells
     order = np.argsort(-(objs[:, 2] * objs[:, 3])) if len(objs) else []
     for k in order:
-        col, row, L, W, hdg, c = objs[k]
+        col, row, L, W, hdg, c, mpc = objs[k]
         cx, cy = col / stride, row / stride  # continuous, cell centres at +0.5
         ix, iy = int(math.floor(cx)), int(math.floor(cy))
         if not (0 <= ix < n and 0 <= iy < n):
             continue
-        sig = max(MIN_SIGMA, 0.3 * math.sqrt(max(L * W, 0.1)) / oc)
+        sig = max(MIN_SIGMA, 0.3 * math.sqrt(max(L * W, 0.1)) / (mpc * stride))
         r = int(math.ceil(3 * sig))
         x0, x1 = max(0, ix - r), min(n, ix + r + 1)
         y0, y1 = max(0, iy - r), min(n, iy + r + 1)
