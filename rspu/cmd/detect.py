@@ -94,7 +94,7 @@ def main(args: argparse.Namespace) -> int:
     counts: dict[str, list[int]] = {}
     try:
         if cfg is not None:
-            from ..camera import FisheyeCamera
+            from ..geometry.camera import FisheyeCamera
             from ..detector.stage import LearnedDetector
 
             det = LearnedDetector(FisheyeCamera.from_config(cfg.camera), model or None, backend,

@@ -10,7 +10,7 @@ import math
 import cv2
 import numpy as np
 
-from ..camera import FisheyeCamera
+from ..geometry.camera import FisheyeCamera
 from .decode import footprint_corners
 
 RED, GREEN, BLUE, YELLOW = (40, 40, 235), (60, 200, 60), (235, 120, 40), (0, 220, 255)

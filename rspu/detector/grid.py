@@ -21,7 +21,7 @@ import math
 import cv2
 import numpy as np
 
-from ..camera import FisheyeCamera
+from ..geometry.camera import FisheyeCamera
 from .layout import IN_CH
 
 N_LEVELS = 4

@@ -13,7 +13,7 @@ import math
 import cv2
 import numpy as np
 
-from ..camera import FisheyeCamera
+from ..geometry.camera import FisheyeCamera
 from ..objects import Detection
 from .backend import Backend, make_backend
 from .decode import Boxes, decode, footprint_corners

@@ -103,7 +103,7 @@ def render_sites(root: Path, seeds: list[int], frames: int, spacing_s: float, wo
                  allow_reserved: bool = False, label: str = "render", masks: bool = False
                  ) -> list[Path]:
     """Render (or reuse) every site, ``workers`` processes at a time, with a progress line."""
-    from ..cmd.progress import Progress
+    from ..io.progress import Progress
 
     def done(s: int) -> bool:
         d = site_dir(root, s, frames, spacing_s)
@@ -130,7 +130,7 @@ def load_site(d: Path) -> dict:
 
 
 def site_camera(meta: dict):
-    from ..camera import FisheyeCamera
+    from ..geometry.camera import FisheyeCamera
 
     c = meta["camera"]
     return FisheyeCamera.from_pose(c["K"], c["D"], c["rvec"], c["tvec"], c["width"], c["height"])

@@ -17,7 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..camera import FisheyeCamera
+from ..geometry.camera import FisheyeCamera
 from .samples import MIN_VISIBLE_PX, _assemble
 
 SCALE = 0.5

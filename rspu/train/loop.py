@@ -228,7 +228,7 @@ def _log(msg: str) -> None:
 
 def prepare(cfg: TrainConfig) -> tuple[list, list, list]:
     """Render (cached) and load the training and validation frames and photos."""
-    from ..cmd.scenes import cache_root
+    from ..sim.cache import cache_root
 
     root = (Path(cfg.cache) if cfg.cache else cache_root() / "train") / data.renderer_tag()
     root.mkdir(parents=True, exist_ok=True)
@@ -263,7 +263,7 @@ def prepare(cfg: TrainConfig) -> tuple[list, list, list]:
 
 
 def train(cfg: TrainConfig) -> Path:
-    from ..cmd.progress import Progress
+    from ..io.progress import Progress
 
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
