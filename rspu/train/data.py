@@ -32,12 +32,12 @@ RESERVED_SEEDS = range(1, 121)  # the standard presets' seeds and the validation
 OBJ_FIELDS = ("x", "y", "length", "width", "heading", "cls", "height", "visible_px")
 
 
-def renderer_tag() -> str:
-    """A short hash of the simulator's sources: a changed renderer renders new samples
-    instead of reusing ones drawn by the old one."""
+def renderer_tag(real: bool = False) -> str:
+    """A short hash of the simulator's sources (and whether real car crops and asphalt were
+    used): a changed renderer renders new samples instead of reusing ones drawn by the old one."""
     import hashlib
 
-    h = hashlib.sha256()
+    h = hashlib.sha256(b"real" if real else b"")
     for p in sorted((Path(__file__).resolve().parent.parent / "sim").glob("*.py")):
         h.update(p.name.encode())
         h.update(p.read_bytes())
@@ -53,6 +53,7 @@ def render_site(root: Path, seed: int, frames: int, spacing_s: float,
     """Render ``frames`` samples of the random site ``seed`` (cached; with ``masks`` a cached
     site without vehicle masks is rendered again). Returns its folder."""
     from ..sim import presets
+    from ..sim.degrade import Degrader, from_extra
     from ..sim.export import Simulation
 
     if seed in RESERVED_SEEDS and not allow_reserved:
@@ -64,24 +65,33 @@ def render_site(root: Path, seed: int, frames: int, spacing_s: float,
     p = presets.resolve("random", seed)
     fps = p.fps
     step = max(1, int(round(spacing_s * fps)))
-    sim = Simulation(p, seed, frames * step / fps)
+    bank, plate = _real_parts()
+    sim = Simulation(p, seed, frames * step / fps, car_bank=bank, road_plate=plate)
     cam = sim.cam
-    out_frames = []
     dt = 1.0 / fps
+    shots = []
     for k in range(frames):
         t = k * step * dt
         snap = sim.traffic.snapshot()
         img, ids, vis, inim = sim.renderer.render(snap, t)
-        objs = sim.objects(snap, vis, inim)
+        shots.append((t, img, cv2.compare(ids, 0, cv2.CMP_GT), sim.objects(snap, vis, inim)))
+        for _ in range(step):
+            sim.traffic.step(dt)
+    # the site's camera and encoder (exposure, blur, noise, H.264 at its bit rate) over the
+    # sampled frames as one sequence, as the benchmark sites' videos are degraded
+    deg = from_extra(p.extra)
+    imgs = [s[1] for s in shots]
+    if deg.active:
+        imgs = Degrader(deg, seed, fps).sequence(imgs)
+    out_frames = []
+    for k, ((t, _, mask, objs), img) in enumerate(zip(shots, imgs)):
         name = f"f{k:03d}.jpg"
         cv2.imwrite(str(d / name), img, [cv2.IMWRITE_JPEG_QUALITY, 95])
         # the true vehicle pixels: the perfect background labels (the label-channel ceiling)
-        cv2.imwrite(str(d / f"m{k:03d}.png"), cv2.compare(ids, 0, cv2.CMP_GT))
+        cv2.imwrite(str(d / f"m{k:03d}.png"), mask)
         rows = [[o["x_m"], o["y_m"], o["length_m"], o["width_m"], o["heading_deg"],
                  CLASSES.index(o["cls"]), o["height_m"], o["visible_px"]] for o in objs]
         out_frames.append({"file": name, "t_s": round(t, 2), "objects": rows})
-        for _ in range(step):
-            sim.traffic.step(dt)
     meta = {"seed": seed, "frames": out_frames, "fields": list(OBJ_FIELDS),
             "camera": {"K": cam.K.tolist(), "D": cam.D.tolist(), "rvec": cam.rvec.tolist(),
                        "tvec": cam.t.tolist(), "width": cam.width, "height": cam.height},
@@ -92,8 +102,39 @@ def render_site(root: Path, seed: int, frames: int, spacing_s: float,
     return d
 
 
+DRONE_DIR = "drone-nadir-cars"
+GRIDSMART_DIR = "gridsmart-ucr"
+_PARTS: dict = {}
+
+
+def set_real_data(root: str) -> None:
+    """Where the real material for rendering lives (``shared/data``): drone car crops of groups
+    0-4 for the crop-look cars, the GridSmart plate's asphalt texture. Missing ones are skipped
+    (the renderer then draws models and its own asphalt)."""
+    _PARTS["root"] = root
+
+
+def _real_parts():
+    """Car bank and road plate, built once per process."""
+    if "bank" not in _PARTS:
+        root = Path(_PARTS.get("root", ""))
+        bank = plate = None
+        if root and (root / DRONE_DIR / "images").is_dir():
+            from ..sim.drone import CarBank
+
+            bank = CarBank(root / DRONE_DIR)
+        if root and (root / GRIDSMART_DIR).is_dir():
+            from ..sim.roadplate import asphalt_detail
+
+            plate = asphalt_detail(root / GRIDSMART_DIR)
+        _PARTS["bank"], _PARTS["plate"] = bank, plate
+    return _PARTS["bank"], _PARTS["plate"]
+
+
 def _render_one(args: tuple) -> tuple[int, float]:
-    root, seed, frames, spacing, allow, masks = args
+    root, seed, frames, spacing, allow, masks, real = args
+    if real and "root" not in _PARTS:
+        set_real_data(real)
     t0 = time.perf_counter()
     render_site(Path(root), seed, frames, spacing, allow, masks)
     return seed, time.perf_counter() - t0
@@ -112,7 +153,8 @@ def render_sites(root: Path, seeds: list[int], frames: int, spacing_s: float, wo
     todo = [s for s in seeds if not done(s)]
     if todo:
         prog = Progress(len(todo), f"{label} {len(todo)} sites x {frames} frames")
-        jobs = [(str(root), s, frames, spacing_s, allow_reserved, masks) for s in todo]
+        real = _PARTS.get("root", "")
+        jobs = [(str(root), s, frames, spacing_s, allow_reserved, masks, real) for s in todo]
         if workers <= 1:
             for j in jobs:
                 _render_one(j)

@@ -50,6 +50,7 @@ class TrainConfig:
     photo_frac: float = 0.25
     drone: str = ""  # drone-nadir-cars folder ("" = no photos)
     drone_m_per_px: float = 0.049
+    real_data: str = ""  # drone crops + GridSmart asphalt for rendering ("" = --drone's parent)
     drone_train_groups: list[int] = field(default_factory=lambda: [0, 1, 2, 3, 4])
     drone_val_groups: list[int] = field(default_factory=lambda: [5, 6, 7, 8, 9])
     view: str = "grid"  # grid = the road-plane grid; fisheye = the half-size fisheye image
@@ -230,7 +231,10 @@ def prepare(cfg: TrainConfig) -> tuple[list, list, list]:
     """Render (cached) and load the training and validation frames and photos."""
     from ..sim.cache import cache_root
 
-    root = (Path(cfg.cache) if cfg.cache else cache_root() / "train") / data.renderer_tag()
+    real = cfg.real_data or (str(Path(cfg.drone).parent) if cfg.drone else "")
+    if real:
+        data.set_real_data(real)
+    root = (Path(cfg.cache) if cfg.cache else cache_root() / "train") / data.renderer_tag(bool(real))
     root.mkdir(parents=True, exist_ok=True)
     seeds = list(range(cfg.first_site, cfg.first_site + cfg.sites))
     bad = [s for s in seeds if s in data.RESERVED_SEEDS]
