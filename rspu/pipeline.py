@@ -78,7 +78,10 @@ class Pipeline:
             self.learned = LearnedDetector(self.cam, dc.model or None, dc.backend,
                                            dc.score_threshold or None,
                                            range_m=cfg.roi.max_range_m)
-            self.bg = None
+            # the background model runs here only for the scene interpreter (its labels); it
+            # must not absorb a vehicle the tracker holds: the hold mask is drawn from footprints
+            self.bg = (make_background(cfg.background, shape, roi=self.roi, initial=background)
+                       if cfg.interpret.enabled else None)
         else:
             self.bg = make_background(cfg.background, shape, roi=self.roi, initial=background)
         self.detector = BlobDetector(cfg.detection, self.cam.pixel_area_map, self.roi)
@@ -171,11 +174,31 @@ class Pipeline:
                          ) -> FrameResult:
         tm: dict[str, float] = {}
         t0 = time.perf_counter()
-        dets = self.learned.detect(frame)
+        if self.bg is not None:  # only with the interpreter: its labels
+            mask = self.bg.classify(frame, self._hold)
+            tm["background"] = time.perf_counter() - t0
+            bg_job = self._executor().submit(self._timed_bg_learn)
         t1 = time.perf_counter()
-        tm["detection"] = t1 - t0
+        dets = self.learned.detect(frame)
+        tm["detection"] = time.perf_counter() - t1
+        t1 = time.perf_counter()
+        if self.interp is not None:
+            pred = [p for p in self.tracker.predict(t) if p.state == "confirmed"]
+            dm = self.bg.detect_mask
+            _, clean = self.detector.detect(mask if dm is None else dm, np.zeros((0, 2)))
+            ir = self.interp.interpret(clean, self.bg.shadow_mask, dets, pred, t)
+            dets = ir.detections
+            if ir.gone:
+                self.tracker.forget(ir.gone)
+            t1b = time.perf_counter()
+            tm["interpret"] = t1b - t1
+            t1 = t1b
         self.tracker.update(dets, t)
         out = self.tracker.reportable()
+        if self.interp is not None:
+            self.interp.after_tracking(out)
+            tm["learn"] = bg_job.result()
+            self._hold = self._hold_footprints(out, dets)
         t2 = time.perf_counter()
         tm["tracking"] = t2 - t1
         objs = self._objects(out)
@@ -239,6 +262,15 @@ class Pipeline:
         cv2.drawContours(m, [dets[i].blob.contour for i in idx if dets[i].blob is not None], -1,
                          255, cv2.FILLED)
         return m
+
+    def _hold_footprints(self, out: list[Track], dets: list[Detection]) -> np.ndarray | None:
+        """The learned path's hold mask: the held vehicles' 3-D boxes as the camera sees them
+        (a footprint has no blob contour)."""
+        self.travel.update(out)
+        idx = self.travel.held(out, dets)
+        if not idx:
+            return None
+        return self.learned.footprint_mask([dets[i] for i in idx])
 
     def _objects(self, out: list[Track]) -> list[TrackObject]:
         if not out:

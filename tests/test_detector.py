@@ -142,6 +142,26 @@ def test_yolo_border_cut_cars_match_the_clipped_box(tmp_path):
     assert match_photo([whole], L, 640, 640, mpp) == (1, 0, 1)
 
 
+def test_a_label_cut_by_the_border_is_completed_to_a_whole_car():
+    from rspu.detector.topdown import complete_label
+
+    mpp = 0.05
+    # 2 m of a car's length visible at the left edge (a horizontal car): its centre is 0.3 m
+    # outside the image, its length a typical car's
+    u, v, L, W, yaw = complete_label(np.array([20.0, 300.0, 40.0, 36.0, 1.0]), 640, 640, mpp)
+    assert u == pytest.approx(40.0 - 2.3 / mpp) and v == 300.0
+    assert (L, W, yaw) == (pytest.approx(4.6), pytest.approx(1.8), 90.0)
+    # a vertical car cut at the bottom by its width? no: cut along its length
+    u, v, L, W, yaw = complete_label(np.array([100.0, 620.0, 38.0, 40.0, 1.0]), 640, 640, mpp)
+    assert yaw == 0.0 and v == pytest.approx(600.0 + 2.3 / mpp)
+    # a vertical car whose side is cut by the right border: the length is all there
+    u, v, L, W, yaw = complete_label(np.array([630.0, 200.0, 20.0, 90.0, 1.0]), 640, 640, mpp)
+    assert yaw == 0.0 and L == pytest.approx(4.5) and u == pytest.approx(620 + 1.85 / mpp / 2)
+    assert complete_label(np.array([10.0, 10.0, 20.0, 20.0, 1.0]), 640, 640, mpp) is None
+    whole = complete_label(np.array([300.0, 300.0, 92.0, 38.0, 0.0]), 640, 640, mpp)
+    assert whole == (300.0, 300.0, pytest.approx(4.6), pytest.approx(1.9), 90.0)
+
+
 # ------------------------------------------------------------------------------ model file
 def _fake_model(tmp_path: Path, payload: bytes, good_sum: bool = True) -> Path:
     p = tmp_path / "m.onnx"

@@ -34,6 +34,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seconds", type=float, default=30.0, help="how long to measure")
     p.add_argument("--skip", type=int, default=0,
                    help="ignore batches with seq below this (default: bootstrap + 10 frames)")
+    p.add_argument("--detector", choices=("contour", "learned"), default=None,
+                   help="override [detection] method (contour: background model + silhouettes; "
+                        "learned: the footprint network)")
     p.add_argument("--json", help="write the numbers here")
 
 
@@ -156,6 +159,8 @@ def main(args: argparse.Namespace) -> int:
         print(f"rspu latency: {video}: no such file", file=sys.stderr)
         return 2
     cfg = config_mod.load(cfg_path)
+    if args.detector:
+        cfg = config_mod.with_overrides(cfg, {"detection": {"method": args.detector}})
     skip = args.skip or (cfg.background.bootstrap_frames + 10)
     with tempfile.TemporaryDirectory(prefix="rspu-latency-") as tmp:
         r = measure(video, cfg, args.seconds, skip, Path(tmp))

@@ -1,7 +1,11 @@
-"""The network's input: a frame resampled onto a north-up grid on the road plane.
+"""The network's input: a frame resampled onto a north-up grid on a horizontal plane.
 
-Why the road plane: there a car is the same size everywhere and the net only has to learn one
-appearance per class (plus the outward lean of tall parts, which the position channels give it).
+Why a horizontal plane: there a car is the same size everywhere and the net only has to learn
+one appearance per class. Why at roof height (``plane_m``, 1.4 m for the shipped model) rather
+than on the road: seen from a pole, a car's body leans outward by r h / (Hc - h) on the road
+plane (5 m at 20 m from a 7 m pole); on the roof plane its roof, the part a downward camera sees
+best and the part that stays separate in a queue, lies right above its footprint. Taller
+vehicles still lean a little; the position channels give the net what it needs for that.
 The map cell centre -> fisheye pixel is computed once per camera (``FisheyeCamera``) and turned
 into OpenCV's fixed-point form, so one ``cv2.remap`` resamples a frame.
 
@@ -44,9 +48,10 @@ class RoadGrid:
     """A square grid of ``size`` cells of ``cell_m`` metres centred on the pole foot."""
 
     def __init__(self, size: int, cell_m: float, camera: FisheyeCamera | None = None,
-                 height_m: float | None = None) -> None:
+                 height_m: float | None = None, plane_m: float = 0.0) -> None:
         self.size = int(size)
         self.cell = float(cell_m)
+        self.plane = float(plane_m)  # height of the resampled plane above the road
         self.half_m = 0.5 * self.size * self.cell
         self.cam = camera
         P = np.zeros(2) if camera is None else camera.pole_foot.astype(np.float64)
@@ -87,7 +92,7 @@ class RoadGrid:
         n = self.size
         ex = self.P[0] + self.east
         ny = self.P[1] + self.north
-        pw = np.stack([ex.ravel(), ny.ravel(), np.zeros(n * n)], axis=1)
+        pw = np.stack([ex.ravel(), ny.ravel(), np.full(n * n, self.plane)], axis=1)
         uv = cam.world_to_pixel(pw).reshape(n, n, 2)
         w, h = cam.width, cam.height
         r = np.hypot(self.east, self.north)

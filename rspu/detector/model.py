@@ -33,6 +33,7 @@ class ModelSpec:
     path: Path
     size: int  # input grid cells per side
     cell_m: float
+    plane_m: float  # height of the grid's plane above the road
     threshold: float
     classes: tuple[str, ...]
 
@@ -53,6 +54,7 @@ def load_spec(path: str | Path | None) -> ModelSpec:
         d = json.loads(side.read_text())
         shape = [int(v) for v in d["input"]]
         cell = float(d["cell_m"])
+        plane = float(d.get("plane_m", 0.0))
         want = d.get("sha256")
         classes = tuple(d.get("classes", CLASSES))
         thr = float(d.get("threshold", 0.3))
@@ -66,7 +68,7 @@ def load_spec(path: str | Path | None) -> ModelSpec:
     if want and got != want:
         raise ModelError(f"{p}: checksum {got[:12]}.. differs from {side.name}'s "
                          f"{str(want)[:12]}..: the file is damaged or not the described model")
-    return ModelSpec(p, shape[2], cell, thr, classes)
+    return ModelSpec(p, shape[2], cell, plane, thr, classes)
 
 
 def check(detection_cfg) -> None:

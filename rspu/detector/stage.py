@@ -32,7 +32,7 @@ class LearnedDetector:
                  threshold: float | None = None, range_m: float = 65.0) -> None:
         self.spec: ModelSpec = load_spec(model)
         self.cam = camera
-        self.grid = RoadGrid(self.spec.size, self.spec.cell_m, camera)
+        self.grid = RoadGrid(self.spec.size, self.spec.cell_m, camera, plane_m=self.spec.plane_m)
         self.backend: Backend = make_backend(backend, self.spec.path, self.spec.size)
         self.threshold = self.spec.threshold if threshold is None else float(threshold)
         self.range_m = range_m

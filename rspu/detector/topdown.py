@@ -76,48 +76,97 @@ def match_photo(dets: list[PhotoVehicle], labels: np.ndarray, w: int, h: int, m_
     return tp, len(dets) - tp, len(labels) - tp
 
 
+PAD_M = 4.5  # the photo is laid into the input with this much empty margin around it
+BEYOND_M = 3.0  # a car cut by the border may have its centre this far outside the photo
+
+
 def detect_photo(infer, img: np.ndarray, m_per_px: float, cell_m: float, size: int | None,
                  threshold: float = 0.3, overlap: int = 32) -> list[PhotoVehicle]:
     """Detect vehicles in a straight-down photo. ``infer(blob) -> (N_OUT, h, w)`` runs the
     network on one (1, IN_CH, S, S) blob; ``size`` = the model's fixed input size (tiles of it
-    with ``overlap`` cells), or None for a network that takes any multiple of 16."""
+    with ``overlap`` cells), or None for a network that takes any multiple of 16. The photo
+    gets an empty margin, so a car cut by its border is found with its centre outside it."""
     from .decode import decode
     from .grid import tiles, top_down_to_grid
     from .layout import CLASSES, IN_CH
 
     small = top_down_to_grid(img, m_per_px, cell_m)
     h, w = small.shape[:2]
+    pad = int(math.ceil(PAD_M / cell_m))
+    H, W = h + 2 * pad, w + 2 * pad
     if size is None:
-        sh, sw = -(-h // 16) * 16, -(-w // 16) * 16
+        sh, sw = -(-H // 16) * 16, -(-W // 16) * 16
         starts = [(0, 0)]
     else:
         sh = sw = size
-        starts = [(y, x) for y in tiles(h, size, overlap) for x in tiles(w, size, overlap)]
+        starts = [(y, x) for y in tiles(H, size, overlap) for x in tiles(W, size, overlap)]
     f = m_per_px / cell_m  # cells per photo pixel
+    beyond = BEYOND_M / cell_m
     found: list[tuple[float, PhotoVehicle]] = []
     for y0, x0 in starts:
-        tile = small[y0:y0 + sh, x0:x0 + sw]
-        th, tw = tile.shape[:2]
         blob = np.zeros((1, IN_CH, sh, sw), np.float32)
-        blob[0, :3, :th, :tw] = tile.transpose(2, 0, 1) * (1.0 / 255.0) - 0.5
-        blob[0, 5, :th, :tw] = 1.0
+        # the photo's part in this window (window coordinates = padded canvas - offset)
+        py0, px0 = pad - y0, pad - x0
+        a0, b0 = max(0, py0), max(0, px0)
+        a1, b1 = min(sh, py0 + h), min(sw, px0 + w)
+        if a1 > a0 and b1 > b0:
+            part = small[a0 - py0:a1 - py0, b0 - px0:b1 - px0]
+            blob[0, :3, a0:a1, b0:b1] = part.transpose(2, 0, 1) * (1.0 / 255.0) - 0.5
+            blob[0, 5, a0:a1, b0:b1] = 1.0
         b = decode(infer(blob), threshold)
+        th, tw = min(sh, H - y0), min(sw, W - x0)
         for k in range(len(b)):
             c, r = float(b.col[k]), float(b.row[k])
             if not (0 <= c < tw and 0 <= r < th):
                 continue
-            # a tile's margin is trusted less than the neighbouring tile's middle
+            pc, pr = c - px0, r - py0  # photo cells
+            if not (-beyond <= pc < w + beyond and -beyond <= pr < h + beyond):
+                continue
             edge = min(c, r, tw - c, th - r) if len(starts) > 1 else 1e9
             found.append((edge, PhotoVehicle(
-                u=(c + x0) / f, v=(r + y0) / f, length_m=float(b.length[k]),
-                width_m=float(b.width[k]), yaw_deg=float(b.yaw_deg[k]),
-                cls=CLASSES[int(b.cls[k])], score=float(b.score[k]))))
+                u=pc / f, v=pr / f, length_m=float(b.length[k]), width_m=float(b.width[k]),
+                yaw_deg=float(b.yaw_deg[k]), cls=CLASSES[int(b.cls[k])],
+                score=float(b.score[k]))))
     if len(starts) == 1:
         return [v for _, v in found]
-    # overlapping tiles: keep the detection farthest from its tile's edge among close ones
+    # overlapping windows: keep the detection farthest from its window's edge among close ones
     found.sort(key=lambda t: -t[0])
     out: list[PhotoVehicle] = []
     for _, v in found:
         if all(math.hypot(v.u - o.u, v.v - o.v) * m_per_px > 1.5 for o in out):
             out.append(v)
     return out
+
+
+CAR_LENGTH_M, CAR_WIDTH_M = 4.6, 1.85  # a typical car: what a cut-off label is completed to
+FULL_LENGTH_M = 3.2  # a visible extent this long is a car's whole length
+
+
+def complete_label(box: np.ndarray, w: int, h: int, m_per_px: float
+                   ) -> tuple[float, float, float, float, float] | None:
+    """A label box (cx, cy, bw, bh, cut; pixels) -> the whole car it shows: centre (may lie
+    outside the image), length, width (m) and yaw (0 = along the image's up axis, 90 = across).
+    A car cut by one border is completed to a typical car on the far side of the visible part;
+    one cut at a corner is unknown (None)."""
+    cx, cy, bw, bh, cut = (float(v) for v in box)
+    x0, y0, x1, y1 = cx - bw / 2, cy - bh / 2, cx + bw / 2, cy + bh / 2
+    bwm, bhm = bw * m_per_px, bh * m_per_px
+    if not cut:
+        return cx, cy, max(bwm, bhm), min(bwm, bhm), 90.0 if bw >= bh else 0.0
+    left, right = x0 <= BORDER_PX, x1 >= w - BORDER_PX
+    top, bottom = y0 <= BORDER_PX, y1 >= h - BORDER_PX
+    if (left or right) and (top or bottom) or (left and right) or (top and bottom):
+        return None
+    if left or right:  # cut across x
+        if bhm >= FULL_LENGTH_M:  # its length runs along y: the width is cut
+            L, W, yaw, full_x = bhm, max(bwm, CAR_WIDTH_M), 0.0, max(bwm, CAR_WIDTH_M)
+        else:
+            L, W, yaw, full_x = max(bwm, CAR_LENGTH_M), bhm, 90.0, max(bwm, CAR_LENGTH_M)
+        ux = (x1 - full_x / m_per_px / 2) if left else (x0 + full_x / m_per_px / 2)
+        return ux, cy, L, W, yaw
+    if bwm >= FULL_LENGTH_M:  # cut across y, length along x: the width is cut
+        L, W, yaw, full_y = bwm, max(bhm, CAR_WIDTH_M), 90.0, max(bhm, CAR_WIDTH_M)
+    else:
+        L, W, yaw, full_y = max(bhm, CAR_LENGTH_M), bwm, 0.0, max(bhm, CAR_LENGTH_M)
+    uy = (y1 - full_y / m_per_px / 2) if top else (y0 + full_y / m_per_px / 2)
+    return cx, uy, L, W, yaw

@@ -19,6 +19,8 @@ VARIANTS: dict[str, dict[str, dict]] = {
     "interp": {"background": {"method": "cascade"}, "interpret": {"enabled": True}},
     # the footprint network on the frame (rspu.detector): no background model, no silhouettes
     "learned": {"detection": {"method": "learned"}},
+    # the scene interpreter on top of the learned detector (the cascade runs for its labels)
+    "learned-interp": {"detection": {"method": "learned"}, "interpret": {"enabled": True}},
 }
 
 

@@ -41,6 +41,7 @@ class TrainConfig:
     val_frames: int = 8
     grid: int = 320
     cell_m: float = 0.375
+    plane_m: float = 1.4  # height of the resampled plane: a car's roof sits on its footprint
     crop: int = 192
     batch: int = 16
     epochs: int = 12
@@ -59,7 +60,7 @@ class TrainConfig:
     head: int = 32
     workers: int = 2  # rendering processes
     loader_workers: int = 1
-    threads: int = 2
+    threads: int = 1  # measured: 1 thread trains 3-5x faster than 2 on a shared 2-core box
 
     def data_key(self) -> dict:
         """What the trained weights depend on (a resumed run must match it)."""
@@ -254,8 +255,10 @@ def prepare(cfg: TrainConfig) -> tuple[list, list, list]:
 
         frames, vframes = load_fisheye_frames(dirs), load_fisheye_frames(vdirs)
     else:
-        frames = samples.load_sim_frames(dirs, cfg.grid, cfg.cell_m, bool(cfg.labels))
-        vframes = samples.load_sim_frames(vdirs, cfg.grid, cfg.cell_m, bool(cfg.labels))
+        frames = samples.load_sim_frames(dirs, cfg.grid, cfg.cell_m, bool(cfg.labels),
+                                         cfg.plane_m)
+        vframes = samples.load_sim_frames(vdirs, cfg.grid, cfg.cell_m, bool(cfg.labels),
+                                          cfg.plane_m)
     photos = []
     if cfg.drone and cfg.photo_frac > 0:
         droot = Path(cfg.drone)
@@ -406,7 +409,7 @@ def export(model: nn.Module, cfg: TrainConfig, out: Path, name: str = "footprint
                       opset_version=13, do_constant_folding=True, dynamo=False)
     _fold_onnx(path)
     spec = {"format": "rspu.footprint/1", "input": [1, IN_CH, cfg.grid, cfg.grid],
-            "cell_m": cfg.cell_m, "outputs": N_OUT, "stride": 4, "classes": list(CLASSES),
+            "cell_m": cfg.cell_m, "plane_m": cfg.plane_m, "outputs": N_OUT, "stride": 4, "classes": list(CLASSES),
             "threshold": 0.3, "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
             "bytes": path.stat().st_size, "network": model.config}
     (out / f"{name}.json").write_text(json.dumps(spec, indent=1) + "\n")
@@ -437,7 +440,8 @@ def write_card(cfg: TrainConfig, hist: dict, frames: list, vframes: list, photos
         "# Footprint detector model card", "",
         f"- network: {json.dumps(cfg.widths)} channels at strides 2/4/8/16, decoder {cfg.head}, "
         f"heads at stride 4; {n_par} parameters; input {IN_CH}x{cfg.grid}x{cfg.grid} "
-        f"(road-plane grid, {cfg.cell_m} m cells = {cfg.grid * cfg.cell_m:g} m square)",
+        f"(grid on the plane {cfg.plane_m:g} m above the road, {cfg.cell_m} m cells = "
+        f"{cfg.grid * cfg.cell_m:g} m square)",
         f"- ONNX: `{onnx.name}`, {onnx.stat().st_size / 1e6:.2f} MB, sha256 in `{onnx.stem}.json`",
         f"- training data: random sites seeds {cfg.first_site}-{cfg.first_site + cfg.sites - 1} "
         f"({cfg.sites} sites x {cfg.frames_per_site} frames, {cfg.spacing_s:g} s apart: "

@@ -23,7 +23,7 @@ import numpy as np
 
 from ..detector.grid import RoadGrid, top_down_to_grid
 from ..detector.layout import CLASSES, IN_CH
-from ..detector.topdown import read_yolo
+from ..detector.topdown import complete_label, read_yolo
 from .targets import make_targets
 
 MIN_VISIBLE_PX = 30.0  # the evaluator's rule: fewer visible pixels is don't-care
@@ -42,19 +42,19 @@ class SimFrame:
 @dataclass
 class Photo:
     img: np.ndarray  # photo scaled to the cell size, uint8
-    boxes: np.ndarray  # (N, 7): cx, cy, half extents x, y (cells), L, W (m), cut by the border
+    boxes: np.ndarray  # (N, 6): whole-car centre x, y (cells), L, W (m), yaw, don't-care flag
     m_per_cell: float
 
 
-def load_sim_frames(site_dirs: list[Path], size: int, cell_m: float, labels: bool = False
-                    ) -> list[SimFrame]:
+def load_sim_frames(site_dirs: list[Path], size: int, cell_m: float, labels: bool = False,
+                    plane_m: float = 0.0) -> list[SimFrame]:
     from .data import load_site, site_camera
 
     out = []
     for d in site_dirs:
         meta = load_site(d)
         cam = site_camera(meta)
-        grid = RoadGrid(size, cell_m, cam)
+        grid = RoadGrid(size, cell_m, cam, plane_m=plane_m)
         valid = grid.valid.astype(np.uint8)
         P = cam.pole_foot
         for k, fr in enumerate(meta["frames"]):
@@ -71,18 +71,27 @@ def load_sim_frames(site_dirs: list[Path], size: int, cell_m: float, labels: boo
 
 
 def load_photos(paths: list[Path], labels: Path, m_per_px: float, cell_m: float) -> list[Photo]:
+    """Photos scaled to the cell size, with every label completed to a whole car (a car cut by
+    the border has its centre beyond the visible part, maybe outside the photo; one cut at a
+    corner stays don't-care)."""
     out = []
     for p in paths:
         img = cv2.imread(str(p), cv2.IMREAD_COLOR)
         if img is None:
             continue
         h, w = img.shape[:2]
-        b = read_yolo(labels / f"{p.stem}.txt", w, h)  # (N, 5) cx, cy, bw, bh, cut
         f = m_per_px / cell_m
         small = top_down_to_grid(img, m_per_px, cell_m)
-        rows = [[cx * f, cy * f, 0.5 * bw * f, 0.5 * bh * f, max(bw, bh) * m_per_px,
-                 min(bw, bh) * m_per_px, cut] for cx, cy, bw, bh, cut in b]
-        out.append(Photo(small, np.asarray(rows, np.float64).reshape(-1, 7), cell_m))
+        rows = []
+        for box in read_yolo(labels / f"{p.stem}.txt", w, h):  # cx, cy, bw, bh, cut
+            c = complete_label(box, w, h, m_per_px)
+            if c is None:  # known only as "a car is here": don't-care
+                rows.append([box[0] * f, box[1] * f, box[2] * m_per_px, box[3] * m_per_px,
+                             0.0, 1.0])
+            else:
+                u, v, L, W, yaw = c
+                rows.append([u * f, v * f, L, W, yaw, 0.0])
+        out.append(Photo(small, np.asarray(rows, np.float64).reshape(-1, 6), cell_m))
     return out
 
 
@@ -152,9 +161,14 @@ def sim_sample(fr: SimFrame, rng: np.random.Generator, size: int, crop: int, cel
     return _assemble(img, val, east, north, rng, extra), {"objs": objs, "ignore": ign}
 
 
+PHOTO_GAP = 10  # cells between mosaic tiles: a cut car's centre beyond its photo's edge
+# lies in the gap (validity 0) and is still a target there, never in a neighbouring photo
+
+
 def photo_sample(photos: list[Photo], rng: np.random.Generator, crop: int,
                  scale_jitter: float = 0.1) -> tuple[np.ndarray, dict]:
-    """A 2x2 mosaic of random photos in a ``crop`` x ``crop`` canvas (validity 0 around).
+    """Up to 2x2 photos, ``PHOTO_GAP`` apart, in a ``crop`` x ``crop`` canvas (validity 0
+    around and between them).
 
     The scale jitter stands for the photos' uncertain metres per pixel: a car drawn ``s`` times
     larger is labelled ``s`` times longer (what the grid says it is)."""
@@ -166,41 +180,49 @@ def photo_sample(photos: list[Photo], rng: np.random.Generator, crop: int,
     for _ in range(4):
         ph = photos[int(rng.integers(len(photos)))]
         im = cv2.resize(ph.img, None, fx=s, fy=s, interpolation=cv2.INTER_LINEAR)
-        b = ph.boxes.copy()  # cx, cy, hx, hy (cells), L, W (m), cut
+        b = ph.boxes.copy()  # cx, cy (cells), L, W (m), yaw, don't-care
         b[:, 0:4] *= s
-        b[:, 4:6] *= s
         h, w = im.shape[:2]
         for _ in range(int(rng.integers(4))):  # 90 deg clockwise: (x, y) -> (h - y, x)
             im = cv2.rotate(im, cv2.ROTATE_90_CLOCKWISE)
             b[:, 0], b[:, 1] = h - b[:, 1], b[:, 0].copy()
-            b[:, 2], b[:, 3] = b[:, 3], b[:, 2].copy()
+            b[:, 4] = (b[:, 4] + 90.0) % 180.0
             h, w = w, h
         if rng.random() < 0.5:
             im = im[:, ::-1]
             b[:, 0] = w - b[:, 0]
+            b[:, 4] = (-b[:, 4]) % 180.0
         ims.append((np.ascontiguousarray(im), b))
-    th = max(ims[0][0].shape[0], ims[1][0].shape[0])
+    g = PHOTO_GAP
     tw = max(ims[0][0].shape[1], ims[2][0].shape[1])
-    full_w = tw + max(ims[1][0].shape[1], ims[3][0].shape[1])
-    full_h = th + max(ims[2][0].shape[0], ims[3][0].shape[0])
-    ox = int(rng.integers(0, max(1, crop - full_w + 1)))
-    oy = int(rng.integers(0, max(1, crop - full_h + 1)))
+    th = max(ims[0][0].shape[0], ims[1][0].shape[0])
+    full_w = tw + g + max(ims[1][0].shape[1], ims[3][0].shape[1])
+    full_h = th + g + max(ims[2][0].shape[0], ims[3][0].shape[0])
+    ox = int(rng.integers(-g // 2, max(1 - g // 2, crop - full_w + g // 2 + 1)))
+    oy = int(rng.integers(-g // 2, max(1 - g // 2, crop - full_h + g // 2 + 1)))
     for i, (im, b) in enumerate(ims):
-        px = ox + (tw if i % 2 else 0)
-        py = oy + (th if i >= 2 else 0)
+        px = ox + (tw + g if i % 2 else 0)
+        py = oy + (th + g if i >= 2 else 0)
         h, w = im.shape[:2]
-        h2, w2 = min(h, crop - py), min(w, crop - px)
-        if h2 <= 0 or w2 <= 0:
+        # the part of the tile inside the canvas
+        sx0, sy0 = max(0, -px), max(0, -py)
+        sx1, sy1 = min(w, crop - px), min(h, crop - py)
+        if sx1 <= sx0 or sy1 <= sy0:
             continue
-        canvas[py:py + h2, px:px + w2] = im[:h2, :w2]
-        val[py:py + h2, px:px + w2] = 1
-        for cx, cy, hx, hy, L, W, cut in b:
-            if not (0 <= cx < w2 and 0 <= cy < h2):
-                continue
-            if cut or cx + hx > w2 + 0.5 or cy + hy > h2 + 0.5:  # its centre is not known
-                ign.append([cx + px, cy + py, L, W])
-            else:  # axis-aligned labels: the long axis is along x or y
-                objs.append([cx + px, cy + py, L, W, 90.0 if hx >= hy else 0.0, CAR])
+        canvas[py + sy0:py + sy1, px + sx0:px + sx1] = im[sy0:sy1, sx0:sx1]
+        val[py + sy0:py + sy1, px + sx0:px + sx1] = 1
+        for cx, cy, L, W, yaw, dc in b:
+            c2, r2 = cx + px, cy + py
+            # a car whose centre is outside its tile's visible part beyond the photo's own
+            # border is fine (gap); cut by the canvas instead: its label is lost
+            inside_canvas = 0 <= c2 < crop and 0 <= r2 < crop
+            shown = (sx0 - g / 2 <= cx < sx1 + g / 2) and (sy0 - g / 2 <= cy < sy1 + g / 2)
+            cut_by_canvas = (cx < sx0 and sx0 > 0) or (cx >= sx1 and sx1 < w) or \
+                (cy < sy0 and sy0 > 0) or (cy >= sy1 and sy1 < h)
+            if dc or cut_by_canvas or not inside_canvas or not shown:
+                ign.append([c2, r2, L, W])
+            else:
+                objs.append([c2, r2, L, W, yaw, CAR])
     zeros = np.zeros((crop, crop), np.float32)
     return (_assemble(canvas, val, zeros, zeros, rng),
             {"objs": np.asarray(objs, np.float64).reshape(-1, 6),
