@@ -1,11 +1,11 @@
 """The network's input: a frame resampled onto a north-up grid on a horizontal plane.
 
 Why a horizontal plane: there a car is the same size everywhere and the net only has to learn
-one appearance per class. Why at roof height (``plane_m``, 1.4 m for the shipped model) rather
-than on the road: seen from a pole, a car's body leans outward by r h / (Hc - h) on the road
-plane (5 m at 20 m from a 7 m pole); on the roof plane its roof, the part a downward camera sees
-best and the part that stays separate in a queue, lies right above its footprint. Taller
-vehicles still lean a little; the position channels give the net what it needs for that.
+one appearance per class. Seen from a pole, a car's body leans outward by r h / (Hc - h) on the
+road plane (5 m at 20 m from a 7 m pole); the position channels give the net what it needs to
+undo that. ``plane_m`` lifts the plane (to roof height a car's roof lies right above its
+footprint); measured with the same training budget the road plane (0) did better, and the
+shipped model uses it.
 The map cell centre -> fisheye pixel is computed once per camera (``FisheyeCamera``) and turned
 into OpenCV's fixed-point form, so one ``cv2.remap`` resamples a frame.
 

@@ -41,7 +41,7 @@ class TrainConfig:
     val_frames: int = 8
     grid: int = 320
     cell_m: float = 0.375
-    plane_m: float = 1.4  # height of the resampled plane: a car's roof sits on its footprint
+    plane_m: float = 0.0  # height of the resampled plane (1.4 = roof height: measured worse)
     crop: int = 192
     batch: int = 16
     epochs: int = 12
@@ -349,9 +349,31 @@ def train(cfg: TrainConfig) -> Path:
     if cfg.view != "grid" or cfg.labels:  # a comparison run: its numbers are the result
         (out / "history.json").write_text(json.dumps(hist, indent=1, default=float) + "\n")
         return out / "history.json"
-    onnx = export(model, cfg, out)
+    thr, sweep = choose_threshold(model, vframes, cfg)
+    hist["threshold"] = {"chosen": thr, "sweep": sweep}
+    (out / "history.json").write_text(json.dumps(hist, indent=1, default=float) + "\n")
+    onnx = export(model, cfg, out, threshold=thr)
     write_card(cfg, hist, frames, vframes, photos, out, onnx)
     return onnx
+
+
+THRESHOLDS = (0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6, 0.65)
+
+
+def choose_threshold(model: nn.Module, vframes: list, cfg: TrainConfig) -> tuple[float, list]:
+    """The score threshold with the best detection accuracy (TP - FP) / vehicles on the
+    validation sites: the per-frame part of MOTA, which a false track costs as much as a missed
+    vehicle (an F1 optimum keeps too many false peaks for a tracker). Never chosen on the
+    photos that measure sim-to-real."""
+    sweep = []
+    for t in THRESHOLDS:
+        v = validate_sim(model, vframes, cfg, threshold=t)
+        tp = v["recall"] * v["gt"]
+        fp = tp / max(v["precision"], 1e-9) - tp
+        sweep.append({"threshold": t, "recall": v["recall"], "precision": v["precision"],
+                      "accuracy": (tp - fp) / max(v["gt"], 1)})
+    best = max(sweep, key=lambda r: r["accuracy"])
+    return best["threshold"], sweep
 
 
 def _epoch_line(ev: dict) -> str:
@@ -399,7 +421,8 @@ def plot_curves(hist: dict, path: Path) -> None:
 
 
 # ------------------------------------------------------------------------------ export
-def export(model: nn.Module, cfg: TrainConfig, out: Path, name: str = "footprint") -> Path:
+def export(model: nn.Module, cfg: TrainConfig, out: Path, name: str = "footprint",
+           threshold: float = 0.3) -> Path:
     """ONNX with a static (1, IN_CH, grid, grid) input, BatchNorm folded, plus the sidecar
     ``<name>.json`` the runtime reads (input shape, cell size, classes, checksum)."""
     model.eval()
@@ -410,7 +433,7 @@ def export(model: nn.Module, cfg: TrainConfig, out: Path, name: str = "footprint
     _fold_onnx(path)
     spec = {"format": "rspu.footprint/1", "input": [1, IN_CH, cfg.grid, cfg.grid],
             "cell_m": cfg.cell_m, "plane_m": cfg.plane_m, "outputs": N_OUT, "stride": 4, "classes": list(CLASSES),
-            "threshold": 0.3, "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+            "threshold": threshold, "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
             "bytes": path.stat().st_size, "network": model.config}
     (out / f"{name}.json").write_text(json.dumps(spec, indent=1) + "\n")
     return path
@@ -465,6 +488,11 @@ def write_card(cfg: TrainConfig, hist: dict, frames: list, vframes: list, photos
         lines.append(f"| {e['epoch']} | {e['loss']['total']:.3f} | {v['recall']:.3f} | "
                      f"{v['precision']:.3f} | {v['recall_0.5m']:.3f} | {v['err_mean_m']:.2f} | "
                      f"{p.get('recall', float('nan')):.3f} | {p.get('precision', float('nan')):.3f} |")
+    if "threshold" in hist:
+        lines += ["", f"Score threshold {hist['threshold']['chosen']:g} (best (TP - FP) / "
+                  "vehicles on the validation sites): " + ", ".join(
+                      f"{r['threshold']:g}: R {r['recall']:.3f} P {r['precision']:.3f}"
+                      for r in hist["threshold"]["sweep"])]
     if last:
         pc = last["val"]["per_class_recall"]
         lines += ["", "Validation recall per class (last epoch): "
