@@ -78,6 +78,11 @@ class Pipeline:
             self.learned = LearnedDetector(self.cam, dc.model or None, dc.backend,
                                            dc.score_threshold or None,
                                            range_m=cfg.roi.max_range_m)
+            self._start_thr = self.learned.threshold
+            self._keep_thr: float | None = None
+            if 0 < dc.keep_threshold < self._start_thr:  # the detector reports down to it
+                self._keep_thr = dc.keep_threshold
+                self.learned.threshold = dc.keep_threshold
             # the background model runs here only for the scene interpreter (its labels); it
             # must not absorb a vehicle the tracker holds: the hold mask is drawn from footprints
             self.bg = (make_background(cfg.background, shape, roi=self.roi, initial=background)
@@ -180,6 +185,8 @@ class Pipeline:
             bg_job = self._executor().submit(self._timed_bg_learn)
         t1 = time.perf_counter()
         dets = self.learned.detect(frame)
+        if self._keep_thr is not None:
+            dets = self._keep_weak_near_tracks(dets, t)
         tm["detection"] = time.perf_counter() - t1
         t1 = time.perf_counter()
         if self.interp is not None:
@@ -262,6 +269,23 @@ class Pipeline:
         cv2.drawContours(m, [dets[i].blob.contour for i in idx if dets[i].blob is not None], -1,
                          255, cv2.FILLED)
         return m
+
+    def _keep_weak_near_tracks(self, dets: list[Detection], t: float) -> list[Detection]:
+        """Detections at or above the start threshold pass; weaker ones (down to the keep
+        threshold, which the detector ran with) only within ``keep_radius_m`` of a confirmed
+        track's prediction: a weak peak may keep a vehicle, never start a false one."""
+        thr = self._start_thr
+        weak = [d for d in dets if d.score < thr]
+        if not weak:
+            return dets
+        pred = [p for p in self.tracker.predict(t) if p.state == "confirmed"]
+        strong = [d for d in dets if d.score >= thr]
+        if not pred:
+            return strong
+        P = np.array([[p.x, p.y] for p in pred])
+        r2 = self.cfg.detection.keep_radius_m ** 2
+        near = [d for d in weak if float(np.min((P[:, 0] - d.x) ** 2 + (P[:, 1] - d.y) ** 2)) <= r2]
+        return strong + near
 
     def _hold_footprints(self, out: list[Track], dets: list[Detection]) -> np.ndarray | None:
         """The learned path's hold mask: the held vehicles' 3-D boxes as the camera sees them

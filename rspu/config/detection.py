@@ -20,8 +20,12 @@ class DetectionConfig(Section):
     backend: Annotated[Literal["opencv", "onnxruntime"],
                        doc("learned: what runs the network (onnxruntime only if installed)")
                        ] = "opencv"
-    score_threshold: Annotated[Unit, doc("learned: smallest centre score reported as a vehicle "
-                                         "(0 = the model's own)")] = 0.0
+    score_threshold: Annotated[Unit, doc("learned: smallest centre score that starts a new "
+                                         "track (0 = the model's own)")] = 0.0
+    keep_threshold: Annotated[Unit, doc("learned: weaker detections (down to this score) are "
+                                        "kept only near a confirmed track's prediction: they "
+                                        "keep a vehicle, they never start one (0 = off)")] = 0.0
+    keep_radius_m: Annotated[Pos, doc("learned: how near to the prediction (m)")] = 2.0
 
     morph_open_px: Annotated[NonNegInt, doc("opening kernel before contours (px)")] = 3
     morph_close_px: Annotated[NonNegInt, doc("closing kernel before contours (px)")] = 7
