@@ -30,7 +30,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 _FLAGS = ("cache", "seed", "first_site", "sites", "frames_per_site", "spacing_s", "val_sites",
           "val_frames", "grid", "cell_m", "crop", "batch", "epochs", "samples_per_epoch", "lr",
           "weight_decay", "photo_frac", "drone", "drone_m_per_px", "drone_train_groups",
-          "drone_val_groups", "real_data", "view", "labels", "widths", "head", "workers", "loader_workers", "threads")
+          "drone_val_groups", "real_data", "view", "labels", "widths", "head", "depth", "workers", "loader_workers", "threads")
 _HIDDEN: tuple[str, ...] = ()
 
 

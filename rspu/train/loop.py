@@ -58,6 +58,7 @@ class TrainConfig:
     labels: int = 0  # 1: the true vehicle pixels as an extra channel (the background-label ceiling)
     widths: list[int] = field(default_factory=lambda: [16, 32, 48, 96])
     head: int = 32
+    depth: list[int] = field(default_factory=lambda: [0, 1, 2, 1])  # see net.DEPTH
     workers: int = 2  # rendering processes
     loader_workers: int = 1
     threads: int = 1  # measured: 1 thread trains 3-5x faster than 2 on a shared 2-core box
@@ -280,7 +281,7 @@ def train(cfg: TrainConfig) -> Path:
     t_data = time.perf_counter() - t_start
     torch.manual_seed(cfg.seed)
     model = build({"in_ch": IN_CH + int(bool(cfg.labels)), "widths": cfg.widths,
-                   "head": cfg.head})
+                   "head": cfg.head, "depth": cfg.depth})
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     steps_per_epoch = cfg.samples_per_epoch // cfg.batch
     total = steps_per_epoch * cfg.epochs
@@ -461,7 +462,8 @@ def write_card(cfg: TrainConfig, hist: dict, frames: list, vframes: list, photos
         pass
     lines = [
         "# Footprint detector model card", "",
-        f"- network: {json.dumps(cfg.widths)} channels at strides 2/4/8/16, decoder {cfg.head}, "
+        f"- network: {json.dumps(cfg.widths)} channels at strides 2/4/8/16, extra convolutions "
+        f"{json.dumps(cfg.depth)} (stride 4, 8, 16, decoder), decoder {cfg.head}, "
         f"heads at stride 4; {n_par} parameters; input {IN_CH}x{cfg.grid}x{cfg.grid} "
         f"(grid on the plane {cfg.plane_m:g} m above the road, {cfg.cell_m} m cells = "
         f"{cfg.grid * cfg.cell_m:g} m square)",

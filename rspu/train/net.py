@@ -22,24 +22,39 @@ def _cbr(cin: int, cout: int, stride: int = 1, dil: int = 1) -> nn.Sequential:
                          nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
 
 
+# extra 3x3 convolutions at stride 4, 8, 16 (after each downsampling one) and decoder
+# convolutions at stride 4: the first shipped model's shape
+DEPTH = (0, 1, 2, 1)
+
+
+def _stage(first: nn.Module, rest: list[nn.Module]) -> nn.Module:
+    """One module, or a Sequential when there is more than one (so the first shape's
+    parameter names, and its checkpoints, stay as they were)."""
+    return nn.Sequential(first, *rest) if rest else first
+
+
 class FootprintNet(nn.Module):
     """``widths`` = (stride 2, stride 4, stride 8, stride 16) channels; ``head`` = the stride-4
     decoder width. Lateral 1x1 projections go down to the finer level's width, so the decoder's
     3x3 convolutions stay narrow where the resolution is high."""
 
     def __init__(self, in_ch: int = 6, widths: tuple[int, int, int, int] = (16, 32, 48, 96),
-                 head: int = 32) -> None:
+                 head: int = 32, depth: tuple[int, int, int, int] = DEPTH) -> None:
         super().__init__()
         w0, w1, w2, w3 = widths
-        self.config = {"in_ch": in_ch, "widths": list(widths), "head": head}
+        d4, d8, d16, dec = depth
+        self.config = {"in_ch": in_ch, "widths": list(widths), "head": head,
+                       "depth": list(depth)}
         self.s2 = _cbr(in_ch, w0, 2)
-        self.s4 = _cbr(w0, w1, 2)
-        self.s8 = nn.Sequential(_cbr(w1, w2, 2), _cbr(w2, w2))
-        self.s16 = nn.Sequential(_cbr(w2, w3, 2), _cbr(w3, w3), _cbr(w3, w3, dil=2))
+        self.s4 = _stage(_cbr(w0, w1, 2), [_cbr(w1, w1) for _ in range(d4)])
+        self.s8 = nn.Sequential(_cbr(w1, w2, 2), *[_cbr(w2, w2) for _ in range(d8)])
+        # dilations 1, 2, 4, ...: the stride-16 context reaches a leaning bus' whole smear
+        self.s16 = nn.Sequential(_cbr(w2, w3, 2),
+                                 *[_cbr(w3, w3, dil=2 ** k) for k in range(d16)])
         self.lat16 = nn.Conv2d(w3, w2, 1)
         self.up8 = _cbr(w2, w2)
         self.lat8 = nn.Conv2d(w2, w1, 1)
-        self.up4 = _cbr(w1, head)
+        self.up4 = _stage(_cbr(w1, head), [_cbr(head, head) for _ in range(dec - 1)])
         self.out = nn.Conv2d(head, N_OUT, 1)
         with torch.no_grad():  # CenterNet's prior: few cells are centres
             self.out.bias.zero_()
@@ -58,4 +73,5 @@ class FootprintNet(nn.Module):
 
 
 def build(config: dict) -> FootprintNet:
-    return FootprintNet(int(config["in_ch"]), tuple(config["widths"]), int(config["head"]))
+    return FootprintNet(int(config["in_ch"]), tuple(config["widths"]), int(config["head"]),
+                        tuple(config.get("depth", DEPTH)))
