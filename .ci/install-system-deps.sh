@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
 # System packages the test suite needs beyond pip:
-#  - a real RTSP server for tests/rtsp_server.py (GStreamer + gst-rtsp-server, run with Debian's
+#  - a real RTSP server for tests/helpers/rtsp_server.py (GStreamer + gst-rtsp-server, run with Debian's
 #    /usr/bin/python3, which is the only interpreter with `gi`),
 #  - ffmpeg (libx264) to make H.264 test clips like real cameras send,
 #  - prometheus (Debian package) for the metrics scrape test,
 #  - systemd (systemd-analyze verify), iproute2 (network namespaces), openssl (test
-#    certificates), faketime (wall-clock jump test).
+#    certificates), faketime (wall-clock jump test),
+#  - chromium (headless) for the live view's browser test (driven over DevTools, no npm).
 # Idempotent and quiet: does nothing when every package is already installed.
 set -euo pipefail
 export DEBIAN_FRONTEND=noninteractive
@@ -24,6 +25,7 @@ PKGS=(
   iproute2
   openssl
   faketime
+  chromium
 )
 
 missing=()

@@ -7,14 +7,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
 from .. import config
-from ..eval.inputs import EvalError, load_gt, load_tracks, pole_foot_from_site
+from ..eval.inputs import EvalError, load_gt, load_tracks, pole_foot_from_site, scored_overlap
 from ..eval.pixels import pixel_metrics
 from ..eval.report import format_report, format_whole_steady, summary_row
-from ..eval.tracking import EvalParams, evaluate_whole_and_steady
+from ..eval.tracking import EvalParams, TrackPaths, evaluate_whole_and_steady, scored_paths
+from ..io.images import write_text_atomic
+from ..io.outputs import OutputPlan
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -55,15 +58,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    formats = None
     if args.plot:  # check before the (long) scoring, not after it
         try:
             import matplotlib  # noqa: F401
+            from matplotlib.figure import Figure
         except ImportError:
             print("rspu eval: --plot needs matplotlib, which is an optional extra: "
                   "pip install 'rspu[eval]' (or pip install matplotlib)", file=sys.stderr)
             return 2
+        formats = tuple(f".{k}" for k in Figure().canvas.get_supported_filetypes())
+    (OutputPlan().read(args.gt, "--gt").read(args.tracks, "--tracks").read(args.masks, "--masks")
+     .read(args.site, "--site").write(getattr(args, "json", None), "--json")
+     .write(args.plot, "--plot", formats=formats).check())
     try:
-        res = run_eval(args)
+        res, paths = run_eval(args)
     except EvalError as e:
         print(f"rspu eval: {e}", file=sys.stderr)
         return 2
@@ -72,21 +81,45 @@ def main(args: argparse.Namespace) -> int:
     if ws:
         print("\n" + ws)
     if args.json:
-        Path(args.json).write_text(json.dumps(public_result(res), indent=2) + "\n")
+        write_text_atomic(args.json, json.dumps(public_result(res), indent=2) + "\n")
     if args.plot:
         from ..eval.plot import plot
 
-        plot(res, Path(args.gt), args.plot)
+        plot(res, Path(args.gt), args.plot, paths)
     return 0
 
 
-def run_eval(args: argparse.Namespace) -> dict:
+# option -> (attribute, lower bound, bound excluded): a gate of -1 is squared into a valid one,
+# a range of 0 scores nothing; each would print a score that cannot be right
+PARAM_BOUNDS = {"--range": ("range_m", 0.0, True), "--gate": ("gate_m", 0.0, True),
+                "--min-visible-px": ("min_visible_px", 0.0, False),
+                "--stopped-s": ("stopped_s", 0.0, True), "--moving-mps": ("moving_mps", 0.0, False),
+                "--first-seq": ("first_seq", 0, False),
+                "--steady-from": ("steady_from", 0.0, False),
+                "--dark-luma": ("dark_luma", 0.0, False),
+                "--long-shadow-m": ("long_shadow_m", 0.0, False), "--far-m": ("far_m", 0.0, True)}
+
+
+def check_params(args: argparse.Namespace) -> None:
+    """EvalError naming the first option whose value no score can use."""
+    for opt, (attr, lo, strict) in PARAM_BOUNDS.items():
+        v = getattr(args, attr, None)
+        if v is None:
+            continue
+        if not math.isfinite(v) or (v <= lo if strict else v < lo):
+            raise EvalError(f"{opt} {v:g}: must be {'>' if strict else '>='} {lo:g} and finite")
+
+
+def run_eval(args: argparse.Namespace) -> tuple[dict, TrackPaths | None]:
+    """The scores (as written with --json) and, when tracks were scored, where they went."""
+    check_params(args)
     gt_dir = Path(args.gt)
     if not gt_dir.is_dir():
         raise EvalError(f"--gt {gt_dir}: not a directory")
     if not args.tracks and not args.masks:
         raise EvalError("nothing to score: give --tracks and/or --masks")
     res: dict = {"gt_dir": str(gt_dir)}
+    paths = None
     if args.tracks:
         gt_file = gt_dir / "gt.jsonl"
         if not gt_file.exists():
@@ -111,9 +144,14 @@ def run_eval(args: argparse.Namespace) -> dict:
         fps = None
         if site.exists():
             fps = float(config.load(site).source.fps)
-        ws = evaluate_whole_and_steady(load_gt(gt_file), load_tracks(args.tracks), params,
-                                       getattr(args, "steady_from", 0.0), fps)
+        gt, hyp = load_gt(gt_file), load_tracks(args.tracks)
+        note = scored_overlap(gt, hyp, gt_file, args.tracks, args.first_seq)
+        ws = evaluate_whole_and_steady(gt, hyp, params, getattr(args, "steady_from", 0.0), fps)
+        if args.plot:
+            paths = scored_paths(gt, hyp, params)
         res["tracking"] = ws["whole"]
+        if note:
+            res["tracking"]["scored_note"] = note
         if ws["steady_from_s"] > 0:
             res["steady"] = {"from_s": ws["steady_from_s"], "first_seq": ws["steady_first_seq"],
                              "tracking": ws["steady"]}
@@ -127,19 +165,14 @@ def run_eval(args: argparse.Namespace) -> dict:
         if st and st.get("first_seq") is not None:
             res["steady"]["pixels"] = pixel_metrics(
                 gt_dir, args.masks, (st["first_seq"] + 1, res["pixels"]["last"]))
-    return res
+    return res, paths
 
 
 def public_result(res: dict) -> dict:
-    """The result without the private plot data."""
+    """The result as written with --json: with the whole-clip and steady-state summary rows."""
     out = dict(res)
-    if "tracking" in out:
-        out["tracking"] = {k: v for k, v in out["tracking"].items() if not k.startswith("_")}
-    if out.get("steady"):
-        st = dict(out["steady"])
-        if st.get("tracking"):
-            st["tracking"] = {k: v for k, v in st["tracking"].items() if not k.startswith("_")}
-        out["steady"] = st
+    st = out.get("steady")
+    if st:
         out["summary"] = {"whole": summary_row(out.get("tracking"), out.get("pixels")),
                           "steady": summary_row(st.get("tracking"), st.get("pixels"))
                           if st.get("first_seq") is not None else None}

@@ -14,8 +14,12 @@ import sys
 from pathlib import Path
 
 from .. import config as config_mod
+from ..config import Config
+from ..geometry.sanity import FORCE_HELP, check_camera
+from ..io.outputs import OutputPlan
 from ..io.start import start_background
 from ..offline.replay import run_replay
+from ..io.argtypes import non_negative_int
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -29,14 +33,34 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--state", metavar="DIR", default="",
                    help="state directory shared with `rspu run --state`: start from its "
                         "background (if it fits this camera) and save the final one there")
-    p.add_argument("--max-frames", type=int, default=0, help="stop after N frames (0 = all)")
+    p.add_argument("--max-frames", type=non_negative_int, default=0,
+                   help="stop after N frames (0 = all)")
     p.add_argument("--cpm", metavar="FILE",
                    help="also write the ETSI CPMs (UPER, one hex line per message) to FILE")
     p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument("--force", action="store_true", help=FORCE_HELP)
+
+
+def output_plan(args: argparse.Namespace, cfg: Config, state_bg: str = "") -> OutputPlan:
+    """What replay reads and writes: checked before the first frame (rspu.io.outputs)."""
+    # the state directory's background is read at start and replaced at the end on purpose
+    bg_in = args.background if not state_bg or args.background != state_bg else ""
+    plan = (OutputPlan().read(args.video, "VIDEO").read(args.config, "--config")
+            .read(bg_in, "--background").read(cfg.background.image, "background.image")
+            .read(cfg.roi.png, "roi.png"))
+    plan.write(args.out, "--out").write(args.cpm, "--cpm").write(args.masks, "--masks", kind="dir")
+    if args.save_background:
+        plan.write(args.save_background, "--save-background", image=True)
+    return plan
 
 
 def main(args: argparse.Namespace) -> int:
     cfg = config_mod.load(args.config)
+    for w in check_camera(cfg, args.config, args.force):
+        print(f"rspu replay: warning (--force): {w}", file=sys.stderr)
+    if not Path(args.video).exists():
+        print(f"rspu replay: no such video or folder: {args.video}", file=sys.stderr)
+        return 2
     unit_state = None
     if args.state:
         from ..io.state import UnitState
@@ -50,18 +74,24 @@ def main(args: argparse.Namespace) -> int:
         if unit_state.check_at_start() and not args.background:
             args.background = unit_state.background_path
         args.save_background = args.save_background or unit_state.background_path
+    output_plan(args, cfg, unit_state.background_path if unit_state else "").check()
     # an explicit --background must be readable; background.image is used as the service uses
     # it (a missing file means bootstrapping)
     bg = start_background(cfg.background, args.background or "")
     if args.background and (bg is None or not Path(args.background).is_file()):
         print(f"rspu replay: cannot read background image {args.background}", file=sys.stderr)
         return 2
-    if not Path(args.video).exists():
-        print(f"rspu replay: no such video or folder: {args.video}", file=sys.stderr)
+    try:  # a config check-config accepts must run: anything still failing here is one line
+        from ..pipeline import Pipeline
+
+        pipe = Pipeline(cfg, background=bg)
+    except Exception as e:  # noqa: BLE001
+        print(f"rspu replay: cannot start with {args.config}: {type(e).__name__}: {e}",
+              file=sys.stderr)
         return 2
     try:
         summary, pipe = run_replay(cfg, args.video, args.out, args.masks, bg, args.max_frames,
-                                   args.quiet, args.cpm)
+                                   args.quiet, args.cpm, pipe=pipe)
     except OSError as e:  # the input cannot be opened: same classification as `rspu run`
         print(f"rspu replay: {e}", file=sys.stderr)
         return 2

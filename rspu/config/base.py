@@ -13,9 +13,12 @@ from typing import Annotated
 from msgspec import Meta, Struct
 
 
-def doc(text: str) -> Meta:
-    """The one-line description of a config field (shown by ``rspu check-config --explain``)."""
-    return Meta(description=text)
+def doc(text: str, *, secret: bool = False) -> Meta:
+    """The one-line description of a config field (shown by ``rspu check-config --explain``).
+
+    ``secret``: the value is a credential; ``--explain`` and every other printer of the config
+    show it as ``***`` (see :func:`rspu.config.explain.is_secret`)."""
+    return Meta(description=text, extra={"secret": True} if secret else None)
 
 
 Lat = Annotated[float, Meta(ge=-90.0, le=90.0)]
@@ -26,6 +29,10 @@ Unit = Annotated[float, Meta(ge=0.0, le=1.0)]
 PosInt = Annotated[int, Meta(ge=1)]
 NonNegInt = Annotated[int, Meta(ge=0)]
 Vec3 = Annotated[list[float], Meta(min_length=3, max_length=3)]
+# morphology kernels and windows: OpenCV builds an N x N structuring element per call; beyond a few
+# hundred pixels that is minutes per frame or an allocation failure (also checked against the
+# frame: rspu.config.checks)
+KERNEL_MAX_PX = 255
 Point2 = Annotated[list[float], Meta(min_length=2, max_length=2)]
 
 

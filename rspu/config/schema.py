@@ -12,10 +12,12 @@ from .log import LogConfig
 from .metrics import MetricsConfig
 from .output import OutputConfig
 from .roi import RoiConfig
+from .ros2 import Ros2Config
 from .site import SiteConfig
 from .source import SourceConfig
 from .tracking import TrackingConfig
 from .v2x import V2xConfig
+from .view import ViewConfig
 from .worker import WorkerConfig
 from .zenoh import ZenohConfig
 
@@ -38,3 +40,5 @@ class Config(Section):
     log: LogConfig = LogConfig()
     v2x: V2xConfig = V2xConfig()
     interpret: InterpretConfig = InterpretConfig()
+    ros2: Ros2Config = Ros2Config()
+    view: ViewConfig = ViewConfig()

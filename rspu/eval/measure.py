@@ -247,10 +247,9 @@ def score_scene(scene: str | Path, out_dir: str | Path, steady_from_s: float = S
     # score only the frames that were run (a --max-frames run)
     gt = {s: g for s, g in gt.items() if s <= max(hyp, default=-1)} if hyp else gt
     ws = evaluate_whole_and_steady(gt, hyp, p, steady_from_s, fps)
-    strip = lambda t: {k: v for k, v in t.items() if not k.startswith("_")} if t else None  # noqa: E731
-    res: dict = {"tracking": strip(ws["whole"]), "pixels": None,
+    res: dict = {"tracking": ws["whole"], "pixels": None,
                  "steady": {"from_s": steady_from_s, "first_seq": ws["steady_first_seq"],
-                            "tracking": strip(ws["steady"]), "pixels": None}}
+                            "tracking": ws["steady"], "pixels": None}}
     if pixels and (scene / "groundtruth").is_dir():
         last = len(gt)
         first = ws["steady_first_seq"]
@@ -292,8 +291,8 @@ def suite_scenes(suite: str, n: int = 3, seconds: float = 120.0, first_seed: int
     """(label, preset, seed, seconds) of a named suite.
 
     ``unseen``: ``n`` random sites, seeds ``first_seed``.. (101, 102, 103 by default); nothing
-    was tuned on them. ``standard``: the four scenes of the README (default 1, cloudy 2, dusk 3,
-    dense 1). ``hard``: the fixed hard presets (queues 1, dusk-low 1).
+    was tuned on them. ``standard``: the four standard scenes (default 1, cloudy 2, dusk 3,
+    dense 1; docs/results.md). ``hard``: the fixed hard presets (queues 1, dusk-low 1).
     """
     if suite == "unseen":
         return [(f"random-{s}", "random", s, seconds) for s in range(first_seed, first_seed + n)]

@@ -34,7 +34,14 @@ def temporal_roi(gt_dir: Path) -> tuple[int, int] | None:
     if not f.exists():
         return None
     a = f.read_text().split()
-    return int(a[0]), int(a[1])
+    try:
+        first, last = int(a[0]), int(a[1])
+    except (IndexError, ValueError):
+        raise EvalError(f"{f}: expected two frame numbers 'FIRST LAST', got {' '.join(a)!r}") \
+            from None
+    if not 1 <= first <= last:
+        raise EvalError(f"{f}: frames {first}-{last}: need 1 <= FIRST <= LAST")
+    return first, last
 
 
 def pixel_metrics(gt_dir: str | Path, mask_dir: str | Path, frames: tuple[int, int] | None = None,

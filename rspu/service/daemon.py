@@ -8,13 +8,18 @@ This module is wiring only; each unit has one job:
 * :class:`~rspu.service.publish.TrackPublisher`: Zenoh.
 * :class:`~rspu.v2x.publisher.CpmPublisher`: ETSI CPMs on ``rspu/<site>/cpm`` (``[v2x] cpm``),
   on a thread of its own, fed each batch after the tracks batch was put.
+* :class:`~rspu.ros2.publisher.Ros2Publisher`: the same batch as a ROS 2 TrackedObjects message
+  over rmw_zenoh (``[ros2] enabled``), likewise on a thread of its own.
+* :class:`~rspu.service.view.View`: the live view page (``[view]``), handed each published
+  batch and the ring slot of its frame; its encoder process draws only while someone watches.
 
 The asyncio loop (uvloop) only does bookkeeping: it never waits on vision work or on a blocking
 read. A frame arrives from the ingest thread, goes to the worker when it is idle (else it waits,
 replaced by any newer one); the worker's result comes back through the supervisor and is stamped
 with ``publish_ns`` and put on Zenoh here.
 
-Shutdown (SIGTERM/SIGINT): stop ingest -> drain the in-flight frame (bounded) -> undeclare the
+Shutdown (SIGTERM/SIGINT/SIGHUP, from the first moment of the process: rspu.service.stopsignals;
+exit 0): stop ingest -> drain the in-flight frame (bounded) -> undeclare the
 liveliness token and close Zenoh -> save the background and stop the worker -> unlink shared
 memory. Bounded to well under 3 s.
 """
@@ -25,7 +30,6 @@ import asyncio
 import logging
 
 import numpy as np
-import signal
 import threading
 import time
 
@@ -35,11 +39,13 @@ from ..config import Config, with_overrides
 from .aio import bounded, sleep_or_stop
 from .health import Health
 from .ingest import Ingest
-from .logs import redact
+from .redact import redact_text as redact
 from .metrics import Metrics, MetricsError
 from .notify import FlowWatchdog, Notifier
 from .publish import PublishError, TrackPublisher
+from . import stopsignals
 from .source import Frame, open_source
+from .stopsignals import STOP_SIGNALS
 from .supervisor import Supervisor
 from .worker import Result
 
@@ -68,6 +74,7 @@ class Daemon:
         self._external_stop = external_stop
         self.metrics = Metrics()
         self.stopping = False
+        self.started = False  # the service is up (any exception before this is a start failure)
         self._stop = asyncio.Event()
         self.health = Health(cfg.site.id, cfg.source.url, self.metrics, status_line)
         self.ingest = Ingest(cfg.source)
@@ -91,10 +98,23 @@ class Daemon:
         self._capture_mono: dict[int, float] = {}  # seq -> monotonic capture time (in flight)
         self._t_started = time.monotonic()
         self.cpm = _cpm_publisher(cfg, self.metrics) if cfg.v2x.cpm else None
+        self.ros2 = _ros2_publisher(cfg, self.metrics) if cfg.ros2.enabled else None
+        self._links: tuple[int, bool] = (0, False)  # Zenoh peers, a tracks subscriber matches
+        self.view = None
+        if cfg.view.enabled:
+            from .view.server import View
+
+            self.view = View(cfg, self.metrics, self.status, self.supervisor)
+            self.supervisor.on_masked = self.view.on_masked
 
     def status(self) -> dict:
         """Health JSON (the status queryable calls this on a Zenoh thread: reads only)."""
-        return self.health.status(self.ingest.stats(), self.supervisor.view())
+        s = self.health.status(self.ingest.stats(), self.supervisor.view())
+        s["zenoh"] = {"peers": self._links[0], "subscribers": self._links[1]}
+        s["publishers"] = {"tracks": self.publisher.session is not None,
+                           "cpm": self.cpm is not None,
+                           "ros2": self.ros2 is not None}
+        return s
 
     # ================================================================ frames
     def _on_frame(self, frame: Frame, arrive_ns: int) -> None:
@@ -127,7 +147,7 @@ class Daemon:
         if self.ingest.stale(arrive_ns):
             self.health.dropped(self.supervisor.state)
             return
-        ok = self.supervisor.submit(frame)
+        ok = self.supervisor.submit(frame, self.view is not None and self.view.wants_mask())
         if ok and frame.capture_mono:
             self._capture_mono[frame.seq] = frame.capture_mono
             if len(self._capture_mono) > 64:  # results that never came (worker restarts)
@@ -178,10 +198,15 @@ class Daemon:
         self.health.published(max(lat, 0.0), len(r.batch.objects))
         if self.cpm is not None:
             self.cpm.submit(r.batch)  # after the put; a deque append, the CPM thread does the rest
+        if self.ros2 is not None:
+            self.ros2.submit(r.batch)  # likewise
+        if self.view is not None:
+            self.view.on_batch(r.batch, r.slot)  # after the put; no drawing here
         self._last_publish = time.monotonic()
         if not self.notifier.ready_sent:
             self.notifier.ready(f"publishing on rspu/{self.cfg.site.id}/tracks")
-            log.info("first batch published (systemd READY=1 sent: %s)", self.notifier.enabled)
+            log.info("first batch published%s",  # systemd only matters under systemd
+                     " (systemd READY=1 sent)" if self.notifier.enabled else "")
 
     # ================================================================ lifecycle
     def request_stop(self) -> None:
@@ -206,9 +231,13 @@ class Daemon:
     async def run(self) -> int:
         loop = asyncio.get_running_loop()
         if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGTERM, signal.SIGINT):
+            for sig in STOP_SIGNALS:
                 loop.add_signal_handler(sig, self.request_stop)
         self._watch_external_stop(loop)
+        if self._external_stop is not None and self._external_stop.is_set():
+            log.info("stop requested before the service started")
+            self.supervisor.cleanup()
+            return 0
         cfg = self.cfg
         # 0. build (not start) the source: a missing file is a config error, an unreachable
         #    camera is not (the source retries it)
@@ -227,16 +256,38 @@ class Daemon:
             return 2
         if addr:
             log.info("metrics on http://%s:%d/metrics", addr[0], addr[1])
+        # 1b. the live view: an aid, not the product; a port in use leaves it off, tracks go on
+        if self.view is not None:
+            from .view.server import ViewError
+
+            try:
+                host, port = await self.view.start()
+                scheme = "https" if cfg.view.tls_certificate else "http"
+                log.info("live view on %s://%s:%d/", scheme, host, port)
+            except ViewError as e:
+                log.warning("%s; the live view is off, tracks are published as usual", e)
+                await self.view.stop()
+                self.supervisor.on_masked = None
+                self.view = None
         # 2. Zenoh (client mode: a router not up yet is retried, not fatal)
         if not await self._open_zenoh():
+            if self.view is not None:
+                await self.view.stop()
             self.metrics.close()
             self.supervisor.cleanup()
             return 0 if self._stop.is_set() else 2
         # 3. shared-memory ring and the first worker (frames wait until it is ready)
         watchdog = None
+        rc = 0
         try:
             ok = await self.supervisor.start()
-            if not self._stop.is_set():
+            if not ok and self.supervisor.fatal and not self._stop.is_set():
+                # the first worker cannot even build the pipeline: this config cannot run, and
+                # restarting would fail the same way (exit 2: systemd does not restart-loop)
+                log.error("cannot start the vision worker with this config: %s",
+                          self.supervisor.error)
+                rc = 2
+            elif not self._stop.is_set():
                 # 4. the camera: unreachable at start is not fatal, the source retries
                 self.ingest.start(src, loop, self._on_frame)
                 log.info("source %s started (realtime=%s)", redact(cfg.source.url),
@@ -244,6 +295,7 @@ class Daemon:
                 watchdog = loop.create_task(self._watchdog())
                 if not ok:
                     self.supervisor.failed(self.supervisor.error or "worker did not start")
+                self.started = True
                 await self._stop.wait()
         finally:
             t_stop = time.monotonic()
@@ -252,7 +304,7 @@ class Daemon:
             log.info("stopped in %.2f s (processed %d, dropped %d, failed %d, worker restarts %d)",
                      time.monotonic() - t_stop, n.processed, n.dropped, n.failed,
                      self.supervisor.restarts)
-        return 0
+        return rc
 
     async def _watchdog(self) -> None:
         next_refresh = 0.0
@@ -267,6 +319,10 @@ class Daemon:
                 now, worker_ok=self.supervisor.beating(now), source_up=source_up,
                 last_result_age=(now - self._last_publish) if self._last_publish else None)
             if now >= next_refresh:
+                self._links = self.publisher.links()
+                self.metrics.zenoh_peers.set(self._links[0])
+                self.metrics.zenoh_subscribers.set(int(self._links[1]))
+                self.publisher.check_router(now)
                 self.health.refresh(st, self.supervisor.view())
                 next_refresh = now + REFRESH_S
                 self._notify_status(now, source_up)
@@ -301,6 +357,12 @@ class Daemon:
                     except Exception as e:  # noqa: BLE001 - CPMs are optional; tracks go on
                         log.error("v2x: cannot publish CPMs: %s", e)
                         self.cpm = None
+                if self.ros2 is not None:
+                    try:
+                        await loop.run_in_executor(None, self.ros2.start, self.publisher.session)
+                    except Exception as e:  # noqa: BLE001 - ROS 2 is optional; tracks go on
+                        log.error("ros2: cannot publish TrackedObjects: %s", e)
+                        self.ros2 = None
                 return True
             except PublishError as e:
                 if "Unable to connect" not in str(e):
@@ -324,7 +386,11 @@ class Daemon:
         self.publisher.undeclare_token()  # liveliness first: watchers see us go at once
         if self.cpm is not None:
             await bounded(self.cpm.close, 0.5)
+        if self.ros2 is not None:
+            await bounded(self.ros2.close, 0.5)
         await bounded(self.publisher.close, 0.5)
+        if self.view is not None:
+            await self.view.stop()  # before the ring is freed: no slot is pinned after this
         await self.supervisor.stop()
         self.metrics.close()
         self.notifier.close()
@@ -345,6 +411,18 @@ def _cpm_publisher(cfg: Config, metrics: Metrics):
 
     return CpmPublisher(make_stream, cfg.site.id, on_sent=on_sent,
                         on_dropped=metrics.cpm_dropped.inc)
+
+
+def _ros2_publisher(cfg: Config, metrics: Metrics):
+    from ..ros2.publisher import Ros2Publisher
+
+    def on_sent(nbytes: int, encode_s: float) -> None:  # ROS 2 thread
+        metrics.ros2_messages.inc()
+        metrics.ros2_bytes.inc(nbytes)
+        metrics.ros2_encode.observe(encode_s)
+
+    return Ros2Publisher(cfg.ros2, cfg.site.id, localisation=cfg.localisation, on_sent=on_sent,
+                         on_dropped=metrics.ros2_dropped.inc)
 
 
 def _loop_factory():
@@ -371,9 +449,27 @@ def serve(cfg: Config, *, status_line: bool = False, stop: threading.Event | Non
         logs.setup(cfg.log.format, cfg.log.level)
     prometheus_client.disable_created_metrics()
 
-    async def main() -> int:
-        return await Daemon(cfg, status_line=status_line, external_stop=stop,
-                            state_dir=state_dir).run()
+    if stop is None:  # the CLI's early handlers (signals before the loop existed)
+        stop = stopsignals.event()
+    stopsignals.defer()  # from here on there is something to save and to free
 
-    with asyncio.Runner(loop_factory=_loop_factory()) as runner:
-        return runner.run(main())
+    daemon: list[Daemon] = []
+
+    async def main() -> int:
+        daemon.append(Daemon(cfg, status_line=status_line, external_stop=stop,
+                             state_dir=state_dir))
+        return await daemon[0].run()
+
+    try:
+        with asyncio.Runner(loop_factory=_loop_factory()) as runner:
+            return runner.run(main())
+    except Exception as e:  # noqa: BLE001
+        if daemon and daemon[0].started:
+            raise  # a fault of the running service: systemd restarts it (exit 1)
+        # anything that escapes while starting is a problem of this config or host: one line,
+        # exit 2 (RestartPreventExitStatus=2), never a traceback and a restart loop
+        log.error("cannot start: %s: %s", type(e).__name__, redact(str(e)))
+        return 2
+    finally:
+        if stopsignals.event() is not None:  # closing the loop restored the default actions
+            stopsignals.install()

@@ -7,14 +7,43 @@ start removes rings whose creator is no longer running."""
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import re
+import signal
 
 log = logging.getLogger("rspu.shm")
 
 SHM_DIR = "/dev/shm"
 RING_RE = re.compile(r"^rspu-(\d+)-[0-9a-f]+$")
+
+
+GROUP_SIGNALS = {signal.SIGHUP, signal.SIGTERM, signal.SIGINT}
+
+
+@contextlib.contextmanager
+def group_signals_blocked():
+    """Helper processes started inside keep SIGHUP, SIGTERM and SIGINT blocked for life, so a
+    signal to the whole process group (a terminal's Ctrl-C or hangup, ``kill -TERM -PGID``) does
+    not kill them under the daemon, which stops them itself: multiprocessing's resource tracker
+    ignores SIGINT/SIGTERM but not SIGHUP (killed, the one relaunched at shutdown printed a
+    KeyError traceback about our ring); a killed forkserver makes every worker it forked look
+    dead (exit code 255), so the final background save was skipped. Workers unblock them again
+    (rspu.service.worker). Per thread: a signal arriving meanwhile goes to another thread, or
+    waits until the block ends."""
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, GROUP_SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def start_resource_tracker() -> None:
+    from multiprocessing import resource_tracker
+
+    with group_signals_blocked():
+        resource_tracker.ensure_running()
 
 
 def _alive(pid: int) -> bool:

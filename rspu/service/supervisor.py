@@ -23,12 +23,12 @@ import msgspec
 
 from ..config import Config
 from ..io.start import start_background_path
-from .aio import bounded, sleep_or_stop
+from .aio import bounded, in_daemon_thread, sleep_or_stop
 from .health import Health, WorkerView
 from .metrics import Metrics
 from .source import Frame
-from .shm import sweep_stale_rings
-from .worker import (Fatal, FrameRing, FromWorker, LearnedState, Ready, Result, Saved,
+from .shm import start_resource_tracker, sweep_stale_rings
+from .worker import (Fatal, FrameRing, FromWorker, LearnedState, Masked, Ready, Result, Saved,
                      WorkerProcess, warm_up)
 
 log = logging.getLogger("rspu.daemon")
@@ -36,6 +36,7 @@ log = logging.getLogger("rspu.daemon")
 FIRST_BACKOFF_S = 0.2  # restart delays (after an immediate first one) double from this...
 MAX_BACKOFF_S = 5.0  # ...up to this, while the budget lasts
 SAVE_FIRST_S = 5.0  # the first periodic background save comes this soon (or sooner)
+START_STEP_WAIT_S = 1.5  # a stop during a worker's start waits this long for it to exist
 
 
 @dataclass
@@ -63,9 +64,14 @@ class Supervisor:
         self._cfg_bytes = msgspec.msgpack.encode(cfg)
         self.loop: asyncio.AbstractEventLoop | None = None
         self.ring: FrameRing | None = None
+        # the live view's label planes, one per ring slot (only when [view] is enabled)
+        self.masks: FrameRing | None = None
+        self.on_masked: Callable[[int, int], None] | None = None  # (slot, seq), on the loop
+        self._pins: dict[int, int] = {}  # slot -> readers outside the worker (the live view)
         self.worker: WorkerProcess | None = None
         self.state = "starting"  # starting | ready | restarting | unhealthy | stopped
         self.error = ""
+        self.fatal = False  # the worker reported it cannot start (its config): not a crash
         self.restarts = 0
         self.stopping = False
         self.in_flight: InFlight | None = None
@@ -75,6 +81,7 @@ class Supervisor:
         self._ready_fut: asyncio.Future[bool] | None = None
         self._saved_fut: asyncio.Future[bool] | None = None
         self._drain_fut: asyncio.Future[bool] | None = None
+        self._start_step: asyncio.Future | None = None  # forkserver warm-up or a worker fork
         self._frames = 0  # frames the current worker processed
         self._bg_loaded = False
         self._save_failing = False
@@ -112,16 +119,44 @@ class Supervisor:
         return self._bg_loaded or self._frames >= max(self.cfg.background.bootstrap_frames, 1)
 
     # ------------------------------------------------------------------ frames
-    def submit(self, frame: Frame) -> bool:
-        """Copy the frame into a free ring slot and hand it to the worker."""
+    def submit(self, frame: Frame, want_mask: bool = False) -> bool:
+        """Copy the frame into a free ring slot and hand it to the worker (``want_mask``: the
+        worker also writes the frame's labels to the mask ring after its reply)."""
         assert self.ring is not None and self.worker is not None
-        busy = {self._last_slot} if self._last_slot is not None else set()
+        busy = set(self._pins)
+        if self._last_slot is not None:
+            busy.add(self._last_slot)
         slot = self.ring.write(frame.image, busy)
-        if not self.worker.submit(slot, frame.seq, frame.capture_ns):
+        if not self.worker.submit(slot, frame.seq, frame.capture_ns,
+                                  want_mask and self.masks is not None):
             return False
         self.in_flight = InFlight(slot, frame.seq, frame.capture_ns, time.monotonic(),
                                   time.time_ns())
         return True
+
+    @property
+    def last_slot(self) -> int | None:
+        """The slot of the last result: it holds the frame that batch came from, untouched until
+        the next result (a pin keeps it longer)."""
+        return self._last_slot
+
+    def pin(self, slot: int) -> bool:
+        """Keep ``slot`` (and its mask plane) from being overwritten until :meth:`unpin`, so a
+        reader on another thread can use it in place. False when the ring is too small to spare
+        it (the last result's slot, the pin and the next frame need three slots)."""
+        if self.ring is None or slot not in range(self.ring.slots):
+            return False
+        if slot not in self._pins and len(set(self._pins) | {slot}) + 2 > self.ring.slots:
+            return False
+        self._pins[slot] = self._pins.get(slot, 0) + 1
+        return True
+
+    def unpin(self, slot: int) -> None:
+        n = self._pins.get(slot, 0) - 1
+        if n > 0:
+            self._pins[slot] = n
+        else:
+            self._pins.pop(slot, None)
 
     # ------------------------------------------------------------------ start
     async def start(self) -> bool:
@@ -130,10 +165,18 @@ class Supervisor:
         self.loop = asyncio.get_running_loop()
         cam = self.cfg.camera
         sweep_stale_rings()  # rings of a daemon that was SIGKILLed
+        start_resource_tracker()  # before the ring registers with it: immune to SIGHUP
         self.ring = FrameRing.create(self.cfg.worker.ring_slots, (cam.height, cam.width, 3))
-        await self.loop.run_in_executor(None, warm_up)
-        task = self.loop.create_task(self._spawn())
+        if self.cfg.view.enabled:  # pages are committed only once a mask is written
+            self.masks = FrameRing.create(self.cfg.worker.ring_slots, (cam.height, cam.width, 1))
         stop = self.loop.create_task(self._stop.wait())
+        # the forkserver's imports take seconds on a busy box: a stop meanwhile must not wait
+        # for them (a daemon thread, not the default executor, which the loop joins at exit)
+        warm = self._start_step = self.loop.create_task(in_daemon_thread(warm_up))
+        done, _ = await asyncio.wait({warm, stop}, return_when=asyncio.FIRST_COMPLETED)
+        if stop in done:
+            return False
+        task = self.loop.create_task(self._spawn())
         done, _ = await asyncio.wait({task, stop}, return_when=asyncio.FIRST_COMPLETED)
         if task in done:
             stop.cancel()
@@ -160,12 +203,14 @@ class Supervisor:
             except RuntimeError:
                 pass
 
-        wp = WorkerProcess(self._cfg_bytes, self.ring, bg, on_message, on_exit, self.learned)
+        wp = WorkerProcess(self._cfg_bytes, self.ring, bg, on_message, on_exit, self.learned,
+                           self.masks)
         self.worker = wp
         self.state = "starting" if self.state != "unhealthy" else "unhealthy"
         self._ready_fut = loop.create_future()
         try:
-            await loop.run_in_executor(None, wp.start)
+            self._start_step = loop.create_task(in_daemon_thread(wp.start))
+            await asyncio.shield(self._start_step)  # a stop cancels the wait, not the fork
         except Exception as e:  # noqa: BLE001
             self.error = f"cannot spawn worker: {e}"
             return False
@@ -206,12 +251,16 @@ class Supervisor:
                 log.warning("background save to %s failed: %s; retrying every %.0f s", msg.path,
                             msg.error, self.cfg.worker.background_save_s)
             _resolve(self._saved_fut, msg.ok)
+        elif isinstance(msg, Masked):
+            if self.on_masked is not None:
+                self.on_masked(msg.slot, msg.seq)
         elif isinstance(msg, LearnedState):
             self.learned = msg.data
             if self.on_learned is not None:
                 self.on_learned(msg.data)
         elif isinstance(msg, Fatal):
             self.error = msg.error
+            self.fatal = True
             log.error("worker cannot start: %s", msg.error)
             _resolve(self._ready_fut, False)
 
@@ -233,6 +282,10 @@ class Supervisor:
     def _on_exit(self, wp: WorkerProcess | None, code: int | None) -> None:
         if wp is not self.worker or self.stopping:
             return
+        if self._stop.is_set():  # a group SIGTERM/SIGKILL while we stop: an exit, not a crash
+            log.info("worker exited during shutdown (code %s)", code)
+            self.state = "stopped"
+            return
         why = f"worker process exited (code {code})"
         if self._ready_fut is not None and not self._ready_fut.done():  # died while starting
             self.error = self.error or why
@@ -243,7 +296,7 @@ class Supervisor:
     # ------------------------------------------------------------------ failure and restart
     def failed(self, why: str) -> None:
         """Crash, hang or failed start: fail the in-flight frame, kill, restart under the budget."""
-        if self._restarting or self.stopping:
+        if self._restarting or self.stopping or self._stop.is_set():
             return
         self._restarting = True
         log.error("%s; restarting the worker", why)
@@ -335,6 +388,9 @@ class Supervisor:
     async def stop(self) -> None:
         """Save the background (if configured and worth it), stop the worker, free the ring."""
         self.stopping = True
+        step = self._start_step
+        if step is not None and not step.done():  # a fork in progress: let it land (bounded),
+            await asyncio.wait({step}, timeout=START_STEP_WAIT_S)  # then stop what it started
         wp = self.worker
         self.state = "stopped"
         if wp is not None:
@@ -355,6 +411,9 @@ class Supervisor:
         if self.ring is not None:
             self.ring.close(unlink=True)
             self.ring = None
+        if self.masks is not None:
+            self.masks.close(unlink=True)
+            self.masks = None
         self.cleanup()
 
     def cleanup(self) -> None:

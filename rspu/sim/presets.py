@@ -94,7 +94,7 @@ PRESETS: dict[str, Preset] = {
         Preset("low", "8 m pole near the intersection centre, 2 lanes per direction",
                height_m=8.0, yaw_deg=-20.0, tilt_deg=2.0, lanes=2, centre_e=-2.5, centre_n=-3.0,
                fx=287.0, D=(0.03, -0.006, 0.0015, -0.0002), arrivals_per_lane_h=220.0),
-        # the hard cases of issue 9 (queues of ten or more, dark vehicles, long shadows)
+        # the hard cases (queues of ten or more, dark vehicles, long shadows)
         Preset("queues", "noon, queues of ten or more bumper to bumper in three lanes",
                sun_elevation_deg=58.0, sun_azimuth_deg=170.0, yaw_deg=-28.0, tilt_deg=1.5,
                tilt_azimuth_deg=120.0, centre_e=-3.0, centre_n=-7.0, arrivals_per_lane_h=480.0,
@@ -114,6 +114,7 @@ PRESETS: dict[str, Preset] = {
 _LENSES = ((0.01, -0.002, 0.001, -0.0002), (-0.045, 0.012, -0.004, 0.0006),
            (0.03, -0.006, 0.0015, -0.0002))
 TIMES_OF_DAY = ("noon", "afternoon", "dusk", "overcast", "low-sun")
+RANDOM_VERSION = 2  # bump when random_preset draws differently (cached random scenes: see cache)
 
 
 def random_preset(seed: int) -> Preset:
@@ -157,6 +158,11 @@ def random_preset(seed: int) -> Preset:
         asphalt_bgr=(tone - warm, tone, tone + warm * 0.6),
         grass_bgr=(62.0 - 22 * dry, 118.0 - 5 * dry, 96.0 + 50 * dry),
         road_detail=u(0.0, 1.2))
+    # the image circle stays within the frame but for a sliver (as the fixed presets' lenses)
+    th = np.radians(Preset.fov_deg / 2)
+    r_edge = kw["fx"] * th * (1 + sum(c * th ** (2 * i + 2) for i, c in enumerate(kw["D"])))
+    if r_edge > 515.0:
+        kw["fx"] *= 515.0 / r_edge
     if tod == "noon":
         kw.update(sun_elevation_deg=u(45.0, 75.0), ambient=u(0.42, 0.55))
     elif tod == "afternoon":

@@ -403,6 +403,11 @@ class Renderer:
             z2 = rng.normal(0, 1, (H, Wd)).astype(np.float32)
             self._veh_tex = (0.045 * z1 + 0.03 * z2).astype(np.float32)
 
+    @property
+    def shadow_shift(self) -> np.ndarray:
+        """How far (ENU x, y metres) a cast shadow reaches per metre of height."""
+        return self._shadow_d
+
     # ---------------------------------------------------------------- static parts
     def _background(self) -> np.ndarray:
         """The empty road in the camera: mip-mapped remap of the texture, sky, haze, black."""
