@@ -32,6 +32,7 @@ def _camera(name: str = "tall"):
 
 
 # ------------------------------------------------------------------------------ grid
+@pytest.mark.unit
 def test_grid_cell_reads_the_pixel_its_road_point_projects_to():
     cam = _camera()
     g = RoadGrid(320, 0.375, cam)
@@ -52,6 +53,7 @@ def test_grid_cell_reads_the_pixel_its_road_point_projects_to():
     assert np.allclose(back, [[3.0, -7.0]])
 
 
+@pytest.mark.unit
 def test_grid_blob_layout_and_position_channels():
     cam = _camera()
     g = RoadGrid(64, 1.0, cam)
@@ -64,6 +66,7 @@ def test_grid_blob_layout_and_position_channels():
     assert b[0, 3, 0, 63] == pytest.approx((63.5 - 32) / cam.height_m, rel=1e-5)
 
 
+@pytest.mark.unit
 def test_tiles_cover_with_overlap():
     assert tiles(100, 320, 32) == [0]
     t = tiles(700, 320, 32)
@@ -88,6 +91,7 @@ def _ideal_output(t: dict) -> np.ndarray:
     return out
 
 
+@pytest.mark.unit
 def test_targets_decode_round_trip_recovers_every_footprint():
     # col, row (input cells), L, W, heading (deg cw from north), class: a queue 5.5 m apart
     # in one lane and a bus beside it, a car at an odd angle
@@ -105,11 +109,13 @@ def test_targets_decode_round_trip_recovers_every_footprint():
         assert b.cls[k] == o[5]
 
 
+@pytest.mark.unit
 def test_ignored_vehicle_has_no_heatmap_weight():
     t = make_targets(np.zeros((0, 6)), np.array([[80.0, 80.0, 4.5, 1.8]]), 160, 0.375)
     assert t["weight"][20, 20] == 0 and t["weight"][0, 0] == 1 and t["heat"].max() == 0
 
 
+@pytest.mark.unit
 def test_rotation_augmentation_keeps_labels_on_their_pixels():
     from rspu.train.samples import _rotate_objs, _warp
 
@@ -126,6 +132,7 @@ def test_rotation_augmentation_keeps_labels_on_their_pixels():
 
 
 # ------------------------------------------------------------------------------ top-down scoring
+@pytest.mark.unit
 def test_yolo_border_cut_cars_match_the_clipped_box(tmp_path):
     lab = tmp_path / "a.txt"
     # a car cut by the left border: its label is the visible part, 1.2 m wide
@@ -142,6 +149,7 @@ def test_yolo_border_cut_cars_match_the_clipped_box(tmp_path):
     assert match_photo([whole], L, 640, 640, mpp) == (1, 0, 1)
 
 
+@pytest.mark.unit
 def test_a_label_cut_by_the_border_is_completed_to_a_whole_car():
     from rspu.detector.topdown import complete_label
 
@@ -175,6 +183,7 @@ def _fake_model(tmp_path: Path, payload: bytes, good_sum: bool = True) -> Path:
     return p
 
 
+@pytest.mark.unit
 def test_missing_damaged_and_unreadable_models_name_the_file(tmp_path):
     from rspu.detector.backend import make_backend
 
@@ -191,11 +200,13 @@ def test_missing_damaged_and_unreadable_models_name_the_file(tmp_path):
     assert e.path == "detection.model"  # a config error: every command exits 2 on it
 
 
+@pytest.mark.unit
 def test_replay_with_a_missing_model_exits_2_at_start_naming_it(tmp_path):
     from rspu import config
 
     raw = {"site": {"id": "t", "latitude": 52.0, "longitude": 13.0}, "camera": {"width": 64, "height": 64, "K": [[30, 0, 31.5], [0, 30, 31.5], [0, 0, 1]],
                       "D": [0, 0, 0, 0], "rvec": [3.14159, 0, 0], "tvec": [0, 0, 9]},
+           "roi": {"max_range_m": 10.0},  # a camera that can be: its disc inside the picture
            "detection": {"method": "learned", "model": str(tmp_path / "gone.onnx")}}
     cfgf = tmp_path / "site.toml"
     cfgf.write_text(config.dumps_toml(raw))
@@ -214,6 +225,7 @@ def test_replay_with_a_missing_model_exits_2_at_start_naming_it(tmp_path):
 
 
 # ------------------------------------------------------------------------------ export
+@pytest.mark.unit
 def test_onnx_in_opencv_equals_pytorch(tmp_path):
     torch = pytest.importorskip("torch")
     pytest.importorskip("onnx")
@@ -281,6 +293,7 @@ def _queue_scene():
 
 
 @needs_model
+@pytest.mark.unit
 def test_standing_queue_of_eight_cars_in_two_lanes_is_found():
     from rspu.detector.stage import LearnedDetector
 
@@ -294,6 +307,7 @@ def test_standing_queue_of_eight_cars_in_two_lanes_is_found():
 
 
 @needs_model
+@pytest.mark.unit
 def test_shipped_model_is_small_and_described():
     spec = model_mod.load_spec(None)
     assert spec.path.stat().st_size <= 5_000_000
