@@ -27,7 +27,8 @@ class DetectionConfig(Section):
     keep_threshold: Annotated[Unit, doc("learned: weaker detections (down to this score) are "
                                         "kept only near a confirmed track's prediction: they "
                                         "keep a vehicle, they never start one (0 = off)")] = 0.0
-    keep_radius_m: Annotated[Pos, doc("learned: how near to the prediction (m)")] = 2.0
+    keep_radius_m: Annotated[Pos, Meta(le=20.0), doc("learned: how near to the prediction (m)")
+                             ] = 2.0
 
     morph_open_px: Annotated[NonNegInt, Meta(le=KERNEL_MAX_PX),
                              doc("opening kernel before contours (px)")] = 3
