@@ -1,7 +1,7 @@
 """``rspu train``: render training data with the simulator and train the footprint network.
 
 Needs the optional extra ``[train]`` (PyTorch, onnx); running the unit never does. Every
-option of :class:`rspu.train.loop.TrainConfig` is a flag (``--sites 64``, ``--widths
+option of :class:`rspu.train.config.TrainConfig` is a flag (``--sites 64``, ``--widths
 16,32,48,96``, ``--drone DIR``, ...). Deterministic from ``--seed``; run again with the same
 flags to resume after the last finished epoch.
 """
@@ -17,33 +17,39 @@ from pathlib import Path
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from dataclasses import MISSING
 
-    # the defaults live in TrainConfig; importing it needs torch, so they are read lazily
-    p.add_argument("--out", default="runs/footprint", help="output folder (checkpoint, "
-                   "curves.png, model_card.md, footprint.onnx)")
+    from ..train.config import EMPTY, HELP, TrainConfig
+
+    d = TrainConfig()
+    p.add_argument("--out", default=d.out, help=HELP["out"])
     p.add_argument("--install", action="store_true",
                    help="copy the exported model into the package's rspu/models/ when done")
     for name in _FLAGS:
+        v = getattr(d, name)
+        shown = (",".join(str(x) for x in v) if isinstance(v, list)
+                 else (v if v != "" else EMPTY[name]))
         p.add_argument(f"--{name.replace('_', '-')}", dest=name, default=MISSING,
-                       help=argparse.SUPPRESS if name in _HIDDEN else None)
+                       help=f"{HELP[name]} (default: {shown})")
 
 
 _FLAGS = ("cache", "seed", "first_site", "sites", "frames_per_site", "spacing_s", "val_sites",
-          "val_frames", "grid", "cell_m", "crop", "batch", "epochs", "samples_per_epoch", "lr",
-          "weight_decay", "photo_frac", "drone", "drone_m_per_px", "drone_train_groups",
-          "drone_val_groups", "real_data", "view", "labels", "widths", "head", "depth", "workers", "loader_workers", "threads")
-_HIDDEN: tuple[str, ...] = ()
+          "val_frames", "grid", "cell_m", "plane_m", "crop", "batch", "epochs", "samples_per_epoch",
+          "lr", "weight_decay", "photo_frac", "drone", "drone_m_per_px", "drone_train_groups",
+          "drone_val_groups", "real_data", "view", "labels", "widths", "head", "depth", "workers",
+          "loader_workers", "threads")
 
 
 def main(args: argparse.Namespace) -> int:
     from dataclasses import MISSING
 
     try:
-        from ..train.loop import TrainConfig, train
+        from ..train.loop import train
     except ImportError as e:
         print(f"rspu train: needs the training extra ({e.name} missing): "
               "pip install 'rspu[train]' (on this machine: pip install torch==2.13.0 onnx)",
               file=sys.stderr)
         return 2
+    from ..train.config import TrainConfig
+
     kw: dict = {"out": args.out}
     types = {f.name: f for f in fields(TrainConfig)}
     for name in _FLAGS:

@@ -16,7 +16,7 @@ import math
 import os
 import platform
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -25,50 +25,8 @@ from torch import nn
 
 from ..detector.layout import CLASSES, IN_CH, N_OUT, OUT_CLS, OUT_HEAT, OUT_OFF, OUT_SIZE, OUT_YAW
 from . import data, samples
+from .config import TrainConfig
 from .net import build
-
-
-@dataclass
-class TrainConfig:
-    out: str = "runs/footprint"
-    cache: str = ""  # rendered sites (default: <rspu cache>/train)
-    seed: int = 0
-    first_site: int = 1001
-    sites: int = 64
-    frames_per_site: int = 32
-    spacing_s: float = 4.0
-    val_sites: list[int] = field(default_factory=lambda: list(range(111, 117)))
-    val_frames: int = 8
-    grid: int = 320
-    cell_m: float = 0.375
-    plane_m: float = 0.0  # height of the resampled plane (1.4 = roof height: measured worse)
-    crop: int = 192
-    batch: int = 16
-    epochs: int = 12
-    samples_per_epoch: int = 3200
-    lr: float = 2e-3
-    weight_decay: float = 1e-4
-    photo_frac: float = 0.25
-    drone: str = ""  # drone-nadir-cars folder ("" = no photos)
-    drone_m_per_px: float = 0.049
-    real_data: str = ""  # drone crops + GridSmart asphalt for rendering ("" = --drone's parent)
-    drone_train_groups: list[int] = field(default_factory=lambda: [0, 1, 2, 3, 4])
-    drone_val_groups: list[int] = field(default_factory=lambda: [5, 6, 7, 8, 9])
-    view: str = "grid"  # grid = the road-plane grid; fisheye = the half-size fisheye image
-    labels: int = 0  # 1: the true vehicle pixels as an extra channel (the background-label ceiling)
-    widths: list[int] = field(default_factory=lambda: [16, 32, 48, 96])
-    head: int = 32
-    depth: list[int] = field(default_factory=lambda: [0, 1, 2, 1])  # see net.DEPTH
-    workers: int = 2  # rendering processes
-    loader_workers: int = 1
-    threads: int = 1  # measured: 1 thread trains 3-5x faster than 2 on a shared 2-core box
-
-    def data_key(self) -> dict:
-        """What the trained weights depend on (a resumed run must match it)."""
-        d = asdict(self)
-        for k in ("out", "cache", "workers", "loader_workers", "threads", "epochs"):
-            d.pop(k)
-        return d
 
 
 # ------------------------------------------------------------------------------ dataset
