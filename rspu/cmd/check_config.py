@@ -28,5 +28,7 @@ def main(args: argparse.Namespace) -> int:
 
         print(redact_text(config.explain(cfg)), end="")  # source.url without its password
         return 0
-    print(f"{args.file}: OK (site {cfg.site.id}, background {cfg.background.method})")
+    how = ("detection learned" if cfg.detection.method == "learned"
+           else f"detection contour on background {cfg.background.method}")
+    print(f"{args.file}: OK (site {cfg.site.id}, {how})")
     return 0
