@@ -3,10 +3,15 @@
 replay, the daemon's worker, bench and the tests all call this unchanged. State (background
 model, tracks) lives in the instance; nothing here does I/O except ``save_background``.
 
-Order per frame: background (with the previous frame's confirmed vehicles held out of learning)
--> blobs (split by the tracker's predictions) -> footprints on the road (heading prior from the
-matching predicted track) -> scene interpreter (a region one footprint does not explain -> the
-vehicles that do, seeded by the predicted tracks, whose ids they carry) -> tracker update -> WGS84.
+Order per frame (``[detection] method = "contour"``): background (with the previous frame's
+confirmed vehicles held out of learning) -> blobs (split by the tracker's predictions) ->
+footprints on the road (heading prior from the matching predicted track) -> scene interpreter (a
+region one footprint does not explain -> the vehicles that do, seeded by the predicted tracks,
+whose ids they carry) -> tracker update -> WGS84.
+
+``method = "learned"``: the footprint network (rspu.detector) reads the frame itself, so no
+background model runs (nothing can absorb a waiting vehicle) -> tracker update -> WGS84; the
+output mask is the detections' 3-D boxes as the camera sees them, drawn only when asked for.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ import cv2
 import numpy as np
 
 from .config import Config
+from .detector.stage import LearnedDetector
 from .geometry.camera import FisheyeCamera
 from .geometry.geo import LocalFrame
 from .geometry.roi import build_roi
@@ -68,7 +74,23 @@ class Pipeline:
         self.frame = LocalFrame.from_site(cfg.site)
         self.roi = build_roi(cfg.roi, self.cam)
         shape = (cfg.camera.height, cfg.camera.width)
-        self.bg = make_background(cfg.background, shape, roi=self.roi, initial=background)
+        self.learned: LearnedDetector | None = None
+        if cfg.detection.method == "learned":
+            dc = cfg.detection
+            self.learned = LearnedDetector(self.cam, dc.model or None, dc.backend,
+                                           dc.score_threshold or None,
+                                           range_m=cfg.roi.max_range_m)
+            self._start_thr = self.learned.threshold
+            self._keep_thr: float | None = None
+            if 0 < dc.keep_threshold < self._start_thr:  # the detector reports down to it
+                self._keep_thr = dc.keep_threshold
+                self.learned.threshold = dc.keep_threshold
+            # the background model runs here only for the scene interpreter (its labels); it
+            # must not absorb a vehicle the tracker holds: the hold mask is drawn from footprints
+            self.bg = (make_background(cfg.background, shape, roi=self.roi, initial=background)
+                       if cfg.interpret.enabled else None)
+        else:
+            self.bg = make_background(cfg.background, shape, roi=self.roi, initial=background)
         self.detector = BlobDetector(cfg.detection, self.cam.pixel_area_map, self.roi)
         self.localiser = Localiser(cfg.localisation, self.cam)
         self.tracker = Tracker(cfg.tracking)
@@ -96,6 +118,8 @@ class Pipeline:
             raise ValueError(f"frame is {frame.shape[1]}x{frame.shape[0]}, camera config says "
                              f"{self._shape[1]}x{self._shape[0]}")
         t = seq / self.cfg.source.fps if t is None else t
+        if self.learned is not None:
+            return self._process_learned(frame, seq, capture_ns, t)
         tm: dict[str, float] = {}
         self.learn()  # a deferred update of the previous frame, if any
         t0 = time.perf_counter()
@@ -153,6 +177,46 @@ class Pipeline:
             out_mask = partial(self.detector.filled, mask)
         return FrameResult(batch, out_mask, timings=tm, n_detections=len(dets), tracks=out)
 
+    def _process_learned(self, frame: np.ndarray, seq: int, capture_ns: int, t: float
+                         ) -> FrameResult:
+        tm: dict[str, float] = {}
+        t0 = time.perf_counter()
+        if self.bg is not None:  # only with the interpreter: its labels
+            mask = self.bg.classify(frame, self._hold)
+            tm["background"] = time.perf_counter() - t0
+            bg_job = self._executor().submit(self._timed_bg_learn)
+        t1 = time.perf_counter()
+        dets = self.learned.detect(frame)
+        if self._keep_thr is not None:
+            dets = self._keep_weak_near_tracks(dets, t)
+        tm["detection"] = time.perf_counter() - t1
+        t1 = time.perf_counter()
+        if self.interp is not None:
+            pred = [p for p in self.tracker.predict(t) if p.state == "confirmed"]
+            dm = self.bg.detect_mask
+            _, clean = self.detector.detect(mask if dm is None else dm, np.zeros((0, 2)))
+            ir = self.interp.interpret(clean, self.bg.shadow_mask, dets, pred, t)
+            dets = ir.detections
+            if ir.gone:
+                self.tracker.forget(ir.gone)
+            t1b = time.perf_counter()
+            tm["interpret"] = t1b - t1
+            t1 = t1b
+        self.tracker.update(dets, t)
+        out = self.tracker.reportable()
+        if self.interp is not None:
+            self.interp.after_tracking(out)
+            tm["learn"] = bg_job.result()
+            self._hold = self._hold_footprints(out, dets)
+        t2 = time.perf_counter()
+        tm["tracking"] = t2 - t1
+        objs = self._objects(out)
+        tm["geo"] = time.perf_counter() - t2
+        batch = TrackBatch(site=self.cfg.site.id, seq=seq, capture_ns=capture_ns, publish_ns=0,
+                           objects=objs)
+        return FrameResult(batch, partial(self.learned.footprint_mask, dets), timings=tm,
+                           n_detections=len(dets), tracks=out)
+
     def _executor(self) -> ThreadPoolExecutor:
         if self._pool is None:
             self._pool = ThreadPoolExecutor(1, thread_name_prefix="rspu-learn")
@@ -165,7 +229,7 @@ class Pipeline:
 
     def learn(self) -> None:
         """The last frame's deferred work: hold mask of its vehicles, background update."""
-        if self._pending is None:
+        if self._pending is None or self.bg is None:
             return
         out, dets = self._pending
         self._pending = None
@@ -208,6 +272,32 @@ class Pipeline:
                          255, cv2.FILLED)
         return m
 
+    def _keep_weak_near_tracks(self, dets: list[Detection], t: float) -> list[Detection]:
+        """Detections at or above the start threshold pass; weaker ones (down to the keep
+        threshold, which the detector ran with) only within ``keep_radius_m`` of a confirmed
+        track's prediction: a weak peak may keep a vehicle, never start a false one."""
+        thr = self._start_thr
+        weak = [d for d in dets if d.score < thr]
+        if not weak:
+            return dets
+        pred = [p for p in self.tracker.predict(t) if p.state == "confirmed"]
+        strong = [d for d in dets if d.score >= thr]
+        if not pred:
+            return strong
+        P = np.array([[p.x, p.y] for p in pred])
+        r2 = self.cfg.detection.keep_radius_m ** 2
+        near = [d for d in weak if float(np.min((P[:, 0] - d.x) ** 2 + (P[:, 1] - d.y) ** 2)) <= r2]
+        return strong + near
+
+    def _hold_footprints(self, out: list[Track], dets: list[Detection]) -> np.ndarray | None:
+        """The learned path's hold mask: the held vehicles' 3-D boxes as the camera sees them
+        (a footprint has no blob contour)."""
+        self.travel.update(out)
+        idx = self.travel.held(out, dets)
+        if not idx:
+            return None
+        return self.learned.footprint_mask([dets[i] for i in idx])
+
     def _objects(self, out: list[Track]) -> list[TrackObject]:
         if not out:
             return []
@@ -231,11 +321,19 @@ class Pipeline:
         return objs
 
     # ------------------------------------------------------------------ background state
+    @property
+    def has_background(self) -> bool:
+        """False in the learned path: there is no background model to save or restore."""
+        return self.bg is not None
+
     def background_image(self) -> np.ndarray:
+        if self.bg is None:
+            return np.zeros(self._shape + (3,), np.uint8)
         return self.bg.background()
 
     def save_background(self, path: str | Path) -> None:
-        self.bg.save(str(path))
+        if self.bg is not None:
+            self.bg.save(str(path))
 
     # ------------------------------------------------------------------ learned state
     def state(self) -> dict:

@@ -41,6 +41,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "site.toml, learned background); delete a folder to render it again")
     p.add_argument("--cpm", action="store_true",
                    help="also publish ETSI CPMs on rspu/<site>/cpm ([v2x] cpm = true)")
+    p.add_argument("--detector", choices=("contour", "learned"), default=None,
+                   help="[detection] method: contour (background model + silhouettes) or "
+                        "learned (the footprint network); default: the config default")
     p.add_argument("--ros2", action="store_true",
                    help="also publish ROS 2 TrackedObjects over rmw_zenoh ([ros2] enabled = true)")
     p.add_argument("--replay", action="store_true",
@@ -65,6 +68,8 @@ def main(args: argparse.Namespace) -> int:
     cfg = demo_config(scene, args.zenoh_listen, args.metrics, args.view)
     if args.cpm:
         cfg = config_mod.with_overrides(cfg, {"v2x": {"cpm": True, "station_id": 1}})
+    if args.detector:
+        cfg = config_mod.with_overrides(cfg, {"detection": {"method": args.detector}})
     if args.ros2:
         cfg = config_mod.with_overrides(cfg, {"ros2": {"enabled": True}})
     if args.replay:

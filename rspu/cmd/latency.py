@@ -38,6 +38,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seconds", type=positive, default=30.0, help="how long to measure")
     p.add_argument("--skip", type=non_negative_int, default=0,
                    help="ignore batches with seq below this (default: bootstrap + 10 frames)")
+    p.add_argument("--detector", choices=("contour", "learned"), default=None,
+                   help="override [detection] method (contour: background model + silhouettes; "
+                        "learned: the footprint network)")
     p.add_argument("--viewers", type=non_negative_int, default=0, metavar="N",
                    help="N live-view page clients (MJPEG stream + batches WebSocket + health) "
                         "watch the daemon while it is measured")
@@ -178,6 +181,8 @@ def main(args: argparse.Namespace) -> int:
         print(f"rspu latency: {video}: no such file", file=sys.stderr)
         return 2
     cfg = config_mod.load(cfg_path)
+    if args.detector:
+        cfg = config_mod.with_overrides(cfg, {"detection": {"method": args.detector}})
     from ..io.outputs import OutputPlan
 
     OutputPlan().read(video, "VIDEO").read(cfg_path, "--config").write(args.json, "--json").check()

@@ -2,15 +2,33 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Literal
 
 from msgspec import Meta
 
-from .base import KERNEL_MAX_PX, NonNegInt, Pos, Section, doc
+from .base import KERNEL_MAX_PX, NonNegInt, Pos, Section, Unit, doc
 
 
 class DetectionConfig(Section):
-    """Blobs from the mask (rspu.vision.detect) and the footprints kept (rspu.pipeline)."""
+    """Blobs from the mask (rspu.vision.detect) and the footprints kept (rspu.pipeline), or the
+    learned footprint detector (rspu.detector)."""
+
+    method: Annotated[Literal["contour", "learned"],
+                      doc("contour = footprints from the background model's silhouettes (the "
+                          "thesis' method); learned = the footprint network on the road-plane "
+                          "image (rspu.detector; the background model is not run)")] = "learned"
+    model: Annotated[str, doc("learned: the ONNX model file (its .json description beside "
+                              "it); empty = the model shipped with rspu")] = ""
+    backend: Annotated[Literal["opencv", "onnxruntime"],
+                       doc("learned: what runs the network (onnxruntime only if installed)")
+                       ] = "opencv"
+    score_threshold: Annotated[Unit, doc("learned: smallest centre score that starts a new "
+                                         "track (0 = the model's own)")] = 0.0
+    keep_threshold: Annotated[Unit, doc("learned: weaker detections (down to this score) are "
+                                        "kept only near a confirmed track's prediction: they "
+                                        "keep a vehicle, they never start one (0 = off)")] = 0.0
+    keep_radius_m: Annotated[Pos, Meta(le=20.0), doc("learned: how near to the prediction (m)")
+                             ] = 2.0
 
     morph_open_px: Annotated[NonNegInt, Meta(le=KERNEL_MAX_PX),
                              doc("opening kernel before contours (px)")] = 3

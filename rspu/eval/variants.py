@@ -17,6 +17,10 @@ VARIANTS: dict[str, dict[str, dict]] = {
     "thesis": {"background": {"method": "cascade"}, "localisation": {"method": "chassis"}},
     # the cascade with the scene interpreter (off by default; before/after in one run)
     "interp": {"background": {"method": "cascade"}, "interpret": {"enabled": True}},
+    # the footprint network on the frame (rspu.detector): no background model, no silhouettes
+    "learned": {"detection": {"method": "learned"}},
+    # the scene interpreter on top of the learned detector (the cascade runs for its labels)
+    "learned-interp": {"detection": {"method": "learned"}, "interpret": {"enabled": True}},
 }
 
 
