@@ -48,8 +48,10 @@ def decode(out: np.ndarray, threshold: float = 0.3, max_n: int = 400,
            stride: int = STRIDE) -> Boxes:
     """``out`` (N_OUT, H, W) raw network output of one image."""
     logit = np.ascontiguousarray(out[OUT_HEAT], np.float32)
-    # peaks on the logit (monotone in the score): no exp over the whole map
-    lthr = math.log(threshold / (1.0 - threshold))
+    # peaks on the logit (monotone in the score): no exp over the whole map; a threshold of 0
+    # or 1 (both valid settings: everything / nothing) stays finite
+    t = min(max(float(threshold), 1e-6), 1.0 - 1e-6)
+    lthr = math.log(t / (1.0 - t))
     mx = cv2.dilate(logit, np.ones((3, 3), np.uint8))
     rr, cc = np.nonzero((logit >= mx) & (logit >= lthr))
     if len(rr) > max_n:
