@@ -16,7 +16,7 @@ class DetectionConfig(Section):
     method: Annotated[Literal["contour", "learned"],
                       doc("contour = footprints from the background model's silhouettes (the "
                           "thesis' method); learned = the footprint network on the road-plane "
-                          "image (rspu.detector; the background model is not run)")] = "learned"
+                          "image (rspu.detector; the background model is not run)")] = "contour"
     model: Annotated[str, doc("learned: the ONNX model file (its .json description beside "
                               "it); empty = the model shipped with rspu")] = ""
     backend: Annotated[Literal["opencv", "onnxruntime"],
