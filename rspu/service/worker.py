@@ -364,6 +364,9 @@ class WorkerLoop:
         few-ms read-out happens between frames, the encode on a thread (cv2 drops the GIL)."""
         if self.saver is not None and self.saver.is_alive():
             return self.saver  # the previous one is still writing: skip this round
+        if not self.pipe.has_background:  # the learned path: nothing learned, nothing to write
+            self.chan.send(Saved(path, True))  # (a blank image would replace a real background)
+            return None
         img = np.array(self.pipe.background_image(), copy=True)
         chan = self.chan
 
@@ -388,7 +391,9 @@ class WorkerLoop:
             except Exception as e:  # noqa: BLE001
                 print(f"rspu worker: learned state not saved: {type(e).__name__}: {e}",
                       file=sys.stderr)
-        if msg.save_path:
+        if msg.save_path and not self.pipe.has_background:
+            self.chan.send(Saved(msg.save_path, True))  # the learned path: nothing to write
+        elif msg.save_path:
             try:
                 _save_background(self.pipe.background_image(), msg.save_path)
                 self.chan.send(Saved(msg.save_path, True))
