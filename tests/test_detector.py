@@ -225,7 +225,7 @@ def test_replay_with_a_missing_model_exits_2_at_start_naming_it(tmp_path):
 
 
 # ------------------------------------------------------------------------------ export
-@pytest.mark.unit
+@pytest.mark.slow  # imports PyTorch and exports: ~4 s
 def test_onnx_in_opencv_equals_pytorch(tmp_path):
     torch = pytest.importorskip("torch")
     pytest.importorskip("onnx")
@@ -293,7 +293,7 @@ def _queue_scene():
 
 
 @needs_model
-@pytest.mark.unit
+@pytest.mark.slow  # renders a scene: ~4 s
 @pytest.mark.xfail(strict=True, reason="a target the shipped model does not reach yet: it finds "
                    "0 of the 8 within 0.5 m (nearest 1.6-4.2 m, the leaning bodies' ends); "
                    "strict, so the model that reaches it turns this red until the mark goes")
