@@ -44,25 +44,71 @@ def renderer_tag(real: bool = False) -> str:
     return f"sim-{h.hexdigest()[:10]}"
 
 
-def site_dir(root: Path, seed: int, frames: int, spacing_s: float) -> Path:
-    return root / f"site-{seed}-{frames}x{spacing_s:g}s"
+LOOK_SETS = ("", "nobox", "box", "nomodel", "model")  # "" = the site's own mix of looks
+
+
+def looks_preset(p, looks: str):
+    """The preset with its vehicle looks restricted: ``nobox`` / ``nomodel`` hold one look out
+    (its share goes to the others), ``box`` / ``model`` draw only that look (the held-out-look
+    scenes)."""
+    from dataclasses import replace
+
+    if looks not in LOOK_SETS:
+        raise ValueError(f"looks {looks!r}: one of {', '.join(repr(v) for v in LOOK_SETS)}")
+    m, c = p.model_frac, p.crop_frac
+    if looks == "nobox":
+        s = max(m + c, 1e-9)
+        return replace(p, model_frac=m / s, crop_frac=c / s)
+    if looks == "box":
+        return replace(p, model_frac=0.0, crop_frac=0.0)
+    if looks == "nomodel":  # crops are drawn on model bodies: they go too, boxes only left
+        return replace(p, model_frac=0.0, crop_frac=0.0)
+    if looks == "model":
+        return replace(p, model_frac=1.0, crop_frac=0.0)
+    return p
+
+
+def site_dir(root: Path, seed: int, frames: int, spacing_s: float, looks: str = "") -> Path:
+    return root / (f"site-{seed}-{frames}x{spacing_s:g}s" + (f"-{looks}" if looks else ""))
+
+
+def site_complete(d: Path, masks: bool = False, background: bool = False) -> bool:
+    """``site.json`` is written last; a site rendered before the vehicle-id and background
+    files existed is rendered again when they are asked for."""
+    if not (d / "site.json").exists():
+        return False
+    if masks and not ((d / "m000.png").exists() or (d / "i000.png").exists()):
+        return False
+    return not background or (d / "b000.jpg").exists()
+
+
+def _empty_snapshot(snap: dict) -> dict:
+    return {k: v[:0] for k, v in snap.items()}
 
 
 def render_site(root: Path, seed: int, frames: int, spacing_s: float,
-                allow_reserved: bool = False, masks: bool = False) -> Path:
-    """Render ``frames`` samples of the random site ``seed`` (cached; with ``masks`` a cached
-    site without vehicle masks is rendered again). Returns its folder."""
+                allow_reserved: bool = False, masks: bool = False, background: bool = False,
+                looks: str = "") -> Path:
+    """Render ``frames`` samples of the random site ``seed`` (cached). Returns its folder.
+
+    Per frame ``k``: ``fKKK.jpg`` the degraded frame; with ``masks`` ``iKKK.png``, a 16-bit
+    image of each pixel's vehicle (its row in the frame's objects + 1, 0 = none: the
+    renderer's own per-vehicle pixels after occlusion) and ``mKKK.png`` their union; with
+    ``background`` ``bKKK.jpg``, the same site at the same moment with no vehicles (same
+    light, clouds and tree sway) through the camera's exposure, blur and noise but with noise
+    of its own: the raw material of a background estimate (training degrades it further).
+    The fisheye frames are the same bytes with or without these extras."""
     from ..sim import presets
     from ..sim.degrade import Degrader, from_extra
     from ..sim.export import Simulation
 
     if seed in RESERVED_SEEDS and not allow_reserved:
         raise ValueError(f"seed {seed} is reserved for validation and benchmarks (1-120)")
-    d = site_dir(root, seed, frames, spacing_s)
-    if (d / "site.json").exists() and (not masks or (d / "m000.png").exists()):
+    d = site_dir(root, seed, frames, spacing_s, looks)
+    if site_complete(d, masks, background):
         return d
     d.mkdir(parents=True, exist_ok=True)
-    p = presets.resolve("random", seed)
+    p = looks_preset(presets.resolve("random", seed), looks)
     fps = p.fps
     step = max(1, int(round(spacing_s * fps)))
     bank, plate = _real_parts()
@@ -70,11 +116,21 @@ def render_site(root: Path, seed: int, frames: int, spacing_s: float,
     cam = sim.cam
     dt = 1.0 / fps
     shots = []
+    bgs = []
+    # the empty-road renders draw their sensor noise from a stream of their own, so the
+    # frames' noise (and the frames) stay what they are without them
+    bg_noise = np.random.default_rng([int(seed), 0xB6])
     for k in range(frames):
         t = k * step * dt
         snap = sim.traffic.snapshot()
         img, ids, vis, inim = sim.renderer.render(snap, t)
-        shots.append((t, img, cv2.compare(ids, 0, cv2.CMP_GT), sim.objects(snap, vis, inim)))
+        objs = sim.objects(snap, vis, inim)
+        shots.append((t, img, ids if masks else None, objs))
+        if background:
+            keep = sim.renderer._noise_rng
+            sim.renderer._noise_rng = bg_noise
+            bgs.append(sim.renderer.render(_empty_snapshot(snap), t)[0])
+            sim.renderer._noise_rng = keep
         for _ in range(step):
             sim.traffic.step(dt)
     # the site's camera and encoder (exposure, blur, noise, H.264 at its bit rate) over the
@@ -83,16 +139,30 @@ def render_site(root: Path, seed: int, frames: int, spacing_s: float,
     imgs = [s[1] for s in shots]
     if deg.active:
         imgs = Degrader(deg, seed, fps).sequence(imgs)
+        if bgs:  # a background estimate is a median of many frames: no encoder artefacts
+            bd = Degrader(deg, seed + 0x5EED, fps)
+            bgs = [bd.frame(b) for b in bgs]
     out_frames = []
-    for k, ((t, _, mask, objs), img) in enumerate(zip(shots, imgs)):
+    for k, ((t, _, ids, objs), img) in enumerate(zip(shots, imgs)):
         name = f"f{k:03d}.jpg"
         cv2.imwrite(str(d / name), img, [cv2.IMWRITE_JPEG_QUALITY, 95])
-        # the true vehicle pixels: the perfect background labels (the label-channel ceiling)
-        cv2.imwrite(str(d / f"m{k:03d}.png"), mask)
+        if ids is not None:
+            lut = np.zeros(int(ids.max()) + 1, np.uint16)
+            for n, o in enumerate(objs):
+                if o["id"] < len(lut):
+                    lut[o["id"]] = n + 1
+            own = lut[ids]
+            cv2.imwrite(str(d / f"i{k:03d}.png"), own)
+            # the true vehicle pixels: the perfect background labels (the label-channel ceiling)
+            cv2.imwrite(str(d / f"m{k:03d}.png"), np.where(own > 0, 255, 0).astype(np.uint8))
+        if bgs:
+            cv2.imwrite(str(d / f"b{k:03d}.jpg"), bgs[k], [cv2.IMWRITE_JPEG_QUALITY, 95])
         rows = [[o["x_m"], o["y_m"], o["length_m"], o["width_m"], o["heading_deg"],
                  CLASSES.index(o["cls"]), o["height_m"], o["visible_px"]] for o in objs]
-        out_frames.append({"file": name, "t_s": round(t, 2), "objects": rows})
-    meta = {"seed": seed, "frames": out_frames, "fields": list(OBJ_FIELDS),
+        looks_of = [o.get("look", "box") for o in objs]
+        out_frames.append({"file": name, "t_s": round(t, 2), "objects": rows,
+                           "looks": looks_of})
+    meta = {"seed": seed, "frames": out_frames, "fields": list(OBJ_FIELDS), "looks": looks,
             "camera": {"K": cam.K.tolist(), "D": cam.D.tolist(), "rvec": cam.rvec.tolist(),
                        "tvec": cam.t.tolist(), "width": cam.width, "height": cam.height},
             "preset": {k: v for k, v in asdict(p).items() if k != "extra"} | dict(p.extra)}
@@ -132,29 +202,29 @@ def _real_parts():
 
 
 def _render_one(args: tuple) -> tuple[int, float]:
-    root, seed, frames, spacing, allow, masks, real = args
+    root, seed, frames, spacing, allow, masks, background, looks, real = args
     if real and "root" not in _PARTS:
         set_real_data(real)
     t0 = time.perf_counter()
-    render_site(Path(root), seed, frames, spacing, allow, masks)
+    render_site(Path(root), seed, frames, spacing, allow, masks, background, looks)
     return seed, time.perf_counter() - t0
 
 
 def render_sites(root: Path, seeds: list[int], frames: int, spacing_s: float, workers: int = 2,
-                 allow_reserved: bool = False, label: str = "render", masks: bool = False
-                 ) -> list[Path]:
+                 allow_reserved: bool = False, label: str = "render", masks: bool = False,
+                 background: bool = False, looks: str = "") -> list[Path]:
     """Render (or reuse) every site, ``workers`` processes at a time, with a progress line."""
     from ..io.progress import Progress
 
     def done(s: int) -> bool:
-        d = site_dir(root, s, frames, spacing_s)
-        return (d / "site.json").exists() and (not masks or (d / "m000.png").exists())
+        return site_complete(site_dir(root, s, frames, spacing_s, looks), masks, background)
 
     todo = [s for s in seeds if not done(s)]
     if todo:
         prog = Progress(len(todo), f"{label} {len(todo)} sites x {frames} frames")
         real = _PARTS.get("root", "")
-        jobs = [(str(root), s, frames, spacing_s, allow_reserved, masks, real) for s in todo]
+        jobs = [(str(root), s, frames, spacing_s, allow_reserved, masks, background, looks, real)
+                for s in todo]
         if workers <= 1:
             for j in jobs:
                 _render_one(j)
@@ -164,7 +234,7 @@ def render_sites(root: Path, seeds: list[int], frames: int, spacing_s: float, wo
                 for _ in ex.map(_render_one, jobs):
                     prog.update()
         prog.close()
-    return [site_dir(root, s, frames, spacing_s) for s in seeds]
+    return [site_dir(root, s, frames, spacing_s, looks) for s in seeds]
 
 
 def load_site(d: Path) -> dict:
