@@ -125,12 +125,13 @@ def main(args: argparse.Namespace) -> int:
         else:
             from ..detector.topdown import detect_photo, match_photo, read_yolo
 
-            be = make_backend(backend, spec.path, spec.size)
+            be = make_backend(backend, spec.path, spec.size, spec.in_ch)
             for p in paths:
                 img = _read(p)
                 if img is None:
                     return 2
-                vs = detect_photo(be.infer, img, args.top_down, spec.cell_m, spec.size, thr)
+                vs = detect_photo(be.infer, img, args.top_down, spec.cell_m, spec.size, thr,
+                                  in_ch=spec.in_ch)
                 veh = [{"u": round(v.u, 1), "v": round(v.v, 1), "length_m": round(v.length_m, 2),
                         "width_m": round(v.width_m, 2), "yaw_deg": round(v.yaw_deg, 1),
                         "class": v.cls, "score": round(v.score, 3)} for v in vs]

@@ -23,6 +23,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default=d.out, help=HELP["out"])
     p.add_argument("--install", action="store_true",
                    help="copy the exported model into the package's rspu/models/ when done")
+    p.add_argument("--evaluate", default="", metavar="MODEL.onnx[,...]",
+                   help="train nothing: print the detector-alone tables of these models on the "
+                        "validation and held-out-look sites (no PyTorch needed)")
+    p.add_argument("--oracles", action="store_true",
+                   help="with --evaluate: also the rows with one head replaced by the truth")
+    p.add_argument("--eval-json", default="", help="with --evaluate: write the numbers here")
+    p.add_argument("--eval-threshold", type=float, default=0.0,
+                   help="with --evaluate: score threshold (default: each model's own)")
     for name in _FLAGS:
         v = getattr(d, name)
         shown = (",".join(str(x) for x in v) if isinstance(v, list)
@@ -34,13 +42,29 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 _FLAGS = ("cache", "seed", "first_site", "sites", "frames_per_site", "spacing_s", "val_sites",
           "val_frames", "grid", "cell_m", "plane_m", "crop", "batch", "epochs", "samples_per_epoch",
           "lr", "weight_decay", "photo_frac", "drone", "drone_m_per_px", "drone_train_groups",
-          "drone_val_groups", "real_data", "view", "labels", "widths", "head", "depth", "workers",
+          "drone_val_groups", "real_data", "view", "labels", "inputs", "target", "looks",
+          "bg_dropout", "bg_patches", "recolour", "road_looks", "negatives", "val_looks",
+          "val_looks_sites", "widths", "head", "depth", "workers",
           "loader_workers", "threads")
 
 
 def main(args: argparse.Namespace) -> int:
-    from dataclasses import MISSING
+    if args.evaluate:
+        cfg = _config(args)
+        if cfg is None:
+            return 2
+        from ..config import ConfigError
+        from ..train import report
 
+        try:
+            cfg.check()
+            if not 0.0 <= args.eval_threshold < 1.0:
+                raise ValueError("--eval-threshold: between 0 and 1")
+            return report.run(cfg, [m for m in args.evaluate.split(",") if m], args.oracles,
+                              args.eval_json, args.eval_threshold)
+        except (ValueError, ConfigError) as e:
+            print(f"rspu train: {e}", file=sys.stderr)
+            return 2
     try:
         from ..train.loop import train
     except ImportError as e:
@@ -48,6 +72,33 @@ def main(args: argparse.Namespace) -> int:
               "pip install 'rspu[train]' (on this machine: pip install torch==2.13.0 onnx)",
               file=sys.stderr)
         return 2
+    cfg = _config(args)
+    if cfg is None:
+        return 2
+    if cfg.drone and not (Path(cfg.drone) / "images").is_dir():
+        print(f"rspu train: --drone {cfg.drone}: no images/ folder there", file=sys.stderr)
+        return 2
+    try:
+        onnx = train(cfg)
+    except ValueError as e:
+        print(f"rspu train: {e}", file=sys.stderr)
+        return 2
+    print(f"train: wrote {onnx} and {onnx.with_suffix('.json')}; card {Path(cfg.out) / 'model_card.md'}")
+    if args.install:
+        import shutil
+
+        from ..detector.model import MODELS_DIR
+
+        for src in (onnx, onnx.with_suffix(".json"), Path(cfg.out) / "model_card.md"):
+            shutil.copyfile(src, MODELS_DIR / src.name)
+        print(f"train: installed into {MODELS_DIR}")
+    return 0
+
+
+def _config(args: argparse.Namespace):
+    """The TrainConfig of the flags (None after printing a flag error)."""
+    from dataclasses import MISSING
+
     from ..train.config import TrainConfig
 
     kw: dict = {"out": args.out}
@@ -67,24 +118,7 @@ def main(args: argparse.Namespace) -> int:
         except ValueError:
             print(f"rspu train: --{name.replace('_', '-')}: not a {type(d).__name__}: {v!r}",
                   file=sys.stderr)
-            return 2
+            return None
     assert set(kw) <= set(types)
     cfg = TrainConfig(**kw)
-    if cfg.drone and not (Path(cfg.drone) / "images").is_dir():
-        print(f"rspu train: --drone {cfg.drone}: no images/ folder there", file=sys.stderr)
-        return 2
-    try:
-        onnx = train(cfg)
-    except ValueError as e:
-        print(f"rspu train: {e}", file=sys.stderr)
-        return 2
-    print(f"train: wrote {onnx} and {onnx.with_suffix('.json')}; card {Path(cfg.out) / 'model_card.md'}")
-    if args.install:
-        import shutil
-
-        from ..detector.model import MODELS_DIR
-
-        for src in (onnx, onnx.with_suffix(".json"), Path(cfg.out) / "model_card.md"):
-            shutil.copyfile(src, MODELS_DIR / src.name)
-        print(f"train: installed into {MODELS_DIR}")
-    return 0
+    return cfg

@@ -27,14 +27,14 @@ class Backend(Protocol):
 class OpenCvBackend:
     name = "opencv"
 
-    def __init__(self, path: Path, size: int) -> None:
+    def __init__(self, path: Path, size: int, in_ch: int = 6) -> None:
         try:
             self.net = cv2.dnn.readNetFromONNX(str(path))
         except cv2.error as e:
             msg = str(e).strip().splitlines()[-1] if str(e).strip() else "unreadable"
             raise ModelError(f"{path}: OpenCV cannot load the model ({msg})") from None
         try:  # one forward at start: a model that loads but cannot run fails here, not later
-            self.infer(np.zeros((1, 6, size, size), np.float32))
+            self.infer(np.zeros((1, in_ch, size, size), np.float32))
         except cv2.error as e:
             raise ModelError(f"{path}: the model does not run ({str(e).strip()[-200:]})") from None
 
@@ -46,7 +46,7 @@ class OpenCvBackend:
 class OnnxRuntimeBackend:
     name = "onnxruntime"
 
-    def __init__(self, path: Path, size: int, threads: int = 2) -> None:
+    def __init__(self, path: Path, size: int, threads: int = 2, in_ch: int = 6) -> None:
         try:
             import onnxruntime as ort
         except ImportError:
@@ -64,9 +64,9 @@ class OnnxRuntimeBackend:
         return self.sess.run(None, {self.input: blob})[0][0]
 
 
-def make_backend(name: str, path: Path, size: int) -> Backend:
+def make_backend(name: str, path: Path, size: int, in_ch: int = 6) -> Backend:
     if name == "opencv":
-        return OpenCvBackend(path, size)
+        return OpenCvBackend(path, size, in_ch)
     if name == "onnxruntime":
-        return OnnxRuntimeBackend(path, size)
+        return OnnxRuntimeBackend(path, size, in_ch=in_ch)
     raise ModelError(f"unknown backend {name!r}")

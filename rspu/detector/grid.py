@@ -116,6 +116,9 @@ class RoadGrid:
         mu = np.where(ok, mu, -10.0).astype(np.float32)
         mv = np.where(ok, mv, -10.0).astype(np.float32)
         self._maps = cv2.convertMaps(mu, mv, cv2.CV_16SC2)
+        # level-0 pixel of each cell, for nearest lookups of label images (vehicle ids)
+        self._uv0 = (np.where(ok, uv[..., 0], -10.0).astype(np.float32),
+                     np.where(ok, uv[..., 1], -10.0).astype(np.float32))
         self._atlas = np.zeros((ah, aw, 3), np.uint8)
         self._rects = rects
         self.valid = ok
@@ -138,6 +141,14 @@ class RoadGrid:
         m1, m2 = self._maps
         return cv2.remap(a, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                          borderValue=0)
+
+    def resample_nearest(self, img: np.ndarray) -> np.ndarray:
+        """A label image (e.g. 16-bit vehicle ids) of the camera -> the grid, nearest pixel
+        at full resolution (0 where the grid sees nothing)."""
+        if self._maps is None:
+            raise ValueError("this grid has no camera")
+        return cv2.remap(img, self._uv0[0], self._uv0[1], cv2.INTER_NEAREST,
+                         borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
     # ------------------------------------------------------------------ blob
     def blob(self, img: np.ndarray, valid: np.ndarray | None = None, lean: bool = True,

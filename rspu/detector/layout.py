@@ -21,3 +21,8 @@ OUT_OFF = slice(5, 7)  # sub-cell offset of the centre (cells, x right, y down),
 OUT_SIZE = slice(7, 9)  # log length, log width (m)
 OUT_YAW = slice(9, 11)  # sin 2a, cos 2a of the long axis, a clockwise from north
 N_OUT = 11
+# the dense-vote heads (models trained with ``--target votes``; rspu.detector.votes)
+OUT_BODY = 11  # logit: this cell shows a vehicle's body
+OUT_VOTE = slice(12, 14)  # displacement to that vehicle's footprint centre (m): radial / (1 + r/Hc), tangential
+OUT_HEIGHT = 14  # that vehicle's height (m)
+N_OUT_VOTES = 15

@@ -14,7 +14,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..config import ConfigError
-from .layout import CLASSES, IN_CH, N_OUT
+from .channels import LAYOUTS
+from .layout import CLASSES, N_OUT, N_OUT_VOTES
 
 MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
 DEFAULT_MODEL = MODELS_DIR / "footprint.onnx"
@@ -36,6 +37,8 @@ class ModelSpec:
     plane_m: float  # height of the grid's plane above the road
     threshold: float
     classes: tuple[str, ...]
+    in_ch: int = 6  # input layout (rspu.detector.channels: 6 = v1, 13 = v2 with a background)
+    n_out: int = N_OUT  # 11, or 15 with the dense-vote heads
 
 
 def resolve(path: str | Path | None) -> Path:
@@ -60,15 +63,17 @@ def load_spec(path: str | Path | None) -> ModelSpec:
         thr = float(d.get("threshold", 0.3))
     except (ValueError, KeyError, TypeError) as e:
         raise ModelError(f"{side}: not a model description ({e})") from None
-    if len(shape) != 4 or shape[1] != IN_CH or shape[2] != shape[3] or shape[2] % 16:
-        raise ModelError(f"{side}: input shape {shape} is not (1, {IN_CH}, S, S), S % 16 == 0")
-    if int(d.get("outputs", N_OUT)) != N_OUT or classes != CLASSES:
+    if len(shape) != 4 or shape[1] not in LAYOUTS or shape[2] != shape[3] or shape[2] % 16:
+        raise ModelError(f"{side}: input shape {shape} is not (1, C, S, S) with C in "
+                         f"{sorted(LAYOUTS)} and S % 16 == 0")
+    n_out = int(d.get("outputs", N_OUT))
+    if n_out not in (N_OUT, N_OUT_VOTES) or classes != CLASSES:
         raise ModelError(f"{side}: outputs/classes do not match this rspu version")
     got = hashlib.sha256(p.read_bytes()).hexdigest()
     if want and got != want:
         raise ModelError(f"{p}: checksum {got[:12]}.. differs from {side.name}'s "
                          f"{str(want)[:12]}..: the file is damaged or not the described model")
-    return ModelSpec(p, shape[2], cell, plane, thr, classes)
+    return ModelSpec(p, shape[2], cell, plane, thr, classes, shape[1], n_out)
 
 
 def check(detection_cfg) -> None:
@@ -79,4 +84,4 @@ def check(detection_cfg) -> None:
     from .backend import make_backend
 
     spec = load_spec(detection_cfg.model or None)
-    make_backend(detection_cfg.backend, spec.path, spec.size)
+    make_backend(detection_cfg.backend, spec.path, spec.size, spec.in_ch)

@@ -15,8 +15,10 @@ import numpy as np
 
 from ..geometry.camera import FisheyeCamera
 from ..objects import Detection
+from . import channels
+from .background import GridBackground, box_cells_mask
 from .backend import Backend, make_backend
-from .decode import Boxes, decode, footprint_corners
+from .decode import Boxes, decode, decode_votes, footprint_corners
 from .grid import RoadGrid
 from .layout import CLASS_HEIGHT_M, CLASSES
 from .model import ModelSpec, load_spec
@@ -33,17 +35,55 @@ class LearnedDetector:
         self.spec: ModelSpec = load_spec(model)
         self.cam = camera
         self.grid = RoadGrid(self.spec.size, self.spec.cell_m, camera, plane_m=self.spec.plane_m)
-        self.backend: Backend = make_backend(backend, self.spec.path, self.spec.size)
+        self.backend: Backend = make_backend(backend, self.spec.path, self.spec.size,
+                                             self.spec.in_ch)
         self.threshold = self.spec.threshold if threshold is None else float(threshold)
         self.range_m = range_m
-        self._blob = self.grid.blob(np.zeros((self.spec.size, self.spec.size, 3), np.uint8))
         self.last_grid: np.ndarray | None = None  # the last frame's grid image (drawing)
+        s = self.spec.size
+        self._geom = channels.geometry(s, self.spec.cell_m, self.grid.Hc)
+        self._blob = np.zeros((1, self.spec.in_ch, s, s), np.float32)
+        # v2 models read the site's background estimate beside the frame
+        self.background: GridBackground | None = (
+            GridBackground(self.grid.valid) if self.spec.in_ch == channels.V2_CH else None)
+        self._origin = (s / 2.0, s / 2.0)  # the pole foot, in grid cells
 
     def boxes(self, frame: np.ndarray) -> Boxes:
         img = self.grid.resample(frame)
         self.last_grid = img
-        self.grid.blob(img, out=self._blob)
-        return decode(self.backend.infer(self._blob), self.threshold)
+        bgm = self.background
+        bg = None if bgm is None else bgm.image
+        channels.fill(self._blob[0], img, self.grid.valid, self._geom, bg,
+                      None if bgm is None else bgm.known)
+        out = self.backend.infer(self._blob)
+        if self.spec.n_out > 11:
+            b = decode_votes(out, self.threshold, self.spec.cell_m, self.grid.Hc, self._origin)
+        else:
+            b = decode(out, self.threshold)
+        if bgm is not None:  # what it sees now is held out of the estimate, then it learns
+            self.hold_boxes(b)
+            bgm.update(img)
+        return b
+
+    def hold_boxes(self, b: Boxes) -> None:
+        """Keep the cells of these (grid-cell) boxes out of the background estimate."""
+        if not len(b):
+            return
+        xy = self.grid.to_enu(np.stack([b.col, b.row], 1))
+        self.hold_footprints([(float(xy[i, 0]), float(xy[i, 1]), float(b.length[i]),
+                               float(b.width[i]), float(b.yaw_deg[i]),
+                               CLASS_HEIGHT_M[CLASSES[int(b.cls[i])]] * 1.15)
+                              for i in range(len(b))])
+
+    def hold_footprints(self, boxes: list[tuple[float, ...]]) -> None:
+        """Keep footprints (x, y, length, width, yaw deg, height; ENU metres) out of the
+        background estimate: the detector's own detections, and the tracks the pipeline
+        holds (a waiting vehicle the network missed for a moment is not absorbed)."""
+        if self.background is None or not boxes:
+            return
+        m = box_cells_mask(self.grid.valid.shape, boxes, self.grid.to_cell, self.grid.P,
+                           self.grid.Hc, self.grid.cell)
+        self.background.hold_mask(m)
 
     def detect(self, frame: np.ndarray) -> list[Detection]:
         return self.to_detections(self.boxes(frame))

@@ -81,14 +81,17 @@ BEYOND_M = 3.0  # a car cut by the border may have its centre this far outside t
 
 
 def detect_photo(infer, img: np.ndarray, m_per_px: float, cell_m: float, size: int | None,
-                 threshold: float = 0.3, overlap: int = 32) -> list[PhotoVehicle]:
+                 threshold: float = 0.3, overlap: int = 32, in_ch: int | None = None
+                 ) -> list[PhotoVehicle]:
     """Detect vehicles in a straight-down photo. ``infer(blob) -> (N_OUT, h, w)`` runs the
     network on one (1, IN_CH, S, S) blob; ``size`` = the model's fixed input size (tiles of it
     with ``overlap`` cells), or None for a network that takes any multiple of 16. The photo
     gets an empty margin, so a car cut by its border is found with its centre outside it."""
-    from .decode import decode
+    from .decode import decode_votes
     from .grid import tiles, top_down_to_grid
     from .layout import CLASSES, IN_CH
+
+    in_ch = IN_CH if in_ch is None else in_ch  # v2: geometry 0 (no lean), background unknown
 
     small = top_down_to_grid(img, m_per_px, cell_m)
     h, w = small.shape[:2]
@@ -104,7 +107,7 @@ def detect_photo(infer, img: np.ndarray, m_per_px: float, cell_m: float, size: i
     beyond = BEYOND_M / cell_m
     found: list[tuple[float, PhotoVehicle]] = []
     for y0, x0 in starts:
-        blob = np.zeros((1, IN_CH, sh, sw), np.float32)
+        blob = np.zeros((1, in_ch, sh, sw), np.float32)
         # the photo's part in this window (window coordinates = padded canvas - offset)
         py0, px0 = pad - y0, pad - x0
         a0, b0 = max(0, py0), max(0, px0)
@@ -113,7 +116,7 @@ def detect_photo(infer, img: np.ndarray, m_per_px: float, cell_m: float, size: i
             part = small[a0 - py0:a1 - py0, b0 - px0:b1 - px0]
             blob[0, :3, a0:a1, b0:b1] = part.transpose(2, 0, 1) * (1.0 / 255.0) - 0.5
             blob[0, 5, a0:a1, b0:b1] = 1.0
-        b = decode(infer(blob), threshold)
+        b = decode_votes(infer(blob), threshold, cell_m, 0.0, None)  # peaks alone for v1
         th, tw = min(sh, H - y0), min(sw, W - x0)
         for k in range(len(b)):
             c, r = float(b.col[k]), float(b.row[k])

@@ -37,12 +37,53 @@ class TrainConfig:
     drone_val_groups: list[int] = field(default_factory=lambda: [5, 6, 7, 8, 9])
     view: str = "grid"  # grid = the road-plane grid; fisheye = the half-size fisheye image
     labels: int = 0  # 1: the true vehicle pixels as an extra channel (the background-label ceiling)
+    inputs: str = "v1"  # v1 = image + position; v2 = + range, bearing, background estimate
+    target: str = "centre"  # centre = heatmap + offset; votes = + dense votes, body, height
+    looks: str = ""  # vehicle looks of the training sites ("" = each site's mix; nobox, ...)
+    bg_dropout: float = 0.25  # v2: share of samples without a background
+    bg_patches: float = 0.2  # v2: share with patches of it unknown
+    recolour: float = 0.4  # v2: share of samples with vehicles recoloured
+    road_looks: float = 0.5  # v2: share with the road re-tinted and textured
+    negatives: float = 0.5  # v2: share with markings drawn on the road
+    val_looks: str = "box"  # v2: the held-out-look validation sites' looks ("" = none)
+    val_looks_sites: list[int] = field(default_factory=lambda: [117, 118, 119, 120])
     widths: list[int] = field(default_factory=lambda: [16, 32, 48, 96])
     head: int = 32
     depth: list[int] = field(default_factory=lambda: [1, 1, 2, 2])  # see net.DEPTH
     workers: int = 2  # rendering processes
     loader_workers: int = 1
     threads: int = 1  # measured: 1 thread trains 3-5x faster than 2 on a shared 2-core box
+
+    def check(self) -> None:
+        """Bounds of the options: ValueError naming the flag."""
+        def bad(name: str, why: str) -> None:
+            raise ValueError(f"--{name.replace('_', '-')} {getattr(self, name)!r}: {why}")
+
+        if self.inputs not in ("v1", "v2"):
+            bad("inputs", "v1 or v2")
+        if self.target not in ("centre", "votes"):
+            bad("target", "centre or votes")
+        if self.target == "votes" and self.inputs != "v2":
+            bad("target", "votes need --inputs v2 (their per-vehicle pixels)")
+        from .data import LOOK_SETS
+
+        for k in ("looks", "val_looks"):
+            if getattr(self, k) not in LOOK_SETS:
+                bad(k, "one of " + ", ".join(repr(v) for v in LOOK_SETS))
+        for k in ("bg_dropout", "bg_patches", "recolour", "road_looks", "negatives",
+                  "photo_frac"):
+            if not 0.0 <= getattr(self, k) <= 1.0:
+                bad(k, "a share between 0 and 1")
+        limits = {"sites": (1, 2000), "frames_per_site": (1, 500), "epochs": (1, 200),
+                  "samples_per_epoch": (16, 10 ** 6), "batch": (1, 512), "grid": (64, 1024),
+                  "crop": (32, 1024), "threads": (1, 64), "workers": (1, 64)}
+        for k, (lo, hi) in limits.items():
+            if not lo <= getattr(self, k) <= hi:
+                bad(k, f"between {lo} and {hi}")
+        if self.crop > self.grid or self.crop % 16 or self.grid % 16:
+            bad("crop", "a multiple of 16 no larger than --grid (itself a multiple of 16)")
+        if not 0.05 <= self.cell_m <= 2.0:
+            bad("cell_m", "between 0.05 and 2 m")
 
     def data_key(self) -> dict:
         """What the trained weights depend on (a resumed run must match it)."""
@@ -54,7 +95,8 @@ class TrainConfig:
 
 # how an empty default reads in the help
 EMPTY: dict[str, str] = {"cache": "<rspu cache>/train", "drone": "none",
-                         "real_data": "--drone's parent"}
+                         "real_data": "--drone's parent", "looks": "each site's mix",
+                         "val_looks": "none"}
 
 HELP: dict[str, str] = {
     "out": "output folder (checkpoint, curves.png, model_card.md, footprint.onnx)",
@@ -85,6 +127,16 @@ HELP: dict[str, str] = {
     "view": "grid (the road-plane grid) or fisheye (the half-size fisheye image: a comparison run)",
     "labels": ("1: the true vehicle pixels as an extra channel (the background-label ceiling; "
                "a comparison run)"),
+    "inputs": "v1 (image, position) or v2 (+ range, bearing, background estimate channels)",
+    "target": "centre (heatmap + offset) or votes (+ dense votes to the footprint, body, height)",
+    "looks": "vehicle looks of the training sites: '' (each site's mix), nobox, nomodel, box, model",
+    "bg_dropout": "v2: share of samples whose background is withheld (0-1)",
+    "bg_patches": "v2: share of samples with patches of the background unknown (0-1)",
+    "recolour": "v2: share of samples with vehicles recoloured, darkened or retextured (0-1)",
+    "road_looks": "v2: share of samples with the road re-tinted and textured (0-1)",
+    "negatives": "v2: share of samples with markings drawn on the road (0-1)",
+    "val_looks": "v2: looks of the held-out-look validation sites ('' = none)",
+    "val_looks_sites": "v2: the held-out-look validation sites (comma list)",
     "widths": "channels at strides 2, 4, 8, 16 (comma list)",
     "head": "decoder channels at stride 4",
     "depth": "extra 3x3 convolutions at strides 4, 8, 16 and in the decoder (comma list)",

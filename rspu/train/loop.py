@@ -23,7 +23,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..detector.layout import CLASSES, IN_CH, N_OUT, OUT_CLS, OUT_HEAT, OUT_OFF, OUT_SIZE, OUT_YAW
+from ..detector.layout import (CLASSES, IN_CH, N_OUT, N_OUT_VOTES, OUT_BODY, OUT_CLS, OUT_HEAT,
+                               OUT_HEIGHT, OUT_OFF, OUT_SIZE, OUT_VOTE, OUT_YAW)
 from . import data, samples
 from .config import TrainConfig
 from .net import build
@@ -34,6 +35,11 @@ class SampleSet(torch.utils.data.Dataset):
     def __init__(self, cfg: TrainConfig, frames: list, photos: list) -> None:
         self.cfg, self.frames, self.photos = cfg, frames, photos
         self.epoch = 0
+        self.by_site: dict[int, list] = {}
+        for f in frames:
+            self.by_site.setdefault(f.site, []).append(f)
+        self.aug = samples.V2Aug(cfg.bg_dropout, cfg.bg_patches, cfg.recolour, cfg.road_looks,
+                                 cfg.negatives)
 
     def __len__(self) -> int:
         return self.cfg.samples_per_epoch
@@ -41,6 +47,8 @@ class SampleSet(torch.utils.data.Dataset):
     def __getitem__(self, i: int):
         c = self.cfg
         rng = np.random.default_rng([c.seed, self.epoch, i])
+        if c.inputs == "v2":
+            return self._v2(rng)
         if self.photos and rng.random() < c.photo_frac:
             x, meta = samples.photo_sample(self.photos, rng, c.crop)
         elif c.view == "fisheye":
@@ -56,8 +64,25 @@ class SampleSet(torch.utils.data.Dataset):
                 torch.from_numpy(t["cls"]))
 
 
+    def _v2(self, rng: np.random.Generator):
+        c = self.cfg
+        if self.photos and rng.random() < c.photo_frac:
+            x, meta = samples.photo_sample_v2(self.photos, rng, c.crop)
+        else:
+            fr = self.frames[int(rng.integers(len(self.frames)))]
+            x, meta = samples.sim_sample_v2(fr, self.by_site[fr.site], rng, c.grid, c.crop,
+                                            c.cell_m, self.aug)
+        t = samples.targets_v2(meta, c.crop, c.cell_m)
+        extra = np.concatenate([t["body"][None], t["votes"], t["vote_w"][None],
+                                t["height"][None], t["height_w"][None]])
+        return (torch.from_numpy(x), torch.from_numpy(t["heat"]), torch.from_numpy(t["weight"]),
+                torch.from_numpy(t["reg"]), torch.from_numpy(t["reg_w"]),
+                torch.from_numpy(t["cls"]), torch.from_numpy(extra.astype(np.float32)))
+
+
 # ------------------------------------------------------------------------------ loss
-def losses(out: torch.Tensor, heat, weight, reg, reg_w, cls) -> dict[str, torch.Tensor]:
+def losses(out: torch.Tensor, heat, weight, reg, reg_w, cls, extra=None
+           ) -> dict[str, torch.Tensor]:
     """CenterNet's penalty-reduced focal loss on the heatmap; weighted L1 on offset, log size,
     axis; cross-entropy on the class; each normalised by the number of objects."""
     logit = out[:, OUT_HEAT]
@@ -76,8 +101,24 @@ def losses(out: torch.Tensor, heat, weight, reg, reg_w, cls) -> dict[str, torch.
     ce = nn.functional.cross_entropy(out[:, OUT_CLS], cls.clamp(min=0), reduction="none")
     l_cls = (ce * w * (cls >= 0)).sum() / wsum
     total = l_heat + l_off + l_size + l_yaw + 0.5 * l_cls
-    return {"total": total, "heat": l_heat, "off": l_off, "size": l_size, "yaw": l_yaw,
-            "cls": l_cls}
+    res = {"total": total, "heat": l_heat, "off": l_off, "size": l_size, "yaw": l_yaw,
+           "cls": l_cls}
+    if extra is not None and out.shape[1] > OUT_BODY:
+        # body: which cells show a vehicle (BCE where the heatmap counts); votes: smooth L1
+        # (metres) on the body cells of vehicles that count; height: L1 on the same cells
+        body, votes, vote_w = extra[:, 0], extra[:, 1:3], extra[:, 3]
+        height, height_w = extra[:, 4], extra[:, 5]
+        bw = weight
+        l_body = (nn.functional.binary_cross_entropy_with_logits(
+            out[:, OUT_BODY], body, reduction="none") * bw).sum() / bw.sum().clamp(min=1.0)
+        vs = vote_w.sum().clamp(min=1.0)
+        l_vote = (nn.functional.smooth_l1_loss(out[:, OUT_VOTE], votes, reduction="none",
+                                               beta=0.5).sum(1) * vote_w).sum() / vs
+        hs = height_w.sum().clamp(min=1.0)
+        l_height = (torch.abs(out[:, OUT_HEIGHT] - height) * height_w).sum() / hs
+        res |= {"body": l_body, "vote": l_vote, "height": l_height}
+        res["total"] = total + l_body + l_vote + 0.3 * l_height
+    return res
 
 
 # ------------------------------------------------------------------------------ validation
@@ -158,6 +199,38 @@ def _pos(cfg: TrainConfig, hc: float) -> tuple[np.ndarray, np.ndarray]:
     return pc[0], pc[1]
 
 
+def torch_infer(model: nn.Module):
+    model.eval()
+
+    def infer(blob: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return model(torch.from_numpy(np.ascontiguousarray(blob, np.float32)))[0].numpy()
+
+    return infer
+
+
+def validate_v2(model: nn.Module, frames: list, cfg: TrainConfig, threshold: float = 0.3
+                ) -> dict:
+    """The v1 validation's keys (recall / precision within 1 m, 0.5 m recall, error) from
+    :func:`rspu.train.evaluate.score`, with the background and without, and the votes'
+    decode against the peak's."""
+    from . import evaluate
+
+    inf = torch_infer(model)
+    kw = dict(size=cfg.grid, cell_m=cfg.cell_m, in_ch=in_channels(cfg), threshold=threshold)
+    r = evaluate.score(inf, frames, use_votes=cfg.target == "votes", **kw)
+    nob = evaluate.score(inf, frames, background=False, use_votes=cfg.target == "votes", **kw)
+    out = {"recall": r["recall_1m"], "precision": r["precision_1m"],
+           "recall_0.5m": float("nan"), "err_mean_m": r["err_mean_m"], "gt": r["gt"],
+           "per_class_recall": r["class_recall"], "full": r,
+           "no_background": {"recall": nob["recall_1m"], "precision": nob["precision_1m"]}}
+    if cfg.target == "votes":
+        pk = evaluate.score(inf, frames, use_votes=False, **kw)
+        out["peak_decode"] = {"recall": pk["recall_1m"], "precision": pk["precision_1m"],
+                              "err_mean_m": pk["err_mean_m"]}
+    return out
+
+
 def validate_photos(model: nn.Module, root: Path, groups: list[int], cfg: TrainConfig,
                     threshold: float = 0.3) -> dict:
     """Recall/precision on real top-down photos (match: centre within 1.0 m)."""
@@ -176,7 +249,8 @@ def validate_photos(model: nn.Module, root: Path, groups: list[int], cfg: TrainC
         img = cv2.imread(str(p), cv2.IMREAD_COLOR)
         h, w = img.shape[:2]
         lab = read_yolo(root / "labels" / f"{p.stem}.txt", w, h)
-        dets = detect_photo(infer, img, cfg.drone_m_per_px, cfg.cell_m, None, threshold)
+        dets = detect_photo(infer, img, cfg.drone_m_per_px, cfg.cell_m, None, threshold,
+                            in_ch=in_channels(cfg))
         a, b, c = match_photo(dets, lab, w, h, cfg.drone_m_per_px)
         tp, fp, fn = tp + a, fp + b, fn + c
     return {"recall": tp / max(tp + fn, 1), "precision": tp / max(tp + fp, 1), "cars": tp + fn}
@@ -203,13 +277,18 @@ def prepare(cfg: TrainConfig) -> tuple[list, list, list]:
     t0 = time.perf_counter()
     if cfg.view not in ("grid", "fisheye"):
         raise ValueError(f"--view {cfg.view!r}: grid or fisheye")
-    masks = bool(cfg.labels)
+    v2 = cfg.inputs == "v2"
+    masks = bool(cfg.labels) or v2
     dirs = data.render_sites(root, seeds, cfg.frames_per_site, cfg.spacing_s, cfg.workers,
-                             masks=masks)
+                             masks=masks, background=v2, looks=cfg.looks)
     vdirs = data.render_sites(root, cfg.val_sites, cfg.val_frames, 9.0, cfg.workers,
-                              allow_reserved=True, label="render validation", masks=masks)
+                              allow_reserved=True, label="render validation", masks=masks,
+                              background=v2)
     t1 = time.perf_counter()
-    if cfg.view == "fisheye":
+    if v2:
+        frames = samples.load_sim_frames(dirs, cfg.grid, cfg.cell_m, False, cfg.plane_m, True)
+        vframes = samples.load_sim_frames(vdirs, cfg.grid, cfg.cell_m, False, cfg.plane_m, True)
+    elif cfg.view == "fisheye":
         from .fisheye import load_fisheye_frames
 
         frames, vframes = load_fisheye_frames(dirs), load_fisheye_frames(vdirs)
@@ -228,9 +307,20 @@ def prepare(cfg: TrainConfig) -> tuple[list, list, list]:
     return frames, vframes, photos
 
 
+def in_channels(cfg: TrainConfig) -> int:
+    from ..detector.channels import V2_CH
+
+    return V2_CH if cfg.inputs == "v2" else IN_CH + int(bool(cfg.labels))
+
+
+def out_channels(cfg: TrainConfig) -> int:
+    return N_OUT_VOTES if cfg.target == "votes" else N_OUT
+
+
 def train(cfg: TrainConfig) -> Path:
     from ..io.progress import Progress
 
+    cfg.check()
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.threads)
@@ -238,8 +328,8 @@ def train(cfg: TrainConfig) -> Path:
     frames, vframes, photos = prepare(cfg)
     t_data = time.perf_counter() - t_start
     torch.manual_seed(cfg.seed)
-    model = build({"in_ch": IN_CH + int(bool(cfg.labels)), "widths": cfg.widths,
-                   "head": cfg.head, "depth": cfg.depth})
+    model = build({"in_ch": in_channels(cfg), "widths": cfg.widths,
+                   "head": cfg.head, "depth": cfg.depth, "n_out": out_channels(cfg)})
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     steps_per_epoch = cfg.samples_per_epoch // cfg.batch
     total = steps_per_epoch * cfg.epochs
@@ -271,8 +361,8 @@ def train(cfg: TrainConfig) -> Path:
         t0 = time.perf_counter()
         acc: dict[str, float] = {}
         n = 0
-        for x, heat, weight, reg, reg_w, cls in dl:
-            ls = losses(model(x), heat, weight, reg, reg_w, cls)
+        for batch in dl:
+            ls = losses(model(batch[0]), *batch[1:])
             opt.zero_grad()
             ls["total"].backward()
             nn.utils.clip_grad_norm_(model.parameters(), 10.0)
@@ -290,6 +380,8 @@ def train(cfg: TrainConfig) -> Path:
             from .fisheye import validate_fisheye
 
             ev["val"] = validate_fisheye(model, vframes)
+        elif cfg.inputs == "v2":
+            ev["val"] = validate_v2(model, vframes, cfg)
         else:
             ev["val"] = validate_sim(model, vframes, cfg)
         if cfg.drone and cfg.view == "grid" and not cfg.labels:
@@ -326,7 +418,8 @@ def choose_threshold(model: nn.Module, vframes: list, cfg: TrainConfig) -> tuple
     photos that measure sim-to-real."""
     sweep = []
     for t in THRESHOLDS:
-        v = validate_sim(model, vframes, cfg, threshold=t)
+        v = (validate_v2(model, vframes, cfg, threshold=t) if cfg.inputs == "v2"
+             else validate_sim(model, vframes, cfg, threshold=t))
         tp = v["recall"] * v["gt"]
         fp = tp / max(v["precision"], 1e-9) - tp
         sweep.append({"threshold": t, "recall": v["recall"], "precision": v["precision"],
@@ -385,13 +478,14 @@ def export(model: nn.Module, cfg: TrainConfig, out: Path, name: str = "footprint
     """ONNX with a static (1, IN_CH, grid, grid) input, BatchNorm folded, plus the sidecar
     ``<name>.json`` the runtime reads (input shape, cell size, classes, checksum)."""
     model.eval()
-    x = torch.zeros(1, IN_CH, cfg.grid, cfg.grid)
+    x = torch.zeros(1, in_channels(cfg), cfg.grid, cfg.grid)
     path = out / f"{name}.onnx"
     torch.onnx.export(model, x, str(path), input_names=["grid"], output_names=["heads"],
                       opset_version=13, do_constant_folding=True, dynamo=False)
     _fold_onnx(path)
-    spec = {"format": "rspu.footprint/1", "input": [1, IN_CH, cfg.grid, cfg.grid],
-            "cell_m": cfg.cell_m, "plane_m": cfg.plane_m, "outputs": N_OUT, "stride": 4, "classes": list(CLASSES),
+    spec = {"format": "rspu.footprint/1", "input": [1, in_channels(cfg), cfg.grid, cfg.grid],
+            "cell_m": cfg.cell_m, "plane_m": cfg.plane_m, "outputs": out_channels(cfg),
+            "stride": 4, "classes": list(CLASSES),
             "threshold": threshold, "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
             "bytes": path.stat().st_size, "network": model.config}
     (out / f"{name}.json").write_text(json.dumps(spec, indent=1) + "\n")
@@ -422,7 +516,7 @@ def write_card(cfg: TrainConfig, hist: dict, frames: list, vframes: list, photos
         "# Footprint detector model card", "",
         f"- network: {json.dumps(cfg.widths)} channels at strides 2/4/8/16, extra convolutions "
         f"{json.dumps(cfg.depth)} (stride 4, 8, 16, decoder), decoder {cfg.head}, "
-        f"heads at stride 4; {n_par} parameters; input {IN_CH}x{cfg.grid}x{cfg.grid} "
+        f"heads at stride 4; {n_par} parameters; input {in_channels(cfg)}x{cfg.grid}x{cfg.grid} "
         f"(grid on the plane {cfg.plane_m:g} m above the road, {cfg.cell_m} m cells = "
         f"{cfg.grid * cfg.cell_m:g} m square)",
         f"- ONNX: `{onnx.name}`, {onnx.stat().st_size / 1e6:.2f} MB, sha256 in `{onnx.stem}.json`",

@@ -14,7 +14,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from ..detector.layout import N_OUT, OUT_CLS, OUT_HEAT
+from ..detector.layout import N_OUT, OUT_CLS, OUT_HEAT, OUT_HEIGHT
 
 
 def _cbr(cin: int, cout: int, stride: int = 1, dil: int = 1) -> nn.Sequential:
@@ -39,12 +39,13 @@ class FootprintNet(nn.Module):
     3x3 convolutions stay narrow where the resolution is high."""
 
     def __init__(self, in_ch: int = 6, widths: tuple[int, int, int, int] = (16, 32, 48, 96),
-                 head: int = 32, depth: tuple[int, int, int, int] = DEPTH) -> None:
+                 head: int = 32, depth: tuple[int, int, int, int] = DEPTH,
+                 n_out: int = N_OUT) -> None:
         super().__init__()
         w0, w1, w2, w3 = widths
         d4, d8, d16, dec = depth
         self.config = {"in_ch": in_ch, "widths": list(widths), "head": head,
-                       "depth": list(depth)}
+                       "depth": list(depth), "n_out": n_out}
         self.s2 = _cbr(in_ch, w0, 2)
         self.s4 = _stage(_cbr(w0, w1, 2), [_cbr(w1, w1) for _ in range(d4)])
         self.s8 = nn.Sequential(_cbr(w1, w2, 2), *[_cbr(w2, w2) for _ in range(d8)])
@@ -55,11 +56,13 @@ class FootprintNet(nn.Module):
         self.up8 = _cbr(w2, w2)
         self.lat8 = nn.Conv2d(w2, w1, 1)
         self.up4 = _stage(_cbr(w1, head), [_cbr(head, head) for _ in range(dec - 1)])
-        self.out = nn.Conv2d(head, N_OUT, 1)
+        self.out = nn.Conv2d(head, n_out, 1)
         with torch.no_grad():  # CenterNet's prior: few cells are centres
             self.out.bias.zero_()
             self.out.bias[OUT_HEAT] = -2.19
             self.out.bias[OUT_CLS] = 0.0
+            if n_out > OUT_HEIGHT:  # heights start at a car's
+                self.out.bias[OUT_HEIGHT] = 1.5
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         f4 = self.s4(self.s2(x))
@@ -74,4 +77,4 @@ class FootprintNet(nn.Module):
 
 def build(config: dict) -> FootprintNet:
     return FootprintNet(int(config["in_ch"]), tuple(config["widths"]), int(config["head"]),
-                        tuple(config.get("depth", DEPTH)))
+                        tuple(config.get("depth", DEPTH)), int(config.get("n_out", N_OUT)))

@@ -37,6 +37,9 @@ class SimFrame:
     hc: float  # camera height (m)
     objs: np.ndarray  # (N, 8): east, north (m from the pole foot), L, W, heading, cls, H, vis
     label: np.ndarray | None = None  # (S, S) uint8 true vehicle pixels (the labels ceiling)
+    bg: np.ndarray | None = None  # (S, S, 3) uint8 the same moment's empty road (v2 inputs)
+    ids: np.ndarray | None = None  # (S, S) uint16 vehicle row + 1 per cell (0 = none)
+    site: int = 0  # index of its site (ghosts come from the same site's other frames)
 
 
 @dataclass
@@ -47,11 +50,13 @@ class Photo:
 
 
 def load_sim_frames(site_dirs: list[Path], size: int, cell_m: float, labels: bool = False,
-                    plane_m: float = 0.0) -> list[SimFrame]:
+                    plane_m: float = 0.0, v2: bool = False) -> list[SimFrame]:
+    """Every frame of the sites on the grid; ``v2`` adds each frame's empty road and vehicle
+    ids (the sites must have been rendered with them)."""
     from .data import load_site, site_camera
 
     out = []
-    for d in site_dirs:
+    for si, d in enumerate(site_dirs):
         meta = load_site(d)
         cam = site_camera(meta)
         grid = RoadGrid(size, cell_m, cam, plane_m=plane_m)
@@ -66,7 +71,12 @@ def load_sim_frames(site_dirs: list[Path], size: int, cell_m: float, labels: boo
             if labels:
                 m = cv2.imread(str(d / f"m{k:03d}.png"), cv2.IMREAD_GRAYSCALE)
                 lab = grid.resample(cv2.merge([m, m, m]))[..., 0]
-            out.append(SimFrame(grid.resample(frame), valid, grid.Hc, o, lab))
+            bg = ids = None
+            if v2:
+                bg = grid.resample(cv2.imread(str(d / f"b{k:03d}.jpg"), cv2.IMREAD_COLOR))
+                ids = grid.resample_nearest(cv2.imread(str(d / f"i{k:03d}.png"),
+                                                       cv2.IMREAD_UNCHANGED))
+            out.append(SimFrame(grid.resample(frame), valid, grid.Hc, o, lab, bg, ids, si))
     return out
 
 
@@ -273,3 +283,168 @@ def appearance(img: np.ndarray, val: np.ndarray, rng: np.random.Generator) -> np
 
 def targets_for(meta: dict, crop: int, cell_m: float) -> dict[str, np.ndarray]:
     return make_targets(meta["objs"], meta["ignore"], crop, cell_m)
+
+
+# ------------------------------------------------------------------------------ v2 samples
+# inputs with the geometry and background channels (rspu.detector.channels), dense-vote targets
+CLASS_DRAW_WEIGHT = (1.0, 1.5, 4.0, 4.0)  # car, van, truck, bus: crops centred on big ones more
+
+
+@dataclass
+class V2Aug:
+    """Shares of the v2 augmentations (``rspu train`` flags ``--bg-dropout`` etc.)."""
+
+    bg_dropout: float = 0.25  # whole crop without a background
+    bg_patches: float = 0.2  # patches of it unknown
+    recolour: float = 0.4  # per-vehicle colour / dark / texture
+    road: float = 0.5  # road tint and texture
+    negatives: float = 0.5  # markings drawn on the road
+
+
+def sim_sample_v2(fr: SimFrame, site_frames: list[SimFrame], rng: np.random.Generator,
+                  size: int, crop: int, cell_m: float, aug: V2Aug, near_vehicle: float = 0.8,
+                  train: bool = True) -> tuple[np.ndarray, dict]:
+    """A rendered crop with its background estimate (degraded, maybe withheld) and the
+    vehicle ids the vote targets need. ``train`` False: the whole grid, unchanged, with the
+    undegraded background (validation)."""
+    from ..detector import channels
+    from . import augment
+
+    if not train:
+        ang, flip, x0, y0, crop = 0.0, False, 0, 0, size
+    else:
+        ang, flip = float(rng.uniform(0, 360)), bool(rng.random() < 0.5)
+    o = _rotate_objs(fr.objs, ang, flip)
+    half = 0.5 * size * cell_m
+    col = (o[:, 0] + half) / cell_m
+    row = (half - o[:, 1]) / cell_m
+    if train:
+        x0 = y0 = 0
+        if crop < size:
+            seen = o[:, 7] >= MIN_VISIBLE_PX
+            if seen.any() and rng.random() < near_vehicle:
+                w = np.array([CLASS_DRAW_WEIGHT[int(c)] for c in o[:, 5]]) * seen
+                k = int(rng.choice(len(o), p=w / w.sum()))
+                cx = col[k] + rng.uniform(-0.35, 0.35) * crop
+                cy = row[k] + rng.uniform(-0.35, 0.35) * crop
+            else:
+                cx, cy = rng.uniform(0, size, 2)
+            x0 = int(np.clip(round(cx - crop / 2), 0, size - crop))
+            y0 = int(np.clip(round(cy - crop / 2), 0, size - crop))
+    img = _warp(fr.img, ang, flip, size, x0, y0, crop, cv2.INTER_LINEAR)
+    val = _warp(fr.valid, ang, flip, size, x0, y0, crop, cv2.INTER_NEAREST)
+    ids = _warp(fr.ids, ang, flip, size, x0, y0, crop, cv2.INTER_NEAREST)
+    bg = _warp(fr.bg, ang, flip, size, x0, y0, crop, cv2.INTER_LINEAR)
+    known = np.ones((crop, crop), np.uint8)
+    if train:
+        if rng.random() < aug.recolour:
+            img = augment.recolour_vehicles(img, ids, rng)
+        if rng.random() < aug.road:
+            img, bg = augment.road_looks(img, bg, ids, rng)
+        if rng.random() < aug.negatives:
+            img, bg = augment.hard_negatives(img, bg, ids, val, rng, cell_m=cell_m)
+        others = [f for f in site_frames if f is not fr]
+        ghosts = []
+        for _ in range(int(rng.integers(0, 4)) if others else 0):
+            g = others[int(rng.integers(len(others)))]
+            ghosts.append((_warp(g.img, ang, flip, size, x0, y0, crop, cv2.INTER_LINEAR),
+                           _warp(g.ids, ang, flip, size, x0, y0, crop, cv2.INTER_NEAREST)))
+        bg = augment.degrade_background(bg, img, ids, val, ghosts, rng)
+        km = augment.known_mask((crop, crop), rng, aug.bg_dropout, aug.bg_patches)
+        known = np.zeros_like(known) if km is None else km
+        # the camera's colour response is shared by the frame and its estimate: one draw
+        both = appearance_lut(np.concatenate([img, bg], 1), rng)
+        img, bg = both[:, :crop], both[:, crop:]
+    cc, rr = col - x0, row - y0
+    inside = (cc >= 0) & (cc < crop) & (rr >= 0) & (rr < crop)
+    seen = o[:, 7] >= MIN_VISIBLE_PX
+    pos = inside & seen
+    origin = (size / 2.0 - x0, size / 2.0 - y0)
+    geom = channels.geometry(crop, cell_m, fr.hc, origin)
+    x = channels.build(img, val, geom, channels.V2_CH, bg if known.any() else None, known)
+    meta = {"objs": np.stack([cc, rr, o[:, 2], o[:, 3], o[:, 4], o[:, 5]], 1)[pos],
+            "ignore": np.stack([cc, rr, o[:, 2], o[:, 3]], 1)[inside & ~seen],
+            "ids": ids, "centres": np.stack([cc, rr], 1), "heights": o[:, 6].copy(),
+            "care": seen.copy(), "hc": fr.hc, "origin": origin}
+    return x, meta
+
+
+def photo_sample_v2(photos: list[Photo], rng: np.random.Generator, crop: int
+                    ) -> tuple[np.ndarray, dict]:
+    """The v1 photo mosaic in the v2 layout: no lean (geometry 0), no background; the vote
+    targets come from the labelled boxes (each car's box is its body, seen from above)."""
+    from ..detector import channels
+
+    x1, meta = photo_sample(photos, rng, crop)
+    x = np.zeros((channels.V2_CH, crop, crop), np.float32)
+    x[:channels.V1_CH] = x1
+    ids = np.zeros((crop, crop), np.uint16)
+    objs = meta["objs"]
+    m_per_cell = photos[0].m_per_cell
+    cen, hts, care = [], [], []
+    for k, (c, r, L, W, yaw, _) in enumerate(objs):
+        corners = _box_cells(c, r, L / m_per_cell, W / m_per_cell, yaw)
+        cv2.fillConvexPoly(ids, np.round(corners * 16).astype(np.int32), k + 1, cv2.LINE_8,
+                           shift=4)
+        cen.append((c, r))
+        hts.append(0.0)
+        care.append(True)
+    meta |= {"ids": ids, "centres": np.asarray(cen, np.float64).reshape(-1, 2),
+             "heights": np.asarray(hts), "care": np.asarray(care, bool), "hc": 0.0,
+             "origin": None}
+    return x, meta
+
+
+def _box_cells(c: float, r: float, L: float, W: float, yaw_deg: float) -> np.ndarray:
+    """Corners (col, row) of a box of length L along yaw (clockwise from grid north)."""
+    a = math.radians(yaw_deg)
+    u = np.array([math.sin(a), -math.cos(a)])  # along the box, in (col, row)
+    v = np.array([-u[1], u[0]])
+    ctr = np.array([c, r])
+    return np.array([ctr + 0.5 * (L * u + W * v), ctr + 0.5 * (L * u - W * v),
+                     ctr - 0.5 * (L * u + W * v), ctr - 0.5 * (L * u - W * v)]) - 0.5
+
+
+def targets_v2(meta: dict, crop: int, cell_m: float) -> dict[str, np.ndarray]:
+    """The v1 CenterNet targets plus the dense votes, body and height."""
+    from ..detector.layout import STRIDE
+    from .votes import vote_targets
+
+    t = make_targets(meta["objs"], meta["ignore"], crop, cell_m)
+    t |= vote_targets(meta["ids"], meta["centres"], meta["heights"], meta["care"], STRIDE,
+                      cell_m, meta["hc"], meta["origin"])
+    return t
+
+
+def appearance_lut(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """:func:`appearance`'s changes (gain, per-channel gain, contrast, gamma, desaturation,
+    blur, noise, JPEG) with the per-channel ones folded into one lookup table per channel:
+    the same kind of draw, several times cheaper (v2 samples are twice as wide)."""
+    x = np.arange(256, dtype=np.float64)
+    gain = rng.uniform(0.55, 1.4) * rng.uniform(0.85, 1.15, 3)
+    means = np.array(cv2.mean(img)[:3])
+    contrast = rng.uniform(0.6, 1.3) if rng.random() < 0.5 else 1.0
+    gamma = rng.uniform(0.7, 1.4) if rng.random() < 0.4 else 1.0
+    luts = []
+    for c in range(3):
+        f = x * gain[c]
+        m = means[c] * gain[c]
+        f = np.clip(m + (f - m) * contrast, 0, 255)
+        f = 255.0 * (f / 255.0) ** gamma
+        luts.append(np.clip(np.rint(f), 0, 255).astype(np.uint8))
+    out = cv2.merge([cv2.LUT(ch, lut) for ch, lut in zip(cv2.split(img), luts)])
+    if rng.random() < 0.2:  # desaturate
+        g = cv2.cvtColor(cv2.cvtColor(out, cv2.COLOR_BGR2GRAY), cv2.COLOR_GRAY2BGR)
+        a = rng.uniform(0.0, 0.6)
+        out = cv2.addWeighted(out, a, g, 1.0 - a, 0.0)
+    if rng.random() < 0.3:
+        out = cv2.GaussianBlur(out, (0, 0), rng.uniform(0.3, 1.0))
+    if rng.random() < 0.5:
+        nz = rng.standard_normal(out.shape, dtype=np.float32) * np.float32(rng.uniform(1, 7))
+        out = cv2.add(out, nz, dtype=cv2.CV_8U)
+    if rng.random() < 0.4:
+        q = int(rng.integers(35, 95))
+        ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, q])
+        if ok:
+            out = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+    return out
