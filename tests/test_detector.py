@@ -226,14 +226,17 @@ def test_replay_with_a_missing_model_exits_2_at_start_naming_it(tmp_path):
 
 # ------------------------------------------------------------------------------ export
 @pytest.mark.slow  # imports PyTorch and exports: ~4 s
-def test_onnx_in_opencv_equals_pytorch(tmp_path):
+@pytest.mark.parametrize("inputs,target", [("v1", "centre"), ("v2", "votes")])
+def test_onnx_in_opencv_equals_pytorch(tmp_path, inputs, target):
     torch = pytest.importorskip("torch")
     pytest.importorskip("onnx")
-    from rspu.train.loop import TrainConfig, export
-    from rspu.train.net import FootprintNet
+    from rspu.train.loop import TrainConfig, export, in_channels, out_channels
+    from rspu.train.net import build
 
+    cfg = TrainConfig(grid=96, inputs=inputs, target=target)
     torch.manual_seed(3)
-    net = FootprintNet()
+    net = build({"in_ch": in_channels(cfg), "widths": cfg.widths, "head": cfg.head,
+                 "depth": cfg.depth, "n_out": out_channels(cfg)})
     with torch.no_grad():  # non-trivial BatchNorm statistics, so folding is exercised
         for m in net.modules():
             if isinstance(m, torch.nn.BatchNorm2d):
@@ -242,17 +245,68 @@ def test_onnx_in_opencv_equals_pytorch(tmp_path):
                 m.weight.uniform_(0.5, 1.5)
                 m.bias.uniform_(-0.1, 0.1)
     net.eval()
-    cfg = TrainConfig(grid=96)
     path = export(net, cfg, tmp_path)
-    x = np.random.default_rng(0).uniform(-0.5, 0.5, (1, IN_CH, 96, 96)).astype(np.float32)
+    c = in_channels(cfg)
+    x = np.random.default_rng(0).uniform(-0.5, 0.5, (1, c, 96, 96)).astype(np.float32)
     with torch.no_grad():
         ref = net(torch.from_numpy(x)).numpy()[0]
     from rspu.detector.backend import make_backend
 
     spec = model_mod.load_spec(path)
-    got = make_backend("opencv", spec.path, spec.size).infer(x)
-    assert got.shape == ref.shape == (N_OUT, 24, 24)
+    assert (spec.in_ch, spec.n_out) == (c, out_channels(cfg))
+    got = make_backend("opencv", spec.path, spec.size, spec.in_ch).infer(x)
+    assert got.shape == ref.shape == (out_channels(cfg), 24, 24)
     assert np.max(np.abs(got - ref)) < 1e-4
+
+
+@pytest.mark.slow  # imports PyTorch, exports and renders: ~10 s
+def test_v2_detector_holds_what_it_detects_out_of_its_background(tmp_path):
+    """A v2 model in the unit: the detector builds its 13 input channels, keeps a background
+    estimate that becomes known after its warm-up, and the cells of its own detections are
+    held out of it."""
+    torch = pytest.importorskip("torch")
+    pytest.importorskip("onnx")
+    from rspu.detector.background import WARM_FRAMES
+    from rspu.detector.layout import OUT_HEAT
+    from rspu.detector.stage import LearnedDetector
+    from rspu.train.loop import TrainConfig, export, in_channels, out_channels
+    from rspu.train.net import build
+
+    cfg = TrainConfig(grid=320, inputs="v2", target="votes")
+    torch.manual_seed(0)
+    net = build({"in_ch": in_channels(cfg), "widths": [8, 8, 8, 8], "head": 8,
+                 "depth": [0, 0, 0, 0], "n_out": out_channels(cfg)})
+    with torch.no_grad():  # one confident peak at output cell (40, 52): heat bias high there
+        net.out.weight.zero_()
+        net.out.bias.zero_()
+        net.out.bias[OUT_HEAT] = -9.0
+    net.eval()
+
+    class OnePeak(torch.nn.Module):
+        def __init__(self, inner):
+            super().__init__()
+            self.inner = inner
+            m = torch.zeros(1, out_channels(cfg), 80, 80)
+            m[0, OUT_HEAT, 40, 52] = 18.0
+            self.register_buffer("bump", m)
+            self.config = inner.config
+
+        def forward(self, x):
+            return self.inner(x) + self.bump
+
+    path = export(OnePeak(net).eval(), cfg, tmp_path, threshold=0.5)
+    det = LearnedDetector(_camera("default"), str(path))
+    assert det.background is not None
+    frame = np.full((det.cam.height, det.cam.width, 3), 90, np.uint8)
+    for _ in range(WARM_FRAMES + 2):
+        dets = det.detect(frame)
+    assert len(dets) == 1
+    held = det.background.held()
+    assert held.sum() > 20  # the detection's leaning box
+    assert held[40 * 4 + 2, 52 * 4 + 2]
+    known = det.background.known.astype(bool)
+    assert known[det.grid.valid & ~held].all() and not known[held].any()
+    assert det._blob[0, 12][known].min() == 1.0  # the known channel the network read
 
 
 # ------------------------------------------------------------------------------ shipped model
