@@ -38,6 +38,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--labels", metavar="DIR",
                    help="top-down: YOLO label files <image stem>.txt: score the detections")
     p.add_argument("--match-m", type=float, default=1.0, help="--labels: match distance (m)")
+    p.add_argument("--background", metavar="IMAGE",
+                   help="fisheye: the site's empty road (e.g. the temporal median of its video) "
+                        "for models that read a background estimate")
     p.add_argument("--report", default="0-4,5-9",
                    help="--labels: group ranges to sum up (default 0-4,5-9)")
 
@@ -99,6 +102,16 @@ def main(args: argparse.Namespace) -> int:
 
             det = LearnedDetector(FisheyeCamera.from_config(cfg.camera), model or None, backend,
                                   thr, range_m=cfg.roi.max_range_m)
+            if args.background:
+                bgi = _read(Path(args.background))
+                if bgi is None:
+                    return 2
+                if bgi.shape[:2] != (cfg.camera.height, cfg.camera.width):
+                    print(f"rspu detect: --background {args.background}: {bgi.shape[1]}x"
+                          f"{bgi.shape[0]}, the camera is {cfg.camera.width}x"
+                          f"{cfg.camera.height}", file=sys.stderr)
+                    return 2
+                det.seed_background(bgi)
             for p in paths:
                 img = _read(p)
                 if img is None:

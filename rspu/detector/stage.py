@@ -48,6 +48,12 @@ class LearnedDetector:
             GridBackground(self.grid.valid) if self.spec.in_ch == channels.V2_CH else None)
         self._origin = (s / 2.0, s / 2.0)  # the pole foot, in grid cells
 
+    def seed_background(self, empty_road: np.ndarray) -> None:
+        """Start the background estimate from the site's empty road (a fisheye image: the
+        temporal median of its own video), known everywhere at once. No-op for v1 models."""
+        if self.background is not None:
+            self.background.seed(self.grid.resample(empty_road))
+
     def boxes(self, frame: np.ndarray) -> Boxes:
         img = self.grid.resample(frame)
         self.last_grid = img

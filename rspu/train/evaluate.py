@@ -81,8 +81,10 @@ def apply_oracle(out: np.ndarray, truth: dict, oracle: str) -> np.ndarray:
 
 def score(infer, frames: list[SimFrame], size: int, cell_m: float, in_ch: int,
           threshold: float = 0.3, range_m: float = 60.0, oracle: str = "none",
-          use_votes: bool = True, background: bool = True) -> dict:
-    """Detector-alone numbers on whole grids (see the module's docstring)."""
+          use_votes: bool = True, background: bool = True, cache: dict | None = None) -> dict:
+    """Detector-alone numbers on whole grids (see the module's docstring). ``cache``: a
+    dict that keeps the network's outputs per frame (another threshold or decode of the same
+    model reuses them)."""
     half = 0.5 * size * cell_m
     gates = (1.0, 3.0)
     tp = {g: 0 for g in gates}
@@ -94,8 +96,14 @@ def score(infer, frames: list[SimFrame], size: int, cell_m: float, in_ch: int,
     per_cls = np.zeros((len(CLASSES), 2))
     yaw_err: list[float] = []
     len_err: list[float] = []
-    for fr in frames:
-        out = infer(frame_input(fr, size, cell_m, in_ch, background))
+    for fi, fr in enumerate(frames):
+        key = (fi, background)
+        if cache is not None and key in cache:
+            out = cache[key]
+        else:
+            out = infer(frame_input(fr, size, cell_m, in_ch, background))
+            if cache is not None:
+                cache[key] = out
         if oracle != "none":
             out = apply_oracle(out, _truth(fr, size, cell_m, range_m), oracle)
         if use_votes and out.shape[0] > OUT_BODY:

@@ -209,21 +209,21 @@ def torch_infer(model: nn.Module):
     return infer
 
 
-def validate_v2(model: nn.Module, frames: list, cfg: TrainConfig, threshold: float = 0.3
-                ) -> dict:
-    """The v1 validation's keys (recall / precision within 1 m, 0.5 m recall, error) from
-    :func:`rspu.train.evaluate.score`, with the background and without, and the votes'
-    decode against the peak's."""
+def validate_v2(model: nn.Module, frames: list, cfg: TrainConfig, threshold: float = 0.3,
+                cache: dict | None = None) -> dict:
+    """The v1 validation's keys (recall / precision within 1 m, error) from
+    :func:`rspu.train.evaluate.score` with the background, and the peak's decode against the
+    votes' (the background's worth is measured by ``rspu train --evaluate``)."""
     from . import evaluate
 
     inf = torch_infer(model)
-    kw = dict(size=cfg.grid, cell_m=cfg.cell_m, in_ch=in_channels(cfg), threshold=threshold)
+    cache = {} if cache is None else cache
+    kw = dict(size=cfg.grid, cell_m=cfg.cell_m, in_ch=in_channels(cfg), threshold=threshold,
+              cache=cache)
     r = evaluate.score(inf, frames, use_votes=cfg.target == "votes", **kw)
-    nob = evaluate.score(inf, frames, background=False, use_votes=cfg.target == "votes", **kw)
     out = {"recall": r["recall_1m"], "precision": r["precision_1m"],
            "recall_0.5m": float("nan"), "err_mean_m": r["err_mean_m"], "gt": r["gt"],
-           "per_class_recall": r["class_recall"], "full": r,
-           "no_background": {"recall": nob["recall_1m"], "precision": nob["precision_1m"]}}
+           "per_class_recall": r["class_recall"], "full": r}
     if cfg.target == "votes":
         pk = evaluate.score(inf, frames, use_votes=False, **kw)
         out["peak_decode"] = {"recall": pk["recall_1m"], "precision": pk["precision_1m"],
@@ -384,7 +384,8 @@ def train(cfg: TrainConfig) -> Path:
             ev["val"] = validate_v2(model, vframes, cfg)
         else:
             ev["val"] = validate_sim(model, vframes, cfg)
-        if cfg.drone and cfg.view == "grid" and not cfg.labels:
+        photos_now = cfg.inputs == "v1" or (epoch + 1) % 3 == 0 or epoch + 1 == cfg.epochs
+        if cfg.drone and cfg.view == "grid" and not cfg.labels and photos_now:
             ev["photos"] = validate_photos(model, Path(cfg.drone), cfg.drone_val_groups, cfg)
         hist["epochs"].append(ev)
         hist["train_s"] = hist.get("train_s", 0.0) + dt
@@ -417,8 +418,9 @@ def choose_threshold(model: nn.Module, vframes: list, cfg: TrainConfig) -> tuple
     vehicle (an F1 optimum keeps too many false peaks for a tracker). Never chosen on the
     photos that measure sim-to-real."""
     sweep = []
+    cache: dict = {}
     for t in THRESHOLDS:
-        v = (validate_v2(model, vframes, cfg, threshold=t) if cfg.inputs == "v2"
+        v = (validate_v2(model, vframes, cfg, threshold=t, cache=cache) if cfg.inputs == "v2"
              else validate_sim(model, vframes, cfg, threshold=t))
         tp = v["recall"] * v["gt"]
         fp = tp / max(v["precision"], 1e-9) - tp
@@ -449,8 +451,9 @@ def plot_curves(hist: dict, path: Path) -> None:
         return
     ep = [e["epoch"] for e in hist["epochs"]]
     fig, ax = plt.subplots(1, 2, figsize=(11, 4))
-    for k in ("total", "heat", "off", "size", "yaw", "cls"):
-        ax[0].plot(ep, [e["loss"][k] for e in hist["epochs"]], label=k)
+    for k in ("total", "heat", "off", "size", "yaw", "cls", "body", "vote", "height"):
+        if hist["epochs"] and k in hist["epochs"][0]["loss"]:
+            ax[0].plot(ep, [e["loss"][k] for e in hist["epochs"]], label=k)
     ax[0].set_yscale("log")
     ax[0].set_xlabel("epoch")
     ax[0].set_title("training loss")
@@ -458,10 +461,16 @@ def plot_curves(hist: dict, path: Path) -> None:
     ax[1].plot(ep, [e["val"]["recall"] for e in hist["epochs"]], "b-", label="sim recall")
     ax[1].plot(ep, [e["val"]["precision"] for e in hist["epochs"]], "b--", label="sim precision")
     ax[1].plot(ep, [e["val"]["recall_0.5m"] for e in hist["epochs"]], "b:", label="sim recall 0.5 m")
-    if hist["epochs"] and "photos" in hist["epochs"][-1]:
-        ax[1].plot(ep, [e["photos"]["recall"] for e in hist["epochs"]], "r-", label="photo recall")
-        ax[1].plot(ep, [e["photos"]["precision"] for e in hist["epochs"]], "r--",
+    pe = [e for e in hist["epochs"] if "photos" in e]
+    if pe:
+        ax[1].plot([e["epoch"] for e in pe], [e["photos"]["recall"] for e in pe], "r.-",
+                   label="photo recall")
+        ax[1].plot([e["epoch"] for e in pe], [e["photos"]["precision"] for e in pe], "r.--",
                    label="photo precision")
+    pk = [e for e in hist["epochs"] if "peak_decode" in e["val"]]
+    if pk:
+        ax[1].plot([e["epoch"] for e in pk], [e["val"]["peak_decode"]["recall"] for e in pk],
+                   "g-", label="sim recall, peak decode")
     ax[1].set_ylim(0, 1)
     ax[1].set_xlabel("epoch")
     ax[1].set_title("validation (centre within 1 m)")

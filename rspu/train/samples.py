@@ -52,21 +52,31 @@ class Photo:
 def load_sim_frames(site_dirs: list[Path], size: int, cell_m: float, labels: bool = False,
                     plane_m: float = 0.0, v2: bool = False) -> list[SimFrame]:
     """Every frame of the sites on the grid; ``v2`` adds each frame's empty road and vehicle
-    ids (the sites must have been rendered with them)."""
+    ids (the sites must have been rendered with them). v2 grids are kept beside the site
+    (``grid-<size>-<cell>-<plane>.npz``): resampling 1,500 frames costs ~15 minutes."""
     from .data import load_site, site_camera
 
     out = []
     for si, d in enumerate(site_dirs):
         meta = load_site(d)
         cam = site_camera(meta)
-        grid = RoadGrid(size, cell_m, cam, plane_m=plane_m)
-        valid = grid.valid.astype(np.uint8)
         P = cam.pole_foot
-        for k, fr in enumerate(meta["frames"]):
-            frame = cv2.imread(str(d / fr["file"]), cv2.IMREAD_COLOR)
+        objs = []
+        for fr in meta["frames"]:
             o = np.asarray(fr["objects"], np.float64).reshape(-1, 8)
             o[:, 0] -= P[0]
             o[:, 1] -= P[1]
+            objs.append(o)
+        if v2 and not labels:
+            g = grid_cache(d, meta, size, cell_m, plane_m)
+            for k, o in enumerate(objs):
+                out.append(SimFrame(g["img"][k], g["valid"], float(g["hc"]), o, None,
+                                    g["bg"][k], g["ids"][k], si))
+            continue
+        grid = RoadGrid(size, cell_m, cam, plane_m=plane_m)
+        valid = grid.valid.astype(np.uint8)
+        for k, fr in enumerate(meta["frames"]):
+            frame = cv2.imread(str(d / fr["file"]), cv2.IMREAD_COLOR)
             lab = None
             if labels:
                 m = cv2.imread(str(d / f"m{k:03d}.png"), cv2.IMREAD_GRAYSCALE)
@@ -76,8 +86,37 @@ def load_sim_frames(site_dirs: list[Path], size: int, cell_m: float, labels: boo
                 bg = grid.resample(cv2.imread(str(d / f"b{k:03d}.jpg"), cv2.IMREAD_COLOR))
                 ids = grid.resample_nearest(cv2.imread(str(d / f"i{k:03d}.png"),
                                                        cv2.IMREAD_UNCHANGED))
-            out.append(SimFrame(grid.resample(frame), valid, grid.Hc, o, lab, bg, ids, si))
+            out.append(SimFrame(grid.resample(frame), valid, grid.Hc, objs[k], lab, bg, ids, si))
     return out
+
+
+def grid_cache(d: Path, meta: dict, size: int, cell_m: float, plane_m: float) -> dict:
+    """The v2 grids of a rendered site (frames, empty roads, vehicle ids, validity), made
+    once and kept in the site's folder."""
+    import os
+
+    from .data import site_camera
+
+    path = d / f"grid-{size}-{cell_m:g}-{plane_m:g}.npz"
+    if path.exists():
+        with np.load(path) as z:
+            return {k: z[k] for k in z.files}
+    cam = site_camera(meta)
+    grid = RoadGrid(size, cell_m, cam, plane_m=plane_m)
+    n = len(meta["frames"])
+    img = np.empty((n, size, size, 3), np.uint8)
+    bg = np.empty_like(img)
+    ids = np.empty((n, size, size), np.uint16)
+    for k, fr in enumerate(meta["frames"]):
+        img[k] = grid.resample(cv2.imread(str(d / fr["file"]), cv2.IMREAD_COLOR))
+        bg[k] = grid.resample(cv2.imread(str(d / f"b{k:03d}.jpg"), cv2.IMREAD_COLOR))
+        ids[k] = grid.resample_nearest(cv2.imread(str(d / f"i{k:03d}.png"), cv2.IMREAD_UNCHANGED))
+    g = {"img": img, "bg": bg, "ids": ids, "valid": grid.valid.astype(np.uint8),
+         "hc": np.float64(grid.Hc)}
+    tmp = d / (path.name + ".tmp.npz")
+    np.savez(tmp, **g)
+    os.replace(tmp, path)
+    return g
 
 
 def load_photos(paths: list[Path], labels: Path, m_per_px: float, cell_m: float) -> list[Photo]:
