@@ -556,6 +556,16 @@ def write_card(cfg: TrainConfig, hist: dict, frames: list, vframes: list, photos
                   "vehicles on the validation sites): " + ", ".join(
                       f"{r['threshold']:g}: R {r['recall']:.3f} P {r['precision']:.3f}"
                       for r in hist["threshold"]["sweep"])]
+    if last and "full" in last["val"]:
+        from .evaluate import HEADER, row
+
+        lines += ["", "Last epoch on the validation sites (whole grids, threshold 0.3; "
+                  "`rspu train --evaluate` prints the same table for any model):", "", HEADER,
+                  row(f"epoch {last['epoch']}", last["val"]["full"])]
+        if "peak_decode" in last["val"]:
+            pk = last["val"]["peak_decode"]
+            lines += ["", f"Decoded at the peak alone (no votes): recall {pk['recall']:.3f}, "
+                      f"precision {pk['precision']:.3f}, error {pk['err_mean_m']:.2f} m."]
     if last:
         pc = last["val"]["per_class_recall"]
         lines += ["", "Validation recall per class (last epoch): "
