@@ -80,7 +80,7 @@ def footprint_corners(cx: float, cy: float, yaw_deg: float, length: float, width
 
 
 def decode_votes(out: np.ndarray, threshold: float, cell_m: float, hc: float,
-                 origin: tuple[float, float] | None, stride: int = STRIDE) -> Boxes:
+                 origin: tuple[float, float] | None, stride: int = STRIDE, **vote_kw) -> Boxes:
     """:func:`decode`, then each peak moved to the body-weighted mean of the dense votes near
     it (models with the vote heads; :mod:`rspu.detector.votes`)."""
     from .layout import OUT_BODY, OUT_VOTE
@@ -89,6 +89,7 @@ def decode_votes(out: np.ndarray, threshold: float, cell_m: float, hc: float,
     b = decode(out, threshold, stride=stride)
     if not len(b) or out.shape[0] <= OUT_BODY:
         return b
-    c, r, _ = refine(b.col, b.row, out[OUT_BODY], out[OUT_VOTE], stride, cell_m, hc, origin)
+    c, r, _ = refine(b.col, b.row, out[OUT_BODY], out[OUT_VOTE], stride, cell_m, hc, origin,
+                     **vote_kw)
     b.col, b.row = c, r
     return b

@@ -48,7 +48,7 @@ def vote_points(votes: np.ndarray, stride: int, cell_m: float, hc: float,
 
 def refine(col: np.ndarray, row: np.ndarray, body_logit: np.ndarray, votes: np.ndarray,
            stride: int, cell_m: float, hc: float, origin: tuple[float, float] | None,
-           radius: int = 3, sigma_m: float = 1.0, iters: int = 2, min_body: float = 0.5
+           radius: int = 3, sigma_m: float = 1.0, iters: int = 1, min_body: float = 0.3
            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Peaks at input cells (col, row) -> refined (col, row) and the summed vote weight.
 

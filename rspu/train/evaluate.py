@@ -81,7 +81,8 @@ def apply_oracle(out: np.ndarray, truth: dict, oracle: str) -> np.ndarray:
 
 def score(infer, frames: list[SimFrame], size: int, cell_m: float, in_ch: int,
           threshold: float = 0.3, range_m: float = 60.0, oracle: str = "none",
-          use_votes: bool = True, background: bool = True, cache: dict | None = None) -> dict:
+          use_votes: bool = True, background: bool = True, cache: dict | None = None,
+          vote_kw: dict | None = None) -> dict:
     """Detector-alone numbers on whole grids (see the module's docstring). ``cache``: a
     dict that keeps the network's outputs per frame (another threshold or decode of the same
     model reuses them)."""
@@ -107,7 +108,8 @@ def score(infer, frames: list[SimFrame], size: int, cell_m: float, in_ch: int,
         if oracle != "none":
             out = apply_oracle(out, _truth(fr, size, cell_m, range_m), oracle)
         if use_votes and out.shape[0] > OUT_BODY:
-            b = decode_votes(out, threshold, cell_m, fr.hc, (size / 2.0, size / 2.0))
+            b = decode_votes(out, threshold, cell_m, fr.hc, (size / 2.0, size / 2.0),
+                             **(vote_kw or {}))
         else:
             b = decode(out, threshold)
         det = np.stack([b.col * cell_m - half, half - b.row * cell_m], 1)
