@@ -9,6 +9,16 @@ image's up direction (top-down) or from north (fisheye). ``--draw DIR`` writes a
 ``--labels DIR`` (YOLO ``cls cx cy w h`` files named like the images) scores top-down photos:
 a match is a centre within ``--match-m`` (1.0 m); recall and precision per image group
 (the name's prefix before ``_``) and for the group ranges of ``--report``.
+
+``--labels FILE.json`` with ``--config`` scores real fisheye frames against hand-made footprint
+labels (``rspu.fisheye-labels/1``, e.g. tests/data/msight-state-ellsworth-dev/nw.json): recall
+and precision within 1 m and 3 m on the road (through the config), per 15 m band from the
+pole, and in the image (centre within ``--match-px``, or inside the labelled footprint), which
+no calibration error can hide. ``--method learned`` (the default of a config saying so) runs
+the detector on the labelled frames; ``--method contour`` runs every input frame through the
+core in order and scores the tracks it reports on the labelled frames (pass the whole frame
+folder: the background needs the history); ``--tracks FILE`` scores an ``rspu replay`` of the
+same folder instead.
 """
 
 from __future__ import annotations
@@ -35,8 +45,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="smallest score reported (default: the model's own)")
     p.add_argument("--out", help="write the JSON lines here instead of stdout")
     p.add_argument("--draw", metavar="DIR", help="write annotated images (PNG) into DIR")
-    p.add_argument("--labels", metavar="DIR",
-                   help="top-down: YOLO label files <image stem>.txt: score the detections")
+    p.add_argument("--labels", metavar="DIR|FILE",
+                   help="top-down: a folder of YOLO label files <image stem>.txt; fisheye "
+                        "(--config): an rspu.fisheye-labels/1 JSON file: score the detections")
+    p.add_argument("--method", choices=("learned", "contour"),
+                   help="fisheye --labels: the detection path (default: the config's "
+                        "[detection] method); contour runs the whole sequence through the core")
+    p.add_argument("--tracks", metavar="FILE",
+                   help="fisheye --labels: score this rspu replay output of the same frames "
+                        "instead of running a detector")
+    p.add_argument("--match-px", type=float, default=10.0,
+                   help="fisheye --labels: the image match distance (px, default 10)")
+    p.add_argument("--uncertain", choices=("score", "ignore"), default="score",
+                   help="fisheye --labels: labels flagged uncertain are scored (default) or "
+                        "don't-care")
+    p.add_argument("--json", metavar="FILE", help="fisheye --labels: every number as JSON")
     p.add_argument("--match-m", type=float, default=1.0, help="--labels: match distance (m)")
     p.add_argument("--report", default="0-4,5-9",
                    help="--labels: group ranges to sum up (default 0-4,5-9)")
@@ -75,8 +98,15 @@ def main(args: argparse.Namespace) -> int:
     if args.top_down is not None and not (args.top_down > 0 and math.isfinite(args.top_down)):
         print("rspu detect: --top-down: metres per pixel must be > 0", file=sys.stderr)
         return 2
+    if args.labels and args.config and Path(args.labels).is_file():
+        return _score_fisheye(args, paths)
     if args.labels and args.top_down is None:
-        print("rspu detect: --labels scores top-down photos (needs --top-down)", file=sys.stderr)
+        print("rspu detect: --labels with --config is a label file (rspu.fisheye-labels/1 "
+              f"JSON); {args.labels} is not a file", file=sys.stderr)
+        return 2
+    if args.method or args.tracks or args.json:
+        print("rspu detect: --method, --tracks and --json go with fisheye --labels FILE",
+              file=sys.stderr)
         return 2
     cfg = None
     model = args.model
@@ -156,6 +186,69 @@ def main(args: argparse.Namespace) -> int:
     if args.labels:
         rep = sys.stdout if args.out else sys.stderr
         rep.write(score_table(counts, args.report, args.match_m) + "\n")
+    return 0
+
+
+def _score_fisheye(args: argparse.Namespace, paths: list[Path]) -> int:
+    """Score a detection path on real fisheye frames against hand-made footprint labels."""
+    from .. import config as config_mod
+    from ..eval.fisheye_labels import load_labels
+    from ..eval.fisheye_run import (draw_match, labelled_paths, score_learned, score_sequence,
+                                    score_tracks_file)
+    from ..eval.footprint_score import Criterion, FootprintScore, format_score
+    from ..eval.inputs import EvalError
+    from ..geometry.camera import FisheyeCamera
+    from ..io.images import write_text_atomic
+    from ..io.progress import Progress
+
+    cfg = config_mod.load(args.config, site=False)
+    try:
+        labels = load_labels(args.labels)
+        if labels.image_size != [cfg.camera.width, cfg.camera.height]:
+            raise EvalError(f"{args.labels}: labels of {labels.image_size[0]}x"
+                            f"{labels.image_size[1]} images, the camera of {args.config} is "
+                            f"{cfg.camera.width}x{cfg.camera.height}")
+        cam = FisheyeCamera.from_config(cfg.camera)
+        crit = [Criterion("1 m", "m", 1.0), Criterion("3 m", "m", 3.0),
+                Criterion(f"{args.match_px:g} px", "px", args.match_px),
+                Criterion("in footprint", "in", 0.0)]
+        score = FootprintScore(cam, crit, uncertain_dont_care=args.uncertain == "ignore")
+        images = labelled_paths(paths, labels, args.labels)
+        method = args.method or cfg.detection.method
+        what = f"tracks of {args.tracks}" if args.tracks else (
+            "learned detector, per frame" if method == "learned" else
+            f"{method} path: tracks after the whole sequence ({len(paths)} frames)")
+        draw = None
+        if args.draw:
+            def draw(p, img, fm, _dets):
+                cv2.imwrite(str(Path(args.draw) / f"{labels.camera}_{p.stem}.png"),
+                            draw_match(img, cam, fm, labels, title=labels.camera))
+        if args.tracks:
+            score_tracks_file(cam, args.tracks, paths, labels, score, draw)
+        elif method == "learned":
+            from ..detector.stage import LearnedDetector
+
+            dc = cfg.detection
+            det = LearnedDetector(cam, args.model or dc.model or None, dc.backend,
+                                  args.threshold or dc.score_threshold or None,
+                                  range_m=cfg.roi.max_range_m)
+            score_learned(cam, det, images, labels, score, draw)
+        else:
+            prog = Progress(len(paths), "sequence")
+            score_sequence(config_mod.with_overrides(cfg, {"detection": {"method": method}}),
+                           paths, labels, score, draw, progress=lambda: prog.update(1))
+            prog.close()
+    except EvalError as e:
+        print(f"rspu detect: {e}", file=sys.stderr)
+        return 2
+    res = score.result()
+    res.update({"labels": str(args.labels), "config": str(args.config), "method": what,
+                "uncertain": args.uncertain})
+    table = format_score(res, f"{labels.camera}: {what}; labels {args.labels}; "
+                              f"config {args.config}")
+    print(table)
+    if args.json:
+        write_text_atomic(args.json, json.dumps(res, indent=1) + "\n")
     return 0
 
 
