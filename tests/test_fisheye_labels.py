@@ -193,3 +193,30 @@ def test_detect_labels_naming_a_frame_not_given_exits_2(tmp_path):
     assert r.returncode == 2
     assert "frame.png" in r.stderr and "not among the input" in r.stderr
     assert "Traceback" not in r.stderr
+
+
+# ------------------------------------------------------------------------------ site background
+@pytest.mark.unit
+def test_site_background_is_the_empty_road_of_a_clip(tmp_path):
+    """A car driving through is gone from the median; one parked for most of the clip stays."""
+    from rspu.offline.site_background import sample_frames, site_background
+
+    road = np.full((48, 64, 3), 100, np.uint8)
+    vid = tmp_path / "clip"
+    vid.mkdir()
+    for k in range(9):
+        f = road.copy()
+        f[10:18, 4 + 6 * k:12 + 6 * k] = 250  # moving: 8 px wide, 6 px a frame
+        if k < 6:
+            f[30:40, 40:56] = 20  # parked for 6 of 9 frames
+        cv2.imwrite(str(vid / f"{k:03d}.png"), f)
+    assert len(sample_frames(vid, n=5)) == 5
+    bg = site_background(vid, n=9)
+    assert np.abs(bg[10:18].astype(int) - 100).max() <= 2
+    assert np.abs(bg[30:40, 40:56].astype(int) - 20).max() <= 2
+    w = cv2.VideoWriter(str(tmp_path / "c.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 10, (64, 48))
+    for p in sorted(vid.iterdir()):
+        w.write(cv2.imread(str(p)))
+    w.release()
+    bgv = site_background(tmp_path / "c.avi", n=9)
+    assert np.abs(bgv[10:18].astype(int) - 100).max() <= 12  # JPEG-coded frames
