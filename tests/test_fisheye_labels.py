@@ -17,7 +17,7 @@ import pytest
 
 from rspu import config
 from rspu.eval.fisheye_labels import load_labels
-from rspu.eval.footprint_score import (DEFAULT_CRITERIA, FootprintScore, FrameDets,
+from rspu.eval.footprint_score import (DEFAULT_CRITERIA, FootprintScore, FrameDets, combine,
                                        format_score)
 from rspu.eval.inputs import EvalError
 from rspu.geometry.camera import FisheyeCamera
@@ -131,6 +131,10 @@ def test_metric_on_hand_made_detections_gives_the_known_answer(tmp_path):
     # inside the footprint: 0.5 m across car 0's length, 2 m along car 1's 4.5 m; not 5 m off
     assert res["in footprint"]["all"]["found"] == 2
     assert "recall/precision" in format_score(sc.result())
+    both = combine([sc.result(), sc.result()])  # two cameras: counts add, rates stay
+    assert both["frames"] == 2 and both["criteria"]["3 m"]["all"]["labels"] == 12
+    assert both["criteria"]["3 m"]["all"]["recall"] == three["all"]["recall"]
+    assert both["criteria"]["3 m"]["bands"]["0-15"]["detections"] == 6
 
 
 # ------------------------------------------------------------------------------ end to end

@@ -242,3 +242,36 @@ def format_score(res: dict, title: str = "") -> str:
             f"{c} {f(v['recall']).strip()} ({v['found']}/{v['labels']})"
             for c, v in t3["class_recall"].items()))
     return "\n".join(lines)
+
+
+def combine(results: list[dict]) -> dict:
+    """Sum the counts of several :meth:`FootprintScore.result` dicts (e.g. one per camera) into
+    one result of the same shape: the overall table is counts added, not rates averaged."""
+    if not results:
+        raise ValueError("no results")
+    out = {"frames": sum(r["frames"] for r in results), "criteria": {}}
+    for name, first in results[0]["criteria"].items():
+        rs = [r["criteria"][name] for r in results if name in r["criteria"]]
+
+        def add(key):
+            cells = [r[key] if key in ("all", "within_60m") else None for r in rs]
+            return _sum_rp(cells)
+
+        bands = {b: _sum_rp([r["bands"][b] for r in rs]) for b in first["bands"]}
+        cls: dict = {}
+        for r in rs:
+            for c, v in r["class_recall"].items():
+                n, f = cls.get(c, (0, 0))
+                cls[c] = (n + v["labels"], f + v["found"])
+        out["criteria"][name] = {
+            "kind": first["kind"], "gate": first["gate"], "all": add("all"),
+            "within_60m": add("within_60m"), "bands": bands,
+            "class_recall": {c: {"labels": n, "found": f, "recall": _ratio(f, n)}
+                             for c, (n, f) in sorted(cls.items())},
+            "error_m_median": None}
+    return out
+
+
+def _sum_rp(cells: list[dict]) -> dict:
+    return _rp(sum(c["labels"] for c in cells), sum(c["found"] for c in cells),
+               sum(c["detections"] for c in cells), sum(c["true"] for c in cells))
