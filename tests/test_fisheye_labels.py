@@ -224,3 +224,51 @@ def test_site_background_is_the_empty_road_of_a_clip(tmp_path):
     w.release()
     bgv = site_background(tmp_path / "c.avi", n=9)
     assert np.abs(bgv[10:18].astype(int) - 100).max() <= 12  # JPEG-coded frames
+
+
+@pytest.mark.slow  # 40 frames through the core three times: ~25 s
+def test_contour_sequence_scores_like_a_replay_of_the_same_frames(tmp_path):
+    """``--method contour`` runs the frames through the core in order; scoring an ``rspu
+    replay`` of the same folder with ``--tracks`` gives the same numbers (one core, two doors).
+    A car drives across an empty road after 12 frames, labelled in the last frame."""
+    cam = _synthetic_site(tmp_path)
+    road = cv2.imread(str(tmp_path / "frame.png"))
+    road[:] = 95
+    cv2.circle(road, (320, 240), 236, (105, 105, 105), -1)
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    mask = np.zeros((480, 640), np.uint8)
+    n, last = 40, None
+    for k in range(n):
+        img = road.copy()
+        if k >= 12:
+            x = -12.0 + 0.5 * (k - 12)
+            mask[:] = 0
+            draw_box(mask, cam, box_corners(x, 4.0, 90, 4.5, 1.8, 1.5))
+            img[mask > 0] = (40, 60, 200)
+            last = x
+        cv2.imwrite(str(frames / f"{k:03d}.png"), img)
+    (tmp_path / "labels.json").write_text(json.dumps(_labelset(
+        [{"image": f"{n - 1:03d}.png", "vehicles": [_label(cam, "t/39/1", last, 4.0, 90)]}],
+        scored_disc=[320, 240, 236])))
+    cfg = tmp_path / "site.toml"
+    cfg.write_text(cfg.read_text().replace('method = "learned"', 'method = "contour"'))
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    r = subprocess.run([sys.executable, "-m", "rspu", "detect", str(frames), "--config", str(cfg),
+                        "--labels", str(tmp_path / "labels.json"), "--json", str(a)],
+                       capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    tr = tmp_path / "t.jsonl"
+    r = subprocess.run([sys.executable, "-m", "rspu", "replay", str(frames), "--config", str(cfg),
+                        "--out", str(tr), "--quiet"], capture_output=True, text=True,
+                       timeout=300, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    r = subprocess.run([sys.executable, "-m", "rspu", "detect", str(frames), "--config", str(cfg),
+                        "--labels", str(tmp_path / "labels.json"), "--tracks", str(tr),
+                        "--json", str(b)], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    ra, rb = json.loads(a.read_text()), json.loads(b.read_text())
+    assert ra["method"].startswith("contour") and rb["method"].startswith("tracks of")
+    assert ra["criteria"] == rb["criteria"]
+    assert ra["criteria"]["3 m"]["all"]["labels"] == 1
+    assert ra["criteria"]["3 m"]["all"]["found"] == 1  # the core's track is on the car
