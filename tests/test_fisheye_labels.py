@@ -184,6 +184,16 @@ def test_detect_scores_a_synthetic_fisheye_frame_end_to_end(tmp_path):
         assert c["true"] <= c["detections"]
     img = cv2.imread(str(draw / "t_frame.png"))
     assert img is not None and img.shape == (480, 640, 3)
+    # --sequence runs every input frame in order; the shipped model keeps no state, so the same
+    cv2.imwrite(str(frames / "before.png"), cv2.imread(str(frames / "frame.png")))
+    seq = tmp_path / "seq.json"
+    r = subprocess.run([sys.executable, "-m", "rspu", "detect", str(frames), "--config",
+                        str(tmp_path / "site.toml"), "--labels", str(tmp_path / "labels.json"),
+                        "--sequence", "--json", str(seq)],
+                       capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    rs = json.loads(seq.read_text())
+    assert "sequence (2 frames)" in rs["method"] and rs["criteria"] == res["criteria"]
 
 
 @pytest.mark.unit

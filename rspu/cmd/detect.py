@@ -51,6 +51,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", choices=("learned", "contour"),
                    help="fisheye --labels: the detection path (default: the config's "
                         "[detection] method); contour runs the whole sequence through the core")
+    p.add_argument("--sequence", action="store_true",
+                   help="fisheye --labels, learned: run the detector on every input frame in "
+                        "order (a model with a background estimate sees the history), score the "
+                        "labelled ones")
     p.add_argument("--tracks", metavar="FILE",
                    help="fisheye --labels: score this rspu replay output of the same frames "
                         "instead of running a detector")
@@ -104,8 +108,9 @@ def main(args: argparse.Namespace) -> int:
         print("rspu detect: --labels with --config is a label file (rspu.fisheye-labels/1 "
               f"JSON); {args.labels} is not a file", file=sys.stderr)
         return 2
-    if args.method or args.tracks or args.json:
-        print("rspu detect: --method, --tracks and --json go with fisheye --labels FILE",
+    if args.method or args.tracks or args.json or args.sequence:
+        print("rspu detect: --method, --sequence, --tracks and --json go with fisheye --labels "
+              "FILE",
               file=sys.stderr)
         return 2
     cfg = None
@@ -216,7 +221,8 @@ def _score_fisheye(args: argparse.Namespace, paths: list[Path]) -> int:
         images = labelled_paths(paths, labels, args.labels)
         method = args.method or cfg.detection.method
         what = f"tracks of {args.tracks}" if args.tracks else (
-            "learned detector, per frame" if method == "learned" else
+            (f"learned detector over the sequence ({len(paths)} frames)" if args.sequence
+             else "learned detector, per frame") if method == "learned" else
             f"{method} path: tracks after the whole sequence ({len(paths)} frames)")
         draw = None
         if args.draw:
@@ -232,7 +238,19 @@ def _score_fisheye(args: argparse.Namespace, paths: list[Path]) -> int:
             det = LearnedDetector(cam, args.model or dc.model or None, dc.backend,
                                   args.threshold or dc.score_threshold or None,
                                   range_m=cfg.roi.max_range_m)
-            score_learned(cam, det, images, labels, score, draw)
+            bg = getattr(args, "background", None)  # a model that reads the site's empty road
+            if bg and hasattr(det, "seed_background"):
+                bgi = _read(Path(bg))
+                if bgi is None:
+                    return 2
+                det.seed_background(bgi)
+            if args.sequence:
+                prog = Progress(len(paths), "sequence")
+                score_learned(cam, det, images, labels, score, draw, every=paths,
+                              progress=lambda: prog.update(1))
+                prog.close()
+            else:
+                score_learned(cam, det, images, labels, score, draw)
         else:
             prog = Progress(len(paths), "sequence")
             score_sequence(config_mod.with_overrides(cfg, {"detection": {"method": method}}),

@@ -52,14 +52,22 @@ def _dets_from_xy(cam: FisheyeCamera, xy: np.ndarray, cls: list[str]) -> FrameDe
 
 def score_learned(cam: FisheyeCamera, detector, images: list[tuple[Path, int]],
                   labels: LabelSet, score: FootprintScore,
-                  on_frame: Callable[[Path, np.ndarray, FrameMatch, list], None] | None = None
-                  ) -> None:
-    """The learned detector alone on each labelled frame (``detector.detect(img)``)."""
-    for p, k in images:
+                  on_frame: Callable[[Path, np.ndarray, FrameMatch, list], None] | None = None,
+                  every: list[Path] | None = None,
+                  progress: Callable[[], None] | None = None) -> None:
+    """The learned detector alone (``detector.detect(img)``) on each labelled frame, or with
+    ``every`` on every frame of the sequence in order (a detector that keeps a background
+    estimate then has the history), scoring the labelled ones."""
+    want = {p: k for p, k in images}
+    for p in (every if every is not None else [p for p, _ in images]):
         img = _read(p)
         dets = detector.detect(img)
+        if progress:
+            progress()
+        if p not in want:
+            continue
         fd = _dets_from_xy(cam, np.array([[d.x, d.y] for d in dets]), [d.cls for d in dets])
-        fm = score.add(labels.frames[k], fd, labels.dont_care_px(fd.uv))
+        fm = score.add(labels.frames[want[p]], fd, labels.dont_care_px(fd.uv))
         if on_frame:
             on_frame(p, img, fm, dets)
 
