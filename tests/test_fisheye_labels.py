@@ -282,3 +282,33 @@ def test_contour_sequence_scores_like_a_replay_of_the_same_frames(tmp_path):
     assert ra["criteria"] == rb["criteria"]
     assert ra["criteria"]["3 m"]["all"]["labels"] == 1
     assert ra["criteria"]["3 m"]["all"]["found"] == 1  # the core's track is on the car
+
+
+@pytest.mark.unit
+def test_near_edge_centre_undoes_a_far_side_drawn_too_deep():
+    """A label whose hidden far side carries the lean (1.5 m too deep): its corners' centre is
+    0.75 m off, the near-edge centre (visible edge + the class width) is on the footprint."""
+    from rspu.eval.footprint_score import label_arrays
+    from rspu.eval.fisheye_labels import LabelFrame, LabelVehicle
+
+    cam = _camera()
+    # a car at (0, 12) lying east-west: its south (near) side is seen, the north side hidden
+    near = [[-2.3, 11.075], [2.3, 11.075]]
+    far = [[2.3, 12.925 + 1.5], [-2.3, 12.925 + 1.5]]
+    ground = np.array(near + far)
+    uv = cam.world_to_pixel(np.c_[ground, np.zeros(4)])
+    v = LabelVehicle(id="t/0/1", cls="car", corners=uv.tolist(), hidden=[False, False, True, True])
+    fr = LabelFrame(image="a.png", vehicles=[v])
+    lab = label_arrays(fr, cam)
+    assert lab.xy[0] == pytest.approx([0.0, 12.75], abs=0.02)
+    lab = label_arrays(fr, cam, centre="near-edge")
+    assert lab.xy[0] == pytest.approx([0.0, 12.0], abs=0.02)
+    want = cam.world_to_pixel(np.array([[0.0, 12.0, 0.0]]))[0]
+    assert lab.uv[0] == pytest.approx(want, abs=0.01)
+    # seen end-on (the visible edge is the car's rear): the class length sets the depth
+    near = [[-0.925, 9.7], [0.925, 9.7]]
+    far = [[0.925, 14.3 + 2.0], [-0.925, 14.3 + 2.0]]
+    uv = cam.world_to_pixel(np.c_[np.array(near + far), np.zeros(4)])
+    v = LabelVehicle(id="t/0/2", cls="car", corners=uv.tolist(), hidden=[False, False, True, True])
+    lab = label_arrays(LabelFrame(image="a.png", vehicles=[v]), cam, centre="near-edge")
+    assert lab.xy[0] == pytest.approx([0.0, 12.0], abs=0.02)

@@ -63,6 +63,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--uncertain", choices=("score", "ignore"), default="score",
                    help="fisheye --labels: labels flagged uncertain are scored (default) or "
                         "don't-care")
+    p.add_argument("--label-centre", choices=("corners", "near-edge"), default="corners",
+                   help="fisheye --labels: a label's centre is its four corners' (default), or "
+                        "placed from its visible near edge and the class's width through the "
+                        "config (the hidden far side of a label tends to carry the body's lean)")
     p.add_argument("--json", metavar="FILE", help="fisheye --labels: every number as JSON")
     p.add_argument("--match-m", type=float, default=1.0, help="--labels: match distance (m)")
     p.add_argument("--report", default="0-4,5-9",
@@ -217,7 +221,8 @@ def _score_fisheye(args: argparse.Namespace, paths: list[Path]) -> int:
         crit = [Criterion("1 m", "m", 1.0), Criterion("3 m", "m", 3.0),
                 Criterion(f"{args.match_px:g} px", "px", args.match_px),
                 Criterion("in footprint", "in", 0.0)]
-        score = FootprintScore(cam, crit, uncertain_dont_care=args.uncertain == "ignore")
+        score = FootprintScore(cam, crit, uncertain_dont_care=args.uncertain == "ignore",
+                               centre=args.label_centre)
         images = labelled_paths(paths, labels, args.labels)
         method = args.method or cfg.detection.method
         what = f"tracks of {args.tracks}" if args.tracks else (
@@ -261,7 +266,7 @@ def _score_fisheye(args: argparse.Namespace, paths: list[Path]) -> int:
         return 2
     res = score.result()
     res.update({"labels": str(args.labels), "config": str(args.config), "method": what,
-                "uncertain": args.uncertain})
+                "uncertain": args.uncertain, "label_centre": args.label_centre})
     table = format_score(res, f"{labels.camera}: {what}; labels {args.labels}; "
                               f"config {args.config}")
     print(table)

@@ -44,16 +44,54 @@ class LabelArrays:
     care: np.ndarray  # (N,) bool: scored (not don't-care)
 
 
-def label_arrays(fr: LabelFrame, cam: FisheyeCamera, uncertain_dont_care: bool = False
-                 ) -> LabelArrays:
-    """The labels of a frame as arrays; the ground centre is the mean of the corners' ground
-    points (the rectangle's centre on the road, unlike the image centre under a fisheye)."""
+# typical footprint (length, width) per class, m: the far side of a label placed from its
+# visible near edge (``centre="near-edge"``); a truck's length varies too much to assume
+CLASS_DIMS_M = {"car": (4.6, 1.85), "van": (5.2, 2.0), "truck": (None, 2.5), "bus": (12.0, 2.55)}
+
+
+def near_edge_centre(g: np.ndarray, hidden: list[bool], cls: str) -> np.ndarray | None:
+    """The footprint centre on the road from a label's two visible corners (its near edge, the
+    contact line the camera sees) and the class's width (or length, when the visible edge is
+    the vehicle's end), away from the camera. None when the visible corners are not one edge
+    or the needed dimension is unknown."""
+    vis = [i for i in range(4) if not hidden[i]]
+    if len(vis) != 2 or (vis[1] - vis[0]) % 2 == 0 or not np.isfinite(g).all():
+        return None
+    i, j = vis
+    far = [k for k in range(4) if k not in vis]
+    a, b = g[i], g[j]
+    edge = float(np.linalg.norm(b - a))
+    k = (i - 1) % 4 if (i - 1) % 4 in far else (i + 1) % 4  # i's neighbour on the far side
+    depth_lab = float(np.linalg.norm(g[k] - a))
+    length, width = CLASS_DIMS_M[cls]
+    depth = width if edge >= depth_lab else length
+    if depth is None or edge < 1e-6:
+        return None
+    n = np.array([-(b - a)[1], (b - a)[0]]) / edge
+    if np.dot(g[far].mean(0) - (a + b) / 2, n) < 0:
+        n = -n
+    return (a + b) / 2 + n * depth / 2
+
+
+def label_arrays(fr: LabelFrame, cam: FisheyeCamera, uncertain_dont_care: bool = False,
+                 centre: str = "corners") -> LabelArrays:
+    """The labels of a frame as arrays. The ground centre is the mean of the corners' ground
+    points (the rectangle's centre on the road, unlike the image centre under a fisheye); with
+    ``centre="near-edge"`` it is placed from the visible near edge and the class's width
+    (:func:`near_edge_centre`, through ``cam``), and its image point is that centre projected:
+    a label's hidden far side is an estimate that tends to carry part of the body's lean."""
     vs = fr.vehicles
     cs = [np.asarray(v.corners, float) for v in vs]
     uv = np.array([centre_px(c) for c in cs]).reshape(-1, 2)
     if cs:
         g = cam.pixel_to_ground(np.concatenate(cs))[:, :2].reshape(len(cs), 4, 2)
         xy = g.mean(axis=1)
+        if centre == "near-edge":
+            for k, v in enumerate(vs):
+                c = near_edge_centre(g[k], v.hidden, v.cls)
+                if c is not None:
+                    xy[k] = c
+                    uv[k] = cam.world_to_pixel(np.array([[c[0], c[1], 0.0]]))[0]
     else:
         xy = np.zeros((0, 2))
     care = np.array([not (v.offroad or (uncertain_dont_care and v.uncertain)) for v in vs], bool)
@@ -191,8 +229,9 @@ class FootprintScore:
     """Accumulates frames; ``result()`` is every number as a dict, ``table()`` as text."""
 
     def __init__(self, cam: FisheyeCamera, criteria=DEFAULT_CRITERIA,
-                 uncertain_dont_care: bool = False) -> None:
+                 uncertain_dont_care: bool = False, centre: str = "corners") -> None:
         self.cam = cam
+        self.centre = centre
         self.pole = cam.pole_foot
         self.criteria = list(criteria)
         self.uncertain_dont_care = uncertain_dont_care
@@ -201,7 +240,7 @@ class FootprintScore:
 
     def add(self, fr: LabelFrame, det: FrameDets, det_dont_care: np.ndarray | None = None
             ) -> FrameMatch:
-        lab = label_arrays(fr, self.cam, self.uncertain_dont_care)
+        lab = label_arrays(fr, self.cam, self.uncertain_dont_care, self.centre)
         pairs = {}
         for c in self.criteria:
             p = match_frame(lab, det, c)
