@@ -145,7 +145,7 @@ def draw_match(img: np.ndarray, cam: FisheyeCamera, fm: FrameMatch, labels: Labe
         ring = _ring(cam, r)
         if len(ring) > 2:
             cv2.polylines(vis, [ring], False, GREY, 1, cv2.LINE_AA)
-            q = ring[int(np.argmin(ring[:, 1]))]
+            q = ring[int(np.argmin(ring[:, 0]))]  # the ring's leftmost point
             cv2.putText(vis, f"{r:g} m", (int(q[0]) + 3, int(q[1])), cv2.FONT_HERSHEY_SIMPLEX,
                         0.4, GREY, 1, cv2.LINE_AA)
     if len(labels.scored_disc) == 3:
@@ -185,6 +185,7 @@ def draw_match(img: np.ndarray, cam: FisheyeCamera, fm: FrameMatch, labels: Labe
     n_tp = len([1 for i, _ in pairs if lab.care[i]])
     txt = (f"{title} {fm.image}: {n_care} labels, {len(fm.dets.xy)} detections, "
            f"{n_tp} matched within {crit}").strip()
+    cv2.rectangle(vis, (0, 0), (min(vis.shape[1], 12 + 10 * len(txt)), 28), (0, 0, 0), -1)
     cv2.putText(vis, txt, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 3, cv2.LINE_AA)
     cv2.putText(vis, txt, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, WHITE, 1, cv2.LINE_AA)
     keys = ("labels: green, yellow uncertain, magenta missed", "detections: red x false, o found",
