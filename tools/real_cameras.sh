@@ -21,6 +21,6 @@ for m in $methods; do
       --method "$m" --draw "$out/draw-$m" --json "$out/$cam-$m.json" ${DETECT_FLAGS:-} \
       | tee "$out/$cam-$m.txt"
   done
-  python "$(dirname "$0")/fisheye_table.py" "$out"/nw-"$m".json "$out"/se-"$m".json \
-    "$out"/sw-"$m".json | tee "$out/overall-$m.txt"
+  python "$(dirname "$0")/fisheye_table.py" "$m=$out/nw-$m.json" "$out/se-$m.json" \
+    "$out/sw-$m.json" | tee "$out/overall-$m.txt"
 done
