@@ -49,16 +49,18 @@ class LabelArrays:
 CLASS_DIMS_M = {"car": (4.6, 1.85), "van": (5.2, 2.0), "truck": (None, 2.5), "bus": (12.0, 2.55)}
 
 
-def near_edge_centre(g: np.ndarray, hidden: list[bool], cls: str) -> np.ndarray | None:
-    """The footprint centre on the road from a label's two visible corners (its near edge, the
-    contact line the camera sees) and the class's width (or length, when the visible edge is
-    the vehicle's end), away from the camera. None when the visible corners are not one edge
-    or the needed dimension is unknown."""
-    vis = [i for i in range(4) if not hidden[i]]
-    if len(vis) != 2 or (vis[1] - vis[0]) % 2 == 0 or not np.isfinite(g).all():
+def near_edge_centre(g: np.ndarray, pole: np.ndarray, cls: str) -> np.ndarray | None:
+    """The footprint centre on the road from a label's near edge (its two corners nearest the
+    pole foot: the contact line the camera sees, the far two being behind the body) and the
+    class's width (or length, when the near edge is the vehicle's end), away from the camera.
+    None when the two nearest corners are not one edge or the needed dimension is unknown."""
+    if not np.isfinite(g).all():
         return None
-    i, j = vis
-    far = [k for k in range(4) if k not in vis]
+    near = sorted(int(k) for k in np.argsort(np.linalg.norm(g - pole, axis=1))[:2])
+    if (near[1] - near[0]) % 2 == 0:
+        return None
+    i, j = near
+    far = [k for k in range(4) if k not in near]
     a, b = g[i], g[j]
     edge = float(np.linalg.norm(b - a))
     k = (i - 1) % 4 if (i - 1) % 4 in far else (i + 1) % 4  # i's neighbour on the far side
@@ -77,9 +79,10 @@ def label_arrays(fr: LabelFrame, cam: FisheyeCamera, uncertain_dont_care: bool =
                  centre: str = "corners") -> LabelArrays:
     """The labels of a frame as arrays. The ground centre is the mean of the corners' ground
     points (the rectangle's centre on the road, unlike the image centre under a fisheye); with
-    ``centre="near-edge"`` it is placed from the visible near edge and the class's width
-    (:func:`near_edge_centre`, through ``cam``), and its image point is that centre projected:
-    a label's hidden far side is an estimate that tends to carry part of the body's lean."""
+    ``centre="near-edge"`` it is placed from the near edge (the two corners nearest the pole
+    foot through ``cam``) and the class's width (:func:`near_edge_centre`), and its image point
+    is that centre projected: a label's hidden far side is an estimate that tends to carry part
+    of the body's lean."""
     vs = fr.vehicles
     cs = [np.asarray(v.corners, float) for v in vs]
     uv = np.array([centre_px(c) for c in cs]).reshape(-1, 2)
@@ -88,7 +91,7 @@ def label_arrays(fr: LabelFrame, cam: FisheyeCamera, uncertain_dont_care: bool =
         xy = g.mean(axis=1)
         if centre == "near-edge":
             for k, v in enumerate(vs):
-                c = near_edge_centre(g[k], v.hidden, v.cls)
+                c = near_edge_centre(g[k], cam.pole_foot, v.cls)
                 if c is not None:
                     xy[k] = c
                     uv[k] = cam.world_to_pixel(np.array([[c[0], c[1], 0.0]]))[0]
