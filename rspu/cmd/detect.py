@@ -67,6 +67,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="fisheye --labels: a label's centre is its four corners' (default), or "
                         "placed from its visible near edge and the class's width through the "
                         "config (the hidden far side of a label tends to carry the body's lean)")
+    p.add_argument("--skip-first", type=int, default=0, metavar="N",
+                   help="fisheye --labels: leave out labelled frames among the first N input "
+                        "frames (a background model has no history there; the sequence still "
+                        "runs through them)")
     p.add_argument("--json", metavar="FILE", help="fisheye --labels: every number as JSON")
     p.add_argument("--match-m", type=float, default=1.0, help="--labels: match distance (m)")
     p.add_argument("--report", default="0-4,5-9",
@@ -217,6 +221,11 @@ def _score_fisheye(args: argparse.Namespace, paths: list[Path]) -> int:
             raise EvalError(f"{args.labels}: labels of {labels.image_size[0]}x"
                             f"{labels.image_size[1]} images, the camera of {args.config} is "
                             f"{cfg.camera.width}x{cfg.camera.height}")
+        if args.skip_first > 0:
+            early = {p.name for p in paths[:args.skip_first]}
+            labels.frames = [fr for fr in labels.frames if fr.image not in early]
+            if not labels.frames:
+                raise EvalError(f"--skip-first {args.skip_first}: no labelled frame is left")
         cam = FisheyeCamera.from_config(cfg.camera)
         crit = [Criterion("1 m", "m", 1.0), Criterion("3 m", "m", 3.0),
                 Criterion(f"{args.match_px:g} px", "px", args.match_px),
@@ -266,7 +275,8 @@ def _score_fisheye(args: argparse.Namespace, paths: list[Path]) -> int:
         return 2
     res = score.result()
     res.update({"labels": str(args.labels), "config": str(args.config), "method": what,
-                "uncertain": args.uncertain, "label_centre": args.label_centre})
+                "uncertain": args.uncertain, "label_centre": args.label_centre,
+                "skip_first": args.skip_first, "images": [fr.image for fr in labels.frames]})
     table = format_score(res, f"{labels.camera}: {what}; labels {args.labels}; "
                               f"config {args.config}")
     print(table)
