@@ -50,10 +50,10 @@ def main(argv: list[str]) -> int:
             ax.set_xticks([i + 0.4 - 0.4 / len(combined) for i in range(len(xs))],
                           [f"{b} m" for b in xs], fontsize=8)
             ax.set_title(f"recall, {crit}")
-            ax.set_ylim(0, 1)
+            ax.set_ylim(0, 1.1)
             n = [bands[b]["labels"] for b in xs]
             for i, nn in enumerate(n):
-                ax.text(i, 0.95, f"n={nn}", fontsize=7, ha="left")
+                ax.text(i, 1.03, f"n={nn}", fontsize=7, ha="left")
         axes[0].legend(fontsize=8)
         fig.tight_layout()
         fig.savefig(args.plot, dpi=110)
