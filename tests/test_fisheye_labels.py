@@ -312,3 +312,30 @@ def test_near_edge_centre_undoes_a_far_side_drawn_too_deep():
     v = LabelVehicle(id="t/0/2", cls="car", corners=uv.tolist(), hidden=[False, False, True, True])
     lab = label_arrays(LabelFrame(image="a.png", vehicles=[v]), cam, centre="near-edge")
     assert lab.xy[0] == pytest.approx([0.0, 12.0], abs=0.02)
+
+
+@pytest.mark.unit
+def test_detect_bad_label_inputs_exit_2_naming_the_problem(tmp_path):
+    """A damaged label file, labels of another image size, tracks of another clip: exit 2, the
+    file and the reason named, no traceback, nothing scored."""
+    _synthetic_site(tmp_path)
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    (tmp_path / "frame.png").rename(frames / "frame.png")
+    lab = json.loads((tmp_path / "labels.json").read_text())
+    bad_json = tmp_path / "bad.json"
+    bad_json.write_text('{"format": "rspu.fisheye-labels/1", "camera": ')
+    other_size = tmp_path / "size.json"
+    other_size.write_text(json.dumps({**lab, "image_size": [1280, 960]}))
+    tracks = tmp_path / "t.jsonl"
+    tracks.write_text("")
+    for extra, words in [(["--labels", str(bad_json)], ["bad.json", "not an rspu.fisheye-labels/1"]),
+                         (["--labels", str(other_size)], ["1280x960", "640x480"]),
+                         (["--labels", str(tmp_path / "labels.json"), "--tracks", str(tracks)],
+                          ["t.jsonl", "empty"])]:
+        r = subprocess.run([sys.executable, "-m", "rspu", "detect", str(frames), "--config",
+                            str(tmp_path / "site.toml"), *extra],
+                           capture_output=True, text=True, timeout=120, cwd=ROOT)
+        assert r.returncode == 2, (extra, r.stderr)
+        assert all(w in r.stderr for w in words), (words, r.stderr)
+        assert "Traceback" not in r.stderr
