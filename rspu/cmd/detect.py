@@ -238,11 +238,11 @@ def _score_fisheye(args: argparse.Namespace, paths: list[Path]) -> int:
             (f"learned detector over the sequence ({len(paths)} frames)" if args.sequence
              else "learned detector, per frame") if method == "learned" else
             f"{method} path: tracks after the whole sequence ({len(paths)} frames)")
-        draw = None
-        if args.draw:
-            def draw(p, img, fm, _dets):
-                cv2.imwrite(str(Path(args.draw) / f"{labels.camera}_{p.stem}.png"),
-                            draw_match(img, cam, fm, labels, title=labels.camera))
+        def write_png(p, img, fm, _dets) -> None:
+            cv2.imwrite(str(Path(args.draw) / f"{labels.camera}_{p.stem}.png"),
+                        draw_match(img, cam, fm, labels, title=labels.camera))
+
+        draw = write_png if args.draw else None
         if args.tracks:
             score_tracks_file(cam, args.tracks, paths, labels, score, draw)
         elif method == "learned":
