@@ -263,7 +263,7 @@ def test_intrinsics_recovered(tmp_path, capsys):
     assert abs(Ke[0, 2] - K[0, 2]) < 2 and abs(Ke[1, 2] - K[1, 2]) < 2
     est = FisheyeCamera(Ke, np.array(c.D), np.eye(3), np.zeros(3), 640, 480)
     th = np.radians(np.linspace(1, 55, 30))  # the angles the boards covered
-    assert np.max(np.abs(est._theta_d(th) * Ke[0, 0] - cam._theta_d(th) * K[0, 0])) < 1.0
+    assert np.max(np.abs(est.theta_d(th) * Ke[0, 0] - cam.theta_d(th) * K[0, 0])) < 1.0
 
 
 @pytest.mark.unit

@@ -86,7 +86,7 @@ def test_pixels_beyond_the_lens_fold_have_no_ray():
     # this distortion curve peaks near 70 deg: pixels beyond its radius are not real rays
     cam = make_camera(D=(-0.35, 0.05, 0.0, 0.0))
     assert cam.theta_max < math.radians(80)
-    edge_r = float(cam._theta_d(np.array([cam.theta_max]))[0]) * cam.K[0, 0]
+    edge_r = float(cam.theta_d(np.array([cam.theta_max]))[0]) * cam.K[0, 0]
     cx = cam.K[0, 2]
     inside = cam.pixel_to_ray(np.array([[cx + 0.9 * edge_r, cam.K[1, 2]]]))
     outside = cam.pixel_to_ray(np.array([[cx + 1.05 * edge_r, cam.K[1, 2]]]))

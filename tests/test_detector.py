@@ -195,9 +195,9 @@ def test_missing_damaged_and_unreadable_models_name_the_file(tmp_path):
     junk = _fake_model(tmp_path, b"\x08\x07junk" * 50)
     spec = model_mod.load_spec(junk)
     with pytest.raises(model_mod.ModelError, match="m.onnx: OpenCV cannot load"):
-        make_backend("opencv", spec.path, spec.size)
+        make_backend("opencv", spec.path)
     e = model_mod.ModelError("x")
-    assert e.path == "detection.model"  # a config error: every command exits 2 on it
+    assert e.path == "detection.learned.model"  # a config error: every command exits 2 on it
 
 
 @pytest.mark.unit
@@ -207,7 +207,7 @@ def test_replay_with_a_missing_model_exits_2_at_start_naming_it(tmp_path):
     raw = {"site": {"id": "t", "latitude": 52.0, "longitude": 13.0}, "camera": {"width": 64, "height": 64, "K": [[30, 0, 31.5], [0, 30, 31.5], [0, 0, 1]],
                       "D": [0, 0, 0, 0], "rvec": [3.14159, 0, 0], "tvec": [0, 0, 9]},
            "roi": {"max_range_m": 10.0},  # a camera that can be: its disc inside the picture
-           "detection": {"method": "learned", "model": str(tmp_path / "gone.onnx")}}
+           "detection": {"method": "learned", "learned": {"model": str(tmp_path / "gone.onnx")}}}
     cfgf = tmp_path / "site.toml"
     cfgf.write_text(config.dumps_toml(raw))
     vid = tmp_path / "v.avi"
@@ -219,7 +219,7 @@ def test_replay_with_a_missing_model_exits_2_at_start_naming_it(tmp_path):
                         "--out", str(tmp_path / "t.jsonl")], capture_output=True, text=True,
                        timeout=120, cwd=ROOT)
     assert r.returncode == 2, r.stderr
-    assert "detection.model" in r.stderr and "gone.onnx" in r.stderr
+    assert "detection.learned.model" in r.stderr and "gone.onnx" in r.stderr
     assert "Traceback" not in r.stderr
     assert not (tmp_path / "t.jsonl").exists() or (tmp_path / "t.jsonl").stat().st_size == 0
 
@@ -250,7 +250,7 @@ def test_onnx_in_opencv_equals_pytorch(tmp_path):
     from rspu.detector.backend import make_backend
 
     spec = model_mod.load_spec(path)
-    got = make_backend("opencv", spec.path, spec.size).infer(x)
+    got = make_backend("opencv", spec.path).infer(x)
     assert got.shape == ref.shape == (N_OUT, 24, 24)
     assert np.max(np.abs(got - ref)) < 1e-4
 
@@ -298,10 +298,13 @@ def _queue_scene():
                    "0 of the 8 within 0.5 m (nearest 1.6-4.2 m, the leaning bodies' ends); "
                    "strict, so the model that reaches it turns this red until the mark goes")
 def test_standing_queue_of_eight_cars_in_two_lanes_is_found():
+    from rspu.config import LearnedDetectionConfig
+    from rspu.detector.load import load_model
     from rspu.detector.stage import LearnedDetector
 
     sim, frame, world = _queue_scene()
-    det = LearnedDetector(sim.cam)
+    model = load_model(LearnedDetectionConfig())
+    det = LearnedDetector(sim.cam, model, model.spec.threshold)
     dets = det.detect(frame)
     xy = np.array([[d.x, d.y] for d in dets]).reshape(-1, 2)
     d = np.hypot(world[:, None, 0] - xy[None, :, 0], world[:, None, 1] - xy[None, :, 1])

@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
-from rspu.config import DetectionConfig as DetCfg
+from rspu.config import ContourDetectionConfig as DetCfg
 from rspu.config import LocalisationConfig as Localisation
 from rspu.vision.detect import BlobDetector, _blob
 from rspu.vision.localise import Localiser

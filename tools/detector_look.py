@@ -6,7 +6,8 @@
 Per chosen frame two PNGs: the fisheye frame and the network's road-plane grid, each with the
 ground-truth footprints (green), the detections (red) and the confirmed tracks with ids
 (blue); a third with the centre heatmap. The pipeline runs from frame 0 so the tracks are
-what the tracker holds at that frame.
+what the tracker holds at that frame; what each stage produced comes with the frame's result
+(``FrameResult.raw_detections``, ``.view("grid")``, ``.view("heatmap")``).
 """
 
 from __future__ import annotations
@@ -19,7 +20,6 @@ import cv2
 import numpy as np
 
 from rspu import config as config_mod
-from rspu.detector.decode import sigmoid
 from rspu.detector.draw import draw_fisheye, draw_grid
 from rspu.io.frames import decode_all
 from rspu.pipeline import Pipeline
@@ -40,36 +40,26 @@ def main() -> int:
     scene = Path(a.scene) if a.scene else cache.scene(a.preset, a.seconds, a.seed)
     want = sorted(int(v) for v in a.frames.split(","))
     cfg = config_mod.with_overrides(config_mod.load(scene / "site.toml", site=False),
-                                    {"detection": {"method": "learned", "model": a.model}})
+                                    {"detection": {"method": "learned",
+                                                   "learned": {"model": a.model}}})
     pipe = Pipeline(cfg)
-    det = pipe.learned
+    grid = pipe.detector.grid
     gt = [json.loads(line)["objects"] for line in open(scene / "gt.jsonl")]
     frames, _ = decode_all(scene / "video.mp4", want[-1] + 1)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     for seq, img in enumerate(frames):
-        captured = {}
-        orig = det.to_detections
-
-        def spy(b, _orig=orig):
-            d = _orig(b)
-            captured["dets"] = d
-            return d
-
-        det.to_detections = spy
         res = pipe.process(img, seq, 0)
-        det.to_detections = orig
         if seq not in want:
             continue
         g_obj = [o for o in gt[seq] if o.get("visible_px", 99) >= 30]
         tracks = [t for t in res.tracks if t.state == "confirmed"]
-        dets = captured.get("dets", [])
+        dets = res.raw_detections
         cv2.imwrite(str(out / f"{scene.name}-{seq:05d}-fisheye.png"),
                     draw_fisheye(img, pipe.cam, dets, g_obj, tracks))
         cv2.imwrite(str(out / f"{scene.name}-{seq:05d}-grid.png"),
-                    draw_grid(det.last_grid, det.grid, dets, g_obj, tracks, scale=3))
-        o = det.backend.infer(det._blob)
-        hm = cv2.applyColorMap((sigmoid(o[0]) * 255).astype(np.uint8), cv2.COLORMAP_JET)
+                    draw_grid(res.view("grid"), grid, dets, g_obj, tracks, scale=3))
+        hm = cv2.applyColorMap((res.view("heatmap") * 255).astype(np.uint8), cv2.COLORMAP_JET)
         cv2.imwrite(str(out / f"{scene.name}-{seq:05d}-heat.png"),
                     cv2.resize(hm, None, fx=8, fy=8, interpolation=cv2.INTER_NEAREST))
         print(f"frame {seq}: {len(g_obj)} vehicles, {len(dets)} detections, "

@@ -27,7 +27,7 @@ from rspu import config as config_mod
 from rspu.eval.measure import score_run
 from rspu.interpret.raster import rect_corners
 from rspu.messages import to_json
-from rspu.pipeline import Pipeline
+from rspu.pipeline import Pipeline, build_detector, site_geometry
 from rspu.sim.cache import scene as scene_dir
 
 
@@ -61,6 +61,14 @@ def _cfg(scene: Path, interpret: bool) -> config_mod.Config:
     return config_mod.from_dict(raw)
 
 
+def _pipeline(cfg: config_mod.Config, scene: Path, truth: bool) -> Pipeline:
+    """The configured pipeline; ``truth``: the ground-truth masks in place of the background
+    model (passed to the detector, not patched in)."""
+    cam, roi = site_geometry(cfg)
+    det = build_detector(cfg, cam, roi, background=TruthBackground(scene) if truth else None)
+    return Pipeline(cfg, detector=det, cam=cam)
+
+
 def _frames(scene: Path):
     cap = cv2.VideoCapture(str(scene / "video.mp4"))
     while True:
@@ -73,9 +81,7 @@ def _frames(scene: Path):
 
 def ceiling(scene: Path, interpret: bool, out: Path, max_frames: int = 0, truth: bool = True
             ) -> dict:
-    pipe = Pipeline(_cfg(scene, interpret))
-    if truth:
-        pipe.bg = TruthBackground(scene)
+    pipe = _pipeline(_cfg(scene, interpret), scene, truth)
     (out / "masks").mkdir(parents=True, exist_ok=True)
     ti: list[float] = []
     with open(out / "tracks.jsonl", "wb") as f:
@@ -112,9 +118,7 @@ def _poly(img, cam, poly_xy, color, th=1):
 
 def draw(scene: Path, frames: list[int], out: Path, truth_masks: bool = False) -> list[Path]:
     cfg = _cfg(scene, True)
-    pipe = Pipeline(cfg)
-    if truth_masks:
-        pipe.bg = TruthBackground(scene)
+    pipe = _pipeline(cfg, scene, truth_masks)
     cam = pipe.cam
     gt = [json.loads(ln) for ln in open(scene / "gt.jsonl")]
     out.mkdir(parents=True, exist_ok=True)
@@ -123,25 +127,13 @@ def draw(scene: Path, frames: list[int], out: Path, truth_masks: bool = False) -
     for seq, img in enumerate(_frames(scene)):
         if seq > last:
             break
-        captured = {}
-        it = pipe.interp
-        orig = it.interpret
-
-        def spy(*a, **kw):
-            r = orig(*a, **kw)
-            captured["r"] = r
-            captured["dets_in"] = a[2]
-            return r
-
-        it.interpret = spy
         res = pipe.process(img, seq, 0)
-        it.interpret = orig
         if seq not in frames:
             continue
         vis = img.copy()
         m = res.mask > 0
         vis[m] = (0.5 * vis[m] + 0.5 * np.array([0, 0, 255])).astype(np.uint8)
-        sm = pipe.bg.shadow_mask
+        sm = res.shadow
         if sm is not None:
             s = cv2.resize(sm, (img.shape[1], img.shape[0]), interpolation=cv2.INTER_NEAREST) > 0
             vis[s & ~m] = (0.5 * vis[s & ~m] + 0.5 * np.array([255, 0, 0])).astype(np.uint8)
@@ -150,7 +142,7 @@ def draw(scene: Path, frames: list[int], out: Path, truth_masks: bool = False) -
                 continue
             F = rect_corners(o["x_m"], o["y_m"], o["heading_deg"], o["length_m"], o["width_m"])
             _poly(vis, cam, F, (0, 255, 0), 1)
-        r = captured.get("r")
+        r = res.interpretation
         if r is not None:
             searched = {id(h) for h in r.hyps}
             for d in r.detections:

@@ -20,6 +20,7 @@ import tempfile
 import tomllib
 from pathlib import Path
 
+import msgspec
 import numpy as np
 
 from .. import config
@@ -109,8 +110,9 @@ def update_camera_keys(src: str | Path, values: dict, out: str | Path | None = N
         cfg = config.from_dict(tomllib.loads(new), str(out or src))
     except tomllib.TOMLDecodeError as e:  # should not happen; do not write a broken file
         raise ValueError(f"internal error: edited TOML does not parse ({e}); nothing written") from None
+    cam = msgspec.structs.asdict(cfg.camera)
     for k, v in values.items():
-        got = np.asarray(getattr(cfg.camera, k), float)
+        got = np.asarray(cam[k], float)
         if not np.allclose(got, np.asarray(v, float), rtol=0, atol=1e-12):
             raise ValueError(f"internal error: camera.{k} did not round-trip; nothing written")
     _write_text(Path(out) if out else src, new)

@@ -1,5 +1,6 @@
-"""``rspu check-config``: validate a site config (exit 0 if good, 2 if not); ``--explain`` prints
-every key with its value and a one-line description."""
+"""``rspu check-config``: validate a site config (exit 0 if good, 2 if not), including what the
+configured detector needs to run (the learned detector's model loaded and run once);
+``--explain`` prints every key with its value and a one-line description."""
 
 from __future__ import annotations
 
@@ -28,6 +29,9 @@ def main(args: argparse.Namespace) -> int:
 
         print(redact_text(config.explain(cfg)), end="")  # source.url without its password
         return 0
+    from ..pipeline import check_detector
+
+    check_detector(cfg)  # the model loads, is what its description says, and runs
     how = ("detection learned" if cfg.detection.method == "learned"
            else f"detection contour on background {cfg.background.method}")
     print(f"{args.file}: OK (site {cfg.site.id}, {how})")

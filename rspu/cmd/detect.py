@@ -29,10 +29,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--top-down", type=float, metavar="M_PER_PX",
                    help="the images look straight down at this many metres per pixel")
     g.add_argument("--config", help="the site config of the fisheye camera the frames come from")
-    p.add_argument("--model", default="", help="ONNX model (default: [detection] model, or the "
-                                               "shipped one)")
+    p.add_argument("--model", default="", help="ONNX model (default: [detection.learned] model "
+                                               "of --config, or the shipped one)")
     p.add_argument("--threshold", type=float, default=0.0,
-                   help="smallest score reported (default: the model's own)")
+                   help="smallest score reported, 0-1 (default: [detection.learned] "
+                        "score_threshold of --config, else the model's own; a single image has "
+                        "no tracks, so the keep threshold does not apply)")
     p.add_argument("--out", help="write the JSON lines here instead of stdout")
     p.add_argument("--draw", metavar="DIR", help="write annotated images (PNG) into DIR")
     p.add_argument("--labels", metavar="DIR",
@@ -57,8 +59,9 @@ def _images(items: list[str]) -> list[Path]:
 
 
 def main(args: argparse.Namespace) -> int:
-    from ..detector.backend import make_backend
-    from ..detector.model import load_spec
+    from .. import config as config_mod
+    from ..detector.load import load_model
+    from ..detector.thresholds import thresholds
 
     paths = _images(args.images)
     missing = [p for p in paths if not p.is_file()]
@@ -78,27 +81,25 @@ def main(args: argparse.Namespace) -> int:
     if args.labels and args.top_down is None:
         print("rspu detect: --labels scores top-down photos (needs --top-down)", file=sys.stderr)
         return 2
-    cfg = None
-    model = args.model
-    if args.config:
-        from .. import config as config_mod
-
-        cfg = config_mod.load(args.config, site=False)
-        model = model or cfg.detection.model
-        backend = cfg.detection.backend
-    else:
-        backend = "opencv"
-    spec = load_spec(model or None)
-    thr = args.threshold or spec.threshold
+    if not (0.0 <= args.threshold <= 1.0):
+        print("rspu detect: --threshold: a score between 0 and 1", file=sys.stderr)
+        return 2
+    cfg = config_mod.load(args.config, site=False) if args.config else config_mod.Config()
+    patch = {k: v for k, v in (("model", args.model), ("score_threshold", args.threshold)) if v}
+    if patch:  # the options stand for these keys (checked the same way)
+        cfg = config_mod.with_overrides(cfg, {"detection": {"learned": patch}})
+    lc = cfg.detection.learned
+    model = load_model(lc)
+    spec = model.spec
+    thr = thresholds(spec.threshold, lc.score_threshold, tracking=False).report
     out = open(args.out, "w") if args.out else sys.stdout
     counts: dict[str, list[int]] = {}
     try:
-        if cfg is not None:
+        if args.config:
             from ..geometry.camera import FisheyeCamera
-            from ..detector.stage import LearnedDetector
+            from ..pipeline.registry import learned_net
 
-            det = LearnedDetector(FisheyeCamera.from_config(cfg.camera), model or None, backend,
-                                  thr, range_m=cfg.roi.max_range_m)
+            det = learned_net(cfg, FisheyeCamera.from_config(cfg.camera), tracking=False)
             for p in paths:
                 img = _read(p)
                 if img is None:
@@ -125,12 +126,11 @@ def main(args: argparse.Namespace) -> int:
         else:
             from ..detector.topdown import detect_photo, match_photo, read_yolo
 
-            be = make_backend(backend, spec.path, spec.size)
             for p in paths:
                 img = _read(p)
                 if img is None:
                     return 2
-                vs = detect_photo(be.infer, img, args.top_down, spec.cell_m, spec.size, thr)
+                vs = detect_photo(model.backend.infer, img, args.top_down, spec.cell_m, spec.size, thr)
                 veh = [{"u": round(v.u, 1), "v": round(v.v, 1), "length_m": round(v.length_m, 2),
                         "width_m": round(v.width_m, 2), "yaw_deg": round(v.yaw_deg, 1),
                         "class": v.cls, "score": round(v.score, 3)} for v in vs]

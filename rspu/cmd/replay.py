@@ -81,10 +81,11 @@ def main(args: argparse.Namespace) -> int:
     if args.background and (bg is None or not Path(args.background).is_file()):
         print(f"rspu replay: cannot read background image {args.background}", file=sys.stderr)
         return 2
-    try:  # a config check-config accepts must run: anything still failing here is one line
-        from ..pipeline import Pipeline
+    from ..pipeline import build_pipeline, check_detector
 
-        pipe = Pipeline(cfg, background=bg)
+    check_detector(cfg)  # a model that does not load or run: a config error naming the key
+    try:  # a config check-config accepts must run: anything still failing here is one line
+        pipe = build_pipeline(cfg, bg)
     except Exception as e:  # noqa: BLE001
         print(f"rspu replay: cannot start with {args.config}: {type(e).__name__}: {e}",
               file=sys.stderr)
@@ -104,8 +105,10 @@ def main(args: argparse.Namespace) -> int:
         print(f"rspu replay: {summary['rejected']} frame(s) rejected: {summary['rejected_why']}",
               file=sys.stderr)
     if args.save_background:
-        pipe.save_background(args.save_background)
-        if unit_state is not None and args.save_background == unit_state.background_path:
+        if not pipe.save_background(args.save_background):
+            print(f"rspu replay: no background saved to {args.save_background}: the "
+                  f"{cfg.detection.method} detector learns none", file=sys.stderr)
+        elif unit_state is not None and args.save_background == unit_state.background_path:
             unit_state.saved()
     st = "  ".join(f"{k} {v} ms" for k, v in summary["stage_ms_median"].items())
     print(f"replay: {summary['frames']} frames in {summary['seconds']} s = {summary['fps']} FPS "

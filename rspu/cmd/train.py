@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from dataclasses import fields
+from dataclasses import asdict, fields
 from pathlib import Path
 
 
@@ -20,11 +20,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from ..train.config import EMPTY, HELP, TrainConfig
 
     d = TrainConfig()
+    defaults = asdict(d)
     p.add_argument("--out", default=d.out, help=HELP["out"])
     p.add_argument("--install", action="store_true",
                    help="copy the exported model into the package's rspu/models/ when done")
     for name in _FLAGS:
-        v = getattr(d, name)
+        v = defaults[name]
         shown = (",".join(str(x) for x in v) if isinstance(v, list)
                  else (v if v != "" else EMPTY[name]))
         p.add_argument(f"--{name.replace('_', '-')}", dest=name, default=MISSING,

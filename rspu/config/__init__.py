@@ -29,7 +29,7 @@ from .source import SourceConfig
 from .zenoh import ZenohConfig
 from .metrics import MetricsConfig
 from .background import CascadeConfig, StockConfig, ShadowConfig, HoldConfig, BackgroundConfig
-from .detection import DetectionConfig
+from .detection import ContourDetectionConfig, DetectionConfig, LearnedDetectionConfig
 from .localisation import LocalisationConfig
 from .tracking import (
     MotionConfig,
@@ -50,7 +50,7 @@ from .interpret import InterpretConfig
 from .ros2 import Ros2Config
 from .view import VIEW_LAYERS, ViewConfig, is_loopback_listen
 from .schema import Config
-from .migrate import MOVED, get_dotted, check_moved, migrate, deep_copy
+from .migrate import MOVED, RENAMED, get_dotted, check_moved, migrate, migrate_renamed, deep_copy
 from .load import from_dict, read_toml, SITE_SECTIONS, load, with_overrides
 from .explain import explain, undocumented
 from .write import to_toml, toml_value, dumps_toml
@@ -83,6 +83,8 @@ __all__ = [
     "HoldConfig",
     "BackgroundConfig",
     "DetectionConfig",
+    "ContourDetectionConfig",
+    "LearnedDetectionConfig",
     "LocalisationConfig",
     "MotionConfig",
     "MeasurementConfig",
@@ -104,6 +106,8 @@ __all__ = [
     "is_loopback_listen",
     "Config",
     "MOVED",
+    "RENAMED",
+    "migrate_renamed",
     "get_dotted",
     "check_moved",
     "migrate",

@@ -44,10 +44,12 @@ def _problems(cfg: Config):
 
 def _pairs(cfg: Config):
     """(key path of the larger one, its value, smaller path, its value, strict)."""
-    d, loc, sh = cfg.detection, cfg.localisation, cfg.background.shadow
+    d, dc = cfg.detection, cfg.detection.contour
+    loc, sh = cfg.localisation, cfg.background.shadow
     t, hold, w = cfg.tracking, cfg.background.hold, cfg.worker
     pairs = [
-        ("detection.max_area_m2", d.max_area_m2, "detection.min_area_m2", d.min_area_m2, True),
+        ("detection.contour.max_area_m2", dc.max_area_m2, "detection.contour.min_area_m2",
+         dc.min_area_m2, True),
         ("detection.max_length_m", d.max_length_m, "detection.max_width_m", d.max_width_m, False),
         ("localisation.h_max_m", loc.h_max_m, "localisation.h_min_m", loc.h_min_m, False),
         ("background.shadow.ratio_max", sh.ratio_max, "background.shadow.ratio_min", sh.ratio_min,
@@ -74,9 +76,9 @@ def _pairs(cfg: Config):
 def _kernels(cfg: Config):
     w, h = cfg.camera.width, cfg.camera.height
     lim = kernel_limit_px(w, h)
-    bg, det = cfg.background, cfg.detection
-    for path, v in (("detection.morph_open_px", det.morph_open_px),
-                    ("detection.morph_close_px", det.morph_close_px),
+    bg, det = cfg.background, cfg.detection.contour
+    for path, v in (("detection.contour.morph_open_px", det.morph_open_px),
+                    ("detection.contour.morph_close_px", det.morph_close_px),
                     ("background.open_px", bg.open_px),
                     ("background.cascade.morph_px", bg.cascade.morph_px),
                     ("background.shadow.texture_win", bg.shadow.texture_win),

@@ -20,19 +20,20 @@ def explain(cfg: Config | None = None) -> str:
     def walk(obj: Struct, name: str) -> None:
         hints = typing.get_type_hints(type(obj), include_extras=True)
         fields = msgspec.structs.fields(obj)
-        scalars = [f for f in fields if not isinstance(getattr(obj, f.name), Struct)]
+        values = msgspec.structs.asdict(obj)
+        scalars = [f for f in fields if not isinstance(values[f.name], Struct)]
         if name:
             lines.append("")
             head = (type(obj).__doc__ or "").strip().splitlines()
             lines.append(f"[{name}]" + (f"  # {head[0]}" if head else ""))
         for f in scalars:
             text = _description(hints[f.name])
-            raw = getattr(obj, f.name)
+            raw = values[f.name]
             value = toml_value("***" if raw and is_secret(hints[f.name]) else
                                msgspec.to_builtins(raw))
             lines.append(f"{f.name} = {value}" + (f"  # {text}" if text else ""))
         for f in fields:
-            sub = getattr(obj, f.name)
+            sub = values[f.name]
             if isinstance(sub, Struct):
                 walk(sub, f"{name}.{f.name}" if name else f.name)
 

@@ -5,7 +5,8 @@ The TOML file is decoded straight into the frozen section Structs, so unknown ke
 out-of-range values fail here with the key path (``camera.K``, ``background.cascade.lr``).
 ``[site]``, ``[camera]``, ``[roi]``, ``[source]``, ``[zenoh]`` and ``[metrics]`` are a contract
 other tools write: their names and meaning must not change. A key that moved to another place is
-an error that names its new place (``migrate.MOVED``).
+an error that names its new place (``migrate.MOVED``), or, for the last move
+(``migrate.RENAMED``), read from the old place with a warning.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import msgspec.inspect
 
 from . import checks
 from .base import ConfigError
-from .migrate import check_moved, get_dotted
+from .migrate import check_moved, get_dotted, migrate_renamed
 from .schema import Config
 
 _PATH_RE = re.compile(r"^(?P<msg>.*?)(?: - at `\$(?P<path>[^`]*)`)?$", re.S)
@@ -83,7 +84,8 @@ def from_dict(raw: dict, file: str | None = None) -> Config:
 
 
 def _convert(raw: dict, file: str | None = None) -> Config:
-    """Types and per-field bounds only."""
+    """Types and per-field bounds only (a renamed key read from its old place, with a warning)."""
+    raw = migrate_renamed(raw, file)
     check_moved(raw, file)
     bad = _non_finite(raw, "")
     if bad:
@@ -169,5 +171,5 @@ def with_overrides(cfg: Config, patch: dict) -> Config:
             else:
                 d[k] = v
 
-    merge(raw, patch)
+    merge(raw, migrate_renamed(patch))
     return from_dict(raw)

@@ -1,13 +1,20 @@
-"""Keys that moved: an old key is an error naming its new place; ``migrate`` rewrites a file this
-code wrote before a key moved."""
+"""Keys that moved: an old key is an error naming its new place (``MOVED``), or, for the keys of
+the last move (``RENAMED``: the flat ``[detection]`` keys that went into ``[detection.contour]``
+and ``[detection.learned]``), read from the old place with a warning that names the new one;
+``migrate`` rewrites a file this code wrote before a key moved."""
 
 from __future__ import annotations
+
+import logging
 
 import msgspec
 
 from .background import ShadowConfig
 from .base import ConfigError
+from .detection import ContourDetectionConfig, LearnedDetectionConfig
 from .tracking import TrackingConfig
+
+log = logging.getLogger("rspu.config")
 
 
 def _moved() -> dict[str, str]:
@@ -27,6 +34,35 @@ def _moved() -> dict[str, str]:
 
 
 MOVED: dict[str, str] = _moved()
+
+
+def _renamed() -> dict[str, str]:
+    """Old dotted key -> its new place, still read from the old place (with a warning)."""
+    m = {}
+    for sub, cls in (("contour", ContourDetectionConfig), ("learned", LearnedDetectionConfig)):
+        for k in msgspec.structs.fields(cls):
+            m[f"detection.{k.name}"] = f"detection.{sub}.{k.name}"
+    return m
+
+
+RENAMED: dict[str, str] = _renamed()
+
+
+def migrate_renamed(raw: dict, file: str | None = None) -> dict:
+    """``raw`` with every ``RENAMED`` key moved to its new place, one warning per file naming
+    them all (``raw`` itself is not changed). A key given at both places is a ConfigError (which
+    one is meant cannot be known)."""
+    found = [(old, new) for old, new in RENAMED.items() if get_dotted(raw, old)[0]]
+    if not found:
+        return raw
+    for old, new in found:
+        if get_dotted(raw, new)[0]:
+            raise ConfigError(old, f"moved to {new}, and {new} is set too: remove {old}", file)
+    out = _move(raw, found)
+    where = f"{file}: " if file else ""
+    log.warning("%sconfig keys moved (read from the old place; update the file): %s", where,
+                ", ".join(f"{o} -> {n}" for o, n in found))
+    return out
 
 
 def get_dotted(raw: dict, dotted: str) -> tuple[bool, object]:
@@ -52,8 +88,12 @@ def check_moved(raw: dict, file: str | None) -> None:
 def migrate(raw: dict) -> dict:
     """A copy of ``raw`` with every moved key put in its new place (a value already at the new
     place wins). For files this code wrote before a key moved (cached simulator scenes)."""
+    return _move(raw, list(MOVED.items()) + list(RENAMED.items()))
+
+
+def _move(raw: dict, pairs: list[tuple[str, str]]) -> dict:
     out = deep_copy(raw)
-    for old, new in MOVED.items():
+    for old, new in pairs:
         found, v = get_dotted(out, old)
         if not found:
             continue

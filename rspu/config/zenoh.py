@@ -22,8 +22,8 @@ class ZenohConfig(Section):
     multicast_scouting: Annotated[bool, doc("find peers by multicast")] = False
 
     def __post_init__(self) -> None:
-        for key in ("listen", "connect"):
-            for i, ep in enumerate(getattr(self, key)):
+        for key, eps in (("listen", self.listen), ("connect", self.connect)):
+            for i, ep in enumerate(eps):
                 why = endpoint_problem(ep)
                 if why:
                     raise ValueError(f"{key}: [{i}] {ep!r}: {why}")

@@ -27,16 +27,12 @@ class Backend(Protocol):
 class OpenCvBackend:
     name = "opencv"
 
-    def __init__(self, path: Path, size: int) -> None:
+    def __init__(self, path: Path) -> None:
         try:
             self.net = cv2.dnn.readNetFromONNX(str(path))
         except cv2.error as e:
             msg = str(e).strip().splitlines()[-1] if str(e).strip() else "unreadable"
             raise ModelError(f"{path}: OpenCV cannot load the model ({msg})") from None
-        try:  # one forward at start: a model that loads but cannot run fails here, not later
-            self.infer(np.zeros((1, 6, size, size), np.float32))
-        except cv2.error as e:
-            raise ModelError(f"{path}: the model does not run ({str(e).strip()[-200:]})") from None
 
     def infer(self, blob: np.ndarray) -> np.ndarray:
         self.net.setInput(blob)
@@ -46,12 +42,11 @@ class OpenCvBackend:
 class OnnxRuntimeBackend:
     name = "onnxruntime"
 
-    def __init__(self, path: Path, size: int, threads: int = 2) -> None:
+    def __init__(self, path: Path, threads: int = 2) -> None:
         try:
             import onnxruntime as ort
         except ImportError:
-            raise ModelError("[detection] backend = \"onnxruntime\": onnxruntime is not "
-                             "installed") from None
+            raise ModelError("onnxruntime is not installed", "detection.learned.backend") from None
         so = ort.SessionOptions()
         so.intra_op_num_threads = threads
         try:
@@ -64,9 +59,11 @@ class OnnxRuntimeBackend:
         return self.sess.run(None, {self.input: blob})[0][0]
 
 
-def make_backend(name: str, path: Path, size: int) -> Backend:
+def make_backend(name: str, path: Path) -> Backend:
+    """The backend with the model loaded (not yet run: :func:`rspu.detector.load.load_model`
+    checks it)."""
     if name == "opencv":
-        return OpenCvBackend(path, size)
+        return OpenCvBackend(path)
     if name == "onnxruntime":
-        return OnnxRuntimeBackend(path, size)
-    raise ModelError(f"unknown backend {name!r}")
+        return OnnxRuntimeBackend(path)
+    raise ModelError(f"unknown backend {name!r}", "detection.learned.backend")

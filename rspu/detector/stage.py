@@ -2,8 +2,8 @@
 
 frame -> road-plane grid (one remap) -> network (a backend) -> peaks -> footprints in metres,
 each with a position covariance, its class height and an image box from projecting its 3-D box
-through the camera (what the tracker carries as ``bbox_px``). Loading checks the model once
-(:mod:`rspu.detector.model`): a bad file stops the start, not a frame.
+through the camera (what the tracker carries as ``bbox_px``). The model comes loaded and checked
+(:func:`rspu.detector.load.load_model`): a bad file stops the start, not a frame.
 """
 
 from __future__ import annotations
@@ -15,11 +15,10 @@ import numpy as np
 
 from ..geometry.camera import FisheyeCamera
 from ..objects import Detection
-from .backend import Backend, make_backend
-from .decode import Boxes, decode, footprint_corners
+from .decode import Boxes, decode, footprint_corners, sigmoid
 from .grid import RoadGrid
 from .layout import CLASS_HEIGHT_M, CLASSES
-from .model import ModelSpec, load_spec
+from .load import Model
 
 # a detection's position sigma: a floor plus a share of the footprint size (a long vehicle's
 # centre is less certain along its axis), grown for weak peaks
@@ -28,22 +27,31 @@ SIGMA_PER_M = 0.04
 
 
 class LearnedDetector:
-    def __init__(self, camera: FisheyeCamera, model: str | None = None, backend: str = "opencv",
-                 threshold: float | None = None, range_m: float = 65.0) -> None:
-        self.spec: ModelSpec = load_spec(model)
+    """``threshold``: the smallest score reported (rspu.detector.thresholds decides it)."""
+
+    def __init__(self, camera: FisheyeCamera, model: Model, threshold: float,
+                 range_m: float = 65.0) -> None:
+        self.spec = model.spec
+        self.backend = model.backend
         self.cam = camera
         self.grid = RoadGrid(self.spec.size, self.spec.cell_m, camera, plane_m=self.spec.plane_m)
-        self.backend: Backend = make_backend(backend, self.spec.path, self.spec.size)
-        self.threshold = self.spec.threshold if threshold is None else float(threshold)
+        self.threshold = float(threshold)
         self.range_m = range_m
         self._blob = self.grid.blob(np.zeros((self.spec.size, self.spec.size, 3), np.uint8))
         self.last_grid: np.ndarray | None = None  # the last frame's grid image (drawing)
+        self.last_output: np.ndarray | None = None  # the last frame's network output (drawing)
 
     def boxes(self, frame: np.ndarray) -> Boxes:
         img = self.grid.resample(frame)
         self.last_grid = img
         self.grid.blob(img, out=self._blob)
-        return decode(self.backend.infer(self._blob), self.threshold)
+        self.last_output = self.backend.infer(self._blob)
+        return decode(self.last_output, self.threshold)
+
+    @staticmethod
+    def heatmap(output: np.ndarray) -> np.ndarray:
+        """The centre heatmap (0-1, output cells) of one network output."""
+        return sigmoid(output[0])
 
     def detect(self, frame: np.ndarray) -> list[Detection]:
         return self.to_detections(self.boxes(frame))

@@ -81,22 +81,10 @@ class GtMaskBackground:
         pass
 
 
-class _GtBlob:
-    """A stand-in blob carrying one ground-truth footprint (see :class:`GtFootprints`)."""
-
-    def __init__(self, det, uv) -> None:
-        self.det = det
-        self.contour = None
-        self.centroid_px = (float(uv[0]), float(uv[1]))
-        self.bbox = (int(uv[0]) - 4, int(uv[1]) - 4, 9, 9)
-        self.area_px = 81.0
-
-
 class GtFootprints:
-    """Stands in for detection and localisation: each frame's "blobs" are the ground-truth
-    footprints (centre, length, width, heading) of the vehicles the evaluator scores (at least
-    ``min_visible_px`` visible, within ``range_m`` of the pole foot), with ``sigma_m`` of stated
-    uncertainty and no noise. What the tracker then loses is the tracker's own ceiling."""
+    """Each frame's ground-truth footprints (centre, length, width, heading) of the vehicles the
+    evaluator scores (at least ``min_visible_px`` visible, within ``range_m`` of the pole foot),
+    with ``sigma_m`` of stated uncertainty and no noise, read in order from ``gt.jsonl``."""
 
     def __init__(self, scene: str | Path, cam, range_m: float = 65.0,
                  min_visible_px: float = 30.0, sigma_m: float = 0.2) -> None:
@@ -105,7 +93,7 @@ class GtFootprints:
         self.range_m, self.min_px, self.sig = range_m, min_visible_px, sigma_m
         self.pf = np.asarray(cam.pole_foot[:2], float)
 
-    def detect(self, mask: np.ndarray, priors=None):
+    def next_frame(self) -> list:
         from ..objects import Detection
 
         line = self.f.readline()
@@ -113,20 +101,50 @@ class GtFootprints:
         keep = [o for o in objs if o.get("visible_px", 1e9) >= self.min_px
                 and np.hypot(o["x_m"] - self.pf[0], o["y_m"] - self.pf[1]) <= self.range_m]
         if not keep:
-            return [], mask
+            return []
         uv = self.cam.world_to_pixel(np.array([[o["x_m"], o["y_m"], 0.0] for o in keep]))
-        blobs = []
-        for o, p in zip(keep, uv):
-            d = Detection(x=float(o["x_m"]), y=float(o["y_m"]), cov=np.eye(2) * self.sig ** 2,
+        return [Detection(x=float(o["x_m"]), y=float(o["y_m"]), cov=np.eye(2) * self.sig ** 2,
                           length=float(o["length_m"]), width=float(o["width_m"]),
                           yaw_deg=float(o["heading_deg"]) % 180.0,
                           bbox=(int(p[0]) - 4, int(p[1]) - 4, 9, 9), area_px=81.0,
                           height=float(o.get("height_m", 1.5)))
-            blobs.append(_GtBlob(d, p))
-        return blobs, mask
+                for o, p in zip(keep, uv)]
 
-    def locate_all(self, blob: _GtBlob, heading_prior=None) -> list:
-        return [blob.det]
+
+class GtFootprintDetector:
+    """A footprint detector (rspu.pipeline.stage) that stands in for the background model,
+    detection and localisation: the true footprints of the scored vehicles, and the
+    ground-truth masks as its mask. What the tracker then loses is the tracker's own ceiling.
+    Footprints larger than one vehicle are not reported as one (as the contour detector)."""
+
+    name = "gt-footprints"
+    keeps_background = False
+    labels = ("vehicle",)
+
+    def __init__(self, cfg, scene: str | Path, cam, masks: GtMaskBackground) -> None:
+        self.gt = GtFootprints(scene, cam)
+        self.masks = masks
+        self.max_length_m, self.max_width_m = cfg.detection.max_length_m, cfg.detection.max_width_m
+
+    def detect(self, frame: np.ndarray, pred: list, t: float, timings: dict[str, float],
+               defer_learning: bool = False):
+        from ..pipeline import Footprints, SceneLabels
+
+        t0 = time.perf_counter()
+        mask = self.masks.classify(frame)
+        every = self.gt.next_frame()
+        dets = [d for d in every if d.length <= self.max_length_m and d.width <= self.max_width_m]
+        timings["detection"] = time.perf_counter() - t0
+        return Footprints(dets, every, every, lambda _dets: mask, SceneLabels(mask, None))
+
+    def settle(self, tracks: list, dets: list, timings: dict[str, float]) -> None:
+        pass
+
+    def learn(self) -> None:
+        pass
+
+    def background_image(self) -> None:
+        return None
 
 
 def drop_half(mask: np.ndarray, seq: int) -> np.ndarray:
@@ -167,28 +185,28 @@ def run_scene(scene: str | Path, out_dir: str | Path, method: str = "cascade",
     and write ``out_dir/tracks.jsonl`` and ``out_dir/masks/bin%06d.png`` (1-based)."""
     from .. import config as config_mod
     from ..messages import to_json
-    from ..pipeline import Pipeline
+    from ..pipeline import Pipeline, build_detector, site_geometry
 
     scene, out_dir = Path(scene), Path(out_dir)
     cfg = method_config(config_mod.load(scene / "site.toml"), method)
-    pipe = Pipeline(cfg)
     shape = (cfg.camera.height, cfg.camera.width)
     n_total = _scene_frames(scene)
     if max_frames:
         n_total = min(n_total, max_frames)
-    if oracle is not None:
+    if oracle is None:
+        pipe = Pipeline(cfg)
+        frames = _read_video(scene / "video.mp4", n_total)
+    else:
         if oracle not in ORACLES:
             raise ValueError(f"unknown oracle {oracle!r} (choose from {', '.join(ORACLES)})")
         fn = DEGRADE[degrade] if isinstance(degrade, str) else degrade
-        pipe.bg = GtMaskBackground(scene, shape, fn)
-        if oracle == "gt-footprints":  # detection and localisation replaced too
-            gf = GtFootprints(scene, pipe.cam)
-            pipe.detector.detect = gf.detect  # the instances' other methods stay
-            pipe.localiser.locate_all = gf.locate_all
+        masks = GtMaskBackground(scene, shape, fn)
+        cam, roi = site_geometry(cfg)
+        det = (GtFootprintDetector(cfg, scene, cam, masks) if oracle == "gt-footprints"
+               else build_detector(cfg, cam, roi, background=masks))  # the masks replaced
+        pipe = Pipeline(cfg, detector=det, cam=cam)
         blank = np.zeros(shape + (3,), np.uint8)
         frames = (blank for _ in range(n_total))
-    else:
-        frames = _read_video(scene / "video.mp4", n_total)
     (out_dir / "masks").mkdir(parents=True, exist_ok=True)
     prog = None
     if progress:

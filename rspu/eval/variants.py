@@ -13,7 +13,7 @@ VARIANTS: dict[str, dict[str, dict]] = {
     "knn": {"background": {"method": "knn"}},
     # what a stock OpenCV pipeline does: MOG2, blob centroid ray-cast, no splitting
     "stock": {"background": {"method": "mog2"}, "localisation": {"method": "centroid"},
-              "detection": {"split_merged": False}},
+              "detection": {"contour": {"split_merged": False}}},
     "thesis": {"background": {"method": "cascade"}, "localisation": {"method": "chassis"}},
     # the cascade with the scene interpreter (off by default; before/after in one run)
     "interp": {"background": {"method": "cascade"}, "interpret": {"enabled": True}},

@@ -67,7 +67,7 @@ class FisheyeCamera:
         return float(np.degrees(np.arccos(np.clip(-axis_world[2], -1.0, 1.0))))
 
     # ----------------------------------------------------------------- distortion polynomial
-    def _theta_d(self, theta: np.ndarray) -> np.ndarray:
+    def theta_d(self, theta: np.ndarray) -> np.ndarray:
         k1, k2, k3, k4 = self.D
         t2 = theta * theta
         return theta * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
@@ -89,7 +89,7 @@ class FisheyeCamera:
     def _theta_from_d(self, theta_d: np.ndarray) -> np.ndarray:
         """Invert theta_d(theta) by Newton's method on [0, theta_max]; NaN outside that range."""
         k1, k2, k3, k4 = self.D
-        td_max = float(self._theta_d(np.array([self.theta_max]))[0])
+        td_max = float(self.theta_d(np.array([self.theta_max]))[0])
         out_of_range = theta_d > td_max
         theta_d = np.minimum(theta_d, td_max)
         theta = theta_d.copy()
@@ -111,7 +111,7 @@ class FisheyeCamera:
         x, y, z = pc[:, 0], pc[:, 1], pc[:, 2]
         rho = np.hypot(x, y)
         theta = np.arctan2(rho, z)
-        td = self._theta_d(theta)
+        td = self.theta_d(theta)
         scale = np.where(rho > 1e-15, td / np.where(rho > 1e-15, rho, 1.0), 0.0)
         xd, yd = x * scale, y * scale
         fx, s, cx = self.K[0]

@@ -60,7 +60,7 @@ def camera_problems(cfg: Config) -> list[tuple[str, str]]:
                     "itself"))
     else:
         ref = min(need or math.pi / 2, math.pi / 2)
-        ratio = float(cam._theta_d(np.array([ref]))[0]) / ref if ref > 1e-6 else 1.0
+        ratio = float(cam.theta_d(np.array([ref]))[0]) / ref if ref > 1e-6 else 1.0
         if not 1.0 / LENS_RATIO <= ratio <= LENS_RATIO:
             out.append(("camera.D", f"the lens maps a ray {math.degrees(ref):.0f} deg off the "
                         f"axis {ratio:.3g}x as far out as an equidistant fisheye (real lenses: "

@@ -97,9 +97,10 @@ class LaneField:
         a = 0.5 * math.degrees(math.atan2(float((ww * np.sin(ang)).sum()), float((ww * np.cos(ang)).sum())))
         return a % 180.0
 
-    def draw(self, img: np.ndarray, camera, step: int = 2, color=(0, 255, 255)) -> np.ndarray:
-        """Arrows of the dominant axis per cell drawn over a frame (``rspu`` debug views)."""
-        out = img.copy()
+    def arrows(self, step: int = 2) -> list[np.ndarray]:
+        """The dominant axis of every ``step``-th cell with enough votes: 2 m segments
+        ``[[x0, y0], [x1, y1]]`` in ENU metres (what a view draws)."""
+        out = []
         f = self._field()
         for j in range(0, self.n, step):
             for i in range(0, self.n, step):
@@ -111,9 +112,16 @@ class LaneField:
                 if a is None:
                     continue
                 u = np.array([math.sin(math.radians(a)), math.cos(math.radians(a))])
-                p = camera.world_to_pixel(np.array([[x - u[0], y - u[1], 0.0], [x + u[0], y + u[1], 0.0]]))
-                if np.isfinite(p).all():
-                    cv2.line(out, tuple(int(v) for v in p[0]), tuple(int(v) for v in p[1]), color, 1)
+                out.append(np.array([[x - u[0], y - u[1]], [x + u[0], y + u[1]]]))
+        return out
+
+    def draw(self, img: np.ndarray, camera, step: int = 2, color=(0, 255, 255)) -> np.ndarray:
+        """The :meth:`arrows` drawn over a frame (``rspu`` debug views)."""
+        out = img.copy()
+        for seg in self.arrows(step):
+            p = camera.world_to_pixel(np.c_[seg, np.zeros(2)])
+            if np.isfinite(p).all():
+                cv2.line(out, tuple(int(v) for v in p[0]), tuple(int(v) for v in p[1]), color, 1)
         return out
 
     # ------------------------------------------------------------------ state

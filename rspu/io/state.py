@@ -34,6 +34,7 @@ from typing import Any
 import msgspec
 import numpy as np
 
+from ..config import Config
 from .atomic import write_bytes_atomic
 
 log = logging.getLogger("rspu.state")
@@ -93,7 +94,7 @@ def fingerprint(obj: Any) -> str:
 
 def camera_fingerprint(cfg: Any) -> str:
     """What learned image-space state depends on: the camera model and the image size."""
-    return fingerprint(getattr(cfg, "camera", cfg))
+    return fingerprint(cfg.camera if isinstance(cfg, Config) else cfg)
 
 
 class StateError(Exception):

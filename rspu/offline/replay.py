@@ -12,7 +12,7 @@ import numpy as np
 from ..config import Config
 from ..io.frames import frame_count, iter_frames
 from ..io.progress import Progress
-from ..pipeline import Pipeline
+from ..pipeline import Pipeline, build_pipeline
 from .loop import process_frames
 
 
@@ -22,7 +22,7 @@ def run_replay(cfg: Config, video: str, out: str, masks: str | None = None,
                pipe: Pipeline | None = None) -> tuple[dict, Pipeline]:
     """Process ``video``; returns (summary dict: frames, seconds, fps, stage medians; pipeline).
     ``pipe``: a pipeline the caller built already (to report a failure to start on its own)."""
-    pipe = pipe if pipe is not None else Pipeline(cfg, background=background)
+    pipe = pipe if pipe is not None else build_pipeline(cfg, background)
     hexw = None
     if cpm:
         from ..v2x.stream import CpmHexWriter, CpmStream

@@ -177,8 +177,8 @@ class Daemon:
         except Exception as e:  # noqa: BLE001 - never fatal
             log.warning("learned state not stored: %s", e)
 
-    def _on_saved(self, path: str) -> None:
-        if self.state is not None and path == self.state.background_path:
+    def _on_saved(self, path: str, written: bool = True) -> None:
+        if self.state is not None and written and path == self.state.background_path:
             self.state.saved()
 
     def _on_result(self, r: Result) -> None:
@@ -441,10 +441,10 @@ def serve(cfg: Config, *, status_line: bool = False, stop: threading.Event | Non
     startup error such as the metrics port in use)."""
     import prometheus_client
 
-    from ..detector.model import check as check_model
+    from ..pipeline import check_detector
     from . import logs
 
-    check_model(cfg.detection)  # a bad model file: ConfigError (exit 2) before the worker starts
+    check_detector(cfg)  # a bad model file: ConfigError (exit 2) before the worker starts
     if not logging.getLogger("rspu").handlers:  # a caller (the demo) that did not set up logging
         logs.setup(cfg.log.format, cfg.log.level)
     prometheus_client.disable_created_metrics()

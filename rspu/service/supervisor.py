@@ -53,7 +53,7 @@ class InFlight:
 class Supervisor:
     def __init__(self, cfg: Config, metrics: Metrics, health: Health, stop: asyncio.Event,
                  on_result: Callable[[Result], None], on_idle: Callable[[], None],
-                 on_saved: Callable[[str], None] | None = None) -> None:
+                 on_saved: Callable[[str, bool], None] | None = None) -> None:
         """``on_result``: a frame's result (on the loop); ``on_idle``: the worker can take a
         frame (it became ready, or finished one)."""
         self.cfg = cfg
@@ -84,6 +84,7 @@ class Supervisor:
         self._start_step: asyncio.Future | None = None  # forkserver warm-up or a worker fork
         self._frames = 0  # frames the current worker processed
         self._bg_loaded = False
+        self._keeps_bg = True  # the worker's detector learns a background (Ready says)
         self._save_failing = False
         self._next_save: float | None = None  # set by the first check()
         # where the background is saved for restarts: the configured place or a temp file
@@ -229,23 +230,28 @@ class Supervisor:
         if isinstance(msg, Result):
             self._result(msg)
         elif isinstance(msg, Ready):
-            log.info("worker ready (pid %d, start %.2f s, background %s)", msg.pid, msg.startup_s,
-                     "restored" if msg.background_loaded else "bootstrapping")
+            log.info("worker ready (pid %d, start %.2f s, %s)", msg.pid, msg.startup_s,
+                     "no background model" if not msg.keeps_background else
+                     "background restored" if msg.background_loaded else
+                     "background bootstrapping")
             self.state = "ready"
             self.error = ""
             self._frames = 0
             self._bg_loaded = msg.background_loaded
+            self._keeps_bg = msg.keeps_background
             self.metrics.worker_healthy.set(1)
             _resolve(self._ready_fut, True)
             self._on_idle()
         elif isinstance(msg, Saved):
-            if msg.ok:
+            if msg.ok and not msg.written:
+                log.debug("background not saved: the detector learns none")
+            elif msg.ok:
                 log.debug("background saved to %s", msg.path)
                 if self._save_failing:
                     self._save_failing = False
                     log.warning("background saved to %s again", msg.path)
                 if self._on_saved is not None:
-                    self._on_saved(msg.path)
+                    self._on_saved(msg.path, msg.written)
             elif not self._save_failing:  # one WARNING per episode (a full disk retries quietly)
                 self._save_failing = True
                 log.warning("background save to %s failed: %s; retrying every %.0f s", msg.path,
@@ -404,7 +410,7 @@ class Supervisor:
                     except asyncio.TimeoutError:
                         log.warning("background save on shutdown did not finish within 0.6 s")
                     else:
-                        if ok:  # a failure was logged when the worker reported it
+                        if ok and self._keeps_bg:  # a failure was logged when reported
                             log.info("background saved to %s", save)
                 await bounded(lambda: wp.join(0.3), 0.4)
             await bounded(wp.kill, 0.5)

@@ -59,7 +59,8 @@ class Stop(msgspec.Struct, tag="stop", array_like=True):
 class Ready(msgspec.Struct, tag="ready", array_like=True):
     pid: int
     startup_s: float
-    background_loaded: bool
+    background_loaded: bool  # a saved background was restored into the detector
+    keeps_background: bool = True  # the detector learns one (False: nothing is ever saved)
 
 
 class Result(msgspec.Struct, tag="result", array_like=True):
@@ -78,6 +79,7 @@ class Saved(msgspec.Struct, tag="saved", array_like=True):
     path: str
     ok: bool
     error: str = ""
+    written: bool = True  # False: the detector has no background, nothing was written (ok)
 
 
 class Fatal(msgspec.Struct, tag="fatal", array_like=True):
@@ -333,7 +335,7 @@ class WorkerLoop:
         if self.masks is None:
             return
         try:
-            write_labels(self.masks.view(msg.slot), res.mask, self.pipe.bg.shadow_mask)
+            write_labels(self.masks.view(msg.slot), res.mask, res.shadow)
             self.chan.send(Masked(msg.slot, msg.seq))
         except Exception as e:  # noqa: BLE001 - the view goes without this mask
             print(f"rspu worker: view mask failed: {type(e).__name__}: {e}", file=sys.stderr)
@@ -364,10 +366,11 @@ class WorkerLoop:
         few-ms read-out happens between frames, the encode on a thread (cv2 drops the GIL)."""
         if self.saver is not None and self.saver.is_alive():
             return self.saver  # the previous one is still writing: skip this round
-        if not self.pipe.has_background:  # the learned path: nothing learned, nothing to write
-            self.chan.send(Saved(path, True))  # (a blank image would replace a real background)
+        bg = self.pipe.background_image()
+        if bg is None:  # the detector learns no background: nothing to write (a blank image
+            self.chan.send(Saved(path, True, written=False))  # would replace a real one)
             return None
-        img = np.array(self.pipe.background_image(), copy=True)
+        img = np.array(bg, copy=True)
         chan = self.chan
 
         def run() -> None:
@@ -391,11 +394,12 @@ class WorkerLoop:
             except Exception as e:  # noqa: BLE001
                 print(f"rspu worker: learned state not saved: {type(e).__name__}: {e}",
                       file=sys.stderr)
-        if msg.save_path and not self.pipe.has_background:
-            self.chan.send(Saved(msg.save_path, True))  # the learned path: nothing to write
+        bg = self.pipe.background_image() if msg.save_path else None
+        if msg.save_path and bg is None:  # no background learned: nothing to write
+            self.chan.send(Saved(msg.save_path, True, written=False))
         elif msg.save_path:
             try:
-                _save_background(self.pipe.background_image(), msg.save_path)
+                _save_background(bg, msg.save_path)
                 self.chan.send(Saved(msg.save_path, True))
             except Exception as e:  # noqa: BLE001
                 self.chan.send(Saved(msg.save_path, False, str(e)))
@@ -431,14 +435,22 @@ def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, 
     chan = Channel(conn)
     try:
         from ..config import Config
-        from ..pipeline import Pipeline
+        from ..pipeline import Pipeline, build_detector, site_geometry
 
         cfg = msgspec.msgpack.decode(cfg_bytes, type=Config)
         ring = FrameRing.attach(ring_name, slots, shape)
         masks = FrameRing.attach(mask_ring_name, slots, (shape[0], shape[1], 1)) \
             if mask_ring_name else None
-        bg = load_start_background(background_path, (shape[0], shape[1]))
-        pipe = Pipeline(cfg, background=bg)
+        restored: list[bool] = []
+
+        def saved_background() -> np.ndarray | None:  # read only by a detector that keeps one
+            img = load_start_background(background_path, (shape[0], shape[1]))
+            restored.append(img is not None)
+            return img
+
+        cam, roi = site_geometry(cfg)
+        det = build_detector(cfg, cam, roi, initial=saved_background if background_path else None)
+        pipe = Pipeline(cfg, detector=det, cam=cam)
     except Exception as e:  # noqa: BLE001 - report why we cannot start, then exit
         try:
             chan.send(Fatal(f"{type(e).__name__}: {e}"))
@@ -447,7 +459,7 @@ def worker_main(cfg_bytes: bytes, ring_name: str, slots: int, shape: tuple[int, 
         return
     if learned:
         restore_learned(pipe, learned)
-    chan.send(Ready(os.getpid(), time.perf_counter() - t0, bg is not None))
+    chan.send(Ready(os.getpid(), time.perf_counter() - t0, any(restored), pipe.keeps_background))
     start_heartbeat(chan)
     WorkerLoop(pipe, ring, chan, cfg.output.preview_path, cfg.output.preview_every_s,
                masks).serve()
@@ -465,12 +477,17 @@ PRELOAD = ["rspu.service.worker", "rspu.pipeline"]
 
 
 def _context():
+    """The multiprocessing context every process of the unit is started from (the worker, the
+    view's encoder): one forkserver that already imported the vision stack."""
     try:
         ctx = mp.get_context("forkserver")
         ctx.set_forkserver_preload(PRELOAD)
         return ctx
     except ValueError:  # no forkserver on this platform
         return mp.get_context("spawn")
+
+
+CONTEXT = _context()
 
 
 def warm_up() -> None:
@@ -480,7 +497,7 @@ def warm_up() -> None:
 
         from .shm import group_signals_blocked
 
-        if WorkerProcess._ctx.get_start_method() == "forkserver":
+        if CONTEXT.get_start_method() == "forkserver":
             with group_signals_blocked():  # it outlives a group signal (rspu.service.shm)
                 forkserver.ensure_running()
     except Exception as e:  # noqa: BLE001 - a cold start is slower, not broken
@@ -495,14 +512,12 @@ class WorkerProcess:
     Both must be thread-safe (the daemon hands them to its loop with call_soon_threadsafe).
     """
 
-    _ctx = _context()
-
     def __init__(self, cfg_bytes: bytes, ring: FrameRing, background_path: str,
                  on_message: Callable[[FromWorker], None],
                  on_exit: Callable[[int | None], None], learned: bytes = b"",
                  masks: FrameRing | None = None) -> None:
-        self._parent, child = self._ctx.Pipe(duplex=True)
-        self.proc = self._ctx.Process(
+        self._parent, child = CONTEXT.Pipe(duplex=True)
+        self.proc = CONTEXT.Process(
             target=worker_main, name="rspu-worker", daemon=True,
             args=(cfg_bytes, ring.name, ring.slots, ring.shape, background_path, child, learned,
                   masks.name if masks is not None else ""))

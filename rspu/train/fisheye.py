@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from ..geometry.camera import FisheyeCamera
-from .samples import MIN_VISIBLE_PX, _assemble
+from .samples import MIN_VISIBLE_PX, NoAug, assemble, match_centres
 
 SCALE = 0.5
 
@@ -106,7 +106,7 @@ def fisheye_sample(fr: FisheyeFrame, rng: np.random.Generator, crop: int) -> tup
     seen = o[:, 7] >= MIN_VISIBLE_PX
     objs = np.c_[cc, rr, o[:, 2], o[:, 3], o[:, 4], o[:, 5], o[:, 6]][inside & seen]
     ign = np.c_[cc, rr, o[:, 2], o[:, 3]][inside & ~seen]
-    return _assemble(img, val, pu, pv, rng), {"objs": objs, "ignore": ign}
+    return assemble(img, val, pu, pv, rng), {"objs": objs, "ignore": ign}
 
 
 def validate_fisheye(model, frames: list[FisheyeFrame], threshold: float = 0.3,
@@ -116,7 +116,6 @@ def validate_fisheye(model, frames: list[FisheyeFrame], threshold: float = 0.3,
     import torch
 
     from ..detector.decode import decode
-    from .loop import _match, _NoAug
 
     model.eval()
     tp = fp = fn = tp05 = 0
@@ -124,7 +123,7 @@ def validate_fisheye(model, frames: list[FisheyeFrame], threshold: float = 0.3,
     with torch.no_grad():
         for fr in frames:
             s = fr.img.shape[0]
-            x = _assemble(fr.img, fr.valid, *_pos(fr.cam, s), _NoAug())
+            x = assemble(fr.img, fr.valid, *_pos(fr.cam, s), NoAug())
             out = model(torch.from_numpy(x)[None])[0].numpy()
             b = decode(out, threshold)
             uv = np.c_[b.col, b.row] / SCALE - 0.5
@@ -135,9 +134,9 @@ def validate_fisheye(model, frames: list[FisheyeFrame], threshold: float = 0.3,
             r = np.hypot(fr.enu[:, 0] - P[0], fr.enu[:, 1] - P[1])
             care = (r <= range_m) & (fr.objs[:, 7] >= MIN_VISIBLE_PX)
             dont = ~care & (r <= range_m + 3.0)
-            gi, di, dd = _match(fr.enu[care], det, 1.0)
+            gi, di, dd = match_centres(fr.enu[care], det, 1.0)
             left = np.setdiff1d(np.arange(len(det)), di)
-            _, dj, _ = _match(fr.enu[dont], det[left], 1.0)
+            _, dj, _ = match_centres(fr.enu[dont], det[left], 1.0)
             far = np.hypot(det[left, 0] - P[0], det[left, 1] - P[1]) > range_m
             fp += len(left) - len(dj) - int(far.sum())
             tp += len(gi)

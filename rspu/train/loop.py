@@ -81,17 +81,6 @@ def losses(out: torch.Tensor, heat, weight, reg, reg_w, cls) -> dict[str, torch.
 
 
 # ------------------------------------------------------------------------------ validation
-def _match(gt_xy: np.ndarray, det_xy: np.ndarray, gate: float):
-    from scipy.optimize import linear_sum_assignment
-
-    if not len(gt_xy) or not len(det_xy):
-        return np.zeros(0, int), np.zeros(0, int), np.zeros(0)
-    d = np.hypot(gt_xy[:, None, 0] - det_xy[None, :, 0], gt_xy[:, None, 1] - det_xy[None, :, 1])
-    r, c = linear_sum_assignment(np.where(d <= gate, d, 1e6))
-    ok = d[r, c] <= gate
-    return r[ok], c[ok], d[r[ok], c[ok]]
-
-
 def validate_sim(model: nn.Module, frames: list, cfg: TrainConfig, threshold: float = 0.3,
                  range_m: float = 60.0) -> dict:
     """Recall/precision (centre within 1.0 m, and 0.5 m), position error, recall per class,
@@ -106,7 +95,7 @@ def validate_sim(model: nn.Module, frames: list, cfg: TrainConfig, threshold: fl
     with torch.no_grad():
         for fr in frames:
             extra = None if fr.label is None else [fr.label.astype(np.float32) / 255.0]
-            x = samples._assemble(fr.img, fr.valid, *_pos(cfg, fr.hc), _NoAug(), extra)
+            x = samples.assemble(fr.img, fr.valid, *_pos(cfg, fr.hc), samples.NoAug(), extra)
             out = model(torch.from_numpy(x)[None])[0].numpy()
             b = decode(out, threshold)
             dx = b.col * cfg.cell_m - half
@@ -118,10 +107,10 @@ def validate_sim(model: nn.Module, frames: list, cfg: TrainConfig, threshold: fl
             care = (r <= range_m) & (o[:, 7] >= samples.MIN_VISIBLE_PX)
             dont = ~care & (r <= range_m + 3.0)
             g = o[care]
-            gi, di, dd = _match(g[:, :2], det, 1.0)
+            gi, di, dd = samples.match_centres(g[:, :2], det, 1.0)
             # detections matching a don't-care vehicle are not false positives
             left = np.setdiff1d(np.arange(len(det)), di)
-            _, dj, _ = _match(o[dont][:, :2], det[left], 1.0)
+            _, dj, _ = samples.match_centres(o[dont][:, :2], det[left], 1.0)
             fp += len(left) - len(dj) - int(np.sum(np.hypot(det[left, 0], det[left, 1]) > range_m))
             tp += len(gi)
             fn += len(g) - len(gi)
@@ -138,16 +127,6 @@ def validate_sim(model: nn.Module, frames: list, cfg: TrainConfig, threshold: fl
             "gt": tp + fn, "per_class_recall": {c: (per_cls[k, 0] / per_cls[k, 1]
                                                     if per_cls[k, 1] else None)
                                                 for k, c in enumerate(CLASSES)}}
-
-
-class _NoAug:
-    """Stands in for the generator in ``samples.appearance``: no change (random() = 1)."""
-
-    def random(self) -> float:
-        return 1.0
-
-    def uniform(self, a, b, size=None):
-        return np.ones(size) if size is not None else 1.0
 
 
 def _pos(cfg: TrainConfig, hc: float) -> tuple[np.ndarray, np.ndarray]:
@@ -462,12 +441,12 @@ def write_card(cfg: TrainConfig, hist: dict, frames: list, vframes: list, photos
 
 
 def _cli_args(cfg: TrainConfig) -> list[str]:
-    d = TrainConfig()
+    d = asdict(TrainConfig())
     out = []
     for k, v in asdict(cfg).items():
         if k in ("out", "cache", "workers", "loader_workers", "threads"):
             continue
-        if v != getattr(d, k):
+        if v != d[k]:
             vv = ",".join(map(str, v)) if isinstance(v, list) else v
             out.append(f"--{k.replace('_', '-')} {vv}")
     return out

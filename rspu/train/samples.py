@@ -158,7 +158,7 @@ def sim_sample(fr: SimFrame, rng: np.random.Generator, size: int, crop: int, cel
     g = (np.arange(crop) + 0.5) * cell_m - half
     east = (g + x0 * cell_m)[None, :].repeat(crop, 0) / fr.hc
     north = -(g + y0 * cell_m)[:, None].repeat(crop, 1) / fr.hc
-    return _assemble(img, val, east, north, rng, extra), {"objs": objs, "ignore": ign}
+    return assemble(img, val, east, north, rng, extra), {"objs": objs, "ignore": ign}
 
 
 PHOTO_GAP = 10  # cells between mosaic tiles: a cut car's centre beyond its photo's edge
@@ -224,13 +224,13 @@ def photo_sample(photos: list[Photo], rng: np.random.Generator, crop: int,
             else:
                 objs.append([c2, r2, L, W, yaw, CAR])
     zeros = np.zeros((crop, crop), np.float32)
-    return (_assemble(canvas, val, zeros, zeros, rng),
+    return (assemble(canvas, val, zeros, zeros, rng),
             {"objs": np.asarray(objs, np.float64).reshape(-1, 6),
              "ignore": np.asarray(ign, np.float64).reshape(-1, 4)})
 
 
 # ------------------------------------------------------------------------------ appearance
-def _assemble(img: np.ndarray, val: np.ndarray, east: np.ndarray, north: np.ndarray,
+def assemble(img: np.ndarray, val: np.ndarray, east: np.ndarray, north: np.ndarray,
               rng: np.random.Generator, extra: list[np.ndarray] | None = None) -> np.ndarray:
     img = appearance(img, val, rng)
     x = np.empty((IN_CH + len(extra or ()),) + img.shape[:2], np.float32)
@@ -273,3 +273,26 @@ def appearance(img: np.ndarray, val: np.ndarray, rng: np.random.Generator) -> np
 
 def targets_for(meta: dict, crop: int, cell_m: float) -> dict[str, np.ndarray]:
     return make_targets(meta["objs"], meta["ignore"], crop, cell_m)
+
+
+class NoAug:
+    """Stands in for the generator in ``samples.appearance``: no change (random() = 1)."""
+
+    def random(self) -> float:
+        return 1.0
+
+    def uniform(self, a, b, size=None):
+        return np.ones(size) if size is not None else 1.0
+
+
+def match_centres(gt_xy: np.ndarray, det_xy: np.ndarray, gate: float):
+    """Matched (gt index, detection index, distance) of centres within ``gate`` metres (one
+    to one, nearest total)."""
+    from scipy.optimize import linear_sum_assignment
+
+    if not len(gt_xy) or not len(det_xy):
+        return np.zeros(0, int), np.zeros(0, int), np.zeros(0)
+    d = np.hypot(gt_xy[:, None, 0] - det_xy[None, :, 0], gt_xy[:, None, 1] - det_xy[None, :, 1])
+    r, c = linear_sum_assignment(np.where(d <= gate, d, 1e6))
+    ok = d[r, c] <= gate
+    return r[ok], c[ok], d[r[ok], c[ok]]

@@ -13,7 +13,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ..config import DetectionConfig
+from ..config import ContourDetectionConfig
 from ..objects import Blob
 
 
@@ -24,7 +24,7 @@ def _kernel(n: int) -> np.ndarray | None:
 class BlobDetector:
     """Stateless apart from cached kernels and per-pixel scale maps."""
 
-    def __init__(self, cfg: DetectionConfig, pixel_area: np.ndarray | None = None,
+    def __init__(self, cfg: ContourDetectionConfig, pixel_area: np.ndarray | None = None,
                  roi: np.ndarray | None = None) -> None:
         self.cfg = cfg
         self.k_open = _kernel(cfg.morph_open_px)

@@ -17,7 +17,7 @@ from ...geometry.camera import FisheyeCamera
 from ...config import Config
 from ...messages import TrackBatch
 from ...geometry.roi import build_roi
-from ..preview import _label
+from ..preview import label as _label
 
 GRID_M = 10.0  # calibration grid spacing on the road
 VEHICLE = (0, 255, 255)
@@ -129,18 +129,8 @@ def build_overlay(cfg: Config, cam: FisheyeCamera) -> Overlay:
 def lane_arrows(lanes, cam: FisheyeCamera, step: int = 2) -> list[np.ndarray]:
     """Segments along the learned lane field's dominant axis (a LaneField), in pixels."""
     out = []
-    f = lanes._field()
-    for j in range(0, lanes.n, step):
-        for i in range(0, lanes.n, step):
-            if f[j, i].sum() < 3.0:
-                continue
-            x = lanes.c[0] - lanes.r + (i + 0.5) * lanes.cell
-            y = lanes.c[1] + lanes.r - (j + 0.5) * lanes.cell
-            a = lanes.axis(x, y)
-            if a is None:
-                continue
-            u = (math.sin(math.radians(a)), math.cos(math.radians(a)))
-            out += _project(cam, np.array([[x - u[0], y - u[1]], [x + u[0], y + u[1]]]))
+    for seg in lanes.arrows(step):
+        out += _project(cam, seg)
     return out
 
 

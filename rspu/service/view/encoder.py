@@ -20,7 +20,7 @@ import msgspec
 
 from ...config import Config
 from ...messages import TrackBatch
-from ..worker import FrameRing, WorkerProcess
+from ..worker import CONTEXT, FrameRing
 
 log = logging.getLogger("rspu.view")
 
@@ -98,7 +98,7 @@ class EncoderProcess:
 
     def __init__(self, cfg_bytes: bytes, overlay: bytes, ring: FrameRing,
                  masks: FrameRing | None) -> None:
-        ctx = WorkerProcess._ctx
+        ctx = CONTEXT
         self._conn, child = ctx.Pipe(duplex=True)
         self.proc = ctx.Process(target=encoder_main, name="rspu-view-encoder", daemon=True,
                                 args=(cfg_bytes, overlay, ring.name, masks.name if masks else "",
