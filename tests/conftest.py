@@ -17,3 +17,13 @@ def pytest_collection_modifyitems(config, items):
     if bad:
         raise pytest.UsageError("each test needs a marker saying what it needs (one of "
                                 f"{', '.join(KINDS)}; unit alone): " + "; ".join(bad[:20]))
+
+
+@pytest.fixture(params=["contour", "learned"])
+def detector(request) -> str:
+    """Each footprint detector in turn (``[detection] method``; rspu.pipeline.registry.DETECTORS
+    lists them: a test of the worker, the view, ``--state`` or the latency runs with both)."""
+    from rspu.pipeline import DETECTORS
+
+    assert set(DETECTORS) == {"contour", "learned"}  # a new detector joins the params here
+    return request.param

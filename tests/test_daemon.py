@@ -116,7 +116,7 @@ def test_client_mode_end_to_end(tmp_path: Path) -> None:
             proc.wait()
 
 
-def test_peer_mode_960_latency_and_echo(tmp_path: Path) -> None:
+def test_peer_mode_960_latency_and_echo(tmp_path: Path, detector: str) -> None:
     """960x960 at 10 FPS in real time, an independent subscriber in peer mode on the daemon's
     listen endpoint measures capture->receive latency. `rspu echo` runs alongside: --count exits
     0 after N batches; a free-running --json echo sees the publisher go and exits 0 on SIGTERM."""
@@ -130,7 +130,8 @@ def test_peer_mode_960_latency_and_echo(tmp_path: Path) -> None:
     # daemon's first batch goes out (a late joiner would miss what was published before it)
     cfg = write_config(tmp_path, video, 960, metrics=f"127.0.0.1:{mport}", site="big",
                        zenoh_sec={"mode": "peer", "listen": [ep], "connect": [sub_ep]},
-                       extra={"background": {"bootstrap_frames": 5}})
+                       extra={"background": {"bootstrap_frames": 5},
+                              "detection": {"method": detector}})
     echo_out, echo_err = tmp_path / "echo.out", tmp_path / "echo.err"
     free_echo = None
     proc = None

@@ -160,7 +160,7 @@ def test_disk_full_is_survived_and_retried(tiny_fs, caplog):
 
 # ------------------------------------------------------------------ `rspu run --state DIR`
 @pytest.mark.service
-def test_run_with_state_dir_restores_and_sets_aside(tmp_path):
+def test_run_with_state_dir_restores_and_sets_aside(tmp_path, detector):
     import signal
     import sys
     import time
@@ -178,7 +178,8 @@ def test_run_with_state_dir_restores_and_sets_aside(tmp_path):
         p = write_config(tmp_path, video, 160, metrics="", site="st", source={"loop": True},
                          worker={"background_save_s": 1.0},
                          zenoh_sec={"mode": "peer", "listen": [f"tcp/127.0.0.1:{free_port()}"]},
-                         extra={"background": {"bootstrap_frames": 3}})
+                         extra={"background": {"bootstrap_frames": 3},
+                                "detection": {"method": detector}})
         if fx_scale != 1.0:
             raw = msgspec.to_builtins(config.load(p))
             raw["camera"]["K"][0][0] *= fx_scale
@@ -201,6 +202,23 @@ def test_run_with_state_dir_restores_and_sets_aside(tmp_path):
         return log.read_text()
 
     cfg = cfg_for()
+    if detector == "learned":  # no background model: nothing is saved or restored, none said
+        def ready_for(secs: float):
+            since: list[float] = []
+
+            def until(t: str) -> bool:
+                if "worker ready" in t and not since:
+                    since.append(time.monotonic())
+                return bool(since) and time.monotonic() - since[0] >= secs
+            return until
+
+        for _ in range(2):
+            out = run_once(cfg, ready_for(2.5))  # periodic saves (every 1 s) ran meanwhile
+            assert "no background model" in out, out
+            assert "background saved" not in out and "background restored" not in out, out
+            assert not (state / "background.png").exists(), out
+            assert not (state / "background.state").exists(), out
+        return
     run_once(cfg, lambda _: (state / "background.png").exists() and (state / "background.state").exists())
     # restart: the saved background is used, no bootstrap
     out = run_once(cfg, lambda t: "worker ready" in t)
@@ -224,20 +242,26 @@ def test_run_with_state_dir_restores_and_sets_aside(tmp_path):
 
 
 @pytest.mark.service
-def test_replay_with_state_dir(tmp_path):
+def test_replay_with_state_dir(tmp_path, detector):
     import sys
 
     from tests.helpers.daemon import REPO, write_config
     from tests.helpers.video import make_video
 
     video = make_video(tmp_path / "v.mp4", 160, 1.5)
-    cfg = write_config(tmp_path, video, 160, metrics="", zenoh_sec={})
+    cfg = write_config(tmp_path, video, 160, metrics="", zenoh_sec={},
+                       extra={"detection": {"method": detector}})
     state = tmp_path / "state"
     for _ in range(2):
         r = subprocess.run([sys.executable, "-m", "rspu", "replay", str(video), "--config", str(cfg),
                             "--out", str(tmp_path / "t.jsonl"), "--state", str(state), "--quiet"],
                            capture_output=True, text=True, timeout=120, cwd=REPO)
         assert r.returncode == 0, r.stderr
+    if detector == "learned":  # no background model: nothing written, and it says so
+        assert "no background saved" in r.stderr, r.stderr
+        assert not (state / "background.png").exists()
+        assert not (state / "background.state").exists()
+        return
     assert (state / "background.png").exists() and (state / "background.state").exists()
     assert StateStore(state, _fp(width=160, height=160, K=config.load(cfg).camera.K)).get(
         "background")["width"] == 160

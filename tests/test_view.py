@@ -37,7 +37,8 @@ TOKEN = "0123456789abcdef-test-token"
 
 
 # ----------------------------------------------------------------------------- helpers
-def view_daemon(d: Path, *, view: dict | None = None, size: int = 320, secs: float = 20.0):
+def view_daemon(d: Path, *, view: dict | None = None, size: int = 320, secs: float = 20.0,
+                detector: str = "contour"):
     """A daemon on a looped clip of a moving rectangle, with the view on a free port."""
     video = d / "clip.mp4"
     if not video.exists():
@@ -47,7 +48,8 @@ def view_daemon(d: Path, *, view: dict | None = None, size: int = 320, secs: flo
                                                    [f"tcp/127.0.0.1:{free_port()}"]},
                        metrics=f"127.0.0.1:{mp}", source={"loop": True},
                        extra={"view": {"listen": f"127.0.0.1:{vp}", **(view or {})},
-                              "background": {"bootstrap_frames": 5}})
+                              "background": {"bootstrap_frames": 5},
+                              "detection": {"method": detector}})
     proc = start_daemon(cfg, d / "daemon.log")
     return proc, vp, mp
 
@@ -122,8 +124,10 @@ def test_non_loopback_listen_without_token_exits_2_with_the_reason(tmp_path):
 
 
 # ----------------------------------------------------------------------------- the page, no auth
-def test_page_stream_snapshot_ws_health_and_no_work_without_viewers(tmp_path):
-    proc, vp, mp = view_daemon(tmp_path)
+def test_page_stream_snapshot_ws_health_and_no_work_without_viewers(tmp_path, detector):
+    """With each detector: the mask layer comes from the worker's labels (with the learned
+    detector they failed every frame: no shadow mask to read)."""
+    proc, vp, mp = view_daemon(tmp_path, detector=detector)
     base = f"http://127.0.0.1:{vp}"
     try:
         assert wait_for(lambda: ready(vp, mp), 60), (tmp_path / "daemon.log").read_text()
@@ -144,9 +148,11 @@ def test_page_stream_snapshot_ws_health_and_no_work_without_viewers(tmp_path):
         assert st == 200 and hdr["Content-Type"] == "image/png" and png[:8] == b"\x89PNG\r\n\x1a\n"
         assert "attachment" in hdr["Content-Disposition"]
         snap = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
-        # the mask tint (vehicle pixels blended with green) is where the red rectangle drives
-        b_, g_, r_ = (snap[..., i].astype(int) for i in range(3))
-        assert ((g_ - r_ > 40) & (g_ - b_ > 40)).sum() > 50
+        if detector == "contour":  # (the network finds no vehicle in a red rectangle)
+            # the mask tint (vehicle pixels blended with green) is where the rectangle drives
+            b_, g_, r_ = (snap[..., i].astype(int) for i in range(3))
+            assert ((g_ - r_ > 40) & (g_ - b_ > 40)).sum() > 50
+        assert "mask failed" not in (tmp_path / "daemon.log").read_text()
         assert get(base + "/snapshot.png?layers=bogus")[0] == 400
 
         async def ws_batches(n: int) -> list[dict]:
@@ -162,6 +168,11 @@ def test_page_stream_snapshot_ws_health_and_no_work_without_viewers(tmp_path):
     finally:
         stop(proc)
     assert proc.returncode == 0
+    log = (tmp_path / "daemon.log").read_text()
+    assert "mask failed" not in log and "Traceback" not in log, log
+    if detector == "learned":  # nothing learned, nothing saved: no line may say otherwise
+        assert "no background model" in log and "background saved" not in log, log
+        assert not (tmp_path / "bg.png").exists()
 
 
 def test_five_viewers_share_one_encode_per_frame(tmp_path):

@@ -17,11 +17,13 @@ import numpy as np
 import pytest
 
 from rspu import config
-from rspu.service.worker import FrameRing, Ready, Result, Saved, WorkerProcess, _dec_from, _enc
+from rspu.service.worker import (FrameRing, Masked, Ready, Result, Saved, WorkerProcess,
+                                 _dec_from, _enc, write_labels)
 
 
-def small_cfg(size: int = 160) -> config.Config:
+def small_cfg(size: int = 160, detector: str = "contour") -> config.Config:
     raw = msgspec.to_builtins(config.Config())
+    raw["detection"]["method"] = detector
     s = size / 960
     raw["camera"].update(width=size, height=size,
                          K=[[310.0 * s, 0.0, (size - 1) / 2], [0.0, 310.0 * s, (size - 1) / 2],
@@ -101,16 +103,21 @@ class _Collector:
 
 
 @pytest.mark.service
-def test_worker_process_real_pipeline(tmp_path: Path) -> None:
-    cfg = small_cfg()
+def test_worker_process_real_pipeline(tmp_path: Path, detector: str) -> None:
+    """With each detector: results, the live view's labels (``want_mask``), background saves
+    that write only what the detector learns, and a restart that restores only that."""
+    cfg = small_cfg(detector=detector)
+    keeps = detector == "contour"  # the learned detector has no background model
     cfg_bytes = msgspec.msgpack.encode(cfg)
     ring = FrameRing.create(2, (160, 160, 3))
+    masks = FrameRing.create(2, (160, 160, 1))
     col = _Collector()
-    w = WorkerProcess(cfg_bytes, ring, "", col.q.put, col.exit.put)
+    w = WorkerProcess(cfg_bytes, ring, "", col.q.put, col.exit.put, masks=masks)
     try:
         w.start()
         ready = col.get(Ready, 60)
         assert ready.pid == w.pid and not ready.background_loaded
+        assert ready.keeps_background == keeps
         frame = np.full((160, 160, 3), 100, np.uint8)
         cv2.circle(frame, (80, 80), 70, (120, 120, 120), -1)
         for seq in range(6):
@@ -119,17 +126,25 @@ def test_worker_process_real_pipeline(tmp_path: Path) -> None:
                 cv2.rectangle(f, (40 + 5 * seq, 70), (60 + 5 * seq, 90), (20, 20, 200), -1)
             slot = ring.write(f)
             t = time.time_ns()
-            assert w.submit(slot, seq, t)
+            assert w.submit(slot, seq, t, want_mask=True)
             r = col.get(Result, 10)
             assert r.seq == seq and r.slot == slot and r.capture_ns == t and not r.error
             assert r.batch is not None and r.batch.seq == seq and r.batch.publish_ns == 0
-            assert {"background", "detection", "tracking", "geo"} <= set(r.timings)
-            if seq >= 1:  # the previous frame's background update ran after its reply
+            assert {"detection", "tracking", "geo"} <= set(r.timings)
+            assert ("background" in r.timings) == keeps
+            if seq >= 1 and keeps:  # the previous frame's background update ran after its reply
                 assert "learn" in r.timings
+            m = col.get(Masked, 10)  # the view's labels of this frame (they failed every frame
+            assert (m.slot, m.seq) == (slot, seq)  # with the learned detector before)
+            assert set(np.unique(masks.view(slot))) <= {0, 128, 255}
         bg = tmp_path / "bg.png"
         assert w.save(str(bg))
         s = col.get(Saved, 10)
-        assert s.ok and bg.exists() and cv2.imread(str(bg)).shape == (160, 160, 3)
+        assert s.ok and s.written == keeps and bg.exists() == keeps
+        if keeps:
+            assert cv2.imread(str(bg)).shape == (160, 160, 3)
+        else:  # a background from an earlier contour run is never replaced by a blank one
+            cv2.imwrite(str(bg), np.full((160, 160, 3), 90, np.uint8))
         assert w.stop()
         assert w.join(5.0) and w.exitcode == 0
         assert col.exit.get(timeout=5) == 0
@@ -138,7 +153,7 @@ def test_worker_process_real_pipeline(tmp_path: Path) -> None:
         col2 = _Collector()
         w2 = WorkerProcess(cfg_bytes, ring, str(bg), col2.q.put, col2.exit.put)
         w2.start()
-        assert col2.get(Ready, 60).background_loaded
+        assert col2.get(Ready, 60).background_loaded == keeps  # only what the detector uses
         # a bad frame (wrong shape can't happen through the ring; a killed worker can)
         w2.kill()
         assert col2.exit.get(timeout=5) not in (0, None)
@@ -147,6 +162,29 @@ def test_worker_process_real_pipeline(tmp_path: Path) -> None:
     finally:
         w.kill()
         ring.close()
+        masks.close()
+
+
+@pytest.mark.slow  # renders a frame of 8 cars: ~4 s
+def test_learned_detector_masks_are_its_detections_boxes() -> None:
+    """The live view's labels with the learned detector: the detections' 3-D boxes as the camera
+    sees them (no shadow label), from what the frame's result carries."""
+    from rspu.pipeline import Pipeline
+    from tests.test_detector import _queue_scene
+
+    sim, frame, _ = _queue_scene()
+    cfg = config.with_overrides(sim.cfg,
+                                {"detection": {"method": "learned"}})
+    pipe = Pipeline(cfg)
+    res = pipe.process(frame, 0, 0)
+    assert res.raw_detections and res.shadow is None
+    dst = np.zeros(frame.shape[:2] + (1,), np.uint8)
+    write_labels(dst, res.mask, res.shadow)
+    assert set(np.unique(dst)) == {0, 255}
+    for d in res.raw_detections:  # every detection's footprint centre is tinted
+        u, v = pipe.cam.world_to_pixel(np.array([[d.x, d.y, 0.0]]))[0]
+        assert dst[int(v), int(u), 0] == 255
+    assert res.view("heatmap").shape == (pipe.detector.net.spec.size // 4,) * 2
 
 
 @pytest.mark.slow
