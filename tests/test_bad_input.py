@@ -7,7 +7,7 @@ A case is ``Case(rule, command, exit code, what stderr says, ...)``. The command
     {v}                    a 160x160 H.264-free mp4v clip of a car crossing the disc (20 frames)
     {png}                  its first frame as PNG
     {site}                 a site config for the clip; {site:KEY=VALUE;KEY=VALUE} with overrides
-                           (TOML values: strings quoted), e.g. {site:detection.morph_close_px=9}
+                           (TOML values: strings quoted), e.g. {site:detection.contour.morph_close_px=9}
     {live} / {live:...}    a config for ``rspu run`` on the clip (looped, free ports) + overrides
     {scene}                a scored scene (gt.jsonl, site.toml, video.mp4, tracks.jsonl) ...
     {scene:gt-nan}, {scene:gt-empty}, {scene:troi-bad}   ... with a defect
@@ -115,19 +115,19 @@ CASES: list[Case] = [
          r"roi\.polygons_px\[0\]\[1\]: point \(500, 0\) is outside the 160x160 image"),
     Case("2", "check-config {site:roi.polygons_enu=[[[0,0],[90,0],[0,9]]]}", 2,
          r"roi\.polygons_enu\[0\]\[1\]: .*outside the scored disc"),
-    Case("2", "check-config {site:detection.morph_close_px=100000}", 2,
-         r"detection\.morph_close_px: Expected `int` <= 255"),
-    Case("2", "replay {v} --config {site:detection.morph_close_px=100000} --out {t}/t.jsonl", 2,
-         r"detection\.morph_close_px"),
-    Case("2", "check-config {site:detection.morph_close_px=40}", 2,
+    Case("2", "check-config {site:detection.contour.morph_close_px=100000}", 2,
+         r"detection\.contour\.morph_close_px: Expected `int` <= 255"),
+    Case("2", "replay {v} --config {site:detection.contour.morph_close_px=100000} --out {t}/t.jsonl", 2,
+         r"detection\.contour\.morph_close_px"),
+    Case("2", "check-config {site:detection.contour.morph_close_px=40}", 2,
          r"40 px is more than 1/8 of the 160x160 frame"),
     Case("2", "check-config {site:background.cascade.morph_px=100000}", 2,
          r"background\.cascade\.morph_px: Expected `int` <= 255"),
     Case("2", "replay {v} --config {site:background.cascade.morph_px=100000} --out {t}/t.jsonl", 2,
          r"background\.cascade\.morph_px"),
     Case("2", "check-config {site:background.cascade.gain_sigma_cells=1e7}", 2, r"<= 32"),
-    Case("2", "check-config {site:detection.min_area_m2=70.0}", 2,
-         r"detection\.max_area_m2: 60 is not above detection\.min_area_m2 = 70"),
+    Case("2", "check-config {site:detection.contour.min_area_m2=70.0}", 2,
+         r"detection\.contour\.max_area_m2: 60 is not above detection\.contour\.min_area_m2 = 70"),
     Case("2", "check-config {site:localisation.h_min_m=2.5}", 2, r"localisation\.h_max_m: 1\.8 is below"),
     Case("2", "check-config {site:background.shadow.ratio_max=0.0}", 2,
          r"background\.shadow\.ratio_max: 0 is not above"),

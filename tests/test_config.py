@@ -1,5 +1,7 @@
 """Config: the contract keys decode, errors name the key path, check-config exits 0/2."""
 
+import subprocess
+import sys
 import tomllib
 
 import pytest
@@ -103,6 +105,56 @@ def test_moved_key_names_its_new_place(tmp_path, capsys, old, new):
     assert run(["check-config", str(p)]) == 2
     assert f"moved to {new}" in capsys.readouterr().err
     assert config.from_dict(config.migrate(old)) != config.Config()
+
+
+def test_flat_detection_keys_are_read_from_their_old_place_with_a_warning(tmp_path, caplog):
+    """The flat [detection] keys of earlier versions: read, moved to [detection.contour] /
+    [detection.learned], one warning naming every old key and its new place; given at both
+    places it is an error (which one is meant cannot be known)."""
+    old = {"detection": {"method": "learned", "model": "/m/x.onnx", "score_threshold": 0.4,
+                         "keep_threshold": 0.2, "morph_close_px": 9, "split_merged": False,
+                         "max_length_m": 14.0}}
+    with caplog.at_level("WARNING", logger="rspu.config"):
+        cfg = config.from_dict(old, "old.toml")
+    d = cfg.detection
+    assert (d.method, d.max_length_m) == ("learned", 14.0)  # these stay in [detection]
+    assert (d.learned.model, d.learned.score_threshold, d.learned.keep_threshold) == \
+        ("/m/x.onnx", 0.4, 0.2)
+    assert (d.contour.morph_close_px, d.contour.split_merged) == (9, False)
+    msg = " ".join(r.getMessage() for r in caplog.records)
+    assert "old.toml" in msg and "update the file" in msg
+    for k, sub in (("model", "learned"), ("score_threshold", "learned"),
+                   ("keep_threshold", "learned"), ("morph_close_px", "contour"),
+                   ("split_merged", "contour")):
+        assert f"detection.{k} -> detection.{sub}.{k}" in msg
+    assert len(caplog.records) == 1
+    new = {"detection": {"method": "learned", "learned": {"model": "/m/x.onnx",
+                                                          "score_threshold": 0.4,
+                                                          "keep_threshold": 0.2},
+                         "contour": {"morph_close_px": 9, "split_merged": False},
+                         "max_length_m": 14.0}}
+    assert config.from_dict(new) == cfg and config.from_dict(config.migrate(old)) == cfg
+    # the new layout and overrides in the old one (e.g. a bench variant) say nothing
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="rspu.config"):
+        assert config.from_dict(new) == cfg
+    assert not caplog.records
+    assert config.with_overrides(config.Config(), {"detection": {"split_merged": False}}) \
+        .detection.contour.split_merged is False
+    both = {"detection": {"model": "a.onnx", "learned": {"model": "b.onnx"}}}
+    with pytest.raises(config.ConfigError) as ei:
+        config.from_dict(both)
+    assert ei.value.path == "detection.model" and "detection.learned.model" in ei.value.reason
+    # check-config reads an old file, warns, and explains the new keys
+    p = tmp_path / "old.toml"
+    p.write_text(CONTRACT + config.dumps_toml({"detection": {"min_area_m2": 2.0}}))
+    r = subprocess.run([sys.executable, "-m", "rspu", "check-config", str(p)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and "detection.min_area_m2 -> detection.contour.min_area_m2" \
+        in r.stderr, r.stderr
+    out = config.explain()
+    assert "[detection.contour]" in out and "[detection.learned]" in out
+    assert "score_threshold = 0.0  # " in out and "morph_close_px = 7  # " in out
 
 
 def test_cached_scene_with_an_old_site_toml_is_migrated_not_rendered_again(tmp_path):
