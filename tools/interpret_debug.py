@@ -49,6 +49,9 @@ class TruthBackground:
     def learn(self):
         pass
 
+    def background(self):
+        return np.zeros(cv2.imread(str(self.files[0])).shape[:2] + (3,), np.uint8)
+
 
 OVERRIDE: dict = {}  # interpret.* values given with --set KEY=VALUE
 
