@@ -188,12 +188,15 @@ def test_learned_detector_masks_are_its_detections_boxes() -> None:
 
 
 @pytest.mark.slow
-def test_deferred_learning_gives_the_same_results() -> None:
+def test_deferred_learning_gives_the_same_results(detector: str) -> None:
     """The worker publishes before the background update (``defer_learning``) and runs it after;
-    replay runs it inline. Both must produce the same masks and tracks, frame by frame."""
+    replay runs it inline. Both must produce the same masks and tracks, frame by frame (the
+    learned detector with the interpreter on: its background model runs for the labels)."""
     from rspu.pipeline import Pipeline
 
-    cfg = small_cfg(320)
+    cfg = small_cfg(320, detector)
+    if detector == "learned":
+        cfg = config.with_overrides(cfg, {"interpret": {"enabled": True}})
     base = np.full((320, 320, 3), 70, np.uint8)
     cv2.circle(base, (160, 160), 150, (120, 125, 120), -1)
     inline, deferred = Pipeline(cfg), Pipeline(cfg)
@@ -210,4 +213,5 @@ def test_deferred_learning_gives_the_same_results() -> None:
         assert msgspec.json.encode(a.batch) == msgspec.json.encode(b.batch), seq
         n_obj += len(a.batch.objects)
         deferred.learn()
-    assert n_obj > 10  # the moving box was tracked, so the comparison covered tracks
+    if detector == "contour":  # (the network sees no vehicle in a red box)
+        assert n_obj > 10  # the moving box was tracked, so the comparison covered tracks

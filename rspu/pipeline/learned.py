@@ -11,6 +11,7 @@ the detections' 3-D boxes as the camera sees them, drawn only when asked for.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -23,11 +24,26 @@ from .held import HeldBackground
 from .stage import Footprints, SceneLabels
 
 
+@dataclass
+class InterpreterLabels:
+    """The scene interpreter's labels beside the network: a background model that holds out the
+    tracked vehicles, its mask cleaned by the contour path's blob stage (no priors)."""
+
+    held: HeldBackground
+    blobs: BlobDetector
+
+    def labels(self, mask: np.ndarray) -> SceneLabels:
+        model = self.held.model
+        dm = model.detect_mask
+        _, clean = self.blobs.detect(mask if dm is None else dm, np.zeros((0, 2)))
+        return SceneLabels(clean, model.shadow_mask)
+
+
 class LearnedFootprints:
     name = "learned"
 
     def __init__(self, cfg: Config, net: LearnedDetector, thresholds: Thresholds,
-                 scene: tuple[HeldBackground, BlobDetector] | None = None) -> None:
+                 scene: InterpreterLabels | None = None) -> None:
         self.net = net
         self.thresholds = thresholds
         self.keep_radius_m = cfg.detection.learned.keep_radius_m
@@ -45,19 +61,14 @@ class LearnedFootprints:
         mask = None
         if self.scene is not None:
             t0 = time.perf_counter()
-            mask = self.scene[0].classify(frame, defer_learning)
+            mask = self.scene.held.classify(frame, defer_learning)
             timings["background"] = time.perf_counter() - t0
         t1 = time.perf_counter()
         raw = self.net.detect(frame)
         dets = self._keep_weak_near_tracks(raw, pred) if self.thresholds.keeps_weak else raw
         timings["detection"] = time.perf_counter() - t1
-        labels = shadow = None
-        if self.scene is not None:
-            held, blobs = self.scene
-            dm = held.model.detect_mask
-            _, clean = blobs.detect(mask if dm is None else dm, np.zeros((0, 2)))
-            shadow = held.model.shadow_mask
-            labels = SceneLabels(clean, shadow)
+        labels = None if mask is None or self.scene is None else self.scene.labels(mask)
+        shadow = None if labels is None else labels.shadow
         out, grid = self.net.last_output, self.net.last_grid
         views = {"heatmap": lambda: self.net.heatmap(out), "grid": lambda: grid}
         return Footprints(dets, dets, raw, self.net.footprint_mask, labels, shadow, views)
@@ -65,14 +76,14 @@ class LearnedFootprints:
     def settle(self, tracks: list[Track], dets: list[Detection], timings: dict[str, float]
                ) -> None:
         if self.scene is not None:
-            self.scene[0].settle(tracks, dets, timings)
+            self.scene.held.settle(tracks, dets, timings)
 
     def learn(self) -> None:
         if self.scene is not None:
-            self.scene[0].learn()
+            self.scene.held.learn()
 
     def background_image(self) -> np.ndarray | None:
-        return None if self.scene is None else self.scene[0].model.background()
+        return None if self.scene is None else self.scene.held.model.background()
 
     def _keep_weak_near_tracks(self, dets: list[Detection], pred: list[Track]
                                ) -> list[Detection]:

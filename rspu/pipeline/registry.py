@@ -22,7 +22,7 @@ from ..vision.background import BackgroundModel, make_background
 from ..vision.detect import BlobDetector
 from .contour import ContourDetector
 from .held import HeldBackground
-from .learned import LearnedFootprints
+from .learned import InterpreterLabels, LearnedFootprints
 from .stage import FootprintDetector
 
 
@@ -64,7 +64,8 @@ def build_learned(cfg: Config, cam: FisheyeCamera, roi: np.ndarray | None,
     if cfg.interpret.enabled:  # the interpreter's labels come from a background model
         held = HeldBackground(_background(cfg, roi, background, initial), cfg.background.hold,
                               net.footprint_mask)
-        scene = (held, BlobDetector(cfg.detection.contour, cam.pixel_area_map, roi))
+        scene = InterpreterLabels(held, BlobDetector(cfg.detection.contour, cam.pixel_area_map,
+                                                     roi))
     return LearnedFootprints(cfg, net, th, scene)
 
 
