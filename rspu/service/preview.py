@@ -45,17 +45,17 @@ def annotate(frame: np.ndarray, batch: TrackBatch, cam: FisheyeCamera,
         col = (0, 0, 255) if o.stopped else (0, 255, 255)
         cv2.polylines(img, [np.round(uv).astype(np.int32)], True, col, 2, cv2.LINE_AA)
         x, y, w, h = o.bbox_px
-        label = f"{o.track_id} {o.speed_mps * 3.6:.0f}km/h" + (" STOP" if o.stopped else "")
-        label(img, label, (int(x), max(int(y) - 4, 12)), col)
+        text = f"{o.track_id} {o.speed_mps * 3.6:.0f}km/h" + (" STOP" if o.stopped else "")
+        draw_label(img, text, (int(x), max(int(y) - 4, 12)), col)
     pf = cam.world_to_pixel(np.array([[*cam.pole_foot, 0.0]]))[0]
     cv2.drawMarker(img, (int(pf[0]), int(pf[1])), (255, 0, 255), cv2.MARKER_CROSS, 14, 2)
     head = f"{batch.site}  frame {batch.seq}  {len(batch.objects)} vehicles"
-    label(img, head, (10, 24), (255, 255, 255), scale=0.6)
+    draw_label(img, head, (10, 24), (255, 255, 255), scale=0.6)
     _legend(img, mask is not None)
     return img
 
 
-def label(img: np.ndarray, text: str, org: tuple[int, int], col: tuple[int, int, int],
+def draw_label(img: np.ndarray, text: str, org: tuple[int, int], col: tuple[int, int, int],
            scale: float = 0.4) -> None:
     """Text drawn once on a dark box (an outline drawn as a second, thicker text looked doubled
     and misaligned at small sizes)."""
@@ -74,7 +74,7 @@ def _legend(img: np.ndarray, with_mask: bool) -> None:
     y = img.shape[0] - 10 - 16 * (len(rows) - 1)
     for col, text in rows:
         cv2.rectangle(img, (10, y - 9), (20, y + 1), col, -1)
-        label(img, text, (26, y), (255, 255, 255))
+        draw_label(img, text, (26, y), (255, 255, 255))
         y += 16
 
 

@@ -17,7 +17,7 @@ from ...geometry.camera import FisheyeCamera
 from ...config import Config
 from ...messages import TrackBatch
 from ...geometry.roi import build_roi
-from ..preview import label as _label
+from ..preview import draw_label
 
 GRID_M = 10.0  # calibration grid spacing on the road
 VEHICLE = (0, 255, 255)
@@ -173,7 +173,7 @@ class Painter:
             if "grid" in key:
                 cv2.polylines(img, ov.grid_px, False, GRID_COLOUR, 1, cv2.LINE_AA)
                 for text, org in ov.grid_labels:
-                    _label(img, text, org, GRID_COLOUR, 0.35)
+                    draw_label(img, text, org, GRID_COLOUR, 0.35)
             if "roi" in key:
                 cv2.polylines(img, ov.roi_px, True, ROI_COLOUR, 2, cv2.LINE_AA)
             if "lanes" in key and (ov.lanes_px or self.learned_lanes):
@@ -197,7 +197,7 @@ class Painter:
         if "tracks" in layers and batch.objects:
             self._tracks(img, batch.objects)
         cv2.drawMarker(img, self.ov.pole_px, (255, 0, 255), cv2.MARKER_CROSS, 14, 2)
-        _label(img, f"{batch.site}  frame {batch.seq}  {len(batch.objects)} vehicles", (10, 24),
+        draw_label(img, f"{batch.site}  frame {batch.seq}  {len(batch.objects)} vehicles", (10, 24),
                (255, 255, 255), 0.6)
         return img
 
@@ -232,7 +232,7 @@ class Painter:
                                 tipLength=0.35)
             x, y, _, _ = o.bbox_px
             text = f"#{o.track_id} {o.speed_mps * 3.6:.0f} km/h {o.heading_deg:.0f}deg"
-            _label(img, text + (" STOP" if o.stopped else ""), (int(x), max(int(y) - 4, 12)),
+            draw_label(img, text + (" STOP" if o.stopped else ""), (int(x), max(int(y) - 4, 12)),
                    col, scale)
 
 
