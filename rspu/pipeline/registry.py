@@ -1,4 +1,5 @@
-"""The one place a footprint detector is built from the config: ``DETECTORS[method](...)``.
+"""The one place a footprint detector is built from the config: ``DETECTORS[method].build(...)``
+(and checked before the first frame: ``.check(cfg)``).
 
 ``run``, ``replay``, ``detect``, ``bench``, the oracles and the tools all come through here, so a
 stage is never patched after it was built: an oracle passes its own background model
@@ -15,7 +16,7 @@ import numpy as np
 from ..config import Config
 from ..detector.load import load_model
 from ..detector.stage import LearnedDetector
-from ..detector.thresholds import thresholds
+from ..detector.thresholds import Thresholds, thresholds
 from ..geometry.camera import FisheyeCamera
 from ..geometry.roi import build_roi
 from ..vision.background import BackgroundModel, make_background
@@ -45,21 +46,24 @@ def build_contour(cfg: Config, cam: FisheyeCamera, roi: np.ndarray | None,
     return ContourDetector(cfg, cam, roi, _background(cfg, roi, background, initial))
 
 
-def learned_net(cfg: Config, cam: FisheyeCamera, tracking: bool = True) -> LearnedDetector:
-    """The network stage of ``[detection.learned]`` (the model loaded and checked once per
-    process), reporting down to the threshold the rule gives (rspu.detector.thresholds)."""
+def _net(cfg: Config, cam: FisheyeCamera, tracking: bool) -> tuple[LearnedDetector, Thresholds]:
     lc = cfg.detection.learned
     model = load_model(lc)
     th = thresholds(model.spec.threshold, lc.score_threshold, lc.keep_threshold, tracking)
-    return LearnedDetector(cam, model, th.report, range_m=cfg.roi.max_range_m)
+    return LearnedDetector(cam, model, th.report, range_m=cfg.roi.max_range_m), th
+
+
+def learned_net(cfg: Config, cam: FisheyeCamera, tracking: bool = True) -> LearnedDetector:
+    """The network stage of ``[detection.learned]`` (the model loaded and checked once per
+    process), reporting down to the threshold the rule gives (rspu.detector.thresholds;
+    ``tracking=False``: single images, ``rspu detect``)."""
+    return _net(cfg, cam, tracking)[0]
 
 
 def build_learned(cfg: Config, cam: FisheyeCamera, roi: np.ndarray | None,
                   background: BackgroundModel | None = None,
                   initial: Initial = None) -> LearnedFootprints:
-    lc = cfg.detection.learned
-    net = learned_net(cfg, cam)
-    th = thresholds(net.spec.threshold, lc.score_threshold, lc.keep_threshold)
+    net, th = _net(cfg, cam, tracking=True)
     scene = None
     if cfg.interpret.enabled:  # the interpreter's labels come from a background model
         held = HeldBackground(_background(cfg, roi, background, initial), cfg.background.hold,
