@@ -4,7 +4,8 @@ Each command lives in its own module under ``rspu.cmd`` exposing ``add_arguments
 ``main(args) -> int``; only the chosen module is imported, so ``rspu echo`` starts without
 loading OpenCV's whole stack.
 A ConfigError anywhere exits 2 with the key path and reason; an OutputError (an output path that
-is an input or cannot be written, rspu.io.outputs) exits 2 naming the option and the path.
+is an input or cannot be written, rspu.io.outputs) exits 2 naming the option and the path; a
+WriteError (the disk filled up while writing, rspu.io.atomic) exits 2 naming the file.
 """
 
 from __future__ import annotations
@@ -77,6 +78,7 @@ def run(argv: list[str] | None = None) -> int:
 
         stopsignals.install(exit_at_once=True)
     from .config import ConfigError  # after the handlers: importing the config schema is slow
+    from .io.atomic import WriteError
     from .io.outputs import OutputError
 
     if not argv or argv[0] in ("-h", "--help"):
@@ -104,6 +106,10 @@ def run(argv: list[str] | None = None) -> int:
         return 2
     except OutputError as e:
         print(f"rspu {name}: {_redact(str(e))}", file=sys.stderr)
+        return 2
+    except WriteError as e:  # a full disk, a read-only mount, a FIFO nobody reads
+        print(f"rspu {name}: cannot write {_redact(str(e.filename))}: {e.strerror} (nothing "
+              "there was replaced: an earlier file is as it was)", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130

@@ -14,9 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import tempfile
 import tomllib
 from pathlib import Path
 
@@ -83,19 +81,11 @@ def main(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------------- helpers
 def _write_text(path: Path, text: str) -> None:
-    """Atomic replace so a crash never leaves a half-written site file."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=str(path.parent) or ".", prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        if path.exists():
-            os.chmod(tmp, path.stat().st_mode & 0o7777)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """Atomic replace so a crash never leaves a half-written site file; the file keeps its
+    permission bits, a new one gets the umask's (never a 0600 left by a temporary file)."""
+    from ..io.atomic import write_bytes_atomic
+
+    write_bytes_atomic(path, text.encode())
 
 
 def update_camera_keys(src: str | Path, values: dict, out: str | Path | None = None) -> config.Config:

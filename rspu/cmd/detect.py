@@ -56,27 +56,88 @@ def _images(items: list[str]) -> list[Path]:
     return out
 
 
+def _unreadable(p: Path) -> str:
+    """Why ``p`` is no image to read ("" if it looks like one): checked for every input before
+    the first is processed, so a bad file in a folder fails the run before it starts."""
+    if not p.exists():
+        return "no such image"
+    if not p.is_file():
+        return "not a file"
+    try:
+        with open(p, "rb") as f:
+            head = f.read(16)
+    except OSError as e:
+        return f"cannot read it ({e.strerror or e})"
+    if not head:
+        return "an empty file, not an image"
+    if not cv2.haveImageReader(str(p)):
+        return "not an image OpenCV can read"
+    return ""
+
+
+def _plan(args: argparse.Namespace, paths: list[Path], model: str) -> dict[Path, Path]:
+    """Check every output before the first image (rspu.io.outputs): the images, the config, the
+    model and the labels are inputs; ``--out`` and each drawing are outputs. Returns input ->
+    drawing."""
+    from ..detector.model import resolve
+    from ..io.outputs import OutputError, OutputPlan
+
+    plan = OutputPlan()
+    for it in args.images:
+        plan.read(it, "IMAGE")
+    m = resolve(model or None)
+    plan.read(args.config, "--config").read(str(m), "--model").read(str(m.with_suffix(".json")),
+                                                                   "--model")
+    plan.read(args.labels, "--labels")
+    plan.write(args.out, "--out")
+    drawings: dict[Path, Path] = {}
+    if args.draw:
+        d = Path(args.draw)
+        for p in paths:
+            if p.resolve().parent == d.resolve():
+                raise OutputError("--draw", args.draw, f"is the folder of the input {p}: outputs "
+                                  "never go among the inputs; choose another folder")
+        plan.write(d, "--draw", kind="dir")
+        owner: dict[Path, Path] = {}
+        for p in paths:
+            q = d / f"{p.stem}.png"
+            o = owner.setdefault(q, p)
+            if o.resolve() != p.resolve():
+                raise OutputError("--draw", q, f"would be the drawing of both {o} and {p} (a "
+                                  "drawing is named after its image): draw them in separate "
+                                  "runs or rename one")
+            drawings[p] = q
+            if d.is_dir():
+                plan.write(q, f"--draw (drawing of {p})", image=True)
+    plan.check()
+    return drawings
+
+
 def main(args: argparse.Namespace) -> int:
     from ..detector.backend import make_backend
     from ..detector.model import load_spec
+    from ..detector.topdown import grid_problem, scale_problem
+    from ..io.atomic import AtomicFile, AtomicFiles
 
     paths = _images(args.images)
-    missing = [p for p in paths if not p.is_file()]
-    if missing:
-        print(f"rspu detect: {missing[0]}: no such image", file=sys.stderr)
+    if not paths:
+        print(f"rspu detect: no images ({', '.join(sorted(IMAGE_EXT))}) in "
+              f"{' '.join(args.images)}", file=sys.stderr)
         return 2
-    if args.draw:
-        d = Path(args.draw).resolve()
-        if any(p.resolve().parent == d for p in paths):
-            print(f"rspu detect: --draw {args.draw}: is where the input images are (outputs "
-                  "never overwrite inputs)", file=sys.stderr)
+    for p in paths:
+        why = _unreadable(p)
+        if why:
+            more = f" (one of {len(paths)} images; nothing was processed)" if len(paths) > 1 else ""
+            print(f"rspu detect: {p}: {why}{more}", file=sys.stderr)
             return 2
-        d.mkdir(parents=True, exist_ok=True)
     if args.top_down is not None and not (args.top_down > 0 and math.isfinite(args.top_down)):
         print("rspu detect: --top-down: metres per pixel must be > 0", file=sys.stderr)
         return 2
     if args.labels and args.top_down is None:
         print("rspu detect: --labels scores top-down photos (needs --top-down)", file=sys.stderr)
+        return 2
+    if args.labels and not Path(args.labels).is_dir():
+        print(f"rspu detect: --labels {args.labels}: not a folder", file=sys.stderr)
         return 2
     cfg = None
     model = args.model
@@ -89,9 +150,32 @@ def main(args: argparse.Namespace) -> int:
     else:
         backend = "opencv"
     spec = load_spec(model or None)
+    if args.top_down is not None:
+        why = scale_problem(args.top_down, spec.cell_m)
+        if why:
+            print(f"rspu detect: --top-down {args.top_down:g}: {why}", file=sys.stderr)
+            return 2
+    drawings = _plan(args, paths, model)
+    if args.draw:
+        Path(args.draw).mkdir(parents=True, exist_ok=True)
     thr = args.threshold or spec.threshold
-    out = open(args.out, "w") if args.out else sys.stdout
+    out = AtomicFile(args.out) if args.out else None
+    drawn = AtomicFiles()
     counts: dict[str, list[int]] = {}
+
+    def emit(line: dict) -> None:
+        text = json.dumps(line) + "\n"
+        if out is not None:
+            out.write(text.encode())
+        else:
+            sys.stdout.write(text)
+
+    def draw(p: Path, vis: np.ndarray) -> None:
+        ok, buf = cv2.imencode(".png", vis)
+        if not ok:
+            raise OSError(f"could not encode the drawing of {p}")
+        drawn.add(drawings[p], buf.tobytes())
+
     try:
         if cfg is not None:
             from ..geometry.camera import FisheyeCamera
@@ -105,8 +189,8 @@ def main(args: argparse.Namespace) -> int:
                     return 2
                 if img.shape[:2] != (cfg.camera.height, cfg.camera.width):
                     print(f"rspu detect: {p}: {img.shape[1]}x{img.shape[0]}, the camera of "
-                          f"{args.config} is {cfg.camera.width}x{cfg.camera.height}",
-                          file=sys.stderr)
+                          f"{args.config} is {cfg.camera.width}x{cfg.camera.height} (nothing "
+                          "was written)", file=sys.stderr)
                     return 2
                 dets = det.detect(img)
                 uv = det.cam.world_to_pixel(np.array([[d.x, d.y, 0.0] for d in dets])) \
@@ -116,12 +200,11 @@ def main(args: argparse.Namespace) -> int:
                         "length_m": round(d.length, 2), "width_m": round(d.width, 2),
                         "yaw_deg": round(float(d.yaw_deg or 0.0), 1), "class": d.cls,
                         "score": round(d.score, 3)} for i, d in enumerate(dets)]
-                out.write(json.dumps({"image": p.name, "vehicles": veh}) + "\n")
+                emit({"image": p.name, "vehicles": veh})
                 if args.draw:
                     from ..detector.draw import draw_fisheye
 
-                    cv2.imwrite(str(Path(args.draw) / f"{p.stem}.png"),
-                                draw_fisheye(img, det.cam, dets))
+                    draw(p, draw_fisheye(img, det.cam, dets))
         else:
             from ..detector.topdown import detect_photo, match_photo, read_yolo
 
@@ -130,11 +213,15 @@ def main(args: argparse.Namespace) -> int:
                 img = _read(p)
                 if img is None:
                     return 2
+                why = grid_problem(img.shape[1], img.shape[0], args.top_down, spec.cell_m)
+                if why:
+                    print(f"rspu detect: {p}: {why} (nothing was written)", file=sys.stderr)
+                    return 2
                 vs = detect_photo(be.infer, img, args.top_down, spec.cell_m, spec.size, thr)
                 veh = [{"u": round(v.u, 1), "v": round(v.v, 1), "length_m": round(v.length_m, 2),
                         "width_m": round(v.width_m, 2), "yaw_deg": round(v.yaw_deg, 1),
                         "class": v.cls, "score": round(v.score, 3)} for v in vs]
-                out.write(json.dumps({"image": p.name, "vehicles": veh}) + "\n")
+                emit({"image": p.name, "vehicles": veh})
                 lab = None
                 if args.labels:
                     h, w = img.shape[:2]
@@ -148,11 +235,14 @@ def main(args: argparse.Namespace) -> int:
                 if args.draw:
                     from ..detector.draw import draw_top_down
 
-                    cv2.imwrite(str(Path(args.draw) / f"{p.stem}.png"),
-                                draw_top_down(img, vs, args.top_down, lab))
+                    draw(p, draw_top_down(img, vs, args.top_down, lab))
+        if out is not None:
+            out.commit()
+        drawn.commit()
     finally:
-        if args.out:
-            out.close()
+        if out is not None:
+            out.discard()
+        drawn.discard()
     if args.labels:
         rep = sys.stdout if args.out else sys.stderr
         rep.write(score_table(counts, args.report, args.match_m) + "\n")
@@ -162,7 +252,8 @@ def main(args: argparse.Namespace) -> int:
 def _read(p: Path) -> np.ndarray | None:
     img = cv2.imread(str(p), cv2.IMREAD_COLOR)
     if img is None:
-        print(f"rspu detect: {p}: not an image OpenCV can read", file=sys.stderr)
+        print(f"rspu detect: {p}: not an image OpenCV can read (nothing was written)",
+              file=sys.stderr)
     return img
 
 

@@ -16,6 +16,7 @@ from pathlib import Path
 from .. import config as config_mod
 from ..config import Config
 from ..geometry.sanity import FORCE_HELP, check_camera
+from ..io.atomic import WriteError
 from ..io.outputs import OutputPlan
 from ..io.start import start_background
 from ..offline.replay import run_replay
@@ -92,6 +93,8 @@ def main(args: argparse.Namespace) -> int:
     try:
         summary, pipe = run_replay(cfg, args.video, args.out, args.masks, bg, args.max_frames,
                                    args.quiet, args.cpm, pipe=pipe)
+    except WriteError:  # an output failed (full disk): the CLI names the file
+        raise
     except OSError as e:  # the input cannot be opened: same classification as `rspu run`
         print(f"rspu replay: {e}", file=sys.stderr)
         return 2

@@ -38,17 +38,13 @@ _FLAGS = ("cache", "seed", "first_site", "sites", "frames_per_site", "spacing_s"
           "loader_workers", "threads")
 
 
+TORCH_INSTALL = "pip install torch==2.13.0"  # the CPU build (README, "Training the detector")
+
+
 def main(args: argparse.Namespace) -> int:
     from dataclasses import MISSING
 
-    try:
-        from ..train.loop import train
-    except ImportError as e:
-        print(f"rspu train: needs the training extra ({e.name} missing): "
-              "pip install 'rspu[train]' (on this machine: pip install torch==2.13.0 onnx)",
-              file=sys.stderr)
-        return 2
-    from ..train.config import TrainConfig
+    from ..train.config import TrainConfig, problems
 
     kw: dict = {"out": args.out}
     types = {f.name: f for f in fields(TrainConfig)}
@@ -65,13 +61,36 @@ def main(args: argparse.Namespace) -> int:
             else:
                 kw[name] = type(d)(v)
         except ValueError:
-            print(f"rspu train: --{name.replace('_', '-')}: not a {type(d).__name__}: {v!r}",
+            what = ("a comma list of integers" if isinstance(d, list) else
+                    {"int": "an integer", "float": "a number"}.get(type(d).__name__, "value"))
+            print(f"rspu train: --{name.replace('_', '-')}: not {what}: {v!r}",
                   file=sys.stderr)
             return 2
     assert set(kw) <= set(types)
     cfg = TrainConfig(**kw)
+    bad = problems(cfg)  # before PyTorch: a wrong flag is named on any machine, at once
+    if bad:
+        for line in bad:
+            print(f"rspu train: {line}", file=sys.stderr)
+        return 2
     if cfg.drone and not (Path(cfg.drone) / "images").is_dir():
         print(f"rspu train: --drone {cfg.drone}: no images/ folder there", file=sys.stderr)
+        return 2
+    from ..io.outputs import OutputPlan
+
+    (OutputPlan().read(cfg.drone or None, "--drone").read(cfg.real_data or None, "--real-data")
+     .write(cfg.out, "--out", kind="dir").check())
+    try:
+        import torch  # noqa: F401
+
+        from ..train.loop import train
+    except ImportError as e:
+        if e.name and e.name.split(".")[0] == "torch":
+            print("rspu train: needs PyTorch (only training does; the unit runs the model with "
+                  f"OpenCV). Install its CPU build: {TORCH_INSTALL}", file=sys.stderr)
+        else:
+            print(f"rspu train: needs the training extra ({e.name} missing): pip install "
+                  f"'rspu[train]' (and PyTorch's CPU build: {TORCH_INSTALL})", file=sys.stderr)
         return 2
     try:
         onnx = train(cfg)

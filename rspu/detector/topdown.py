@@ -76,6 +76,38 @@ def match_photo(dets: list[PhotoVehicle], labels: np.ndarray, w: int, h: int, m_
     return tp, len(dets) - tp, len(labels) - tp
 
 
+MAX_CELLS_PER_PX = 4.0  # a photo pixel spans at most this many model cells (upsampling adds
+# no detail: at 1000 m/px a car is a thousandth of a pixel, and the grid was terabytes)
+MIN_GRID_CELLS = 16  # the photo's shorter side on the grid: at least the network's stride block
+MAX_GRID_CELLS = 8192  # ...and its longer side at most this (a 260 px photo at 20 m/px: 13,900)
+
+
+def scale_problem(m_per_px: float, cell_m: float) -> str:
+    """Why ``--top-down m_per_px`` is no scale the model can use ("" if it is)."""
+    if not (math.isfinite(m_per_px) and m_per_px > 0):
+        return "metres per pixel must be a finite number > 0"
+    if m_per_px > MAX_CELLS_PER_PX * cell_m:
+        return (f"{m_per_px:g} m per pixel is coarser than the model can use: its cells are "
+                f"{cell_m:g} m and a photo pixel may span at most {MAX_CELLS_PER_PX:g} of them "
+                f"(--top-down <= {MAX_CELLS_PER_PX * cell_m:g}; a car would be "
+                f"{4.6 / m_per_px:.2g} pixels long)")
+    return ""
+
+
+def grid_problem(w: int, h: int, m_per_px: float, cell_m: float) -> str:
+    """Why a ``w`` x ``h`` photo at ``m_per_px`` does not fit the model's grid ("" if it does)."""
+    f = m_per_px / cell_m
+    gw, gh = w * f, h * f
+    if min(gw, gh) < MIN_GRID_CELLS:
+        return (f"{w}x{h} px at {m_per_px:g} m/px is {w * m_per_px:.3g} x {h * m_per_px:.3g} m: "
+                f"the model needs at least {MIN_GRID_CELLS * cell_m:g} m a side (is "
+                "--top-down right?)")
+    if max(gw, gh) > MAX_GRID_CELLS:
+        return (f"{w}x{h} px at {m_per_px:g} m/px is {max(gw, gh):.0f} model cells a side (at "
+                f"most {MAX_GRID_CELLS}): split the photo or check --top-down")
+    return ""
+
+
 PAD_M = 4.5  # the photo is laid into the input with this much empty margin around it
 BEYOND_M = 3.0  # a car cut by the border may have its centre this far outside the photo
 

@@ -15,6 +15,8 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .atomic import target_kind
+
 # the files a scene folder is made of (rspu simulate; a CDnet category folder): never outputs
 SCENE_FILES = ("video.mp4", "site.toml", "scene.json", "gt.jsonl", "ROI.bmp", "temporalROI.txt")
 SCENE_DIRS = ("groundtruth", "input")
@@ -106,8 +108,9 @@ class OutputPlan:
                 ids.setdefault(key, i)
         dirs = {k: i for i in self._dirs if (k := _ident(i.path)) is not None}
         seen: dict[Path, _Out] = {}
+        writable: dict[str, str] = {}
         for o in self.outputs:
-            _check_one(o, ids, dirs)
+            _check_one(o, ids, dirs, writable)
             real = Path(os.path.realpath(o.path))
             if real in seen:
                 raise OutputError(o.flag, o.path, f"is also the {seen[real].flag} output: two "
@@ -130,7 +133,7 @@ def _ident(p: Path) -> tuple[int, int] | None:
     return st.st_dev, st.st_ino
 
 
-def _check_one(o: _Out, inputs: dict, dirs: dict) -> None:
+def _check_one(o: _Out, inputs: dict, dirs: dict, writable: dict) -> None:
     p = o.path
     key = _ident(p)
     if o.kind == "file":
@@ -141,14 +144,25 @@ def _check_one(o: _Out, inputs: dict, dirs: dict) -> None:
             what = "the input" if src.path.resolve() == p.resolve() else f"the input {src.path}"
             raise OutputError(o.flag, p, f"is {what} ({src.flag}): writing it would destroy it; "
                               "choose another output path")
+        kind = target_kind(p)
+        if kind.startswith("refuse:"):
+            raise OutputError(o.flag, p, kind[len("refuse:"):])
+        if kind == "direct":  # /dev/null, /dev/stdout, a FIFO: written in place, never renamed
+            if o.formats is not None:
+                _check_format(o)
+            if not os.access(p, os.W_OK):
+                raise OutputError(o.flag, p, "is not writable by this user")
+            return
         _check_format(o)
-        parent = p.parent if str(p.parent) else Path(".")
+        real = Path(os.path.realpath(p))  # a symbolic link: its target is replaced
+        parent = real.parent if str(real.parent) else Path(".")
         if not parent.exists():
-            raise OutputError(o.flag, p, f"directory {parent} does not exist")
+            raise OutputError(o.flag, p, f"directory {parent if p.is_symlink() else p.parent} "
+                              "does not exist")
         if not parent.is_dir():
             raise OutputError(o.flag, p, f"{parent} is not a directory")
-        _check_writable(o, parent)
-        if p.exists() and not os.access(p, os.W_OK):
+        _check_writable(o, parent, writable)
+        if real.exists() and not os.access(real, os.W_OK):
             raise OutputError(o.flag, p, "exists and is read-only")
     else:
         if p.exists() and not p.is_dir():
@@ -163,7 +177,7 @@ def _check_one(o: _Out, inputs: dict, dirs: dict) -> None:
             anc = anc.parent
         if not anc.is_dir():
             raise OutputError(o.flag, p, f"{anc} is a file, not a directory")
-        _check_writable(o, anc)
+        _check_writable(o, anc, writable)
 
 
 def _check_format(o: _Out) -> None:
@@ -180,12 +194,28 @@ def _check_format(o: _Out) -> None:
                               ".bmp or .tif")
 
 
-def _check_writable(o: _Out, d: Path) -> None:
+def _check_writable(o: _Out, d: Path, seen: dict | None = None) -> None:
     """Create and remove a file in ``d``: the only test that also sees read-only mounts, ACLs
-    and a root without CAP_DAC_OVERRIDE."""
+    and a root without CAP_DAC_OVERRIDE (once per folder: a thousand drawings into one folder
+    are one test)."""
+    if seen is not None:
+        key = os.path.realpath(d)
+        if key in seen:
+            if seen[key]:
+                raise OutputError(o.flag, o.path, seen[key])
+            return
     try:
-        fd, tmp = tempfile.mkstemp(dir=d, prefix=".rspu-write-test-")
+        _probe(d)
     except OSError as e:
-        raise OutputError(o.flag, o.path, f"cannot write in {d}: {e.strerror or e}") from None
+        why = f"cannot write in {d}: {e.strerror or e}"
+        if seen is not None:
+            seen[key] = why
+        raise OutputError(o.flag, o.path, why) from None
+    if seen is not None:
+        seen[key] = ""
+
+
+def _probe(d: Path) -> None:
+    fd, tmp = tempfile.mkstemp(dir=d, prefix=".rspu-write-test-")
     os.close(fd)
     os.unlink(tmp)

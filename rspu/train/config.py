@@ -60,7 +60,8 @@ HELP: dict[str, str] = {
     "out": "output folder (checkpoint, curves.png, model_card.md, footprint.onnx)",
     "cache": "where rendered training sites are kept",
     "seed": "seed of the sample draws and the initial weights",
-    "first_site": "random-preset seed of the first training site (never 1-120)",
+    "first_site": ("random-preset seed of the first training site, at least 121 (1-120 are "
+                   "the standard presets and the validation/benchmark sites)"),
     "sites": "training sites",
     "frames_per_site": "frames rendered per site",
     "spacing_s": "seconds of traffic between the frames of a site",
@@ -92,3 +93,90 @@ HELP: dict[str, str] = {
     "loader_workers": "sample-making processes",
     "threads": "PyTorch threads",
 }
+
+
+# Every option's bounds, checked before PyTorch is imported (a wrong flag is named at once, on
+# a machine without PyTorch too): (lowest, highest, why) per number; lists by item.
+# ``--epochs 0``, ``--batch 0`` and ``--samples-per-epoch`` below the batch were a
+# ZeroDivisionError, ``--sites 0`` a NumPy ValueError, ``--grid 0`` an OpenCV assertion.
+BOUNDS: dict[str, tuple[float, float, str]] = {
+    "seed": (0, 2**32 - 1, "a NumPy seed"),
+    "first_site": (121, 2**31 - 1, "seeds 1-120 are the standard presets and the validation "
+                   "and benchmark sites: training on them would score the model on its "
+                   "training data"),
+    "sites": (1, 10_000, "training sites to render"),
+    "frames_per_site": (1, 1_000, "frames rendered per site"),
+    "spacing_s": (0.1, 3_600.0, "seconds of traffic between two frames"),
+    "val_frames": (1, 1_000, "frames per validation site"),
+    "grid": (32, 2_048, "cells a side of the model's input, a multiple of 16"),
+    "cell_m": (0.05, 2.0, "metres a cell: a car must span several cells"),
+    "plane_m": (0.0, 5.0, "metres above the road"),
+    "crop": (32, 2_048, "cells a side, a multiple of 16, at most --grid"),
+    "batch": (1, 1_024, "samples per step"),
+    "epochs": (1, 10_000, "passes"),
+    "samples_per_epoch": (1, 10_000_000, "samples, at least one --batch"),
+    "lr": (1e-7, 1.0, "a learning rate"),
+    "weight_decay": (0.0, 1.0, "a weight decay"),
+    "photo_frac": (0.0, 1.0, "a share"),
+    "drone_m_per_px": (0.001, 1.0, "metres per photo pixel"),
+    "labels": (0, 1, "0 or 1"),
+    "head": (1, 1_024, "channels"),
+    "workers": (1, 64, "processes"),
+    "loader_workers": (0, 64, "processes (0 = in the training process)"),
+    "threads": (1, 256, "threads"),
+}
+LIST_BOUNDS: dict[str, tuple[int, int, int | None, str]] = {  # lo, hi per item, exact length
+    "val_sites": (1, 2**31 - 1, None, "random-preset seeds"),
+    "drone_train_groups": (0, 9, None, "drone-nadir-cars groups 0-9"),
+    "drone_val_groups": (0, 9, None, "drone-nadir-cars groups 0-9"),
+    "widths": (1, 1_024, 4, "channels at strides 2, 4, 8, 16"),
+    "depth": (0, 8, 4, "convolutions at strides 4, 8, 16 and in the decoder"),
+}
+
+
+def _num(v: float) -> str:
+    return str(int(v)) if float(v).is_integer() else f"{v:g}"
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def problems(cfg: TrainConfig) -> list[str]:
+    """What is wrong with ``cfg``, one line per option (empty: it can train)."""
+    out: list[str] = []
+    for name, (lo, hi, why) in BOUNDS.items():
+        v = getattr(cfg, name)
+        if not (lo <= v <= hi) or v != v:
+            out.append(f"{_flag(name)} {_num(v)}: must be {_num(lo)}-{_num(hi)} ({why})")
+    for name, (lo, hi, n, why) in LIST_BOUNDS.items():
+        v = getattr(cfg, name)
+        if n is not None and len(v) != n:
+            out.append(f"{_flag(name)} {','.join(map(str, v))}: expected {n} values ({why})")
+        elif not v and name != "drone_train_groups" and name != "drone_val_groups":
+            out.append(f"{_flag(name)}: empty ({why})")
+        bad = [x for x in v if not lo <= x <= hi]
+        if bad:
+            out.append(f"{_flag(name)} {','.join(map(str, v))}: {bad[0]} is not in {lo}-{hi} "
+                       f"({why})")
+    for name in ("grid", "crop"):
+        if getattr(cfg, name) % 16:
+            out.append(f"{_flag(name)} {getattr(cfg, name)}: must be a multiple of 16 (the "
+                       "network halves it four times)")
+    if cfg.crop > cfg.grid:
+        out.append(f"--crop {cfg.crop}: larger than --grid {cfg.grid} (a crop is cut from a grid)")
+    if cfg.samples_per_epoch < cfg.batch:
+        out.append(f"--samples-per-epoch {cfg.samples_per_epoch}: below --batch {cfg.batch}: an "
+                   "epoch would hold no whole step")
+    both = sorted(set(cfg.drone_train_groups) & set(cfg.drone_val_groups))
+    if both:
+        out.append(f"--drone-train-groups/--drone-val-groups: group {both[0]} is in both: a "
+                   "group that measures must not train")
+    if cfg.view not in ("grid", "fisheye"):
+        out.append(f"--view {cfg.view!r}: grid or fisheye")
+    seeds = range(cfg.first_site, cfg.first_site + cfg.sites)
+    clash = sorted(set(seeds) & set(cfg.val_sites))
+    if clash:
+        out.append(f"--val-sites: site {clash[0]} is also a training site (--first-site "
+                   f"{cfg.first_site} --sites {cfg.sites})")
+    return out
