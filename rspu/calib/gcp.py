@@ -37,9 +37,13 @@ def read_gcps(path: str | Path, site) -> Gcps:
     """
     p = Path(path)
     try:
-        text = p.read_text()
+        text = p.read_text(encoding="utf-8-sig")  # a spreadsheet's byte-order mark is no column
     except FileNotFoundError:
         raise GcpError(f"{p}: file not found") from None
+    except IsADirectoryError:
+        raise GcpError(f"{p}: is a directory, not a CSV file") from None
+    except UnicodeDecodeError as e:
+        raise GcpError(f"{p}: not UTF-8 text (byte {e.start}): save the CSV as UTF-8") from None
     rows = list(csv.reader([ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]))
     if not rows:
         raise GcpError(f"{p}: empty file")

@@ -119,6 +119,7 @@ def _pose(args: argparse.Namespace) -> int:
      .write(args.out, "--out").write(args.json, "--json").check())
     g = read_gcps(args.gcps, cfg.site)
     c = cfg.camera
+    gcp_pixel_check(g, c)  # before fitting: a point no camera pose can explain
     res = solve_pose(c.K, c.D, g.enu, g.uv, c.width, c.height, names=g.names,
                      sigma_px=args.sigma_px,
                      outlier_k=args.outlier_k if args.outlier_k is not None else CHI2_2DOF_P001)
@@ -177,6 +178,33 @@ def _pose(args: argparse.Namespace) -> int:
         update_camera_keys(args.config, {"rvec": rv, "tvec": tv}, args.out)
         print(f"wrote [camera] rvec/tvec to {dest}")
     return 0
+
+
+def gcp_pixel_check(g, c) -> None:
+    """GcpError naming every GCP whose pixel is outside the [camera] image or outside the lens'
+    image circle (no ray of K, D reaches it: behind the lens), before the fit: with every point
+    outside SciPy said "Residuals are not finite in the initial point"; with two of six, a
+    camera 0.001 m high was fitted and then refused."""
+    from ..calib.gcp import GcpError
+    from ..geometry.camera import FisheyeCamera
+
+    cam = FisheyeCamera.from_pose(c.K, c.D, [0.0, 0.0, 0.0], [0.0, 0.0, 10.0], c.width, c.height)
+    outside, behind = [], []
+    for n, (u, v) in zip(g.names, g.uv):
+        if not (0.0 <= u <= c.width and 0.0 <= v <= c.height):
+            outside.append(f"{n} ({u:g}, {v:g})")
+        elif not np.isfinite(cam.pixel_to_ray(np.array([[u, v]]))).all():
+            behind.append(f"{n} ({u:g}, {v:g})")
+    msgs = []
+    if outside:
+        msgs.append(f"{len(outside)} of {len(g)} GCPs are outside the {c.width}x{c.height} image: "
+                    + ", ".join(outside))
+    if behind:
+        msgs.append(f"{len(behind)} of {len(g)} GCPs are outside the lens' image circle (no ray "
+                    "of [camera] K, D reaches them: behind the lens): " + ", ".join(behind))
+    if msgs:
+        raise GcpError("; ".join(msgs) + " (check the u,v columns, the image size and that the "
+                       "clicks were made on this camera's full-size frames)")
 
 
 # ---------------------------------------------------------------------------- intrinsics

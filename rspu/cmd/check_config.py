@@ -23,6 +23,10 @@ def main(args: argparse.Namespace) -> int:
     cfg = config.load(args.file) if args.file else config.Config()
     for w in check_camera(cfg, args.file, args.force) if args.file else []:
         print(f"rspu check-config: warning (--force): {w}", file=sys.stderr)
+    if args.file:  # the files it names: a config check-config accepts must run
+        from ..service import preflight
+
+        preflight.check(cfg, args.file)
     if args.explain:
         from ..service.redact import redact_text
 

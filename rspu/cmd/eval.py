@@ -89,25 +89,30 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
-# option -> (attribute, lower bound, bound excluded): a gate of -1 is squared into a valid one,
-# a range of 0 scores nothing; each would print a score that cannot be right
-PARAM_BOUNDS = {"--range": ("range_m", 0.0, True), "--gate": ("gate_m", 0.0, True),
-                "--min-visible-px": ("min_visible_px", 0.0, False),
-                "--stopped-s": ("stopped_s", 0.0, True), "--moving-mps": ("moving_mps", 0.0, False),
-                "--first-seq": ("first_seq", 0, False),
-                "--steady-from": ("steady_from", 0.0, False),
-                "--dark-luma": ("dark_luma", 0.0, False),
-                "--long-shadow-m": ("long_shadow_m", 0.0, False), "--far-m": ("far_m", 0.0, True)}
+# option -> (attribute, lower bound, bound excluded, upper bound): a gate of -1 is squared into
+# a valid one, a range of 0 scores nothing, a range of 1e9 made 10^8 error-by-range rows (17 s
+# and 781 MB at 1e7): each bound is what the number can mean
+PARAM_BOUNDS = {"--range": ("range_m", 0.0, True, 1000.0),  # as roi.max_range_m
+                "--gate": ("gate_m", 0.0, True, 50.0),  # farther is not the same vehicle
+                "--min-visible-px": ("min_visible_px", 0.0, False, 1e8),  # pixels of a frame
+                "--stopped-s": ("stopped_s", 0.0, True, 86_400.0),
+                "--moving-mps": ("moving_mps", 0.0, False, 100.0),  # 360 km/h
+                "--first-seq": ("first_seq", 0, False, 1e12),
+                "--steady-from": ("steady_from", 0.0, False, 86_400.0),
+                "--dark-luma": ("dark_luma", 0.0, False, 255.0),  # luma is 0-255
+                "--long-shadow-m": ("long_shadow_m", 0.0, False, 1000.0),
+                "--far-m": ("far_m", 0.0, True, 1000.0)}
 
 
 def check_params(args: argparse.Namespace) -> None:
     """EvalError naming the first option whose value no score can use."""
-    for opt, (attr, lo, strict) in PARAM_BOUNDS.items():
+    for opt, (attr, lo, strict, hi) in PARAM_BOUNDS.items():
         v = getattr(args, attr, None)
         if v is None:
             continue
-        if not math.isfinite(v) or (v <= lo if strict else v < lo):
-            raise EvalError(f"{opt} {v:g}: must be {'>' if strict else '>='} {lo:g} and finite")
+        if not math.isfinite(v) or (v <= lo if strict else v < lo) or v > hi:
+            raise EvalError(f"{opt} {v:g}: must be {'>' if strict else '>='} {lo:g} and <= "
+                            f"{hi:g} (finite)")
 
 
 def run_eval(args: argparse.Namespace) -> tuple[dict, TrackPaths | None]:
@@ -144,8 +149,15 @@ def run_eval(args: argparse.Namespace) -> tuple[dict, TrackPaths | None]:
         fps = None
         if site.exists():
             fps = float(config.load(site).source.fps)
-        gt, hyp = load_gt(gt_file), load_tracks(args.tracks)
+        notes: list[str] = []
+        site_id = config.load(site).site.id if site.exists() else ""
+        gt = load_gt(gt_file, notes)
+        hyp = load_tracks(args.tracks, notes, site=site_id)
         note = scored_overlap(gt, hyp, gt_file, args.tracks, args.first_seq)
+        for n in notes + ([note] if note else []):  # said before the numbers, not under them
+            print(f"rspu eval: warning: {n}", file=sys.stderr)
+        if notes:
+            res["notes"] = notes
         ws = evaluate_whole_and_steady(gt, hyp, params, getattr(args, "steady_from", 0.0), fps)
         if args.plot:
             paths = scored_paths(gt, hyp, params)

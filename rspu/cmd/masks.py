@@ -79,7 +79,14 @@ def main(args: argparse.Namespace) -> int:
             h, w = frame.shape[:2]
             if roi is not None and roi.shape[:2] != (h, w):
                 roi = cv2.resize(roi, (w, h), interpolation=cv2.INTER_NEAREST)
-            model = make_background(cfg, (h, w), roi=roi, initial=start_background(cfg))
+            initial = start_background(cfg)
+            if initial is not None and initial.shape[:2] != (h, w):
+                print(f"rspu masks: background.image {cfg.image}: {initial.shape[1]}x"
+                      f"{initial.shape[0]}, but the frames of {src} are {w}x{h}: a background "
+                      "must be a frame of this camera", file=sys.stderr)
+                writer.close()
+                return 2
+            model = make_background(cfg, (h, w), roi=roi, initial=initial)
             print(f"rspu masks: {src} {w}x{h}, method {cfg.method}"
                   f"{', ROI' if roi is not None else ''} -> {out}", flush=True)
         ta = time.perf_counter()

@@ -18,6 +18,7 @@ from ..config import Config
 from ..geometry.sanity import FORCE_HELP, check_camera
 from ..io.atomic import WriteError
 from ..io.outputs import OutputPlan
+from ..io.rate import file_fps, rate_problem
 from ..io.start import start_background
 from ..offline.replay import run_replay
 from ..io.argtypes import non_negative_int
@@ -82,6 +83,17 @@ def main(args: argparse.Namespace) -> int:
     if args.background and (bg is None or not Path(args.background).is_file()):
         print(f"rspu replay: cannot read background image {args.background}", file=sys.stderr)
         return 2
+    if bg is not None and bg.shape[:2] != (cfg.camera.height, cfg.camera.width):
+        # a background of another camera (or size) would be stretched over this one's road
+        which = "--background" if args.background else "background.image"
+        path = args.background or cfg.background.image
+        print(f"rspu replay: {which} {path}: {bg.shape[1]}x{bg.shape[0]}, but the camera of "
+              f"{args.config} is {cfg.camera.width}x{cfg.camera.height}: a background must be a "
+              "frame of this camera (nothing was written)", file=sys.stderr)
+        return 2
+    why = rate_problem(file_fps(args.video), cfg.source.fps, f"{args.video}")
+    if why:  # the tracker's clock is [source] fps, for files too (rspu.io.rate)
+        print(f"rspu replay: warning: {why}", file=sys.stderr)
     try:  # a config check-config accepts must run: anything still failing here is one line
         from ..pipeline import Pipeline
 

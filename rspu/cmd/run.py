@@ -26,8 +26,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from ..geometry.sanity import check_camera
-    from ..io.outputs import OutputPlan
-    from ..service import logs
+    from ..service import logs, preflight
     from ..service.daemon import serve
 
     cfg = config.load(args.config)
@@ -47,13 +46,7 @@ def main(args: argparse.Namespace) -> int:
                                      args.config)
     if cfg.background.save_path and not args.state:
         _check_save_path(cfg.background.save_path, args.config)
-    # what the unit writes all day: a preview it cannot write would fail every second (its own
-    # background may replace background.image: that is what a saved background is for)
-    plan = OutputPlan().read(args.config, "--config")
-    plan.write(cfg.output.preview_path or None, "output.preview_path", image=True)
-    if cfg.background.save_path and not args.state:
-        plan.write(cfg.background.save_path, "background.save_path", image=True)
-    plan.check()
+    preflight.check(cfg, args.config, state_dir=args.state)  # the files it names (check-config too)
     return serve(cfg, status_line=args.status_line, state_dir=args.state)
 
 

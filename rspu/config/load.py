@@ -112,7 +112,8 @@ def _convert(raw: dict, file: str | None = None) -> Config:
 
 def read_toml(path: str | Path) -> dict:
     """The parsed TOML file, or ConfigError (not found, a directory, unreadable, not UTF-8 text,
-    invalid TOML): never an OSError/UnicodeDecodeError traceback."""
+    invalid TOML): never an OSError/UnicodeDecodeError traceback. A UTF-8 byte-order mark (what
+    Notepad writes) is skipped; UTF-16 is named."""
     p = Path(path)
     try:
         data = p.read_bytes()
@@ -125,6 +126,11 @@ def read_toml(path: str | Path) -> dict:
                               "rspu)", str(p)) from None
     except OSError as e:
         raise ConfigError("", f"cannot read it: {e.strerror or e}", str(p)) from None
+    if data[:2] in (b"\xff\xfe", b"\xfe\xff"):
+        raise ConfigError("", "is UTF-16 text (a byte-order mark FF FE / FE FF): save it as UTF-8 "
+                              "(TOML is UTF-8)", str(p))
+    if data.startswith(b"\xef\xbb\xbf"):  # Windows editors' UTF-8 byte-order mark: harmless
+        data = data[3:]
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as e:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import difflib
+import re
 from typing import Annotated, Literal
 
 from msgspec import Meta
@@ -33,10 +35,43 @@ class SourceConfig(Section):
                        doc("FFmpeg analyzeduration at open (s)")] = 0.5
     ffmpeg_options: Annotated[str, doc('extra "key;value|key;value" FFmpeg options for live '
                                        'sources')] = ""
-    fps: Annotated[float, Meta(gt=0.0, le=240.0),
-                   doc("camera frame rate: the tracker's clock (t = seq / fps); paces image "
-                       "folders and files that state none")] = 10.0
+    # 1-120: below 1 FPS a car at 50 km/h moves 14 m between frames (no track forms); no
+    # roadside camera streams faster than 120
+    fps: Annotated[float, Meta(ge=1.0, le=120.0),
+                   doc("camera frame rate, 1-120: the tracker's clock (t = seq / fps); a file "
+                       "or camera reporting another rate is a warning and a status problem; "
+                       "paces image folders and files that state none")] = 10.0
 
     def __post_init__(self) -> None:
         if self.reconnect_max_s < self.reconnect_min_s:
             raise ValueError("reconnect_max_s: must be >= reconnect_min_s")
+        why = url_problem(self.url)
+        if why:
+            raise ValueError(f"url: {why}")
+
+
+# what rspu reads: cameras through FFmpeg (rspu.service.source) and local files
+LIVE_SCHEMES = ("rtsp", "rtsps", "rtmp", "http", "https", "udp", "tcp", "srt")
+FILE_SCHEMES = ("file",)
+_SCHEME_RE = re.compile(r"([A-Za-z][A-Za-z0-9+.-]+):(//)?")
+
+
+def url_problem(url: str) -> str:
+    """Why ``url`` names no source rspu can open ("" if it may): an unknown scheme
+    (``rtps://``) was "no such video file", a scheme without ``//`` a missing file."""
+    m = _SCHEME_RE.match(url.strip())
+    if not m:
+        return ""
+    scheme = m.group(1).lower()
+    known = LIVE_SCHEMES + FILE_SCHEMES
+    if m.group(2) is None:
+        if scheme in known:
+            return f"lacks the '//' after '{scheme}:' (expected {scheme}://HOST/PATH)"
+        return ""  # "name:with-colon.mp4" is a file name
+    if scheme in known:
+        return ""
+    near = [k for k in known if sorted(k) == sorted(scheme)]  # rtps -> rtsp (swapped letters)
+    near = near or difflib.get_close_matches(scheme, known, n=1, cutoff=0.5)
+    hint = f" (did you mean {near[0]}://?)" if near else ""
+    return (f"unknown scheme {scheme}://{hint}: rspu reads {', '.join(s + '://' for s in known)}"
+            " or a local file/folder path")

@@ -42,12 +42,29 @@ class EvalError(Exception):
     """An input problem the user must fix (the CLI exits 2)."""
 
 
-def load_gt(path: str | Path) -> dict[int, GtFrame]:
-    """Read ``gt.jsonl`` (one JSON object per frame, ``seq`` 0-based)."""
+def _blank(notes: list[str] | None, path, blanks: list[int]) -> None:
+    if blanks and notes is not None:
+        where = ", ".join(map(str, blanks[:5])) + (", ..." if len(blanks) > 5 else "")
+        notes.append(f"{path}: {len(blanks)} blank line(s) skipped (line {where}): an edited or "
+                     "concatenated file?")
+
+
+def _again(path, ln: int, seq: int, first: int, what: str) -> EvalError:
+    return EvalError(f"{path}:{ln}: seq {seq} again (first at line {first}): two {what} in one "
+                     "file (runs appended to each other, or a restart that began at 0 again)? A "
+                     "score over either copy would be wrong: keep one")
+
+
+def load_gt(path: str | Path, notes: list[str] | None = None) -> dict[int, GtFrame]:
+    """Read ``gt.jsonl`` (one JSON object per frame, ``seq`` 0-based). A ``seq`` twice is an
+    EvalError; blank lines are skipped and said in ``notes``."""
     frames: dict[int, GtFrame] = {}
+    lines: dict[int, int] = {}
+    blanks: list[int] = []
     with open(path, "rb") as f:
         for ln, line in enumerate(f, 1):
             if not line.strip():
+                blanks.append(ln)
                 continue
             try:
                 d = json.loads(line)
@@ -70,25 +87,46 @@ def load_gt(path: str | Path) -> dict[int, GtFrame]:
                                     f" has a non-finite {what}: a score over it cannot be right")
             if np.isnan(vis).any():
                 raise EvalError(f"{path}:{ln}: ground-truth visible_px is NaN")
+            if seq in lines:
+                raise _again(path, ln, seq, lines[seq], "ground truths")
+            lines[seq] = ln
             frames[seq] = GtFrame(seq, ids, xy, vis, spd, stp, t_s, **extra)
     if not frames:
         raise EvalError(f"{path}: no ground-truth frames (empty file)")
+    _blank(notes, path, blanks)
     return frames
 
 
-def load_tracks(path: str | Path) -> dict[int, HypFrame]:
-    """Read ``rspu.tracks/1`` JSON lines; a repeated ``seq`` keeps the last batch."""
+def load_tracks(path: str | Path, notes: list[str] | None = None,
+                site: str = "") -> dict[int, HypFrame]:
+    """Read ``rspu.tracks/1`` JSON lines. EvalError for a ``seq`` twice and for batches of two
+    sites (``rspu echo '*'`` records every site: one clip's score needs one site's tracks);
+    blank lines are skipped, and a site other than ``site`` (the scene's ``[site] id``) said,
+    in ``notes``."""
     from .. import messages
 
     frames: dict[int, HypFrame] = {}
+    lines: dict[int, int] = {}
+    blanks: list[int] = []
+    first_site: tuple[str, int] | None = None
     with open(path, "rb") as f:
         for ln, line in enumerate(f, 1):
             if not line.strip():
+                blanks.append(ln)
                 continue
             try:
                 b = messages.from_json(line)
             except Exception as e:  # msgspec.ValidationError / DecodeError
                 raise EvalError(f"{path}:{ln}: not an rspu.tracks/1 batch ({e})") from e
+            if first_site is None:
+                first_site = (b.site, ln)
+            elif b.site != first_site[0]:
+                raise EvalError(f"{path}:{ln}: a batch of site {b.site!r}, but line "
+                                f"{first_site[1]} is of site {first_site[0]!r}: a score is of "
+                                "one site's tracks (filter the file by \"site\")")
+            if b.seq in lines:
+                raise _again(path, ln, b.seq, lines[b.seq], "runs' tracks")
+            lines[b.seq] = ln
             ids = np.array([o.track_id for o in b.objects], np.int64)
             xy = np.array([[o.x_m, o.y_m] for o in b.objects], float).reshape(-1, 2)
             bad = ~np.isfinite(xy).all(axis=1)
@@ -100,6 +138,10 @@ def load_tracks(path: str | Path) -> dict[int, HypFrame]:
             frames[b.seq] = HypFrame(b.seq, ids, xy, head, speed)
     if not frames:
         raise EvalError(f"{path}: no track batches (empty file): nothing to score")
+    _blank(notes, path, blanks)
+    if site and first_site is not None and first_site[0] != site and notes is not None:
+        notes.append(f"{path}: the tracks are of site {first_site[0]!r}, the scene's [site] id "
+                     f"is {site!r}: tracks of another site?")
     return frames
 
 

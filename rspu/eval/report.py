@@ -110,6 +110,7 @@ def format_report(res: dict) -> str:
         pr = t["params"]
         out += [f"Tracking (CLEAR-MOT on the road plane, gate {pr['gate_m']:g} m, range "
                 f"{pr['range_m']:g} m, visible >= {pr['min_visible_px']:g} px)",
+                *([f"  COVERAGE: {t['scored_note']}"] if t.get("scored_note") else []),
                 f"  frames {t['frames']}   GT {t['gt']}   TP {t['tp']}   FP {t['fp']}   "
                 f"FN {t['fn']}   IDSW {t['idsw']}   (don't-care matches {t['dontcare_matches']})",
                 f"  MOTA {_f(t['mota'])}   MOTP {_f(t['motp_m'])} m   IDF1 {_f(t['idf1'])}   "
@@ -133,8 +134,6 @@ def format_report(res: dict) -> str:
                        f"{_f(b['p95']):>7} {_f(b['max']):>7}")
         if t["track_batches_ignored"]:
             out.append(f"  ({t['track_batches_ignored']} track batches had no GT frame; ignored)")
-        if t.get("scored_note"):
-            out.append(f"  ({t['scored_note']})")
     px = res.get("pixels")
     if px:
         if out:

@@ -219,6 +219,8 @@ class Health:
             }
             if source.problem and source.state != "up":
                 snap["source"]["problem"] = source.problem
+            if source.rate_problem:
+                snap["source"]["rate_problem"] = source.rate_problem
         else:
             snap["source"] = {"state": "connecting", "url": redact(self.source_url)}
         if self.bad_input and snap["source"]["state"] == "up":
@@ -230,6 +232,8 @@ class Health:
         if snap["source"]["state"] != "up":
             why = snap["source"].get("problem", "")
             problems.append(f"source {snap['source']['state']}" + (f": {why}" if why else ""))
+        if snap["source"].get("rate_problem"):  # every speed and age published is off
+            problems.append(f"source rate: {snap['source']['rate_problem']}")
         if self.consecutive_failed >= FAILED_UNHEALTHY:
             problems.append(f"last {self.consecutive_failed} frames failed")
         snap["healthy"] = not problems

@@ -23,7 +23,6 @@ with different options cannot race on the variable.
 from __future__ import annotations
 
 import logging
-import math
 import os
 import random
 import threading
@@ -38,7 +37,9 @@ import cv2
 import numpy as np
 
 from ..config import SourceConfig
+from ..config.source import LIVE_SCHEMES
 from ..io.images import list_images
+from ..io.rate import rate_problem, usable_rate
 from .redact import redact, redact_text
 
 __all__ = ["Frame", "SourceStats", "Source", "open_source", "redact", "is_live_url"]
@@ -47,8 +48,14 @@ log = logging.getLogger("rspu.source")
 
 EventCallback = Callable[[str, dict], None]
 
-_LIVE_SCHEMES = ("rtsp", "rtsps", "rtmp", "http", "https", "udp", "tcp", "srt")
+_LIVE_SCHEMES = LIVE_SCHEMES  # the config checks the same list (unknown schemes are named)
 _ENV = "OPENCV_FFMPEG_CAPTURE_OPTIONS"
+# FFmpeg's own log lines ("[tcp @ 0x..] Connection refused", two a second for a camera that is
+# down) and OpenCV's ("[ WARN:..] global cap.cpp ... can't be used to capture by name") are
+# silenced: rspu says why a camera is down itself, once, then a summary (LiveSource). A user's
+# own OPENCV_FFMPEG_LOGLEVEL / OPENCV_LOG_LEVEL (debugging a camera) wins.
+os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")  # AV_LOG_QUIET, read at FFmpeg's first use
+_QUIET_OPENCV = "OPENCV_LOG_LEVEL" not in os.environ
 _env_lock = threading.Lock()
 _env_user_value = os.environ.get(_ENV)  # a user's own setting wins over ours
 _POLL_S = 0.05  # watchdog resolution
@@ -80,6 +87,7 @@ class SourceStats:
     fps: float = 0.0  # EMA of the arrival rate
     url: str = ""  # redacted
     problem: str = ""  # why the camera cannot be opened (rspu.service.probe), while it cannot
+    rate_problem: str = ""  # the connected source reports another rate than [source] fps
 
 
 def is_live_url(url: str) -> bool:
@@ -164,6 +172,15 @@ class Source:
         if snap.fps > 0 and idle > max(2.0 / snap.fps, self.cfg.stall_timeout_s):
             snap.fps = 0.0  # no frames lately: report the rate as 0, not the last EMA
         return snap
+
+    def _check_rate(self, reported: float | None, what: str) -> None:
+        """The rate the file/camera reports against [source] fps (rspu.io.rate): a warning when
+        they disagree, kept in the stats (a status problem) while this source is connected."""
+        why = rate_problem(reported, self.cfg.fps, what)
+        with self._cond:
+            old, self._stats.rate_problem = self._stats.rate_problem, why
+        if why and why != old:
+            log.warning("source %s: %s", self.url, why)
 
     def _reset_rate(self) -> None:
         """Forget the arrival-rate history (a reconnect gap is not a frame interval)."""
@@ -263,7 +280,8 @@ class Source:
 class _Reader:
     """Minimal frame iterator over a local video file or an image folder."""
 
-    fps: float = 0.0
+    fps: float = 0.0  # the pace of a realtime file
+    reported: float | None = None  # the rate the file states (None: it states none)
 
     def open(self) -> bool:
         raise NotImplementedError
@@ -285,8 +303,8 @@ class _VideoReader(_Reader):
         self.cap = cv2.VideoCapture(self.path, cv2.CAP_FFMPEG)
         if not self.cap.isOpened():
             self.cap = cv2.VideoCapture(self.path)  # any backend (e.g. image sequences)
-        fps = float(self.cap.get(cv2.CAP_PROP_FPS) or 0.0)
-        self.fps = fps if math.isfinite(fps) and 0.0 < fps <= 240.0 else self.fallback_fps
+        self.reported = usable_rate(float(self.cap.get(cv2.CAP_PROP_FPS) or 0.0))
+        self.fps = self.reported or self.fallback_fps
         return self.cap.isOpened()
 
     def read(self) -> np.ndarray | None:
@@ -353,6 +371,7 @@ class FileSource(Source):
                 log.info("source %s: opened after %d failed attempts", self.url, attempts)
             fps = r.fps or cfg.fps
             period = 1.0 / fps
+            self._check_rate(r.reported, "the file")
             self._set_state("up")
             log.info("source %s: opened (%.3g fps, realtime=%s, loop=%s)", self.url, fps,
                      cfg.realtime, cfg.loop)
@@ -462,6 +481,8 @@ class LiveSource(Source):
         if not _env_lock.acquire(timeout=self.cfg.open_timeout_s):
             return None
         try:
+            if _QUIET_OPENCV:
+                cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
             if _env_user_value is None:
                 os.environ[_ENV] = self.ffmpeg_options()
             return cv2.VideoCapture(self.cfg.url, cv2.CAP_FFMPEG, params)
@@ -494,6 +515,7 @@ class LiveSource(Source):
                 log.info("source %s: connected (%dx%d, %.3g fps, attempt %d)", self.url, w, h,
                          fps, s.n)
             self._reset_rate()
+            self._check_rate(fps, "the camera")
             self._event("connected", width=w, height=h, fps=fps, session=s.n)
             while not (s.abandoned or self._stop.is_set()):
                 ok, img = cap.read()
