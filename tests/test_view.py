@@ -153,7 +153,12 @@ def test_page_stream_snapshot_ws_health_and_no_work_without_viewers(tmp_path):
             async with aiohttp.ClientSession() as s:
                 async with s.ws_connect(base.replace("http", "ws") + "/ws") as ws:
                     await ws.send_str('{"set": "anything"}')  # ignored: read-only
-                    return [json.loads((await ws.receive(timeout=10)).data) for _ in range(n)]
+                    out: list[dict] = []
+                    while len(out) < n:  # {"shown": seq}: the frame the video shows (map sync)
+                        m = json.loads((await ws.receive(timeout=10)).data)
+                        if "shown" not in m:
+                            out.append(m)
+                    return out
         got = asyncio.run(ws_batches(5))
         assert [b["schema"] for b in got] == ["rspu.tracks/1"] * 5
         assert all(b2["seq"] > b1["seq"] for b1, b2 in zip(got, got[1:]))

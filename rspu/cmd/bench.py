@@ -1,4 +1,5 @@
-"""``rspu bench``: background methods side by side through the same pipeline on the same frames.
+"""``rspu bench``: detection methods side by side (the background models and the learned
+detector, ``--methods``) through the same pipeline on the same frames.
 
 Speed claims are ratios within one run: every method sees the same decoded frames in memory, in
 the same process, one after the other, and the table shows accuracy (CLEAR-MOT in metres,

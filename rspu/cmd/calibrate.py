@@ -37,9 +37,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--gcps", required=True, help="CSV u,v,lat,lon[,alt_m][,name]")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--write", action="store_true", help="update [camera] rvec/tvec in --config in place")
-    g.add_argument("--out", help="write the updated config text to this file instead")
+    g.add_argument("--out", help="write the updated config text to this file instead (a new "
+                                 "file gets the usual 0666 & ~umask mode, an existing one keeps "
+                                 "its own)")
     p.add_argument("--sigma-px", type=positive, default=1.0,
-                   help="expected pixel noise of the GCP clicks (floor of the noise estimate; 1.0)")
+                   help="expected pixel noise of the GCP clicks (px; the floor of the noise "
+                        "estimate)")
     p.add_argument("--outlier-k", type=positive, default=None,
                    help="studentised leave-one-out threshold in sigmas (default 3.72: p=0.001)")
     p.add_argument("--json", help="also write the result (per point and pose) as JSON here")
@@ -62,7 +65,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--config", required=True,
                    help="site TOML whose [camera] (K, D, rvec, tvec) and [roi] are drawn")
     p.add_argument("--image", required=True, help="a frame from the camera (same size as [camera])")
-    p.add_argument("--out", required=True, help="overlay PNG to write")
+    p.add_argument("--out", required=True,
+                   help="overlay image to write (.png, .jpg, ...: by the extension)")
     p.add_argument("--gcps", help="CSV u,v,lat,lon[,alt_m][,name] to show")
     p.add_argument("--range-m", type=positive, default=None,
                    help="grid radius around the pole foot (default: [roi] max_range_m, at most 60)")

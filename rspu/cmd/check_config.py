@@ -7,14 +7,14 @@ import argparse
 import sys
 
 from .. import config
-from ..geometry.sanity import FORCE_HELP, check_camera
+from ..geometry.sanity import FORCE_CHECK_HELP, check_camera
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", nargs="?", help="TOML config file (with --explain: optional)")
     p.add_argument("--explain", action="store_true",
                    help="print every key (the file's values, else the defaults) with its meaning")
-    p.add_argument("--force", action="store_true", help=FORCE_HELP)
+    p.add_argument("--force", action="store_true", help=FORCE_CHECK_HELP)
 
 
 def main(args: argparse.Namespace) -> int:

@@ -32,7 +32,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=non_negative, default=0.0,
                    help="stop after this many seconds (0 = until Ctrl-C)")
     p.add_argument("--zenoh-listen", default="tcp/127.0.0.1:7447",
-                   help="Zenoh endpoint the demo listens on (`rspu echo demo-...` connects here)")
+                   help="Zenoh endpoint the demo listens on (`rspu echo sim-PRESET --connect "
+                        "ENDPOINT` subscribes, e.g. sim-default; the demo prints the command)")
     p.add_argument("--metrics", default="127.0.0.1:9108", help="HOST:PORT, empty to disable")
     p.add_argument("--view", default="127.0.0.1:8088",
                    help="HOST:PORT of the live view page (video, map, health), empty to disable")
@@ -43,7 +44,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="also publish ETSI CPMs on rspu/<site>/cpm ([v2x] cpm = true)")
     p.add_argument("--detector", choices=("contour", "learned"), default=None,
                    help="[detection] method: contour (background model + silhouettes) or "
-                        "learned (the footprint network); default: the config default")
+                        "learned (the footprint network); default: the scene's, i.e. [detection] "
+                        "method's default, contour")
     p.add_argument("--ros2", action="store_true",
                    help="also publish ROS 2 TrackedObjects over rmw_zenoh ([ros2] enabled = true)")
     p.add_argument("--replay", action="store_true",

@@ -27,14 +27,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("images", nargs="+", help="image files, or folders of them")
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--top-down", type=float, metavar="M_PER_PX",
-                   help="the images look straight down at this many metres per pixel")
+                   help="the images look straight down at this many metres per pixel (at most "
+                        "4 model cells a pixel: <= 1.5 with the shipped model)")
     g.add_argument("--config", help="the site config of the fisheye camera the frames come from")
     p.add_argument("--model", default="", help="ONNX model (default: [detection] model, or the "
                                                "shipped one)")
     p.add_argument("--threshold", type=float, default=0.0,
                    help="smallest score reported (default: the model's own)")
-    p.add_argument("--out", help="write the JSON lines here instead of stdout")
-    p.add_argument("--draw", metavar="DIR", help="write annotated images (PNG) into DIR")
+    p.add_argument("--out", help="write the JSON lines here instead of stdout (replaced at the "
+                                 "end: a failed run leaves an earlier file as it was)")
+    p.add_argument("--draw", metavar="DIR",
+                   help="write annotated images into DIR as <image stem>.png (all at the end, "
+                        "or none if the run fails)")
     p.add_argument("--labels", metavar="DIR",
                    help="top-down: YOLO label files <image stem>.txt: score the detections")
     p.add_argument("--match-m", type=float, default=1.0, help="--labels: match distance (m)")

@@ -247,8 +247,13 @@ class Echo:
 def main(args: argparse.Namespace) -> int:
     import zenoh
 
+    from ..service.preflight import zenoh_file_problem
     from ..service.publish import keys, zenoh_config
 
+    why = zenoh_file_problem(args.zenoh_config) if args.zenoh_config else ""
+    if why:  # said here, not as "cannot open a Zenoh client session to : ... lib.rs:1507"
+        print(f"rspu echo: --zenoh-config {args.zenoh_config}: {why}", file=sys.stderr)
+        return 2
     zc, endpoints = session_config(args)
     k = keys(args.site)
     stream = Stream.of(args.site, cpm=args.cpm, ros2=args.ros2, topic=args.topic,

@@ -26,7 +26,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "gt%%06d.png, ROI.bmp, temporalROI.txt (pixels; a CDnet folder works)")
     p.add_argument("--tracks", metavar="FILE", help="rspu.tracks/1 JSON lines (rspu replay)")
     p.add_argument("--masks", metavar="DIR", help="predicted masks bin%%06d.png (1-based, 0/255)")
-    p.add_argument("--plot", metavar="PNG", help="write a figure (trajectories, error by range)")
+    p.add_argument("--plot", metavar="PNG", help="write a figure (trajectories, error by range; PNG, PDF, SVG, ... by "
+                        "the extension)")
     p.add_argument("--json", metavar="FILE", help="write every number as JSON")
     p.add_argument("--site", metavar="TOML", help="camera config for the pole foot "
                    "(default DIR/site.toml; without one the ENU origin is used)")

@@ -34,7 +34,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", choices=["cascade", "mog2", "knn"],
                    help="override background.method")
     p.add_argument("--roi", help="0/255 ROI image (default: CDnet ROI.bmp if present)")
-    p.add_argument("--save-background", help="write the final background image (PNG) here")
+    p.add_argument("--save-background", help="write the final background image here (.png, .jpg, ...: by "
+                                                  "the extension)")
     p.add_argument("--max-frames", type=non_negative_int, default=0,
                    help="stop after this many frames (0 = all)")
 

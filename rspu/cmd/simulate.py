@@ -30,7 +30,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--road-plate", default="", metavar="GRIDSMART_SET",
                    help="the GridSmart fisheye set: real asphalt texture for the preset's "
                         "road_detail")
-    p.add_argument("--sample-png", default="", help="also save frame N/2 as this PNG")
+    p.add_argument("--sample-png", default="", help="also save the middle frame as this image (.png, .jpg, ...)")
     p.add_argument("--codec", choices=["auto", "mp4v", "x264"], default="auto",
                    help="auto: libx264 through ffmpeg when it is on PATH, else OpenCV mp4v")
     p.add_argument("--quiet", action="store_true", help="no progress lines")

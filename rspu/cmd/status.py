@@ -35,8 +35,13 @@ def main(args: argparse.Namespace) -> int:
     import zenoh
 
     from ..config import ZenohConfig
+    from ..service.preflight import zenoh_file_problem
     from ..service.publish import keys, zenoh_config, zenoh_error_text
 
+    why = zenoh_file_problem(args.zenoh_config) if args.zenoh_config else ""
+    if why:  # said here, not as "cannot open a Zenoh client session to : ... lib.rs:1507"
+        print(f"rspu status: --zenoh-config {args.zenoh_config}: {why}", file=sys.stderr)
+        return 2
     endpoints = args.connect or ([] if args.zenoh_config else [DEFAULT_CONNECT])
     mode = args.mode or ("client" if args.zenoh_config else "peer")
     zc = ZenohConfig(mode=mode, listen=[], connect=endpoints, config_file=args.zenoh_config)

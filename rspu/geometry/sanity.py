@@ -133,6 +133,11 @@ FORCE_HELP = ("run even if [camera] fails the physical checks (camera 2-50 m abo
               "they are printed as warnings instead (default: off, a failed check is exit 2)")
 
 
+FORCE_CHECK_HELP = ("report the [camera] physical checks (see `rspu run --help`, --force) as "
+                    "warnings and exit 0 if nothing else is wrong (default: off, a failed check "
+                    "is exit 2, as `rspu run` and `rspu replay` would refuse the config)")
+
+
 def check_camera(cfg: Config, file: str | None = None, force: bool = False) -> list[str]:
     """ConfigError (exit 2) for the first check ``cfg.camera`` fails; with ``force`` the
     problems are returned as warning lines instead."""

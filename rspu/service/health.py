@@ -238,6 +238,13 @@ class Health:
             problems.append(f"last {self.consecutive_failed} frames failed")
         snap["healthy"] = not problems
         snap["problems"] = problems
+        # not a fault (the unit works, `healthy` stays true), but not what the unit promises
+        # either: the live view shows it instead of a green "healthy"
+        warnings = []
+        p99 = (snap.get("latency_ms") or {}).get("p99")
+        if p99 is not None and p99 > BUDGET_S * 1e3:
+            warnings.append(f"latency p99 {p99:.0f} ms over the {BUDGET_S * 1e3:.0f} ms budget")
+        snap["warnings"] = warnings
         return snap
 
     @staticmethod

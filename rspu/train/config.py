@@ -76,7 +76,7 @@ HELP: dict[str, str] = {
     "samples_per_epoch": "samples per epoch",
     "lr": "AdamW learning rate (cosine schedule)",
     "weight_decay": "AdamW weight decay",
-    "photo_frac": "share of samples drawn from the drone photos",
+    "photo_frac": "share of samples drawn from the drone photos (with --drone)",
     "drone": ("the drone-nadir-cars folder: photos to train on and to validate with, and car "
               "crops for rendering"),
     "drone_m_per_px": "metres per pixel of the drone photos",

@@ -244,6 +244,10 @@ class View:
                 continue
             for k, data in out.items():
                 self._frames.setdefault(k, Newest()).put(data)
+            if self._ws:  # the map draws the batch of the frame the camera pane shows
+                shown = json.dumps({"shown": lt.batch.seq})
+                for c in self._ws:
+                    c.offer_shown(shown)
 
     async def _wait_mask(self, lt: Latest) -> Latest:
         end = time.monotonic() + MASK_WAIT_S
@@ -437,10 +441,12 @@ class View:
 
 
 class _WsClient:
-    """One page's WebSocket: the newest batch waits to be sent, older ones are replaced."""
+    """One page's WebSocket: the newest batch waits to be sent, older ones are replaced; so
+    does the newest ``{"shown": seq}`` (the frame the video now shows, sent after its batch)."""
 
     def __init__(self) -> None:
         self.pending: str | None = None
+        self.shown: str | None = None
         self.closed = False
         self.ev = asyncio.Event()
 
@@ -450,6 +456,10 @@ class _WsClient:
         self.pending = data
         self.ev.set()
 
+    def offer_shown(self, data: str) -> None:
+        self.shown = data
+        self.ev.set()
+
     async def send_loop(self, request: web.Request, ws: web.WebSocketResponse,
                         metrics: Metrics) -> None:
         try:
@@ -457,12 +467,14 @@ class _WsClient:
                 await self.ev.wait()
                 self.ev.clear()
                 data, self.pending = self.pending, None
+                shown, self.shown = self.shown, None
                 if self.closed:
                     await ws.close()
                     return
-                if data is not None and not await _write_or_drop(
-                        request, ws.send_str(data), metrics, "websocket"):
-                    return
+                for d in (data, shown):
+                    if d is not None and not await _write_or_drop(
+                            request, ws.send_str(d), metrics, "websocket"):
+                        return
         except (ConnectionError, RuntimeError):
             pass
 
