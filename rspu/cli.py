@@ -34,7 +34,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "calibrate": ("rspu.cmd.calibrate", "estimate the camera pose/intrinsics and check it on a frame"),
     "calib-bench": ("rspu.cmd.calib_bench", "pose-from-GCP accuracy on random cameras"),
     "router": ("rspu.cmd.router", "run a Zenoh router session that units and vehicles connect to"),
-    "train": ("rspu.cmd.train", "render training data and train the footprint detector (extra [train])"),
+    "train": ("rspu.cmd.train", "render training data and train the footprint detector (PyTorch's "
+                                "CPU build + extra [train]: README)"),
     "detect": ("rspu.cmd.detect", "detect vehicles in images (top-down photos or calibrated frames), JSON lines"),
     "router-acl": ("rspu.cmd.router_acl",
                    "write the site router's access rules: each unit writes only its own site's keys"),

@@ -121,7 +121,7 @@ def table(d: dict) -> str:
 
 BAD_INPUT_RULES = {"1": "input kept", "2": "config runs", "3": "absurd camera",
                    "4": "signals", "5": "scores", "6": "outputs checked first",
-                   "7": "camera faults named", "8": "newcomer"}
+                   "7": "camera faults named", "8": "newcomer", "9": "numbers checked"}
 
 
 def main() -> int:

@@ -23,7 +23,7 @@ import numpy as np
 from .. import config
 from ..io.images import write_image_atomic, write_text_atomic
 from ..io.outputs import OutputPlan
-from ..io.argtypes import positive
+from ..io.argtypes import bounded, positive
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -40,10 +40,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--out", help="write the updated config text to this file instead (a new "
                                  "file gets the usual 0666 & ~umask mode, an existing one keeps "
                                  "its own)")
-    p.add_argument("--sigma-px", type=positive, default=1.0,
+    p.add_argument("--sigma-px", type=bounded(float, 0.0, 100.0, strict=True), default=1.0,
                    help="expected pixel noise of the GCP clicks (px; the floor of the noise "
                         "estimate)")
-    p.add_argument("--outlier-k", type=positive, default=None,
+    p.add_argument("--outlier-k", type=bounded(float, 0.0, 100.0, strict=True), default=None,
                    help="studentised leave-one-out threshold in sigmas (default 3.72: p=0.001)")
     p.add_argument("--json", help="also write the result (per point and pose) as JSON here")
     p.set_defaults(func=_pose)
@@ -68,7 +68,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True,
                    help="overlay image to write (.png, .jpg, ...: by the extension)")
     p.add_argument("--gcps", help="CSV u,v,lat,lon[,alt_m][,name] to show")
-    p.add_argument("--range-m", type=positive, default=None,
+    p.add_argument("--range-m", type=bounded(float, 0.0, 1000.0, strict=True), default=None,
                    help="grid radius around the pole foot (default: [roi] max_range_m, at most 60)")
     p.set_defaults(func=_check)
 

@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import argparse
 
-from ..io.argtypes import bounded, positive_int
+from ..io.argtypes import bounded
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--repeat", type=positive_int, default=200,
+    p.add_argument("--repeat", type=bounded(int, 0, 10_000_000, strict=True), default=200,
                    help="encodes per object count (median)")
     p.add_argument("--max-message-bytes", type=bounded(int, 64, 65535), default=1100,
                    help="segmentation limit for the 'segments' column ([v2x] max_message_bytes)")

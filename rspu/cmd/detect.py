@@ -22,6 +22,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..io.argtypes import bounded
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("images", nargs="+", help="image files, or folders of them")
@@ -32,7 +34,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--config", help="the site config of the fisheye camera the frames come from")
     p.add_argument("--model", default="", help="ONNX model (default: [detection] model, or the "
                                                "shipped one)")
-    p.add_argument("--threshold", type=float, default=0.0,
+    p.add_argument("--threshold", type=bounded(float, 0.0, 1.0), default=0.0,
                    help="smallest score reported (default: the model's own)")
     p.add_argument("--out", help="write the JSON lines here instead of stdout (replaced at the "
                                  "end: a failed run leaves an earlier file as it was)")
@@ -41,7 +43,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "or none if the run fails)")
     p.add_argument("--labels", metavar="DIR",
                    help="top-down: YOLO label files <image stem>.txt: score the detections")
-    p.add_argument("--match-m", type=float, default=1.0, help="--labels: match distance (m)")
+    p.add_argument("--match-m", type=bounded(float, 0.0, 50.0, strict=True), default=1.0, help="--labels: match distance (m)")
     p.add_argument("--report", default="0-4,5-9",
                    help="--labels: group ranges to sum up (default 0-4,5-9)")
 

@@ -25,7 +25,10 @@ import numpy as np
 
 from .. import config as config_mod
 from ..sim import cache
-from ..io.argtypes import non_negative_int, positive
+from ..io.argtypes import bounded, non_negative_int
+
+
+CLIP_SECONDS = bounded(float, 0.0, 3600.0, strict=True)  # an hour: 36,000 frames at 10 FPS
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -35,7 +38,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("--preset", default="default", choices=CHOICES,
                    help="simulated scene when no video is given")
-    p.add_argument("--seconds", type=positive, default=30.0, help="how long to measure")
+    p.add_argument("--seconds", type=CLIP_SECONDS, default=30.0, help="how long to measure")
     p.add_argument("--skip", type=non_negative_int, default=0,
                    help="ignore batches with seq below this (default: bootstrap + 10 frames)")
     p.add_argument("--detector", choices=("contour", "learned"), default=None,

@@ -5,9 +5,12 @@ from __future__ import annotations
 
 import argparse
 
+from ..io.argtypes import bounded
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--repeat", type=int, default=2000, help="encodes per object count")
+    p.add_argument("--repeat", type=bounded(int, 1, 10_000_000), default=2000,
+                   help="encodes per object count")
 
 
 def main(args: argparse.Namespace) -> int:

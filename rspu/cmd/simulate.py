@@ -8,7 +8,10 @@ from pathlib import Path
 
 from ..sim import presets
 from ..sim.export import write_scene
-from ..io.argtypes import non_negative_int, positive
+from ..io.argtypes import bounded, non_negative_int
+
+
+CLIP_SECONDS = bounded(float, 0.0, 3600.0, strict=True)  # an hour: 36,000 frames at 10 FPS
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -17,7 +20,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "with --overwrite)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace the scene already in --out (its ground truth, video, site.toml)")
-    p.add_argument("--seconds", type=positive, default=120.0, help="clip length")
+    p.add_argument("--seconds", type=CLIP_SECONDS, default=120.0, help="clip length")
     p.add_argument("--seed", type=non_negative_int, default=0,
                    help="random seed (same seed = same scene)")
     p.add_argument("--preset", default="default", choices=presets.CHOICES,

@@ -11,7 +11,7 @@ import argparse
 import json
 import sys
 
-from ..io.argtypes import positive, site_id
+from ..io.argtypes import bounded, site_id
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 EXIT_NO_ANSWER = 3
@@ -25,7 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "the --zenoh-config file's)")
     p.add_argument("--mode", choices=("peer", "client"), default=None,
                    help="Zenoh session mode (default: peer; client with --zenoh-config)")
-    p.add_argument("--timeout", "-t", type=positive, default=3.0,
+    p.add_argument("--timeout", "-t", type=bounded(float, 0.0, 3600.0, strict=True), default=3.0,
                    help="how long to wait for an answer (s)")
     p.add_argument("--zenoh-config", default="",
                    help="Zenoh JSON5 file applied first (TLS certificates)")

@@ -76,10 +76,14 @@ def main(args: argparse.Namespace) -> int:
     if cfg.drone and not (Path(cfg.drone) / "images").is_dir():
         print(f"rspu train: --drone {cfg.drone}: no images/ folder there", file=sys.stderr)
         return 2
+    if cfg.real_data and not Path(cfg.real_data).is_dir():
+        print(f"rspu train: --real-data {cfg.real_data}: not a folder", file=sys.stderr)
+        return 2
     from ..io.outputs import OutputPlan
 
     (OutputPlan().read(cfg.drone or None, "--drone").read(cfg.real_data or None, "--real-data")
-     .write(cfg.out, "--out", kind="dir").check())
+     .write(cfg.out, "--out", kind="dir").write(cfg.cache or None, "--cache", kind="dir")
+     .check())
     try:
         import torch  # noqa: F401
 

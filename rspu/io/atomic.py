@@ -46,9 +46,20 @@ def target_kind(path: str | Path) -> str:
 
 
 def _resolve(path: str | Path) -> Path:
-    """The file a (chain of) symbolic link(s) names; the path itself otherwise."""
+    """The file a (chain of) symbolic link(s) names, when that is a regular file or nothing yet;
+    the path itself otherwise (``/dev/stdout`` -> ``/proc/self/fd/1`` -> ``pipe:[..]`` is
+    opened as given)."""
     p = Path(path)
-    return Path(os.path.realpath(p)) if p.is_symlink() else p
+    if not p.is_symlink():
+        return p
+    try:
+        if not stat.S_ISREG(os.stat(p).st_mode):
+            return p
+    except FileNotFoundError:
+        pass
+    except OSError:
+        return p
+    return Path(os.path.realpath(p))
 
 
 def _fail(e: OSError, target: Path) -> WriteError:

@@ -154,7 +154,7 @@ def _check_one(o: _Out, inputs: dict, dirs: dict, writable: dict) -> None:
                 raise OutputError(o.flag, p, "is not writable by this user")
             return
         _check_format(o)
-        real = Path(os.path.realpath(p))  # a symbolic link: its target is replaced
+        real = Path(os.path.realpath(p)) if p.is_symlink() else p  # its target is replaced
         parent = real.parent if str(real.parent) else Path(".")
         if not parent.exists():
             raise OutputError(o.flag, p, f"directory {parent if p.is_symlink() else p.parent} "

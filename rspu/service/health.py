@@ -256,4 +256,5 @@ class Health:
                 f"{'-' if p99 is None else f'{p99:.1f}'} ms"
                 f" | tracks {s['tracks_active']:3d} | processed {s['frames']['processed']} dropped "
                 f"{s['frames']['dropped']} failed {s['frames']['failed']} | source "
-                f"{s['source'].get('state')} | worker {s['worker']['state']}")
+                f"{s['source'].get('state')} | worker {s['worker']['state']}"
+                + "".join(f" | {p}" for p in s.get("problems", []) + s.get("warnings", [])))
