@@ -397,7 +397,7 @@ CASES: list[Case] = [
          r"4 of 6 GCPs are outside the lens' image circle .*behind the lens.*: a \(40, 40\)"),
     Case("8", "calibrate pose --config {site} --gcps {gcps:bom}", 0, r"6 GCPs, 6 inliers"),
     # ... help a newcomer reads says what the command does
-    Case("8", "demo --help", 0, r"rspu\s+echo\s+sim-\s*PRESET",
+    Case("8", "demo --help", 0, r"rspu\s+echo\s+SITE\s+--connect\s+ENDPOINT[\s\S]*SITE\s+is\s+sim-\s*PRESET",
          absent=r"demo-\.\.\.|the\s+config\s+default"),
     Case("8", "check-config --help", 0, r"--force\s+report\s+the\s+\[camera\]\s+physical",
          absent=r"run\s+even\s+if"),

@@ -194,8 +194,9 @@ def gcp_pixel_check(g, c) -> None:
 
     cam = FisheyeCamera.from_pose(c.K, c.D, [0.0, 0.0, 0.0], [0.0, 0.0, 10.0], c.width, c.height)
     outside, behind = [], []
+    edge = 1.0  # px: a click on the border pixel (centres 0..W-1, its edge at -0.5) is inside
     for n, (u, v) in zip(g.names, g.uv):
-        if not (0.0 <= u <= c.width and 0.0 <= v <= c.height):
+        if not (-edge <= u <= c.width + edge and -edge <= v <= c.height + edge):
             outside.append(f"{n} ({u:g}, {v:g})")
         elif not np.isfinite(cam.pixel_to_ray(np.array([[u, v]]))).all():
             behind.append(f"{n} ({u:g}, {v:g})")

@@ -35,8 +35,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=non_negative, default=0.0,
                    help="stop after this many seconds (0 = until Ctrl-C)")
     p.add_argument("--zenoh-listen", default="tcp/127.0.0.1:7447",
-                   help="Zenoh endpoint the demo listens on (`rspu echo sim-PRESET --connect "
-                        "ENDPOINT` subscribes, e.g. sim-default; the demo prints the command)")
+                   help="Zenoh endpoint the demo listens on (`rspu echo SITE --connect ENDPOINT` "
+                        "subscribes; SITE is sim-PRESET, the demo prints the command)")
     p.add_argument("--metrics", default="127.0.0.1:9108", help="HOST:PORT, empty to disable")
     p.add_argument("--view", default="127.0.0.1:8088",
                    help="HOST:PORT of the live view page (video, map, health), empty to disable")
