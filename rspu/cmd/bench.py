@@ -35,7 +35,7 @@ from ..offline.loop import process_frames
 from ..pipeline import Pipeline
 from ..sim import cache
 from ..vision.background import make_background
-from ..io.argtypes import bounded, non_negative, non_negative_int
+from ..io.argtypes import bounded, clip_seconds, non_negative, non_negative_int
 
 STAGES = ("decode", "background", "detection", "interpret", "tracking", "geo", "learn",
           "encode")
@@ -46,15 +46,12 @@ def _presets() -> list[str]:
     return list(CHOICES)
 
 
-CLIP_SECONDS = bounded(float, 0.0, 3600.0, strict=True)  # an hour: 36,000 frames at 10 FPS
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--scene", help="a scene folder written by `rspu simulate`")
     g.add_argument("--preset", default="default", choices=_presets(),
                    help="simulate this preset (cached in ~/.cache/rspu or $RSPU_CACHE)")
-    p.add_argument("--seconds", type=CLIP_SECONDS, default=120.0,
+    p.add_argument("--seconds", type=clip_seconds, default=120.0,
                    help="length of a simulated scene (default 120: the steady state is scored "
                         "from 60 s on)")
     p.add_argument("--seed", type=non_negative_int, default=1,

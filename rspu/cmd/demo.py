@@ -18,10 +18,7 @@ from pathlib import Path
 
 from .. import config as config_mod
 from ..sim import cache
-from ..io.argtypes import bounded, non_negative, non_negative_int
-
-
-CLIP_SECONDS = bounded(float, 0.0, 3600.0, strict=True)  # an hour: 36,000 frames at 10 FPS
+from ..io.argtypes import clip_seconds, non_negative, non_negative_int
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -29,7 +26,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("--preset", default="default", choices=CHOICES,
                    help="simulator preset ('random': an unseen site drawn from --seed)")
-    p.add_argument("--seconds", type=CLIP_SECONDS, default=60.0, help="length of the generated clip")
+    p.add_argument("--seconds", type=clip_seconds, default=60.0, help="length of the generated clip")
     p.add_argument("--seed", type=non_negative_int, default=7,
                    help="random seed of the generated scene (same seed = same clip)")
     p.add_argument("--duration", type=non_negative, default=0.0,

@@ -25,10 +25,7 @@ import numpy as np
 
 from .. import config as config_mod
 from ..sim import cache
-from ..io.argtypes import bounded, non_negative_int
-
-
-CLIP_SECONDS = bounded(float, 0.0, 3600.0, strict=True)  # an hour: 36,000 frames at 10 FPS
+from ..io.argtypes import clip_seconds, non_negative_int
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -38,7 +35,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("--preset", default="default", choices=CHOICES,
                    help="simulated scene when no video is given")
-    p.add_argument("--seconds", type=CLIP_SECONDS, default=30.0, help="how long to measure")
+    p.add_argument("--seconds", type=clip_seconds, default=30.0, help="how long to measure")
     p.add_argument("--skip", type=non_negative_int, default=0,
                    help="ignore batches with seq below this (default: bootstrap + 10 frames)")
     p.add_argument("--detector", choices=("contour", "learned"), default=None,

@@ -8,10 +8,7 @@ from pathlib import Path
 
 from ..sim import presets
 from ..sim.export import write_scene
-from ..io.argtypes import bounded, non_negative_int
-
-
-CLIP_SECONDS = bounded(float, 0.0, 3600.0, strict=True)  # an hour: 36,000 frames at 10 FPS
+from ..io.argtypes import clip_seconds, non_negative_int
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -20,7 +17,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "with --overwrite)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace the scene already in --out (its ground truth, video, site.toml)")
-    p.add_argument("--seconds", type=CLIP_SECONDS, default=120.0, help="clip length")
+    p.add_argument("--seconds", type=clip_seconds, default=120.0, help="clip length")
     p.add_argument("--seed", type=non_negative_int, default=0,
                    help="random seed (same seed = same scene)")
     p.add_argument("--preset", default="default", choices=presets.CHOICES,

@@ -39,6 +39,10 @@ def bounded(kind: type, lo: float, hi: float, strict: bool = False):
     return _number(kind, lo, strict, hi)
 
 
+clip_seconds = bounded(float, 0.0, 3600.0, strict=True)  # a clip: at most an hour (36,000
+# frames at 10 FPS; --seconds 1e9 rendered for ever)
+
+
 def site_id(text: str) -> str:
     """A ``[site] id`` (letters, digits, ``_``, ``-``), or ``*`` for every site: checked here,
     not by Zenoh's "Invalid Key Expr" deep in a session."""
