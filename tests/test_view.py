@@ -153,12 +153,7 @@ def test_page_stream_snapshot_ws_health_and_no_work_without_viewers(tmp_path):
             async with aiohttp.ClientSession() as s:
                 async with s.ws_connect(base.replace("http", "ws") + "/ws") as ws:
                     await ws.send_str('{"set": "anything"}')  # ignored: read-only
-                    out: list[dict] = []
-                    while len(out) < n:  # {"shown": seq}: the frame the video shows (map sync)
-                        m = json.loads((await ws.receive(timeout=10)).data)
-                        if "shown" not in m:
-                            out.append(m)
-                    return out
+                    return [json.loads((await ws.receive(timeout=10)).data) for _ in range(n)]
         got = asyncio.run(ws_batches(5))
         assert [b["schema"] for b in got] == ["rspu.tracks/1"] * 5
         assert all(b2["seq"] > b1["seq"] for b1, b2 in zip(got, got[1:]))
@@ -364,6 +359,11 @@ def test_chromium_shows_the_frame_and_as_many_vehicles_as_the_batch(tmp_path, de
             assert state, "no tracks on the map"
             assert wait_for(lambda: state["seq"] in seen, 5)
             assert state["drawn"] == seen[state["seq"]], (state, seen.get(state["seq"]))
+            # one batch drives the picture and the map: both name the same frame and count
+            same = b.wait_js('(() => { const g = (i) => document.getElementById(i).textContent;'
+                             ' return g("cam-seq") !== "\u2013" && g("cam-seq") === g("map-seq")'
+                             ' && g("cam-count") === g("map-count") })()', 15)
+            assert same, "the camera pane and the map name different frames"
             assert b.wait_js('document.getElementById("h-worker").textContent === "ready"', 10)
             # the picture for the README once the service runs at its rate (a loaded machine
             # starts slowly); the checks above do not depend on it

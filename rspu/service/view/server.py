@@ -9,6 +9,9 @@ runs under the daemon's GIL. Masks exist only inside the worker: when a page sho
 next job asks for it (``Job.want_mask``) and the worker copies its labels into a second ring
 after it has sent the batch (off the latency path), then says so (``Masked``).
 
+Each MJPEG part carries its batch's ``seq`` (``X-Rspu-Seq``): the page reads the stream itself
+and draws the picture and that batch on the map together, so both show the same frame.
+
 The encoder runs only while a video stream is open, at most ``[view] fps``, once per frame per
 distinct set of overlays, whatever the number of viewers. Every client is fed newest-first: a
 slow one skips frames, one whose socket accepts nothing for ``STALL_S`` is dropped, so a stalled
@@ -48,6 +51,9 @@ SNDBUF = 256 * 1024
 ENCODER_RETRY_S = 10.0  # a failed encoder process is replaced no sooner than this
 MASK_WAIT_S = 0.3  # how long a frame waits for its mask before it is drawn without
 BOUNDARY = "rspu-frame"
+# each JPEG part names the batch it was drawn from: the page shows the picture and draws that
+# batch on the map in one step (an <img> fed the stream lagged the map's newest batch by frames)
+SEQ_HEADER = "X-Rspu-Seq"
 
 
 class ViewError(Exception):
@@ -242,12 +248,8 @@ class View:
             out = await self._render(lt, keys, "jpeg")
             if out is None:
                 continue
-            for k, data in out.items():
-                self._frames.setdefault(k, Newest()).put(data)
-            if self._ws:  # the map draws the batch of the frame the camera pane shows
-                shown = json.dumps({"shown": lt.batch.seq})
-                for c in self._ws:
-                    c.offer_shown(shown)
+            for k, data in out.items():  # with its batch's seq: the page's map draws that batch
+                self._frames.setdefault(k, Newest()).put((lt.batch.seq, data))
 
     async def _wait_mask(self, lt: Latest) -> Latest:
         end = time.monotonic() + MASK_WAIT_S
@@ -367,11 +369,12 @@ class View:
         seen = nw.id if nw.value is None else nw.id - 1  # the current frame at once
         try:
             while not self._closing:
-                seen, data = await nw.after(seen)
-                if data is None:
+                seen, item = await nw.after(seen)
+                if item is None:
                     continue
+                seq, data = item  # type: ignore[misc]
                 part = (f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: "
-                        f"{len(data)}\r\n\r\n").encode() + data + b"\r\n"  # type: ignore
+                        f"{len(data)}\r\n{SEQ_HEADER}: {seq}\r\n\r\n").encode() + data + b"\r\n"
                 if not await _write_or_drop(request, resp.write(part), self.metrics, "stream"):
                     break
         except (ConnectionError, asyncio.CancelledError):
@@ -441,12 +444,10 @@ class View:
 
 
 class _WsClient:
-    """One page's WebSocket: the newest batch waits to be sent, older ones are replaced; so
-    does the newest ``{"shown": seq}`` (the frame the video now shows, sent after its batch)."""
+    """One page's WebSocket: the newest batch waits to be sent, older ones are replaced."""
 
     def __init__(self) -> None:
         self.pending: str | None = None
-        self.shown: str | None = None
         self.closed = False
         self.ev = asyncio.Event()
 
@@ -456,10 +457,6 @@ class _WsClient:
         self.pending = data
         self.ev.set()
 
-    def offer_shown(self, data: str) -> None:
-        self.shown = data
-        self.ev.set()
-
     async def send_loop(self, request: web.Request, ws: web.WebSocketResponse,
                         metrics: Metrics) -> None:
         try:
@@ -467,14 +464,12 @@ class _WsClient:
                 await self.ev.wait()
                 self.ev.clear()
                 data, self.pending = self.pending, None
-                shown, self.shown = self.shown, None
                 if self.closed:
                     await ws.close()
                     return
-                for d in (data, shown):
-                    if d is not None and not await _write_or_drop(
-                            request, ws.send_str(d), metrics, "websocket"):
-                        return
+                if data is not None and not await _write_or_drop(
+                        request, ws.send_str(data), metrics, "websocket"):
+                    return
         except (ConnectionError, RuntimeError):
             pass
 
