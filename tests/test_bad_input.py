@@ -210,6 +210,8 @@ CASES: list[Case] = [
     Case("2", "check-config {site:background.image=\"{small}\"}", 2,
          r"background\.image: .*small\.png': 100x100, but the camera .* is 160x160"),
     Case("2", "check-config {site:roi.png=\"{t}/nope.png\"}", 2, r"roi\.png: .*file not found"),
+    Case("2", "check-config {site:view.tls_certificate=\"{t}/c.pem\";view.tls_private_key=\"{t}/k.pem\";"
+         "view.tls_client_ca=\"{t}/ca.pem\"}", 2, r"view\.tls_certificate: cannot load the TLS files"),
     Case("2", "check-config {site:source.fps=0.001}", 2, r"source\.fps: Expected `float` >= 1\.0"),
     Case("2", "check-config {site:source.fps=240.0}", 2, r"source\.fps: Expected `float` <= 120"),
     Case("2", "run --config {live:source.fps=0.5}", 2, r"source\.fps: Expected `float` >= 1\.0"),

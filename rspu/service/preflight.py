@@ -4,7 +4,8 @@ Why: a config that check-config accepts must run. Its keys' bounds and the rules
 are checked by ``rspu.config``; these are the files it names, which only exist on the machine:
 ``[zenoh] config_file`` (``/nonexistent/z.json5`` passed check-config and failed ``run``: the
 file was opened only by the session), ``[output] preview_path`` (a missing directory failed
-every second), the background it starts from and the ROI mask (an image of another size).
+every second), the background it starts from and the ROI mask (an image of another size), the
+live view's TLS files.
 Each problem is a ConfigError naming the key, the path and the reason.
 """
 
@@ -58,6 +59,17 @@ def check(cfg: Config, file: str | None, *, state_dir: str = "") -> None:
         why = zenoh_file_problem(zf)
         if why:
             raise ConfigError("zenoh.config_file", f"{zf!r}: {why}", file)
+    if cfg.view.enabled and cfg.view.tls_certificate:  # the page's HTTPS: loaded as at start
+        import ssl
+
+        from .view.auth import tls_context
+
+        try:
+            tls_context(cfg.view)
+        except (OSError, ssl.SSLError, ValueError) as e:
+            raise ConfigError("view.tls_certificate", f"cannot load the TLS files "
+                              f"(tls_certificate, tls_private_key, tls_client_ca): {e}",
+                              file) from None
     cam = cfg.camera
     bg = cfg.background.image
     if bg and os.path.exists(bg):  # a missing one means bootstrapping (the service's own save)
