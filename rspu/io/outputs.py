@@ -5,7 +5,10 @@ directory, a missing folder) wastes the run, and an output path that is one of t
 destroys data (``--out v.mp4`` on ``v.mp4`` truncated the video before it was read). Every
 command that writes declares its inputs and outputs in one :class:`OutputPlan` and calls
 ``check()`` before any work; the writes themselves go through ``rspu.io.atomic`` (temp file
-beside the target, renamed at the end), so a failed run leaves an earlier file as it was.
+beside the target, renamed at the end), so a failed run leaves an earlier file as it was. A
+target that is no regular file is judged as the writer will treat it (``atomic.target_kind``):
+a character device or FIFO is written in place (it must be writable), a socket or block device
+is refused here, before the first frame.
 """
 
 from __future__ import annotations
