@@ -370,6 +370,11 @@ def test_chromium_shows_the_frame_and_as_many_vehicles_as_the_batch(tmp_path, de
             assert state, "no tracks on the map"
             assert wait_for(lambda: state["seq"] in seen, 5)
             assert state["drawn"] == seen[state["seq"]], (state, seen.get(state["seq"]))
+            # one batch drives the picture and the map: both name the same frame and count
+            same = b.wait_js('(() => { const g = (i) => document.getElementById(i).textContent;'
+                             ' return g("cam-seq") !== "\u2013" && g("cam-seq") === g("map-seq")'
+                             ' && g("cam-count") === g("map-count") })()', 15)
+            assert same, "the camera pane and the map name different frames"
             assert b.wait_js('document.getElementById("h-worker").textContent === "ready"', 10)
             # the picture for the README once the service runs at its rate (a loaded machine
             # starts slowly); the checks above do not depend on it

@@ -8,14 +8,14 @@ import argparse
 import sys
 
 from .. import config
-from ..geometry.sanity import FORCE_HELP, check_camera
+from ..geometry.sanity import FORCE_CHECK_HELP, check_camera
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", nargs="?", help="TOML config file (with --explain: optional)")
     p.add_argument("--explain", action="store_true",
                    help="print every key (the file's values, else the defaults) with its meaning")
-    p.add_argument("--force", action="store_true", help=FORCE_HELP)
+    p.add_argument("--force", action="store_true", help=FORCE_CHECK_HELP)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -24,6 +24,10 @@ def main(args: argparse.Namespace) -> int:
     cfg = config.load(args.file) if args.file else config.Config()
     for w in check_camera(cfg, args.file, args.force) if args.file else []:
         print(f"rspu check-config: warning (--force): {w}", file=sys.stderr)
+    if args.file:  # the files it names: a config check-config accepts must run
+        from ..service import preflight
+
+        preflight.check(cfg, args.file)
     if args.explain:
         from ..service.redact import redact_text
 
