@@ -16,7 +16,9 @@ from pathlib import Path
 from .. import config as config_mod
 from ..config import Config
 from ..geometry.sanity import FORCE_HELP, check_camera
+from ..io.atomic import WriteError
 from ..io.outputs import OutputPlan
+from ..io.rate import file_fps, rate_problem
 from ..io.start import start_background
 from ..offline.replay import run_replay
 from ..io.argtypes import non_negative_int
@@ -81,10 +83,22 @@ def main(args: argparse.Namespace) -> int:
     if args.background and (bg is None or not Path(args.background).is_file()):
         print(f"rspu replay: cannot read background image {args.background}", file=sys.stderr)
         return 2
-    try:  # a config check-config accepts must run: anything still failing here is one line
-        from ..pipeline import Pipeline
+    if bg is not None and bg.shape[:2] != (cfg.camera.height, cfg.camera.width):
+        # a background of another camera (or size) would be stretched over this one's road
+        which = "--background" if args.background else "background.image"
+        path = args.background or cfg.background.image
+        print(f"rspu replay: {which} {path}: {bg.shape[1]}x{bg.shape[0]}, but the camera of "
+              f"{args.config} is {cfg.camera.width}x{cfg.camera.height}: a background must be a "
+              "frame of this camera (nothing was written)", file=sys.stderr)
+        return 2
+    why = rate_problem(file_fps(args.video), cfg.source.fps, f"{args.video}")
+    if why:  # the tracker's clock is [source] fps, for files too (rspu.io.rate)
+        print(f"rspu replay: warning: {why}", file=sys.stderr)
+    from ..pipeline import build_pipeline, check_detector
 
-        pipe = Pipeline(cfg, background=bg)
+    check_detector(cfg)  # a model that does not load or run: a config error naming the key
+    try:  # a config check-config accepts must run: anything still failing here is one line
+        pipe = build_pipeline(cfg, bg)
     except Exception as e:  # noqa: BLE001
         print(f"rspu replay: cannot start with {args.config}: {type(e).__name__}: {e}",
               file=sys.stderr)
@@ -92,6 +106,8 @@ def main(args: argparse.Namespace) -> int:
     try:
         summary, pipe = run_replay(cfg, args.video, args.out, args.masks, bg, args.max_frames,
                                    args.quiet, args.cpm, pipe=pipe)
+    except WriteError:  # an output failed (full disk): the CLI names the file
+        raise
     except OSError as e:  # the input cannot be opened: same classification as `rspu run`
         print(f"rspu replay: {e}", file=sys.stderr)
         return 2
@@ -104,8 +120,10 @@ def main(args: argparse.Namespace) -> int:
         print(f"rspu replay: {summary['rejected']} frame(s) rejected: {summary['rejected_why']}",
               file=sys.stderr)
     if args.save_background:
-        pipe.save_background(args.save_background)
-        if unit_state is not None and args.save_background == unit_state.background_path:
+        if not pipe.save_background(args.save_background):
+            print(f"rspu replay: no background saved to {args.save_background}: the "
+                  f"{cfg.detection.method} detector learns none", file=sys.stderr)
+        elif unit_state is not None and args.save_background == unit_state.background_path:
             unit_state.saved()
     st = "  ".join(f"{k} {v} ms" for k, v in summary["stage_ms_median"].items())
     print(f"replay: {summary['frames']} frames in {summary['seconds']} s = {summary['fps']} FPS "

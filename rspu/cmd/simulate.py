@@ -8,7 +8,7 @@ from pathlib import Path
 
 from ..sim import presets
 from ..sim.export import write_scene
-from ..io.argtypes import non_negative_int, positive
+from ..io.argtypes import clip_seconds, non_negative_int
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -17,7 +17,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "with --overwrite)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace the scene already in --out (its ground truth, video, site.toml)")
-    p.add_argument("--seconds", type=positive, default=120.0, help="clip length")
+    p.add_argument("--seconds", type=clip_seconds, default=120.0, help="clip length")
     p.add_argument("--seed", type=non_negative_int, default=0,
                    help="random seed (same seed = same scene)")
     p.add_argument("--preset", default="default", choices=presets.CHOICES,
@@ -30,7 +30,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--road-plate", default="", metavar="GRIDSMART_SET",
                    help="the GridSmart fisheye set: real asphalt texture for the preset's "
                         "road_detail")
-    p.add_argument("--sample-png", default="", help="also save frame N/2 as this PNG")
+    p.add_argument("--sample-png", default="", help="also save the middle frame as this image (.png, .jpg, ...)")
     p.add_argument("--codec", choices=["auto", "mp4v", "x264"], default="auto",
                    help="auto: libx264 through ffmpeg when it is on PATH, else OpenCV mp4v")
     p.add_argument("--quiet", action="store_true", help="no progress lines")

@@ -11,7 +11,7 @@ import argparse
 import json
 import sys
 
-from ..io.argtypes import positive, site_id
+from ..io.argtypes import bounded, site_id
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 EXIT_NO_ANSWER = 3
@@ -25,7 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "the --zenoh-config file's)")
     p.add_argument("--mode", choices=("peer", "client"), default=None,
                    help="Zenoh session mode (default: peer; client with --zenoh-config)")
-    p.add_argument("--timeout", "-t", type=positive, default=3.0,
+    p.add_argument("--timeout", "-t", type=bounded(float, 0.0, 3600.0, strict=True), default=3.0,
                    help="how long to wait for an answer (s)")
     p.add_argument("--zenoh-config", default="",
                    help="Zenoh JSON5 file applied first (TLS certificates)")
@@ -35,8 +35,13 @@ def main(args: argparse.Namespace) -> int:
     import zenoh
 
     from ..config import ZenohConfig
+    from ..service.preflight import zenoh_file_problem
     from ..service.publish import keys, zenoh_config, zenoh_error_text
 
+    why = zenoh_file_problem(args.zenoh_config) if args.zenoh_config else ""
+    if why:  # said here, not as "cannot open a Zenoh client session to : ... lib.rs:1507"
+        print(f"rspu status: --zenoh-config {args.zenoh_config}: {why}", file=sys.stderr)
+        return 2
     endpoints = args.connect or ([] if args.zenoh_config else [DEFAULT_CONNECT])
     mode = args.mode or ("client" if args.zenoh_config else "peer")
     zc = ZenohConfig(mode=mode, listen=[], connect=endpoints, config_file=args.zenoh_config)

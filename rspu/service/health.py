@@ -219,6 +219,8 @@ class Health:
             }
             if source.problem and source.state != "up":
                 snap["source"]["problem"] = source.problem
+            if source.rate_problem:
+                snap["source"]["rate_problem"] = source.rate_problem
         else:
             snap["source"] = {"state": "connecting", "url": redact(self.source_url)}
         if self.bad_input and snap["source"]["state"] == "up":
@@ -230,10 +232,19 @@ class Health:
         if snap["source"]["state"] != "up":
             why = snap["source"].get("problem", "")
             problems.append(f"source {snap['source']['state']}" + (f": {why}" if why else ""))
+        if snap["source"].get("rate_problem"):  # every speed and age published is off
+            problems.append(f"source rate: {snap['source']['rate_problem']}")
         if self.consecutive_failed >= FAILED_UNHEALTHY:
             problems.append(f"last {self.consecutive_failed} frames failed")
         snap["healthy"] = not problems
         snap["problems"] = problems
+        # not a fault (the unit works, `healthy` stays true), but not what the unit promises
+        # either: the live view shows it instead of a green "healthy"
+        warnings = []
+        p99 = (snap.get("latency_ms") or {}).get("p99")
+        if p99 is not None and p99 > BUDGET_S * 1e3:
+            warnings.append(f"latency p99 {p99:.0f} ms over the {BUDGET_S * 1e3:.0f} ms budget")
+        snap["warnings"] = warnings
         return snap
 
     @staticmethod
@@ -245,4 +256,5 @@ class Health:
                 f"{'-' if p99 is None else f'{p99:.1f}'} ms"
                 f" | tracks {s['tracks_active']:3d} | processed {s['frames']['processed']} dropped "
                 f"{s['frames']['dropped']} failed {s['frames']['failed']} | source "
-                f"{s['source'].get('state')} | worker {s['worker']['state']}")
+                f"{s['source'].get('state')} | worker {s['worker']['state']}"
+                + "".join(f" | {p}" for p in s.get("problems", []) + s.get("warnings", [])))
