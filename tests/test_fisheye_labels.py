@@ -282,6 +282,14 @@ def test_contour_sequence_scores_like_a_replay_of_the_same_frames(tmp_path):
     assert ra["criteria"] == rb["criteria"]
     assert ra["criteria"]["3 m"]["all"]["labels"] == 1
     assert ra["criteria"]["3 m"]["all"]["found"] == 1  # the core's track is on the car
+    c = tmp_path / "c.json"
+    r = subprocess.run([sys.executable, "-m", "rspu", "detect", str(frames), "--config", str(cfg),
+                        "--labels", str(tmp_path / "labels.json"), "--score", "detections",
+                        "--json", str(c)], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    rc = json.loads(c.read_text())
+    assert "detections over the whole sequence" in rc["method"]
+    assert rc["criteria"]["3 m"]["all"]["found"] == 1  # its detector's footprint too
 
 
 @pytest.mark.unit

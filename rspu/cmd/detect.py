@@ -63,6 +63,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="fisheye --labels, learned: run the detector on every input frame in "
                         "order (a model with a background estimate sees the history), score the "
                         "labelled ones")
+    p.add_argument("--score", choices=("tracks", "detections"), default="tracks",
+                   help="fisheye --labels, --method contour: score the tracks the core reports "
+                        "(default) or the footprints its detector gave the tracker")
     p.add_argument("--tracks", metavar="FILE",
                    help="fisheye --labels: score this rspu replay output of the same frames "
                         "instead of running a detector")
@@ -343,7 +346,7 @@ def _score_fisheye(args: argparse.Namespace, paths: list[Path]) -> int:
         what = f"tracks of {args.tracks}" if args.tracks else (
             (f"learned detector over the sequence ({len(paths)} frames)" if args.sequence
              else "learned detector, per frame") if method == "learned" else
-            f"{method} path: tracks after the whole sequence ({len(paths)} frames)")
+            f"{method} path: {args.score} over the whole sequence ({len(paths)} frames)")
 
         def write_png(p, img, fm, _dets) -> None:
             ok, buf = cv2.imencode(".png", draw_match(img, cam, fm, labels, title=labels.camera))
@@ -376,7 +379,8 @@ def _score_fisheye(args: argparse.Namespace, paths: list[Path]) -> int:
         else:
             prog = Progress(len(paths), "sequence")
             score_sequence(config_mod.with_overrides(cfg, {"detection": {"method": method}}),
-                           paths, labels, score, draw, progress=lambda: prog.update(1))
+                           paths, labels, score, draw, progress=lambda: prog.update(1),
+                           what=args.score)
             prog.close()
         drawn.commit()
     except EvalError as e:

@@ -74,9 +74,11 @@ def score_learned(cam: FisheyeCamera, detector, images: list[tuple[Path, int]],
 
 def score_sequence(cfg: Config, paths: list[Path], labels: LabelSet, score: FootprintScore,
                    on_frame: Callable[[Path, np.ndarray, FrameMatch, list], None] | None = None,
-                   progress: Callable[[], None] | None = None) -> int:
+                   progress: Callable[[], None] | None = None, what: str = "tracks") -> int:
     """Every input frame through the core in order (seq = 0, 1, ...; t = seq / source.fps),
-    scoring the tracks it reports on the labelled frames. Returns the frames processed."""
+    scoring on the labelled frames the tracks it reports (``what="tracks"``) or the footprints
+    its detector gave the tracker (``"detections"``: the detector judged apart from the
+    tracker's smoothing and coasting). Returns the frames processed."""
     from ..pipeline import Pipeline
 
     pipe = Pipeline(cfg)
@@ -89,8 +91,9 @@ def score_sequence(cfg: Config, paths: list[Path], labels: LabelSet, score: Foot
                             f"{shape[1]}x{shape[0]}")
         res = pipe.process(img, seq, 0)
         if p.name in want:
-            tr = res.tracks
-            fd = _dets_from_xy(pipe.cam, np.array([[t.x, t.y] for t in tr]), [""] * len(tr))
+            tr = res.tracks if what == "tracks" else res.detections
+            fd = _dets_from_xy(pipe.cam, np.array([[t.x, t.y] for t in tr]),
+                               [getattr(t, "cls", "") for t in tr])
             fm = score.add(labels.frames[want[p.name]], fd, labels.dont_care_px(fd.uv))
             if on_frame:
                 on_frame(p, img, fm, tr)
