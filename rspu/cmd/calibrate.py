@@ -14,18 +14,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import tempfile
 import tomllib
 from pathlib import Path
 
+import msgspec
 import numpy as np
 
 from .. import config
 from ..io.images import write_image_atomic, write_text_atomic
 from ..io.outputs import OutputPlan
-from ..io.argtypes import positive
+from ..io.argtypes import bounded, positive
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -39,10 +38,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--gcps", required=True, help="CSV u,v,lat,lon[,alt_m][,name]")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--write", action="store_true", help="update [camera] rvec/tvec in --config in place")
-    g.add_argument("--out", help="write the updated config text to this file instead")
-    p.add_argument("--sigma-px", type=positive, default=1.0,
-                   help="expected pixel noise of the GCP clicks (floor of the noise estimate; 1.0)")
-    p.add_argument("--outlier-k", type=positive, default=None,
+    g.add_argument("--out", help="write the updated config text to this file instead (a new "
+                                 "file gets the usual 0666 & ~umask mode, an existing one keeps "
+                                 "its own)")
+    p.add_argument("--sigma-px", type=bounded(float, 0.0, 100.0, strict=True), default=1.0,
+                   help="expected pixel noise of the GCP clicks (px; the floor of the noise "
+                        "estimate)")
+    p.add_argument("--outlier-k", type=bounded(float, 0.0, 100.0, strict=True), default=None,
                    help="studentised leave-one-out threshold in sigmas (default 3.72: p=0.001)")
     p.add_argument("--json", help="also write the result (per point and pose) as JSON here")
     p.set_defaults(func=_pose)
@@ -64,9 +66,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--config", required=True,
                    help="site TOML whose [camera] (K, D, rvec, tvec) and [roi] are drawn")
     p.add_argument("--image", required=True, help="a frame from the camera (same size as [camera])")
-    p.add_argument("--out", required=True, help="overlay PNG to write")
+    p.add_argument("--out", required=True,
+                   help="overlay image to write (.png, .jpg, ...: by the extension)")
     p.add_argument("--gcps", help="CSV u,v,lat,lon[,alt_m][,name] to show")
-    p.add_argument("--range-m", type=positive, default=None,
+    p.add_argument("--range-m", type=bounded(float, 0.0, 1000.0, strict=True), default=None,
                    help="grid radius around the pole foot (default: [roi] max_range_m, at most 60)")
     p.set_defaults(func=_check)
 
@@ -83,19 +86,11 @@ def main(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------------- helpers
 def _write_text(path: Path, text: str) -> None:
-    """Atomic replace so a crash never leaves a half-written site file."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=str(path.parent) or ".", prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        if path.exists():
-            os.chmod(tmp, path.stat().st_mode & 0o7777)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """Atomic replace so a crash never leaves a half-written site file; the file keeps its
+    permission bits, a new one gets the umask's (never a 0600 left by a temporary file)."""
+    from ..io.atomic import write_bytes_atomic
+
+    write_bytes_atomic(path, text.encode())
 
 
 def update_camera_keys(src: str | Path, values: dict, out: str | Path | None = None) -> config.Config:
@@ -109,8 +104,9 @@ def update_camera_keys(src: str | Path, values: dict, out: str | Path | None = N
         cfg = config.from_dict(tomllib.loads(new), str(out or src))
     except tomllib.TOMLDecodeError as e:  # should not happen; do not write a broken file
         raise ValueError(f"internal error: edited TOML does not parse ({e}); nothing written") from None
+    cam = msgspec.structs.asdict(cfg.camera)
     for k, v in values.items():
-        got = np.asarray(getattr(cfg.camera, k), float)
+        got = np.asarray(cam[k], float)
         if not np.allclose(got, np.asarray(v, float), rtol=0, atol=1e-12):
             raise ValueError(f"internal error: camera.{k} did not round-trip; nothing written")
     _write_text(Path(out) if out else src, new)
@@ -129,6 +125,7 @@ def _pose(args: argparse.Namespace) -> int:
      .write(args.out, "--out").write(args.json, "--json").check())
     g = read_gcps(args.gcps, cfg.site)
     c = cfg.camera
+    gcp_pixel_check(g, c)  # before fitting: a point no camera pose can explain
     res = solve_pose(c.K, c.D, g.enu, g.uv, c.width, c.height, names=g.names,
                      sigma_px=args.sigma_px,
                      outlier_k=args.outlier_k if args.outlier_k is not None else CHI2_2DOF_P001)
@@ -187,6 +184,34 @@ def _pose(args: argparse.Namespace) -> int:
         update_camera_keys(args.config, {"rvec": rv, "tvec": tv}, args.out)
         print(f"wrote [camera] rvec/tvec to {dest}")
     return 0
+
+
+def gcp_pixel_check(g, c) -> None:
+    """GcpError naming every GCP whose pixel is outside the [camera] image or outside the lens'
+    image circle (no ray of K, D reaches it: behind the lens), before the fit: with every point
+    outside SciPy said "Residuals are not finite in the initial point"; with two of six, a
+    camera 0.001 m high was fitted and then refused."""
+    from ..calib.gcp import GcpError
+    from ..geometry.camera import FisheyeCamera
+
+    cam = FisheyeCamera.from_pose(c.K, c.D, [0.0, 0.0, 0.0], [0.0, 0.0, 10.0], c.width, c.height)
+    outside, behind = [], []
+    edge = 1.0  # px: a click on the border pixel (centres 0..W-1, its edge at -0.5) is inside
+    for n, (u, v) in zip(g.names, g.uv):
+        if not (-edge <= u <= c.width + edge and -edge <= v <= c.height + edge):
+            outside.append(f"{n} ({u:g}, {v:g})")
+        elif not np.isfinite(cam.pixel_to_ray(np.array([[u, v]]))).all():
+            behind.append(f"{n} ({u:g}, {v:g})")
+    msgs = []
+    if outside:
+        msgs.append(f"{len(outside)} of {len(g)} GCPs are outside the {c.width}x{c.height} image: "
+                    + ", ".join(outside))
+    if behind:
+        msgs.append(f"{len(behind)} of {len(g)} GCPs are outside the lens' image circle (no ray "
+                    "of [camera] K, D reaches them: behind the lens): " + ", ".join(behind))
+    if msgs:
+        raise GcpError("; ".join(msgs) + " (check the u,v columns, the image size and that the "
+                       "clicks were made on this camera's full-size frames)")
 
 
 # ---------------------------------------------------------------------------- intrinsics

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from dataclasses import fields
+from dataclasses import asdict, fields
 from pathlib import Path
 
 
@@ -20,6 +20,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from ..train.config import EMPTY, HELP, TrainConfig
 
     d = TrainConfig()
+    defaults = asdict(d)
     p.add_argument("--out", default=d.out, help=HELP["out"])
     p.add_argument("--install", action="store_true",
                    help="copy the exported model into the package's rspu/models/ when done")
@@ -32,7 +33,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--eval-threshold", type=float, default=0.0,
                    help="with --evaluate: score threshold (default: each model's own)")
     for name in _FLAGS:
-        v = getattr(d, name)
+        v = defaults[name]
         shown = (",".join(str(x) for x in v) if isinstance(v, list)
                  else (v if v != "" else EMPTY[name]))
         p.add_argument(f"--{name.replace('_', '-')}", dest=name, default=MISSING,
@@ -48,35 +49,65 @@ _FLAGS = ("cache", "seed", "first_site", "sites", "frames_per_site", "spacing_s"
           "loader_workers", "threads")
 
 
-def main(args: argparse.Namespace) -> int:
-    if args.evaluate:
-        cfg = _config(args)
-        if cfg is None:
-            return 2
-        from ..config import ConfigError
-        from ..train import report
+TORCH_INSTALL = "pip install torch==2.13.0"  # the CPU build (README, "Training the detector")
 
+
+def main(args: argparse.Namespace) -> int:
+    from dataclasses import MISSING
+
+    from ..train.config import TrainConfig, problems
+
+    kw: dict = {"out": args.out}
+    types = {f.name: f for f in fields(TrainConfig)}
+    for name in _FLAGS:
+        v = getattr(args, name)
+        if v is MISSING:
+            continue
+        d = TrainConfig().__getattribute__(name)
         try:
-            cfg.check()
-            if not 0.0 <= args.eval_threshold < 1.0:
-                raise ValueError("--eval-threshold: between 0 and 1")
-            return report.run(cfg, [m for m in args.evaluate.split(",") if m], args.oracles,
-                              args.eval_json, args.eval_threshold)
-        except (ValueError, ConfigError) as e:
-            print(f"rspu train: {e}", file=sys.stderr)
+            if isinstance(d, list):
+                kw[name] = [int(x) for x in str(v).split(",") if x.strip()]
+            elif isinstance(d, bool):
+                kw[name] = str(v).lower() in ("1", "true", "yes")
+            else:
+                kw[name] = type(d)(v)
+        except ValueError:
+            what = ("a comma list of integers" if isinstance(d, list) else
+                    {"int": "an integer", "float": "a number"}.get(type(d).__name__, "value"))
+            print(f"rspu train: --{name.replace('_', '-')}: not {what}: {v!r}",
+                  file=sys.stderr)
             return 2
-    try:
-        from ..train.loop import train
-    except ImportError as e:
-        print(f"rspu train: needs the training extra ({e.name} missing): "
-              "pip install 'rspu[train]' (on this machine: pip install torch==2.13.0 onnx)",
-              file=sys.stderr)
-        return 2
-    cfg = _config(args)
-    if cfg is None:
+    assert set(kw) <= set(types)
+    cfg = TrainConfig(**kw)
+    bad = problems(cfg)  # before PyTorch: a wrong flag is named on any machine, at once
+    if bad:
+        for line in bad:
+            print(f"rspu train: {line}", file=sys.stderr)
         return 2
     if cfg.drone and not (Path(cfg.drone) / "images").is_dir():
         print(f"rspu train: --drone {cfg.drone}: no images/ folder there", file=sys.stderr)
+        return 2
+    if args.evaluate:
+        return _evaluate(cfg, args)
+    if cfg.real_data and not Path(cfg.real_data).is_dir():
+        print(f"rspu train: --real-data {cfg.real_data}: not a folder", file=sys.stderr)
+        return 2
+    from ..io.outputs import OutputPlan
+
+    (OutputPlan().read(cfg.drone or None, "--drone").read(cfg.real_data or None, "--real-data")
+     .write(cfg.out, "--out", kind="dir").write(cfg.cache or None, "--cache", kind="dir")
+     .check())
+    try:
+        import torch  # noqa: F401
+
+        from ..train.loop import train
+    except ImportError as e:
+        if e.name and e.name.split(".")[0] == "torch":
+            print("rspu train: needs PyTorch (only training does; the unit runs the model with "
+                  f"OpenCV). Install its CPU build: {TORCH_INSTALL}", file=sys.stderr)
+        else:
+            print(f"rspu train: needs the training extra ({e.name} missing): pip install "
+                  f"'rspu[train]' (and PyTorch's CPU build: {TORCH_INSTALL})", file=sys.stderr)
         return 2
     try:
         onnx = train(cfg)
@@ -95,30 +126,17 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
-def _config(args: argparse.Namespace):
-    """The TrainConfig of the flags (None after printing a flag error)."""
-    from dataclasses import MISSING
+def _evaluate(cfg, args: argparse.Namespace) -> int:
+    """``--evaluate``: the detector-alone tables (rspu.train.report), no PyTorch."""
+    from ..config import ConfigError
+    from ..train import report
 
-    from ..train.config import TrainConfig
-
-    kw: dict = {"out": args.out}
-    types = {f.name: f for f in fields(TrainConfig)}
-    for name in _FLAGS:
-        v = getattr(args, name)
-        if v is MISSING:
-            continue
-        d = TrainConfig().__getattribute__(name)
-        try:
-            if isinstance(d, list):
-                kw[name] = [int(x) for x in str(v).split(",") if x.strip()]
-            elif isinstance(d, bool):
-                kw[name] = str(v).lower() in ("1", "true", "yes")
-            else:
-                kw[name] = type(d)(v)
-        except ValueError:
-            print(f"rspu train: --{name.replace('_', '-')}: not a {type(d).__name__}: {v!r}",
-                  file=sys.stderr)
-            return None
-    assert set(kw) <= set(types)
-    cfg = TrainConfig(**kw)
-    return cfg
+    if not 0.0 <= args.eval_threshold < 1.0:
+        print("rspu train: --eval-threshold: must be 0-1 (0 = each model's own)", file=sys.stderr)
+        return 2
+    try:
+        return report.run(cfg, [m for m in args.evaluate.split(",") if m], args.oracles,
+                          args.eval_json, args.eval_threshold)
+    except (ValueError, ConfigError) as e:
+        print(f"rspu train: {e}", file=sys.stderr)
+        return 2

@@ -5,7 +5,8 @@ The TOML file is decoded straight into the frozen section Structs, so unknown ke
 out-of-range values fail here with the key path (``camera.K``, ``background.cascade.lr``).
 ``[site]``, ``[camera]``, ``[roi]``, ``[source]``, ``[zenoh]`` and ``[metrics]`` are a contract
 other tools write: their names and meaning must not change. A key that moved to another place is
-an error that names its new place (``migrate.MOVED``).
+an error that names its new place (``migrate.MOVED``), or, for the last move
+(``migrate.RENAMED``), read from the old place with a warning.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import msgspec.inspect
 
 from . import checks
 from .base import ConfigError
-from .migrate import check_moved, get_dotted
+from .migrate import check_moved, get_dotted, migrate_renamed
 from .schema import Config
 
 _PATH_RE = re.compile(r"^(?P<msg>.*?)(?: - at `\$(?P<path>[^`]*)`)?$", re.S)
@@ -83,7 +84,8 @@ def from_dict(raw: dict, file: str | None = None) -> Config:
 
 
 def _convert(raw: dict, file: str | None = None) -> Config:
-    """Types and per-field bounds only."""
+    """Types and per-field bounds only (a renamed key read from its old place, with a warning)."""
+    raw = migrate_renamed(raw, file)
     check_moved(raw, file)
     bad = _non_finite(raw, "")
     if bad:
@@ -112,7 +114,8 @@ def _convert(raw: dict, file: str | None = None) -> Config:
 
 def read_toml(path: str | Path) -> dict:
     """The parsed TOML file, or ConfigError (not found, a directory, unreadable, not UTF-8 text,
-    invalid TOML): never an OSError/UnicodeDecodeError traceback."""
+    invalid TOML): never an OSError/UnicodeDecodeError traceback. A UTF-8 byte-order mark (what
+    Notepad writes) is skipped; UTF-16 is named."""
     p = Path(path)
     try:
         data = p.read_bytes()
@@ -125,6 +128,11 @@ def read_toml(path: str | Path) -> dict:
                               "rspu)", str(p)) from None
     except OSError as e:
         raise ConfigError("", f"cannot read it: {e.strerror or e}", str(p)) from None
+    if data[:2] in (b"\xff\xfe", b"\xfe\xff"):
+        raise ConfigError("", "is UTF-16 text (a byte-order mark FF FE / FE FF): save it as UTF-8 "
+                              "(TOML is UTF-8)", str(p))
+    if data.startswith(b"\xef\xbb\xbf"):  # Windows editors' UTF-8 byte-order mark: harmless
+        data = data[3:]
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as e:
@@ -169,5 +177,5 @@ def with_overrides(cfg: Config, patch: dict) -> Config:
             else:
                 d[k] = v
 
-    merge(raw, patch)
+    merge(raw, migrate_renamed(patch))
     return from_dict(raw)

@@ -2,8 +2,8 @@
 
 frame -> road-plane grid (one remap) -> network (a backend) -> peaks -> footprints in metres,
 each with a position covariance, its class height and an image box from projecting its 3-D box
-through the camera (what the tracker carries as ``bbox_px``). Loading checks the model once
-(:mod:`rspu.detector.model`): a bad file stops the start, not a frame.
+through the camera (what the tracker carries as ``bbox_px``). The model comes loaded and checked
+(:func:`rspu.detector.load.load_model`): a bad file stops the start, not a frame.
 """
 
 from __future__ import annotations
@@ -17,11 +17,10 @@ from ..geometry.camera import FisheyeCamera
 from ..objects import Detection
 from . import channels
 from .background import GridBackground, box_cells_mask
-from .backend import Backend, make_backend
-from .decode import Boxes, decode, decode_votes, footprint_corners
+from .decode import Boxes, decode, decode_votes, footprint_corners, sigmoid
 from .grid import RoadGrid
 from .layout import CLASS_HEIGHT_M, CLASSES
-from .model import ModelSpec, load_spec
+from .load import Model
 
 # a detection's position sigma: a floor plus a share of the footprint size (a long vehicle's
 # centre is less certain along its axis), grown for weak peaks
@@ -30,16 +29,18 @@ SIGMA_PER_M = 0.04
 
 
 class LearnedDetector:
-    def __init__(self, camera: FisheyeCamera, model: str | None = None, backend: str = "opencv",
-                 threshold: float | None = None, range_m: float = 65.0) -> None:
-        self.spec: ModelSpec = load_spec(model)
+    """``threshold``: the smallest score reported (rspu.detector.thresholds decides it)."""
+
+    def __init__(self, camera: FisheyeCamera, model: Model, threshold: float,
+                 range_m: float = 65.0) -> None:
+        self.spec = model.spec
+        self.backend = model.backend
         self.cam = camera
         self.grid = RoadGrid(self.spec.size, self.spec.cell_m, camera, plane_m=self.spec.plane_m)
-        self.backend: Backend = make_backend(backend, self.spec.path, self.spec.size,
-                                             self.spec.in_ch)
-        self.threshold = self.spec.threshold if threshold is None else float(threshold)
+        self.threshold = float(threshold)
         self.range_m = range_m
         self.last_grid: np.ndarray | None = None  # the last frame's grid image (drawing)
+        self.last_output: np.ndarray | None = None  # the last frame's network output (drawing)
         s = self.spec.size
         self._geom = channels.geometry(s, self.spec.cell_m, self.grid.Hc)
         self._blob = np.zeros((1, self.spec.in_ch, s, s), np.float32)
@@ -62,6 +63,7 @@ class LearnedDetector:
         channels.fill(self._blob[0], img, self.grid.valid, self._geom, bg,
                       None if bgm is None else bgm.known)
         out = self.backend.infer(self._blob)
+        self.last_output = out
         if self.spec.n_out > 11:
             b = decode_votes(out, self.threshold, self.spec.cell_m, self.grid.Hc, self._origin)
         else:
@@ -90,6 +92,11 @@ class LearnedDetector:
         m = box_cells_mask(self.grid.valid.shape, boxes, self.grid.to_cell, self.grid.P,
                            self.grid.Hc, self.grid.cell)
         self.background.hold_mask(m)
+
+    @staticmethod
+    def heatmap(output: np.ndarray) -> np.ndarray:
+        """The centre heatmap (0-1, output cells) of one network output."""
+        return sigmoid(output[0])
 
     def detect(self, frame: np.ndarray) -> list[Detection]:
         return self.to_detections(self.boxes(frame))
