@@ -311,6 +311,24 @@ def test_v2_detector_holds_what_it_detects_out_of_its_background(tmp_path):
     known = det.background.known.astype(bool)
     assert known[det.grid.valid & ~held].all() and not known[held].any()
     assert det._blob[0, 12][known].min() == 1.0  # the known channel the network read
+    # the pipeline's learned stage holds what the tracker holds (a vehicle the network missed)
+    from rspu.config import Config
+    from rspu.detector.thresholds import Thresholds
+    from rspu.objects import Track
+    from rspu.pipeline.learned import LearnedFootprints
+
+    stage = LearnedFootprints(Config(), det, Thresholds(0.5, 0.5))
+    x, y = det.grid.to_enu(np.array([[100.0, 100.0]]))[0]  # a road cell nothing detected
+    assert not det.background.held()[100, 100]
+    trk = Track(id=7, state="lost", x=float(x), y=float(y), vx=0.0, vy=0.0, cov=np.eye(2),
+                length=4.5, width=1.8, heading_deg=0.0, speed_mps=0.0, stopped=True,
+                first_t=0.0, last_t=1.0, hits=30, bbox=(0, 0, 1, 1))
+    stage.settle([trk], [], {})
+    assert det.background.held()[100, 100]
+    tent = Track(**{**trk.__dict__, "id": 8, "state": "tentative", "x": float(x) + 20.0})
+    stage.settle([tent], [], {})  # a tentative track is not held (it may be a false one)
+    c, r = det.grid.to_cell(np.array([[x + 20.0, y]]))[0]
+    assert not det.background.held()[int(r), int(c)]
 
 
 # ------------------------------------------------------------------------------ shipped model
