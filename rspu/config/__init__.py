@@ -48,6 +48,7 @@ from .log import LogConfig
 from .v2x import V2xConfig
 from .interpret import InterpretConfig
 from .ros2 import Ros2Config
+from .analytics import ZONE_KINDS, AnalyticsConfig, ApproachConfig, ZoneConfig
 from .view import VIEW_LAYERS, ViewConfig, is_loopback_listen
 from .schema import Config
 from .migrate import MOVED, get_dotted, check_moved, migrate, deep_copy
@@ -101,6 +102,10 @@ __all__ = [
     "Ros2Config",
     "VIEW_LAYERS",
     "ViewConfig",
+    "ZONE_KINDS",
+    "AnalyticsConfig",
+    "ApproachConfig",
+    "ZoneConfig",
     "is_loopback_listen",
     "Config",
     "MOVED",

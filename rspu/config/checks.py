@@ -40,6 +40,7 @@ def _problems(cfg: Config):
     yield from _polygons(cfg)
     yield from _interpret(cfg)
     yield from _image_paths(cfg)
+    yield from _analytics(cfg)
 
 
 def _pairs(cfg: Config):
@@ -165,3 +166,72 @@ def _image_paths(cfg: Config):
         if value and Path(value).suffix.lower() not in IMAGE_SUFFIXES:
             yield path, (f"{value!r}: {Path(value).suffix or 'no extension'} is not an image "
                          f"format OpenCV reads and writes ({', '.join(IMAGE_SUFFIXES[:4])}, ...)")
+
+
+def _polygon_problems(path: str, poly: list[list[float]], cfg: Config, *, pixels: bool):
+    """Too few points, no area, a point outside the image (pixels) or the scored disc."""
+    cam, roi = cfg.camera, cfg.roi
+    if len(poly) < 3:
+        yield path, f"a polygon needs at least 3 points, got {len(poly)}"
+        return
+    if pixels:
+        for j, (u, v) in enumerate(poly):
+            if not (0.0 <= u <= cam.width and 0.0 <= v <= cam.height):
+                yield f"{path}[{j}]", (f"point ({u:g}, {v:g}) is outside the {cam.width}x"
+                                       f"{cam.height} image")
+    else:
+        fx, fy = _pole_foot(cam.rvec, cam.tvec)
+        for j, (x, y) in enumerate(poly):
+            r = math.hypot(x - fx, y - fy)
+            if r > roi.max_range_m + 1e-6:
+                yield f"{path}[{j}]", (f"point ({x:g}, {y:g}) is {r:.1f} m from the pole foot "
+                                       f"({fx + 0.0:.1f}, {fy + 0.0:.1f}), outside the scored disc "
+                                       f"(roi.max_range_m = {roi.max_range_m:g}): no vehicle is "
+                                       "tracked there")
+    if _area(poly) <= 1e-6:
+        yield path, "the points are on one line: the polygon has no area"
+
+
+def _analytics(cfg: Config):
+    """[[zones]], [[approaches]], [analytics]: names unique, polygons usable, references exist,
+    a count bin that divides an hour (bins line up with the clock: 00, 15, 30, 45)."""
+    a = cfg.analytics
+    if 3600 % a.bin_s:
+        yield "analytics.bin_s", (f"{a.bin_s} s does not divide an hour: count bins must line up "
+                                  "with the clock (e.g. 300, 600, 900, 1800, 3600)")
+    seen: dict[str, int] = {}
+    for i, ap in enumerate(cfg.approaches):
+        path = f"approaches[{i}]"
+        if ap.name in seen:
+            yield f"{path}.name", (f"{ap.name!r} is already the name of approaches[{seen[ap.name]}]"
+                                   ": names must be unique (they label counts)")
+        seen.setdefault(ap.name, i)
+        if not ap.entry:
+            yield f"{path}.entry", "missing: an approach needs an entry polygon"
+        else:
+            yield from _polygon_problems(f"{path}.entry", ap.entry, cfg, pixels=False)
+        if not ap.exit:
+            yield f"{path}.exit", ("missing: an approach without an exit polygon cannot end a "
+                                   "movement (give the polygon where vehicles leave by it)")
+        else:
+            yield from _polygon_problems(f"{path}.exit", ap.exit, cfg, pixels=False)
+    names: dict[str, int] = {}
+    for i, z in enumerate(cfg.zones):
+        path = f"zones[{i}]"
+        if z.name in names:
+            yield f"{path}.name", (f"{z.name!r} is already the name of zones[{names[z.name]}]: "
+                                   "names must be unique (they label calls and metrics)")
+        names.setdefault(z.name, i)
+        if bool(z.polygon) == bool(z.polygon_px):
+            yield f"{path}.polygon", ("give exactly one of polygon (road plane, m) and "
+                                      "polygon_px (image, px)")
+        elif z.polygon:
+            yield from _polygon_problems(f"{path}.polygon", z.polygon, cfg, pixels=False)
+        else:
+            yield from _polygon_problems(f"{path}.polygon_px", z.polygon_px, cfg, pixels=True)
+        if z.approach and z.approach not in seen:
+            yield f"{path}.approach", (f"{z.approach!r} is not an approach (have: "
+                                       f"{', '.join(seen) or 'none'})")
+        if z.kind == "stopbar" and not z.approach:
+            yield f"{path}.approach", ("a stop-bar zone needs its approach (its queue is "
+                                       "measured back against the approach's direction)")

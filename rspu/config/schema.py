@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+from typing import Annotated
+
+from .analytics import AnalyticsConfig, ApproachConfig, ZoneConfig
 from .background import BackgroundConfig
-from .base import Section
+from .base import Section, doc
 from .camera import CameraConfig
 from .detection import DetectionConfig
 from .interpret import InterpretConfig
@@ -42,3 +45,8 @@ class Config(Section):
     interpret: InterpretConfig = InterpretConfig()
     ros2: Ros2Config = Ros2Config()
     view: ViewConfig = ViewConfig()
+    analytics: AnalyticsConfig = AnalyticsConfig()
+    zones: Annotated[list[ZoneConfig], doc("presence, stop-bar and count zones ([[zones]])")] = []
+    approaches: Annotated[list[ApproachConfig],
+                          doc("the intersection's legs: entry and exit polygons "
+                              "([[approaches]])")] = []

@@ -1,0 +1,213 @@
+"""Turning-movement counts: each track's entry approach -> exit approach, by class, in bins.
+
+A track's movement is the approach whose entry polygon it was first seen in and the approach
+whose exit polygon it was last seen in (the contract of ``[[approaches]]``). A track is finished
+when it has not been seen for ``track_end_s``; it is counted then, in the bin of the last time it
+was seen at all, if it was seen in at least ``min_track_points`` batches, entered before it
+exited, and has both ends (otherwise it is counted as ``incomplete`` in that bin). A bin
+``[k bin_s, (k + 1) bin_s)`` closes once the clock passes its end by ``track_end_s``: no track
+last seen inside it can still be running, so a closed bin never changes. The class is by the
+median length over the track (light below ``HEAVY_LENGTH_M``, heavy above) unless the input
+knows it (ground truth).
+
+The same object counts a live stream (``rspu run``), a recorded tracks file (``rspu counts``)
+and the ground truth (``rspu eval --analytics``); ``state`` / ``load_state`` carry it across a
+restart (tracks still running are counted at load: their tracker is gone).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..config import AnalyticsConfig
+from .layout import Layout
+from .vehicles import Vehicles, length_class
+
+MAX_EMPTY_BINS = 96 * 7  # a data gap longer than a week of 15-min bins is not filled with zeros
+KEEP_CLOSED = 96 * 400  # closed bins kept in memory / state (> a year of 15-min bins)
+
+
+@dataclass
+class _Track:
+    first_seen: float
+    last_seen: float
+    points: int = 0
+    entry: str = ""
+    entry_t: float = math.nan
+    exit: str = ""
+    exit_t: float = math.nan
+    lengths: list[float] = field(default_factory=list)
+    cls: str = ""
+
+
+@dataclass
+class Bin:
+    start_s: float
+    end_s: float
+    movements: dict[str, dict[str, int]] = field(default_factory=dict)  # "A->B" -> cls -> n
+    incomplete: int = 0
+
+    def add(self, movement: str, cls: str) -> None:
+        m = self.movements.setdefault(movement, {})
+        m[cls] = m.get(cls, 0) + 1
+
+    def total(self) -> int:
+        return sum(sum(c.values()) for c in self.movements.values())
+
+    def to_dict(self) -> dict:
+        return {"start_s": self.start_s, "end_s": self.end_s,
+                "movements": {k: dict(sorted(v.items())) for k, v in sorted(self.movements.items())},
+                "incomplete": self.incomplete}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Bin":
+        return cls(float(d["start_s"]), float(d["end_s"]),
+                   {str(k): {str(c): int(n) for c, n in v.items()}
+                    for k, v in d.get("movements", {}).items()}, int(d.get("incomplete", 0)))
+
+
+class MovementCounter:
+    def __init__(self, layout: Layout, acfg: AnalyticsConfig) -> None:
+        self.layout = layout
+        self.bin_s = float(acfg.bin_s)
+        self.end_s = float(acfg.track_end_s)
+        self.min_points = int(acfg.min_track_points)
+        self.tracks: dict[int, _Track] = {}
+        self.open: dict[int, Bin] = {}  # bin index -> counts so far
+        self.closed: list[Bin] = []
+        self.next_close: int | None = None  # the first bin index not yet closed
+        self.now = -math.inf
+        self.log: list[tuple[int, str, str, float]] | None = None  # a list: every finished
+        #   track as (id, "A->B" or "", class, last seen) (evaluation pairs them with the truth)
+
+    # ------------------------------------------------------------------ input
+    def update(self, t: float, vehicles: Vehicles) -> list[Bin]:
+        """One batch at time t (s). Returns the bins that closed."""
+        self.now = max(self.now, t)
+        if self.next_close is None:
+            self.next_close = self._index(t)
+        n = len(vehicles)
+        aps = self.layout.approaches
+        # first approach (config order) whose entry / exit holds each vehicle; -1 none
+        ent = np.full(n, -1)
+        ext = np.full(n, -1)
+        for j in range(len(aps) - 1, -1, -1):
+            ent[aps[j].entry.contains_many(vehicles.xy)] = j
+            ext[aps[j].exit.contains_many(vehicles.xy)] = j
+        for i in range(n):
+            vid = int(vehicles.ids[i])
+            tr = self.tracks.get(vid)
+            if tr is None:
+                tr = self.tracks[vid] = _Track(t, t)
+            tr.last_seen = t
+            tr.points += 1
+            tr.lengths.append(float(vehicles.length[i]))
+            if len(tr.lengths) > 400:  # a vehicle parked for hours: a thinned sample is enough
+                tr.lengths = tr.lengths[::2]
+            if vehicles.cls[i]:
+                tr.cls = vehicles.cls[i]
+            if not tr.entry and ent[i] >= 0:
+                tr.entry, tr.entry_t = aps[ent[i]].name, t
+            if ext[i] >= 0:
+                tr.exit, tr.exit_t = aps[ext[i]].name, t
+        self._finish(lambda tr: t - tr.last_seen >= self.end_s - 1e-9)
+        return self._close(t)
+
+    def tick(self, t: float) -> list[Bin]:
+        """The clock moved without a batch (live unit, once a second)."""
+        return self.update(t, Vehicles([])) if self.next_close is not None else []
+
+    def finish(self) -> list[Bin]:
+        """End of the input (a recorded file): count every track, close every bin."""
+        self._finish(lambda tr: True)
+        if self.next_close is None:
+            return []
+        last = max([self._index(self.now)] + list(self.open))
+        return self._close_through(last)
+
+    # ------------------------------------------------------------------ bins
+    def _index(self, t: float) -> int:
+        return int(math.floor(t / self.bin_s + 1e-9))
+
+    def _bin(self, k: int) -> Bin:
+        b = self.open.get(k)
+        if b is None:
+            b = self.open[k] = Bin(k * self.bin_s, (k + 1) * self.bin_s)
+        return b
+
+    def _finish(self, done) -> None:
+        for tid in [tid for tid, tr in self.tracks.items() if done(tr)]:
+            tr = self.tracks.pop(tid)
+            k = self._index(tr.last_seen)
+            if self.next_close is not None and k < self.next_close:
+                k = self.next_close  # only after a restart: a closed bin never changes
+            b = self._bin(k)
+            ok = (tr.points >= self.min_points and tr.entry and tr.exit
+                  and tr.exit_t > tr.entry_t)
+            lens = sorted(tr.lengths)
+            cls = tr.cls or (length_class(lens[len(lens) // 2]) if lens else "light")
+            if ok:
+                b.add(f"{tr.entry}->{tr.exit}", cls)
+            elif tr.points >= self.min_points:
+                b.incomplete += 1
+            if self.log is not None:
+                self.log.append((tid, f"{tr.entry}->{tr.exit}" if ok else "", cls, tr.last_seen))
+
+    def _close(self, t: float) -> list[Bin]:
+        k = self._index(t - self.end_s) - 1  # bins ending at or before t - track_end_s
+        return self._close_through(k)
+
+    def _close_through(self, k: int) -> list[Bin]:
+        out: list[Bin] = []
+        if self.next_close is None or k < self.next_close:
+            return out
+        if k - self.next_close > MAX_EMPTY_BINS:  # a long outage: skip to the bins with data
+            first = min([k] + [j for j in self.open if j >= self.next_close])
+            self.next_close = max(self.next_close, first)
+        for j in range(self.next_close, k + 1):
+            out.append(self.open.pop(j, None) or Bin(j * self.bin_s, (j + 1) * self.bin_s))
+        self.next_close = k + 1
+        self.closed.extend(out)
+        del self.closed[:-KEEP_CLOSED]
+        return out
+
+    def current(self) -> Bin:
+        """The counts so far of the bin the clock is in (for the live view)."""
+        k = self._index(self.now) if math.isfinite(self.now) else 0
+        b = self.open.get(k)
+        return b if b is not None else Bin(k * self.bin_s, (k + 1) * self.bin_s)
+
+    def all_bins(self) -> list[Bin]:
+        """Closed bins, then the open ones (counts so far), in time order."""
+        return list(self.closed) + [self.open[k] for k in sorted(self.open)]
+
+    # ------------------------------------------------------------------ restarts
+    def state(self) -> dict:
+        return {"bin_s": self.bin_s, "next_close": self.next_close, "now": self.now,
+                "closed": [b.to_dict() for b in self.closed],
+                "open": [b.to_dict() for _, b in sorted(self.open.items())],
+                "tracks": [[tid, tr.first_seen, tr.last_seen, tr.points, tr.entry, tr.entry_t,
+                            tr.exit, tr.exit_t, tr.lengths[-200:], tr.cls]
+                           for tid, tr in self.tracks.items()]}
+
+    def load_state(self, st: dict) -> bool:
+        """Continue from a stored state (False: another bin size; start empty). The tracks that
+        were running are counted now: the tracker that followed them is gone."""
+        if float(st.get("bin_s", -1)) != self.bin_s:
+            return False
+        self.closed = [Bin.from_dict(d) for d in st.get("closed", [])]
+        self.open = {self._index(b.start_s + 1e-6): b
+                     for b in (Bin.from_dict(d) for d in st.get("open", []))}
+        nc = st.get("next_close")
+        self.next_close = int(nc) if nc is not None else None
+        self.now = float(st.get("now", -math.inf))
+        self.tracks = {}
+        for row in st.get("tracks", []):
+            tid, fs, ls, pts, en, et, ex, xt, lens, cls = row
+            self.tracks[int(tid)] = _Track(float(fs), float(ls), int(pts), str(en), float(et),
+                                           str(ex), float(xt), [float(x) for x in lens], str(cls))
+        self._finish(lambda tr: True)
+        return True

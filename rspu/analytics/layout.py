@@ -1,0 +1,124 @@
+"""The site's zones and approaches as road-plane geometry, built once from the config.
+
+Why a layout object: presence, queues and counts all need the same polygons, the approaches'
+directions and the lanes' stop bars; image-pixel zones are converted here (with the camera),
+so everything downstream works in metres only.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..config import Config, ConfigError
+from .geometry import Polygon, bearing_deg, turn
+
+
+@dataclass
+class Approach:
+    name: str
+    entry: Polygon
+    exit: Polygon
+    bearing_in: float  # travel direction into the intersection (deg clockwise from north)
+    bearing_out: float  # travel direction leaving by this approach
+
+
+@dataclass
+class Zone:
+    name: str
+    kind: str  # presence | stopbar | count
+    poly: Polygon
+    approach: str
+    lane: int
+
+
+@dataclass
+class Lane:
+    """A stop-bar zone seen along its approach: the queue is followed back from ``origin``."""
+
+    zone: str
+    approach: str
+    lane: int
+    origin: np.ndarray  # a point on the stop line (the zone's downstream edge)
+    u: np.ndarray  # unit vector of travel (towards the intersection)
+    n: np.ndarray  # unit vector to the right of travel
+    lat: tuple[float, float]  # the zone's extent across the lane (along n)
+
+
+def _unit(deg: float) -> np.ndarray:
+    r = math.radians(deg)
+    return np.array([math.sin(r), math.cos(r)])
+
+
+class Layout:
+    def __init__(self, approaches: list[Approach], zones: list[Zone]) -> None:
+        self.approaches = approaches
+        self.by_name = {a.name: a for a in approaches}
+        self.zones = zones
+        self.lanes: list[Lane] = []
+        for z in zones:
+            ap = self.by_name.get(z.approach)
+            if z.kind != "stopbar" or ap is None:
+                continue
+            u = _unit(ap.bearing_in)
+            n = np.array([u[1], -u[0]])
+            p = z.poly.pts
+            lon, lat = p @ u, p @ n
+            origin = u * lon.max() + n * float(np.mean([lat.min(), lat.max()]))
+            lat0 = origin @ n
+            self.lanes.append(Lane(z.name, z.approach, z.lane, origin, u, n,
+                                   (float(lat.min() - lat0), float(lat.max() - lat0))))
+
+    def movement(self, frm: str, to: str) -> str:
+        """left / through / right / uturn of an entry -> exit pair."""
+        if frm == to:
+            return "uturn"
+        return turn(self.by_name[frm].bearing_in, self.by_name[to].bearing_out)
+
+    def movements(self) -> list[str]:
+        """Every "<from>-><to>" pair, in config order (CSV columns)."""
+        return [f"{a.name}->{b.name}" for a in self.approaches for b in self.approaches]
+
+    def centre(self) -> np.ndarray:
+        if not self.approaches:
+            return np.zeros(2)
+        return np.mean([a.entry.centroid for a in self.approaches], axis=0)
+
+    @classmethod
+    def from_config(cls, cfg: Config) -> "Layout":
+        entries = [np.asarray(a.entry, float) for a in cfg.approaches]
+        exits = [np.asarray(a.exit, float) for a in cfg.approaches]
+        polys_in = [Polygon(e) for e in entries]
+        polys_out = [Polygon(e) for e in exits]
+        centre = (np.mean([p.centroid for p in polys_in + polys_out], axis=0)
+                  if cfg.approaches else np.zeros(2))
+        aps = []
+        for a, pin, pout in zip(cfg.approaches, polys_in, polys_out):
+            b_in = a.bearing_deg if a.bearing_deg >= 0 else bearing_deg(pin.centroid, centre)
+            b_out = bearing_deg(centre, pout.centroid)
+            aps.append(Approach(a.name, pin, pout, b_in, b_out))
+        cam = None
+        zones = []
+        for i, z in enumerate(cfg.zones):
+            if z.polygon:
+                pts = np.asarray(z.polygon, float)
+            else:
+                if cam is None:
+                    from ..geometry.camera import FisheyeCamera
+
+                    cam = FisheyeCamera.from_config(cfg.camera)
+                pts = cam.pixel_to_ground(np.asarray(z.polygon_px, float))[:, :2]
+                foot = cam.pole_foot[:2]
+                for j, q in enumerate(pts):
+                    r = float(np.hypot(*(q - foot))) if np.isfinite(q).all() else math.inf
+                    if r > cfg.roi.max_range_m:
+                        raise ConfigError(f"zones[{i}].polygon_px[{j}]", (
+                            f"pixel {z.polygon_px[j]} sees the road {r:.0f} m from the pole "
+                            f"foot, outside the scored disc (roi.max_range_m = "
+                            f"{cfg.roi.max_range_m:g})" if math.isfinite(r) else
+                            f"pixel {z.polygon_px[j]} does not see the road (above the "
+                            "horizon or outside the lens)"))
+            zones.append(Zone(z.name, z.kind, Polygon(pts), z.approach, z.lane))
+        return cls(aps, zones)
