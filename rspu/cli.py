@@ -21,6 +21,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "masks": ("rspu.cmd.masks", "write foreground masks (bin%06d.png) for a video or CDnet folder"),
     "simulate": ("rspu.cmd.simulate", "render a synthetic fisheye intersection with ground truth"),
     "eval": ("rspu.cmd.eval", "score tracks and masks against ground truth (CLEAR-MOT, pixels)"),
+    "counts": ("rspu.cmd.counts", "turning-movement counts by bin (CSV, JSON, plot) from the "
+                                  "unit's state or a tracks file"),
+    "zones": ("rspu.cmd.zones", "draft [[approaches]] and lane zones from where vehicles travel "
+                                "and stop (zones suggest)"),
     "bench": ("rspu.cmd.bench", "background methods side by side: accuracy and per-stage time"),
     "latency": ("rspu.cmd.latency", "measure the live service's capture->receive latency end to end"),
     "echo": ("rspu.cmd.echo", "subscribe to a site's tracks (or --cpm its CPMs, --ros2 its ROS 2 "

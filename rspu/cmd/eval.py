@@ -53,6 +53,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="difficulty class 'dark': paint luma below L (default 50)")
     p.add_argument("--long-shadow-m", type=float, default=5.0, metavar="M",
                    help="difficulty class 'long shadow': cast shadow longer than M (default 5)")
+    p.add_argument("--analytics", action="store_true",
+                   help="also score presence calls, queues and turning-movement counts against "
+                        "the same engine fed the true footprints (site.toml's [[approaches]] and "
+                        "[[zones]], or the simulator's roads from scene.json)")
+    p.add_argument("--bin-s", type=int, default=0, metavar="S",
+                   help="--analytics: count bin (default: [analytics] bin_s; a short clip "
+                        "wants e.g. 60)")
     p.add_argument("--far-m", type=float, default=40.0, metavar="M",
                    help="difficulty class 'far': farther than M from the pole foot (default 40)")
 
@@ -80,6 +87,10 @@ def main(args: argparse.Namespace) -> int:
     ws = format_whole_steady(res)
     if ws:
         print("\n" + ws)
+    if "analytics" in res:
+        from ..eval.analytics import format_analytics
+
+        print("\n" + format_analytics(res["analytics"]))
     if args.json:
         write_text_atomic(args.json, json.dumps(public_result(res), indent=2) + "\n")
     if args.plot:
@@ -155,6 +166,20 @@ def run_eval(args: argparse.Namespace) -> tuple[dict, TrackPaths | None]:
         if ws["steady_from_s"] > 0:
             res["steady"] = {"from_s": ws["steady_from_s"], "first_seq": ws["steady_first_seq"],
                              "tracking": ws["steady"]}
+    if getattr(args, "analytics", False):
+        if not args.tracks:
+            raise EvalError("--analytics needs --tracks")
+        from ..eval.analytics import evaluate, read_batches, read_gt_objects, site_with_layout
+
+        if not site.exists():
+            raise EvalError(f"--analytics needs the site config ({site}): its camera and zones")
+        b = getattr(args, "bin_s", 0)
+        if b and (b < 1 or 3600 % b):
+            raise EvalError(f"--bin-s {b}: must divide an hour (e.g. 60, 300, 900)")
+        acfg, where = site_with_layout(site, gt_dir, b or None)
+        res["analytics"] = evaluate(acfg, read_gt_objects(gt_file), read_batches(args.tracks),
+                                    fps or 10.0, args.first_seq)
+        res["analytics"]["layout_from"] = where
     if args.masks:
         if not Path(args.masks).is_dir():
             raise EvalError(f"--masks {args.masks}: not a directory")

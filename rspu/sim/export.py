@@ -24,6 +24,7 @@ import numpy as np
 from .. import config
 from ..geometry.geo import LocalFrame
 from . import presets
+from .approaches import analytics_sections
 from .render import SCORED_RANGE_M, Renderer, camera_pose, make_camera, sun_vector
 from .scene import CLASSES, Traffic, compass_deg, luma
 
@@ -277,7 +278,11 @@ def write_scene(out: Path, preset: str, seconds: float, seed: int, *, sample_png
     # only what the scene determines: everything else keeps the reader's defaults
     raw = msgspec.to_builtins(sim.cfg)
     site = {k: raw[k] for k in SITE_SECTIONS} | {"source": {"fps": raw["source"]["fps"]}}
-    (out / "site.toml").write_text("# written by rspu simulate: the renderer's exact camera\n"
+    # the approaches and lane zones from the simulator's own roads (rspu.sim.approaches)
+    site |= analytics_sections(sim.traffic.geo, sim.cam.pole_foot, sim.cfg.roi.max_range_m)
+    config.from_dict(site)  # what we write must load
+    (out / "site.toml").write_text("# written by rspu simulate: the renderer's exact camera; "
+                                   "approaches and zones from the simulated roads\n"
                                    + config.dumps_toml(site))
     roi = sim.renderer.roi
     cv2.imwrite(str(out / "ROI.bmp"), np.where(roi, 255, 0).astype(np.uint8))
