@@ -38,8 +38,9 @@ def contains_many(poly: np.ndarray, xy: np.ndarray) -> np.ndarray:
     """Point in polygon (even-odd) for (N, 2) points at once."""
     p = np.asarray(poly, float)
     x, y = xy[:, 0:1], xy[:, 1:2]
-    xi, yi = p[:, 0][None, :], p[:, 1][None, :]
-    xj, yj = np.roll(p[:, 0], 1)[None, :], np.roll(p[:, 1], 1)[None, :]
+    xi, yi = p[None, :, 0], p[None, :, 1]
+    q = np.concatenate([p[-1:], p[:-1]])
+    xj, yj = q[None, :, 0], q[None, :, 1]
     with np.errstate(divide="ignore", invalid="ignore"):
         cross = ((yi > y) != (yj > y)) & (x < (xj - xi) * (y - yi) / (yj - yi) + xi)
     return (cross.sum(axis=1) % 2) == 1
@@ -87,38 +88,63 @@ def _ccw(poly: np.ndarray) -> np.ndarray:
     return p if s >= 0 else p[::-1]
 
 
-def clip_convex(subject: np.ndarray, clipper: np.ndarray) -> np.ndarray:
-    """Sutherland-Hodgman: the part of ``subject`` (any simple polygon) inside the convex
-    ``clipper``. Exact in area for a convex clipper, which a footprint always is."""
-    out = [tuple(p) for p in np.asarray(subject, float)]
-    c = _ccw(clipper)
-    for k in range(len(c)):
+def _area_xy(pts: list[tuple[float, float]]) -> float:
+    n = len(pts)
+    if n < 3:
+        return 0.0
+    acc = 0.0
+    for i in range(n):
+        x0, y0 = pts[i - 1]
+        x1, y1 = pts[i]
+        acc += x0 * y1 - x1 * y0
+    return abs(acc) / 2
+
+
+def _clip(subject: list[tuple[float, float]], clipper: list[tuple[float, float]]
+          ) -> list[tuple[float, float]]:
+    """Sutherland-Hodgman on plain tuples; ``clipper`` convex and counter-clockwise."""
+    out = subject
+    m = len(clipper)
+    for k in range(m):
         if not out:
             break
-        a, b = c[k], c[(k + 1) % len(c)]
-        ex, ey = b[0] - a[0], b[1] - a[1]
-
-        def side(p):  # > 0: left of a->b (inside for a CCW clipper)
-            return ex * (p[1] - a[1]) - ey * (p[0] - a[0])
-
+        ax, ay = clipper[k]
+        bx, by = clipper[(k + 1) % m]
+        ex, ey = bx - ax, by - ay
         inp, out = out, []
-        for i in range(len(inp)):
-            p, q = inp[i - 1], inp[i]
-            sp, sq = side(p), side(q)
+        px, py = inp[-1]
+        sp = ex * (py - ay) - ey * (px - ax)
+        for qx, qy in inp:
+            sq = ex * (qy - ay) - ey * (qx - ax)
             if sq >= 0:
                 if sp < 0:
                     t = sp / (sp - sq)
-                    out.append((p[0] + t * (q[0] - p[0]), p[1] + t * (q[1] - p[1])))
-                out.append(q)
+                    out.append((px + t * (qx - px), py + t * (qy - py)))
+                out.append((qx, qy))
             elif sp >= 0:
                 t = sp / (sp - sq)
-                out.append((p[0] + t * (q[0] - p[0]), p[1] + t * (q[1] - p[1])))
+                out.append((px + t * (qx - px), py + t * (qy - py)))
+            px, py, sp = qx, qy, sq
+    return out
+
+
+def _ccw_tuples(poly) -> list[tuple[float, float]]:
+    pts = [(float(x), float(y)) for x, y in np.asarray(poly, float)]
+    acc = sum(pts[i - 1][0] * pts[i][1] - pts[i][0] * pts[i - 1][1] for i in range(len(pts)))
+    return pts if acc >= 0 else pts[::-1]
+
+
+def clip_convex(subject: np.ndarray, clipper: np.ndarray) -> np.ndarray:
+    """Sutherland-Hodgman: the part of ``subject`` (any simple polygon) inside the convex
+    ``clipper``. Exact in area for a convex clipper, which a footprint always is."""
+    out = _clip([(float(x), float(y)) for x, y in np.asarray(subject, float)], _ccw_tuples(clipper))
     return np.asarray(out, float).reshape(-1, 2)
 
 
 def overlap_area(zone: np.ndarray, fp: np.ndarray) -> float:
     """Area (m2) shared by a zone and a (convex) footprint."""
-    return area(clip_convex(zone, fp))
+    return _area_xy(_clip([(float(x), float(y)) for x, y in np.asarray(zone, float)],
+                          _ccw_tuples(fp)))
 
 
 class Polygon:
@@ -130,6 +156,7 @@ class Polygon:
         self.hi = self.pts.max(axis=0)
         self.area = area(self.pts)
         self.centroid = centroid(self.pts)
+        self._tuples = [(float(x), float(y)) for x, y in self.pts]
 
     def contains(self, x: float, y: float) -> bool:
         if x < self.lo[0] or y < self.lo[1] or x > self.hi[0] or y > self.hi[1]:
@@ -145,14 +172,22 @@ class Polygon:
             out[box] = contains_many(self.pts, xy[box])
         return out
 
-    def overlap_many(self, fps: np.ndarray) -> np.ndarray:
-        """Overlap area with each of (N, 4, 2) footprints; far ones cost a box test."""
+    def overlap_many(self, fps: np.ndarray, lo: np.ndarray | None = None,
+                     hi: np.ndarray | None = None) -> np.ndarray:
+        """Overlap area with each of (N, 4, 2) footprints (``lo``/``hi``: their boxes, when
+        the caller has them); far ones cost a box test."""
         out = np.zeros(len(fps))
         if len(fps) == 0:
             return out
-        near = ((fps.max(axis=1) >= self.lo) & (fps.min(axis=1) <= self.hi)).all(axis=1)
-        for i in np.nonzero(near)[0]:
-            out[i] = overlap_area(self.pts, fps[i])
+        lo = fps.min(axis=1) if lo is None else lo
+        hi = fps.max(axis=1) if hi is None else hi
+        near = ((hi >= self.lo) & (lo <= self.hi)).all(axis=1)
+        return self.overlap_at(fps, np.nonzero(near)[0], out)
+
+    def overlap_at(self, fps: np.ndarray, idx, out: np.ndarray) -> np.ndarray:
+        """Exact overlap with the footprints ``idx`` (the rest of ``out`` untouched)."""
+        for i in idx:
+            out[i] = _area_xy(_clip(self._tuples, _ccw_tuples(fps[i])))
         return out
 
     def overlap(self, fp: np.ndarray) -> float:

@@ -47,6 +47,27 @@ class Lane:
     lat: tuple[float, float]  # the zone's extent across the lane (along n)
 
 
+def _axis_bearing(poly: Polygon, towards: np.ndarray) -> float:
+    """The direction of travel along a road polygon: its long axis (an entry or exit drawn
+    along its lanes), oriented towards ``towards``; for a squat polygon, the bearing from its
+    centroid towards ``towards``."""
+    p = _dense_pts(poly.pts)
+    cov = np.cov((p - p.mean(axis=0)).T)
+    w, v = np.linalg.eigh(cov)
+    if w[1] < 2.0 * max(w[0], 1e-9):
+        return bearing_deg(poly.centroid, towards)
+    a = v[:, 1]
+    if a @ (towards - poly.centroid) < 0:
+        a = -a
+    return bearing_deg(np.zeros(2), a)
+
+
+def _dense_pts(pts: np.ndarray, n: int = 20) -> np.ndarray:
+    """Points along the outline (the vertex cloud alone weights corners, not the shape)."""
+    out = [a + (b - a) * (np.arange(n)[:, None] / n) for a, b in zip(pts, np.roll(pts, -1, 0))]
+    return np.concatenate(out)
+
+
 def _unit(deg: float) -> np.ndarray:
     r = math.radians(deg)
     return np.array([math.sin(r), math.cos(r)])
@@ -96,8 +117,8 @@ class Layout:
                   if cfg.approaches else np.zeros(2))
         aps = []
         for a, pin, pout in zip(cfg.approaches, polys_in, polys_out):
-            b_in = a.bearing_deg if a.bearing_deg >= 0 else bearing_deg(pin.centroid, centre)
-            b_out = bearing_deg(centre, pout.centroid)
+            b_in = a.bearing_deg if a.bearing_deg >= 0 else _axis_bearing(pin, centre)
+            b_out = (_axis_bearing(pout, centre) + 180.0) % 360.0
             aps.append(Approach(a.name, pin, pout, b_in, b_out))
         cam = None
         zones = []

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from ..config import AnalyticsConfig
 from .layout import Zone
 from .vehicles import Vehicles
@@ -82,7 +84,7 @@ class ZoneCall:
 
 def occupants(zone: Zone, vehicles: Vehicles, min_overlap_m2: float) -> list[int]:
     """Ids of the vehicles whose footprint overlaps the zone by at least ``min_overlap_m2``."""
-    a = zone.poly.overlap_many(vehicles.fp)
+    a = zone.poly.overlap_many(vehicles.fp, vehicles.fp_lo, vehicles.fp_hi)
     return [int(i) for i in vehicles.ids[a >= max(min_overlap_m2, 1e-9)]]
 
 
@@ -93,11 +95,22 @@ class Presence:
         self.acfg = acfg
         self.calls = {z.name: ZoneCall(z, acfg.on_delay_s, acfg.off_delay_s,
                                        acfg.max_presence_s) for z in zones}
+        self._lo = np.array([z.poly.lo for z in zones]).reshape(-1, 2)
+        self._hi = np.array([z.poly.hi for z in zones]).reshape(-1, 2)
 
     def update(self, t: float, vehicles: Vehicles) -> list[Change]:
         out = []
-        for zc in self.calls.values():
-            ids = occupants(zc.zone, vehicles, self.acfg.min_overlap_m2)
+        need = max(self.acfg.min_overlap_m2, 1e-9)
+        calls = list(self.calls.values())
+        if calls and len(vehicles):  # every zone's box against every footprint's box at once
+            near = ((vehicles.fp_hi[None] >= self._lo[:, None]) &
+                    (vehicles.fp_lo[None] <= self._hi[:, None])).all(axis=2)  # (zones, N)
+        for k, zc in enumerate(calls):
+            ids: list[int] = []
+            if len(vehicles) and near[k].any():
+                a = zc.zone.poly.overlap_at(vehicles.fp, np.nonzero(near[k])[0],
+                                            np.zeros(len(vehicles)))
+                ids = [int(i) for i in vehicles.ids[a >= need]]
             ch = zc.step(t, bool(ids), ids)
             if ch is not None:
                 out.append(ch)

@@ -2,7 +2,8 @@
 
 Why: an installer should edit a draft, not draw an intersection from nothing. From the tracks:
 
-1. the centre: the least-squares crossing point of the moving tracks' lines of travel;
+1. the centre: the least-squares crossing point of the moving tracks' lines of travel, then
+   moved so each leg's median line lies midway between its two directions' inner lanes;
 2. the legs: peaks of the azimuth (seen from the centre) of moving track points outside the box;
 3. per leg, points moving towards the centre are its entry, points moving away its exit; each
    polygon spans their lateral extent (1st-99th percentile, padded by most of a half lane) from the box edge outwards;
@@ -95,24 +96,59 @@ def suggest(tracks: dict[int, np.ndarray], pole_foot, max_range_m: float) -> dic
     pts = np.concatenate([p for p in tracks.values()]) if tracks else np.zeros((0, 5))
     if len(pts) == 0:
         return {"approaches": [], "zones": [], "notes": notes + ["no tracks"]}
-    rel = pts[:, :2] - c
-    r = np.hypot(rel[:, 0], rel[:, 1])
-    az = np.degrees(np.arctan2(rel[:, 0], rel[:, 1])) % 360.0
     hd = pts[:, 3]
     moving = pts[:, 2] > MOVING_MPS
-    # along-leg travel: heading within 30 deg of the leg's axis (in or out)
-    radial_in = np.cos(np.radians(hd - (az + 180.0)))
+
+    def frame(c):
+        rel = pts[:, :2] - c
+        r = np.hypot(rel[:, 0], rel[:, 1])
+        az = np.degrees(np.arctan2(rel[:, 0], rel[:, 1])) % 360.0
+        radial_in = np.cos(np.radians(hd - (az + 180.0)))  # 1: straight towards the centre
+        return rel, r, az, radial_in
+
+    rel, r, az, radial_in = frame(c)
+    # along-leg travel: heading within ~30 deg of the leg's axis (in or out)
     far = (r > 12.0) & moving & (np.abs(radial_in) > 0.85)
-    legs = _peaks(az[far], 0.0, 360.0, 5.0, 50.0, 0.15, circular=True)
-    legs.sort()
+    legs = sorted(_peaks(az[far], 0.0, 360.0, 5.0, 50.0, 0.15, circular=True))
+
+    def refine(phi: float) -> float:
+        """The 5-deg peak made exact: the mean direction of travel of the leg's inbound movers."""
+        sel = far & (np.abs((az - phi + 180) % 360 - 180) < 20.0) & (radial_in > 0.85)
+        if sel.sum() < 10:
+            return phi
+        h = np.radians(hd[sel])
+        return (math.degrees(math.atan2(np.sin(h).mean(), np.cos(h).mean())) + 180.0) % 360.0
+
+    legs = [refine(phi) for phi in legs]
+    # the centre again: on each leg the median line lies midway between the inner lanes of the
+    # inbound and the outbound traffic (least squares over the legs' cross directions)
+    for _ in range(3):
+        A, b = np.zeros((2, 2)), np.zeros(2)
+        for phi in legs:
+            u = _unit(phi)
+            n = np.array([u[1], -u[0]])
+            on = (np.abs((az - phi + 180) % 360 - 180) < 25.0) & (r > 12.0) & moving
+            li, lo = on & (radial_in > 0.85), on & (radial_in < -0.85)
+            if li.sum() < 10 or lo.sum() < 10:
+                continue
+            a_in, a_out = rel[li] @ n, rel[lo] @ n
+            if np.median(a_in) < np.median(a_out):  # right-hand traffic: inbound on the left
+                mid = 0.5 * (np.percentile(a_in, 95) + np.percentile(a_out, 5))
+            else:
+                mid = 0.5 * (np.percentile(a_in, 5) + np.percentile(a_out, 95))
+            A += np.outer(n, n)
+            b += n * mid
+        if np.linalg.matrix_rank(A) < 2:
+            break
+        c = c + np.linalg.solve(A, b)
+        rel, r, az, radial_in = frame(c)
+        far = (r > 12.0) & moving & (np.abs(radial_in) > 0.85)
+        legs = [refine(phi) for phi in legs]
+    notes.append(f"centre refined to ({c[0]:.1f}, {c[1]:.1f}): midway between opposite "
+                 "directions")
     names = _leg_names(legs)
     approaches, zones = [], []
     for name, phi in zip(names, legs):
-        # refine the 5-deg peak: the mean direction of travel of the leg's inbound movers
-        sel = far & (np.abs((az - phi + 180) % 360 - 180) < 20.0) & (radial_in > 0.85)
-        if sel.sum() >= 10:
-            h = np.radians(hd[sel])
-            phi = (math.degrees(math.atan2(np.sin(h).mean(), np.cos(h).mean())) + 180.0) % 360.0
         u_out = _unit(phi)  # from the centre outwards along the leg
         n = np.array([u_out[1], -u_out[0]])  # to the right, looking outwards
         on_leg = np.abs((az - phi + 180) % 360 - 180) < 25.0
@@ -145,10 +181,10 @@ def suggest(tracks: dict[int, np.ndarray], pole_foot, max_range_m: float) -> dic
             notes.append(f"{name}: outside the scored disc; no approach")
             continue
         approaches.append({"name": name, "entry": entry, "exit": exit_,
-                           "bearing_deg": round((phi + 180.0) % 360.0, 1)})
+                           "bearing_deg": round((phi + 180.0) % 360.0, 1) % 360.0})
         near = inb & (lon > r_stop) & (lon < r_stop + 25.0)
         lanes = sorted(_peaks(lat[near], float(li[0]), float(li[1]), 0.25,
-                              MIN_LANE_SEP_M, 0.2)) if near.sum() >= 10 else []
+                              MIN_LANE_SEP_M, 0.1)) if near.sum() >= 10 else []
         # lane 1 next to the median: the smallest offset to the right of the leg axis
         for k, lc in enumerate(sorted(lanes, key=abs)):
             for kind, a, b in (("stopbar", r_stop, r_stop + STOPBAR_LEN_M),

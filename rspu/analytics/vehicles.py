@@ -47,6 +47,7 @@ class Vehicles:
         self.cls = [v.cls for v in vs]
         self.fp = footprints(self.xy[:, 0], self.xy[:, 1], [v.heading_deg for v in vs],
                              self.length, [v.width_m for v in vs]) if n else np.zeros((0, 4, 2))
+        self.fp_lo, self.fp_hi = self.fp.min(axis=1), self.fp.max(axis=1)  # (N, 2) boxes
 
     def __len__(self) -> int:
         return len(self.list)

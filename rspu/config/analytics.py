@@ -53,8 +53,8 @@ class ApproachConfig(Section):
                                  "seen in)")] = []
     bearing_deg: Annotated[float, Meta(ge=-1.0, lt=360.0),
                            doc("direction of travel into the intersection, clockwise from "
-                               "north (-1: from the entry's centroid towards the centre of all "
-                               "entries)")] = -1.0
+                               "north (-1: along the entry polygon's long axis, towards the centre "
+                               "of all entries and exits)")] = -1.0
 
 
 class AnalyticsConfig(Section):
