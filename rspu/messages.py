@@ -64,3 +64,73 @@ def from_json(data: bytes | str) -> TrackBatch:
 
 def from_msgpack(data: bytes) -> TrackBatch:
     return _mp_dec.decode(data)
+
+
+# ------------------------------------------------------------------ analytics (rspu.analytics)
+# Separate schemas on their own keys; the same rules (add fields only at the end with defaults).
+ZONES_SCHEMA = "rspu.zones/1"
+QUEUES_SCHEMA = "rspu.queues/1"
+COUNTS_SCHEMA = "rspu.counts/1"
+
+
+class ZoneState(Struct, kw_only=True):
+    """One presence zone's call changed (``rspu/<site>/zones``, put at once): like a loop
+    detector card's output. ``state``: free | occupied | failsafe | test; every state but free
+    is a call."""
+
+    schema: str = ZONES_SCHEMA
+    site: str
+    zone: str
+    state: str
+    call: bool
+    since_ns: int  # UTC ns the state began
+    vehicle_ids: list[int]  # the tracks on the zone now
+    reason: str = ""  # failsafe: max_presence | no_data; test: operator
+    approach: str = ""
+    lane: int = 0
+
+
+class LaneQueueMsg(Struct, kw_only=True):
+    approach: str
+    lane: int
+    zone: str
+    vehicles: int
+    length_m: float
+
+
+class QueueReport(Struct, kw_only=True):
+    """Every lane's queue back from its stop bar (``rspu/<site>/queues``, once a second)."""
+
+    schema: str = QUEUES_SCHEMA
+    site: str
+    t_ns: int  # UTC ns of the batch they were measured on
+    lanes: list[LaneQueueMsg]
+
+
+class CountBinMsg(Struct, kw_only=True):
+    """A closed turning-movement count bin (``rspu/<site>/counts``, at each bin end):
+    movements "<from>-><to>" -> class -> vehicles."""
+
+    schema: str = COUNTS_SCHEMA
+    site: str
+    start_ns: int
+    end_ns: int
+    movements: dict[str, dict[str, int]]
+    turns: dict[str, str]  # movement -> left | through | right | uturn
+    incomplete: int = 0
+
+
+def analytics_to_msgpack(m: ZoneState | QueueReport | CountBinMsg) -> bytes:
+    return _mp_enc.encode(m)
+
+
+def zone_from_msgpack(data: bytes) -> ZoneState:
+    return msgspec.msgpack.decode(data, type=ZoneState)
+
+
+def queues_from_msgpack(data: bytes) -> QueueReport:
+    return msgspec.msgpack.decode(data, type=QueueReport)
+
+
+def counts_from_msgpack(data: bytes) -> CountBinMsg:
+    return msgspec.msgpack.decode(data, type=CountBinMsg)

@@ -10,6 +10,9 @@ This module is wiring only; each unit has one job:
   on a thread of its own, fed each batch after the tracks batch was put.
 * :class:`~rspu.ros2.publisher.Ros2Publisher`: the same batch as a ROS 2 TrackedObjects message
   over rmw_zenoh (``[ros2] enabled``), likewise on a thread of its own.
+* :class:`~rspu.service.analytics.LiveAnalytics`: presence calls, queues and turning-movement
+  counts (``[[zones]]``, ``[[approaches]]``) on ``rspu/<site>/zones|queues|counts``, fed each
+  published batch; its counts live in the state directory.
 * :class:`~rspu.service.view.View`: the live view page (``[view]``), handed each published
   batch and the ring slot of its frame; its encoder process draws only while someone watches.
 
@@ -100,11 +103,15 @@ class Daemon:
         self.cpm = _cpm_publisher(cfg, self.metrics) if cfg.v2x.cpm else None
         self.ros2 = _ros2_publisher(cfg, self.metrics) if cfg.ros2.enabled else None
         self._links: tuple[int, bool] = (0, False)  # Zenoh peers, a tracks subscriber matches
+        from .analytics import live_analytics
+
+        self.analytics = live_analytics(cfg, self.metrics, state_dir)
         self.view = None
         if cfg.view.enabled:
             from .view.server import View
 
             self.view = View(cfg, self.metrics, self.status, self.supervisor)
+            self.view.analytics = self.analytics
             self.supervisor.on_masked = self.view.on_masked
 
     def status(self) -> dict:
@@ -200,6 +207,8 @@ class Daemon:
             self.cpm.submit(r.batch)  # after the put; a deque append, the CPM thread does the rest
         if self.ros2 is not None:
             self.ros2.submit(r.batch)  # likewise
+        if self.analytics is not None:
+            self.analytics.on_batch(r.batch)  # zone calls go out at once, after the tracks
         if self.view is not None:
             self.view.on_batch(r.batch, r.slot)  # after the put; no drawing here
         self._last_publish = time.monotonic()
@@ -324,6 +333,8 @@ class Daemon:
                 self.metrics.zenoh_subscribers.set(int(self._links[1]))
                 self.publisher.check_router(now)
                 self.health.refresh(st, self.supervisor.view())
+                if self.analytics is not None:
+                    self.analytics.tick()
                 next_refresh = now + REFRESH_S
                 self._notify_status(now, source_up)
 
@@ -351,6 +362,8 @@ class Daemon:
         while True:
             try:
                 await loop.run_in_executor(None, self.publisher.open)
+                if self.analytics is not None:
+                    await loop.run_in_executor(None, self.analytics.start, self.publisher.session)
                 if self.cpm is not None:
                     try:
                         await loop.run_in_executor(None, self.cpm.start, self.publisher.session)
@@ -388,6 +401,8 @@ class Daemon:
             await bounded(self.cpm.close, 0.5)
         if self.ros2 is not None:
             await bounded(self.ros2.close, 0.5)
+        if self.analytics is not None:
+            await bounded(self.analytics.close, 1.0)  # the counts are stored
         await bounded(self.publisher.close, 0.5)
         if self.view is not None:
             await self.view.stop()  # before the ring is freed: no slot is pinned after this

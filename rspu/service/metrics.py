@@ -105,6 +105,25 @@ TABLE: tuple[MetricDef, ...] = (
               buckets=STAGE_BUCKETS),
     MetricDef("view_clients_dropped", "counter", "rspu_view_clients_dropped",
               "Live-view clients dropped because their socket took nothing for 3 s"),
+    # analytics ([[zones]], [[approaches]]): labels are the configured names, never a track id
+    MetricDef("zone_occupied", "gauge", "rspu_zone_occupied",
+              "1 while the zone calls (occupied, failsafe or test), else 0", labels=("zone",)),
+    MetricDef("zone_calls", "counter", "rspu_zone_calls",
+              "Calls of the zone (free -> calling)", labels=("zone",)),
+    MetricDef("zone_failsafe", "gauge", "rspu_zone_failsafe",
+              "1 while the zone is in failsafe (max presence exceeded or no data), else 0",
+              labels=("zone",)),
+    MetricDef("queue_vehicles", "gauge", "rspu_queue_vehicles",
+              "Vehicles queued back from the lane's stop bar (updated each second)",
+              labels=("approach", "lane")),
+    MetricDef("queue_length", "gauge", "rspu_queue_length_meters",
+              "Queue length from the lane's stop bar to its last queued vehicle (m)",
+              labels=("approach", "lane")),
+    MetricDef("movements", "counter", "rspu_turning_movements",
+              "Vehicles counted per movement and class, added at each bin end",
+              labels=("from_approach", "to_approach", "turn", "vehicle_class")),
+    MetricDef("count_bins", "counter", "rspu_count_bins",
+              "Turning-movement count bins closed and published"),
 )
 
 

@@ -6,7 +6,9 @@ redirects to ``/`` so the token leaves the address bar) or on every request as
 without one signed by ``tls_client_ca``; the common name must be one of ``tls_client_names``.
 When both are configured both are required. The Host header must name a loopback host while the
 page listens on loopback (a web page elsewhere cannot reach it by DNS rebinding), and a
-WebSocket's Origin must be the page itself.
+WebSocket's Origin must be the page itself. The page's one action, a zone's test call (``POST
+/zones/<zone>/test``), passes the same checks and must carry ``X-Rspu-Action: test-call`` (which
+a cross-site form cannot send) and, if it has one, the page's own Origin.
 """
 
 from __future__ import annotations
@@ -21,6 +23,14 @@ from aiohttp import web
 from ...config import ViewConfig, is_loopback_listen
 
 COOKIE = "rspu_view"
+ACTION_HEADER = "X-Rspu-Action"
+
+
+def is_action(path: str) -> bool:
+    """The page's only action: ``POST /zones/<zone>/test`` (an operator's test call)."""
+    parts = path.split("/")
+    return len(parts) == 4 and parts[0] == "" and parts[1] == "zones" and parts[3] == "test" \
+        and bool(parts[2])
 LOOPBACK_NAMES = ("localhost", "127.0.0.1", "::1")
 
 
@@ -83,8 +93,10 @@ class Gate:
                                                  "address\n")
         if not self._cert_ok(request):
             return web.Response(status=403, text="client certificate not allowed\n")
-        if request.method not in ("GET", "HEAD"):
-            return web.Response(status=405, text="the live view is read-only\n",
+        action = request.method == "POST" and is_action(request.path)
+        if request.method not in ("GET", "HEAD") and not action:
+            return web.Response(status=405, text="the live view is read-only (its one action "
+                                                 "is a zone's test call)\n",
                                 headers={"Allow": "GET, HEAD"})
         if not self._token_ok(request):
             given = request.query.get("token", "")
@@ -96,6 +108,13 @@ class Gate:
             return web.Response(status=401, text="token required: open /?token=... once, or "
                                                  "send Authorization: Bearer ...\n",
                                 headers={"WWW-Authenticate": "Bearer"})
+        if action:  # the page's own request: a custom header no cross-site form can send
+            origin = request.headers.get("Origin")
+            if request.headers.get(ACTION_HEADER, "") != "test-call" or (
+                    origin and urlsplit(origin).netloc != request.headers.get("Host", "")):
+                return web.Response(status=403, text=f"a test call needs the header "
+                                                     f"{ACTION_HEADER}: test-call from the page "
+                                                     "itself\n")
         origin = request.headers.get("Origin")
         if origin and request.headers.get("Upgrade", "").lower() == "websocket" \
                 and urlsplit(origin).netloc != request.headers.get("Host", ""):

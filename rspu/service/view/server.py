@@ -133,6 +133,7 @@ class View:
         self._encoder: asyncio.Task | None = None
         self._closing = False
         self._page = resources.files(__package__).joinpath("index.html").read_text("utf-8")
+        self.analytics = None  # rspu.service.analytics.LiveAnalytics (set by the daemon)
 
     # ------------------------------------------------------------------ daemon side (loop)
     def on_batch(self, batch: TrackBatch, slot: int) -> None:
@@ -170,6 +171,8 @@ class View:
         app.router.add_get("/snapshot.png", self._snapshot)
         app.router.add_get("/ws", self._websocket)
         app.router.add_get("/health", self._health)
+        app.router.add_get("/analytics", self._analytics)
+        app.router.add_post("/zones/{zone}/test", self._test_call)
         host, _, port_s = self.vc.listen.rpartition(":")
         host = host.strip("[]")
         try:
@@ -430,6 +433,24 @@ class View:
         s["view"] = {"streams": sum(self._streams.values()), "websockets": len(self._ws),
                      "fps": self.vc.fps}
         return web.json_response(s, headers={"Cache-Control": "no-store"})
+
+    async def _analytics(self, request: web.Request) -> web.Response:
+        an = self.analytics
+        body = {"enabled": an is not None} | (an.snapshot() if an is not None else {})
+        return web.json_response(body, headers={"Cache-Control": "no-store"})
+
+    async def _test_call(self, request: web.Request) -> web.Response:
+        """The page's one action (the gate let it through: authenticated, same origin)."""
+        an = self.analytics
+        zone = request.match_info["zone"]
+        if an is None:
+            raise web.HTTPNotFound(text="no zones configured\n")
+        try:
+            st = an.test_call(zone)
+        except KeyError:
+            raise web.HTTPNotFound(text=f"no zone {zone!r}\n") from None
+        log.info("view: test call on zone %s from %s", zone, request.remote)
+        return web.json_response(msgspec.to_builtins(st), headers={"Cache-Control": "no-store"})
 
     def _count_clients(self) -> None:
         self.metrics.view_clients.labels(kind="stream").set(sum(self._streams.values()))
