@@ -393,3 +393,23 @@ def test_zones_suggest_drafts_the_simulated_roads(sim_site, tmp_path):
     tot = {n: sum(x for b in json.loads((tmp_path / f"{n}.json").read_text())["bins"]
                   for by in b["movements"].values() for x in by.values()) for n in ("sim", "draft")}
     assert tot["draft"] >= 0.9 * tot["sim"] and tot["sim"] > 10
+
+
+def test_counts_stitch_a_track_broken_in_the_box():
+    cfg = cfg_with(bin_s=60, track_end_s=3.0, stitch_s=2.0)
+    an = Analytics.from_config(cfg)
+    path = drive(an, 1, [[2, -38], [2, 38]], 5.0)  # S -> N at 10 m/s
+    lost = [(t, v) for t, v in path if v.y < -2.0]          # id 1 until the box
+    found = [(t, car(2, v.x, v.y, 0.0, 10.0)) for t, v in path if v.y > 6.0]  # id 2, 0.8 s later
+    other = drive(an, 3, [[-2, 38], [-2, -38]], 7.0)        # N -> S: never a continuation
+    for t, vs in merge(lost, found, other):
+        an.update(t, vs)
+    bins = an.finish()
+    assert bins[0].movements == {"S->N": {"light": 1}, "N->S": {"light": 1}}
+    assert bins[0].incomplete == 0
+    # without stitching the broken track is two incomplete ones
+    an = Analytics.from_config(cfg_with(bin_s=60, stitch_s=0.0))
+    for t, vs in merge(lost, found):
+        an.update(t, vs)
+    b = an.finish()[0]
+    assert b.movements == {} and b.incomplete == 2

@@ -1,8 +1,10 @@
 """Turning-movement counts: each track's entry approach -> exit approach, by class, in bins.
 
 A track's movement is the approach whose entry polygon it was first seen in and the approach
-whose exit polygon it was last seen in (the contract of ``[[approaches]]``). A track is finished
-when it has not been seen for ``track_end_s``; it is counted then, in the bin of the last time it
+whose exit polygon it was last seen in (the contract of ``[[approaches]]``). A track lost and picked up again
+under a new id (occlusion in the box) keeps its entry: a track that starts outside every entry
+within ``stitch_s`` and ``stitch_m`` of where a lost one (entry seen, no exit) was heading
+continues it. A track is finished when it has not been seen for ``track_end_s``; it is counted then, in the bin of the last time it
 was seen at all, if it was seen in at least ``min_track_points`` batches, entered before it
 exited, and has both ends (otherwise it is counted as ``incomplete`` in that bin). A bin
 ``[k bin_s, (k + 1) bin_s)`` closes once the clock passes its end by ``track_end_s``: no track
@@ -41,6 +43,8 @@ class _Track:
     exit_t: float = math.nan
     lengths: list[float] = field(default_factory=list)
     cls: str = ""
+    last: tuple[float, float, float, float] = (math.nan, math.nan, 0.0, 0.0)  # x, y, vx, vy
+    continued: bool = False  # a later track took over its entry (a broken track, stitched)
 
 
 @dataclass
@@ -80,6 +84,11 @@ class MovementCounter:
         self.closed: list[Bin] = []
         self.next_close: int | None = None  # the first bin index not yet closed
         self.now = -math.inf
+        # a track lost and picked up again as a new one (common where vehicles occlude each
+        # other in the box) keeps its entry: a new track that starts outside every entry within
+        # this window of where a lost one (entry seen, no exit yet) was going continues it
+        self.stitch_s = min(float(acfg.stitch_s), self.end_s)
+        self.stitch_m = float(acfg.stitch_m)
         self.log: list[tuple[int, str, str, float]] | None = None  # a list: every finished
         #   track as (id, "A->B" or "", class, last seen) (evaluation pairs them with the truth)
 
@@ -97,12 +106,18 @@ class MovementCounter:
         for j in range(len(aps) - 1, -1, -1):
             ent[aps[j].entry.contains_many(vehicles.xy)] = j
             ext[aps[j].exit.contains_many(vehicles.xy)] = j
+        new = []
         for i in range(n):
             vid = int(vehicles.ids[i])
             tr = self.tracks.get(vid)
             if tr is None:
                 tr = self.tracks[vid] = _Track(t, t)
+                new.append((i, tr))
             tr.last_seen = t
+            h = math.radians(float(vehicles.heading[i]))
+            sp = float(vehicles.speed[i])
+            tr.last = (float(vehicles.xy[i, 0]), float(vehicles.xy[i, 1]), sp * math.sin(h),
+                       sp * math.cos(h))
             tr.points += 1
             tr.lengths.append(float(vehicles.length[i]))
             if len(tr.lengths) > 400:  # a vehicle parked for hours: a thinned sample is enough
@@ -113,8 +128,35 @@ class MovementCounter:
                 tr.entry, tr.entry_t = aps[ent[i]].name, t
             if ext[i] >= 0:
                 tr.exit, tr.exit_t = aps[ext[i]].name, t
+        if self.stitch_s > 0:
+            for i, tr in new:
+                if ent[i] < 0:
+                    self._stitch(t, tr)
         self._finish(lambda tr: t - tr.last_seen >= self.end_s - 1e-9)
         return self._close(t)
+
+    def _stitch(self, t: float, tr: _Track) -> None:
+        """``tr`` just appeared outside every entry: continue the nearest lost track whose
+        entry was seen and whose exit was not, if it was last seen at most ``stitch_s`` ago
+        and ``tr`` is where it was going (within ``stitch_m`` + 2 m per second of the gap)."""
+        best, best_d = None, math.inf
+        x, y = tr.last[0], tr.last[1]
+        for p in self.tracks.values():
+            dt = t - p.last_seen
+            if p is tr or p.continued or not p.entry or dt <= 0 or dt > self.stitch_s + 1e-9:
+                continue
+            if p.exit and p.exit_t > p.entry_t:
+                continue
+            px, py, vx, vy = p.last
+            d = math.hypot(px + vx * dt - x, py + vy * dt - y)
+            if d <= self.stitch_m + 2.0 * dt and d < best_d:
+                best, best_d = p, d
+        if best is not None:
+            best.continued = True
+            tr.entry, tr.entry_t = best.entry, best.entry_t
+            tr.points += best.points
+            tr.lengths = best.lengths[-200:] + tr.lengths
+            tr.cls = tr.cls or best.cls
 
     def tick(self, t: float) -> list[Bin]:
         """The clock moved without a batch (live unit, once a second)."""
@@ -141,6 +183,10 @@ class MovementCounter:
     def _finish(self, done) -> None:
         for tid in [tid for tid, tr in self.tracks.items() if done(tr)]:
             tr = self.tracks.pop(tid)
+            if tr.continued:  # counted by the track that took it over
+                if self.log is not None:
+                    self.log.append((tid, "", "", tr.last_seen))
+                continue
             k = self._index(tr.last_seen)
             if self.next_close is not None and k < self.next_close:
                 k = self.next_close  # only after a restart: a closed bin never changes
@@ -190,7 +236,8 @@ class MovementCounter:
                 "closed": [b.to_dict() for b in self.closed],
                 "open": [b.to_dict() for _, b in sorted(self.open.items())],
                 "tracks": [[tid, tr.first_seen, tr.last_seen, tr.points, tr.entry, tr.entry_t,
-                            tr.exit, tr.exit_t, tr.lengths[-200:], tr.cls]
+                            tr.exit, tr.exit_t, tr.lengths[-200:], tr.cls, list(tr.last),
+                            tr.continued]
                            for tid, tr in self.tracks.items()]}
 
     def load_state(self, st: dict) -> bool:
@@ -206,8 +253,10 @@ class MovementCounter:
         self.now = float(st.get("now", -math.inf))
         self.tracks = {}
         for row in st.get("tracks", []):
-            tid, fs, ls, pts, en, et, ex, xt, lens, cls = row
+            tid, fs, ls, pts, en, et, ex, xt, lens, cls = row[:10]
+            last = tuple(float(v) for v in row[10]) if len(row) > 10 else (math.nan,) * 2 + (0.0,) * 2
             self.tracks[int(tid)] = _Track(float(fs), float(ls), int(pts), str(en), float(et),
-                                           str(ex), float(xt), [float(x) for x in lens], str(cls))
+                                           str(ex), float(xt), [float(x) for x in lens], str(cls),
+                                           last, bool(row[11]) if len(row) > 11 else False)
         self._finish(lambda tr: True)
         return True

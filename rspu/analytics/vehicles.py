@@ -44,6 +44,7 @@ class Vehicles:
         self.xy = np.array([[v.x, v.y] for v in vs], float).reshape(n, 2)
         self.speed = np.array([v.speed_mps for v in vs], float)
         self.length = np.array([v.length_m for v in vs], float)
+        self.heading = np.array([v.heading_deg for v in vs], float)
         self.cls = [v.cls for v in vs]
         self.fp = footprints(self.xy[:, 0], self.xy[:, 1], [v.heading_deg for v in vs],
                              self.length, [v.width_m for v in vs]) if n else np.zeros((0, 4, 2))

@@ -268,6 +268,13 @@ def _check(args: argparse.Namespace) -> int:
     gcps = read_gcps(args.gcps, cfg.site) if args.gcps else None
     rng = args.range_m if args.range_m else min(cfg.roi.max_range_m, 60.0)
     out, s = draw_overlay(img, cam, rng, cfg.roi, gcps, max_range_m=cfg.roi.max_range_m)
+    if cfg.zones or cfg.approaches:  # the installer checks the drawn zones on the same picture
+        from ..analytics.draw import draw_layout
+        from ..analytics.layout import Layout
+
+        out = draw_layout(out, cam, Layout.from_config(cfg))
+        print(f"zones: {len(cfg.approaches)} approaches (entries cyan, exits violet), "
+              f"{len(cfg.zones)} zones (green)")
     write_image_atomic(args.out, out)
     foot = cam.pole_foot
     print(f"camera: height {cam.height_m:.2f} m, tilt {cam.tilt_deg:.2f} deg, yaw "

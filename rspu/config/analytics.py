@@ -89,6 +89,14 @@ class AnalyticsConfig(Section):
                            doc("how far back from the stop bar a queue is followed (m)")] = 120.0
     track_end_s: Annotated[Annotated[float, Meta(gt=0.0, le=600.0)],
                            doc("a track not seen for this long is finished and counted (s)")] = 3.0
+    stitch_s: Annotated[NonNeg, Meta(le=60.0),
+                        doc("a track that starts outside every entry this soon after a lost one "
+                            "(entry seen, no exit) ended, where it was heading, continues it "
+                            "(a track broken by occlusion keeps its movement; at most "
+                            "track_end_s; 0 = off)")] = 2.0
+    stitch_m: Annotated[NonNeg, Meta(le=50.0),
+                        doc("how far from the lost track's predicted position the new one may "
+                            "start (m; + 2 m per second of the gap)")] = 5.0
     min_track_points: Annotated[Annotated[int, Meta(ge=1, le=10000)],
                                 doc("a track seen in fewer batches is not counted (a flicker)")
                                 ] = 3
