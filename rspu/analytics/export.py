@@ -94,8 +94,10 @@ def totals(bins: list[Bin]) -> dict[str, dict[str, int]]:
     return out
 
 
-def plot(bins: list[Bin], layout: Layout, path: str | Path, title: str = "") -> None:
-    """Stacked bars: vehicles per bin by approach and turn (needs matplotlib)."""
+def plot(bins: list[Bin], layout: Layout, path: str | Path, title: str = "",
+         reference: list[Bin] | None = None, reference_label: str = "true total") -> None:
+    """Stacked bars: vehicles per bin by approach and turn (needs matplotlib); ``reference``
+    (the truth, same bins) as a black mark per bin."""
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(9, 4.5), dpi=110)
@@ -103,10 +105,10 @@ def plot(bins: list[Bin], layout: Layout, path: str | Path, title: str = "") -> 
     keys = [(a.name, t) for a in layout.approaches for t, _ in TURN_COLUMNS]
     x = list(range(len(bins)))
     bottom = [0] * len(bins)
-    cmap = {"left": 0.25, "through": 0.55, "right": 0.85, "uturn": 1.0}
+    shade = {"left": 1.0, "through": 0.7, "right": 0.45, "uturn": 0.25}
     import matplotlib
 
-    palette = matplotlib.colormaps["tab20"]
+    palette = matplotlib.colormaps["tab10"]
     for i, (ap, turn) in enumerate(keys):
         h = []
         for b in bins:
@@ -119,10 +121,14 @@ def plot(bins: list[Bin], layout: Layout, path: str | Path, title: str = "") -> 
         if not any(h):
             continue
         ai = [a.name for a in layout.approaches].index(ap)
-        ax.bar(x, h, bottom=bottom, color=palette((2 * ai + (cmap[turn] > 0.5)) % 20),
-               alpha=0.55 + 0.45 * cmap[turn], label=f"{ap} {dict(TURN_COLUMNS)[turn]}",
-               edgecolor="white", linewidth=0.5)
+        ax.bar(x, h, bottom=bottom, color=palette(ai % 10), alpha=shade[turn],
+               hatch="//" if turn == "uturn" else None,
+               label=f"{ap} {dict(TURN_COLUMNS)[turn]}", edgecolor="white", linewidth=0.5)
         bottom = [a + b for a, b in zip(bottom, h)]
+    if reference is not None:
+        ref = {round(b.start_s, 3): b.total() for b in reference}
+        ax.plot(x, [ref.get(round(b.start_s, 3), 0) for b in bins], "k_", markersize=18,
+                markeredgewidth=2.5, label=reference_label)
     ax.set_xticks(x)
     ax.set_xticklabels([stamp(b.start_s) for b in bins], rotation=45, ha="right", fontsize=7)
     ax.set_ylabel("vehicles")
