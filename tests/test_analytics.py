@@ -413,3 +413,16 @@ def test_counts_stitch_a_track_broken_in_the_box():
         an.update(t, vs)
     b = an.finish()[0]
     assert b.movements == {} and b.incomplete == 2
+
+
+def test_counts_extrapolate_a_late_confirmed_track_into_its_entry():
+    # first seen 3 m past S's entry (y = -7, entry ends at -10), heading north at 10 m/s: it came
+    # from S. One first seen 15 m past it is not placed there (1 s of travel is 10 m).
+    cfg = cfg_with(bin_s=60, extrapolate_s=1.0)
+    an = Analytics.from_config(cfg)
+    near = [(t, v) for t, v in drive(an, 1, [[2, -7], [2, 38]], 5.0)]
+    far = [(t, v) for t, v in drive(an, 2, [[2, 5], [2, 38]], 20.0)]
+    for t, vs in merge(near, far):
+        an.update(t, vs)
+    b = an.finish()[0]
+    assert b.movements == {"S->N": {"light": 1}} and b.incomplete == 1

@@ -4,7 +4,9 @@ A track's movement is the approach whose entry polygon it was first seen in and 
 whose exit polygon it was last seen in (the contract of ``[[approaches]]``). A track lost and picked up again
 under a new id (occlusion in the box) keeps its entry: a track that starts outside every entry
 within ``stitch_s`` and ``stitch_m`` of where a lost one (entry seen, no exit) was heading
-continues it. A track is finished when it has not been seen for ``track_end_s``; it is counted then, in the bin of the last time it
+continues it; a track first seen just past an entry (last seen just short of an exit) is
+placed in it by its own velocity (``extrapolate_s``: a tracker confirms late and loses early).
+A track is finished when it has not been seen for ``track_end_s``; it is counted then, in the bin of the last time it
 was seen at all, if it was seen in at least ``min_track_points`` batches, entered before it
 exited, and has both ends (otherwise it is counted as ``incomplete`` in that bin). A bin
 ``[k bin_s, (k + 1) bin_s)`` closes once the clock passes its end by ``track_end_s``: no track
@@ -89,6 +91,10 @@ class MovementCounter:
         # this window of where a lost one (entry seen, no exit yet) was going continues it
         self.stitch_s = min(float(acfg.stitch_s), self.end_s)
         self.stitch_m = float(acfg.stitch_m)
+        # a tracker confirms a track a few frames after the vehicle appears, and loses it a
+        # little before it leaves: a track first seen just past an entry (or last seen just
+        # short of an exit), moving along the approach, is placed in it by its own velocity
+        self.extrapolate_s = float(acfg.extrapolate_s)
         self.log: list[tuple[int, str, str, float]] | None = None  # a list: every finished
         #   track as (id, "A->B" or "", class, last seen) (evaluation pairs them with the truth)
 
@@ -128,10 +134,11 @@ class MovementCounter:
                 tr.entry, tr.entry_t = aps[ent[i]].name, t
             if ext[i] >= 0:
                 tr.exit, tr.exit_t = aps[ext[i]].name, t
-        if self.stitch_s > 0:
-            for i, tr in new:
-                if ent[i] < 0:
-                    self._stitch(t, tr)
+        for i, tr in new:
+            if ent[i] < 0 and self.stitch_s > 0:
+                self._stitch(t, tr)
+            if not tr.entry and self.extrapolate_s > 0:
+                self._extrapolate(tr, t, "entry", -1.0)
         self._finish(lambda tr: t - tr.last_seen >= self.end_s - 1e-9)
         return self._close(t)
 
@@ -157,6 +164,28 @@ class MovementCounter:
             tr.points += best.points
             tr.lengths = best.lengths[-200:] + tr.lengths
             tr.cls = tr.cls or best.cls
+
+    def _extrapolate(self, tr: _Track, t: float, what: str, sign: float) -> None:
+        """Entry (``sign`` -1: back along the velocity from the first position) or exit (+1:
+        ahead from the last one), within ``extrapolate_s``, of an approach whose direction of
+        travel there is within 60 deg of the track's."""
+        x, y, vx, vy = tr.last
+        sp = math.hypot(vx, vy)
+        if sp < 1.0 or not math.isfinite(x):
+            return
+        hd = math.degrees(math.atan2(vx, vy)) % 360.0
+        steps = max(1, int(round(self.extrapolate_s / 0.1)))
+        for k in range(1, steps + 1):
+            dt = k * 0.1
+            px, py = x + sign * vx * dt, y + sign * vy * dt
+            for a in self.layout.approaches:
+                poly, b = (a.entry, a.bearing_in) if what == "entry" else (a.exit, a.bearing_out)
+                if abs((hd - b + 180.0) % 360.0 - 180.0) <= 60.0 and poly.contains(px, py):
+                    if what == "entry":
+                        tr.entry, tr.entry_t = a.name, t - dt
+                    else:
+                        tr.exit, tr.exit_t = a.name, t + dt
+                    return
 
     def tick(self, t: float) -> list[Bin]:
         """The clock moved without a batch (live unit, once a second)."""
@@ -191,6 +220,8 @@ class MovementCounter:
             if self.next_close is not None and k < self.next_close:
                 k = self.next_close  # only after a restart: a closed bin never changes
             b = self._bin(k)
+            if tr.entry and not (tr.exit and tr.exit_t > tr.entry_t) and self.extrapolate_s > 0:
+                self._extrapolate(tr, tr.last_seen, "exit", 1.0)
             ok = (tr.points >= self.min_points and tr.entry and tr.exit
                   and tr.exit_t > tr.entry_t)
             lens = sorted(tr.lengths)

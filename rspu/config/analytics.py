@@ -97,6 +97,11 @@ class AnalyticsConfig(Section):
     stitch_m: Annotated[NonNeg, Meta(le=50.0),
                         doc("how far from the lost track's predicted position the new one may "
                             "start (m; + 2 m per second of the gap)")] = 5.0
+    extrapolate_s: Annotated[NonNeg, Meta(le=10.0),
+                             doc("a track first seen just past an entry (or last seen just short "
+                                 "of an exit), moving along that approach, counts from (to) it if "
+                                 "its velocity puts it there within this time (s; 0 = off)")
+                             ] = 1.0
     min_track_points: Annotated[Annotated[int, Meta(ge=1, le=10000)],
                                 doc("a track seen in fewer batches is not counted (a flicker)")
                                 ] = 3
