@@ -68,8 +68,9 @@ def _help(*cmd: str) -> str:
 def _commands() -> list[tuple[str, ...]]:
     from rspu.cli import COMMANDS
 
-    out = [(c,) for c in COMMANDS if c != "calibrate"]
-    return out + [("calibrate", "pose"), ("calibrate", "intrinsics"), ("calibrate", "check")]
+    out = [(c,) for c in COMMANDS if c not in ("calibrate", "zones")]
+    return out + [("calibrate", "pose"), ("calibrate", "intrinsics"), ("calibrate", "check"),
+                  ("zones", "suggest")]
 
 
 @pytest.mark.service

@@ -212,6 +212,9 @@ def test_cli_layout_and_reproducibility(tmp_path):
     assert json.loads((b / "scene.json").read_text())["codec"] == "mp4v"
     cfg = config.load(a / "site.toml")
     assert cfg.source.fps == 10.0 and cfg.roi.max_range_m >= SCORED_RANGE_M
+    # the simulated roads' approaches and lane zones (rspu.sim.approaches)
+    assert [ap.name for ap in cfg.approaches] == ["S", "W", "N", "E"]
+    assert {z.kind for z in cfg.zones} == {"stopbar", "presence"}
 
 
 @pytest.mark.slow

@@ -18,7 +18,10 @@ VIDEO_SUFFIXES = (".mp4", ".mkv", ".avi", ".mov", ".ts", ".h264", ".webm")
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="action", required=True, metavar="ACTION")
-    s = sub.add_parser("suggest", help="draft approaches, lanes and stop bars as TOML")
+    s = sub.add_parser("suggest", help="draft approaches, lanes and stop bars as TOML",
+                       description="Draft [[approaches]] and lane [[zones]] (a stop bar and an "
+                       "advance zone per lane) from where vehicles travel and stop, as TOML for "
+                       "an installer to check (the live view, calibrate check) and edit.")
     s.add_argument("input", metavar="TRACKS|VIDEO",
                    help="rspu.tracks/1 JSON lines, or a video (run through the core first)")
     s.add_argument("--config", required=True, help="site TOML (camera, roi.max_range_m)")
