@@ -426,3 +426,15 @@ def test_counts_extrapolate_a_late_confirmed_track_into_its_entry():
         an.update(t, vs)
     b = an.finish()[0]
     assert b.movements == {"S->N": {"light": 1}} and b.incomplete == 1
+
+
+def test_counts_a_uturn_only_through_the_intersection():
+    cfg = cfg_with(bin_s=60, extrapolate_s=0.0)
+    an = Analytics.from_config(cfg)
+    real = drive(an, 1, [[2, -38], [2, -3], [-2, -3], [-2, -38]], 5.0, heading=0.0)
+    fake = drive(an, 2, [[2, -38], [2, -20], [-2, -20], [-2, -38]], 5.0)  # two cars, one id
+    for t, vs in merge(real, fake):
+        an.update(t, vs)
+    b = an.finish()[0]
+    assert b.movements == {"S->S": {"light": 1}} and b.incomplete == 1
+    assert an.layout.movement("S", "S") == "uturn"

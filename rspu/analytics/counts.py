@@ -6,6 +6,8 @@ under a new id (occlusion in the box) keeps its entry: a track that starts outsi
 within ``stitch_s`` and ``stitch_m`` of where a lost one (entry seen, no exit) was heading
 continues it; a track first seen just past an entry (last seen just short of an exit) is
 placed in it by its own velocity (``extrapolate_s``: a tracker confirms late and loses early).
+A U-turn counts only if the track went into the intersection (closer to its centre than the
+approach's entry and exit reach): otherwise it is two vehicles under one id (incomplete).
 A track is finished when it has not been seen for ``track_end_s``; it is counted then, in the bin of the last time it
 was seen at all, if it was seen in at least ``min_track_points`` batches, entered before it
 exited, and has both ends (otherwise it is counted as ``incomplete`` in that bin). A bin
@@ -47,6 +49,7 @@ class _Track:
     cls: str = ""
     last: tuple[float, float, float, float] = (math.nan, math.nan, 0.0, 0.0)  # x, y, vx, vy
     continued: bool = False  # a later track took over its entry (a broken track, stitched)
+    r_min: float = math.inf  # closest it came to the intersection's centre (m)
 
 
 @dataclass
@@ -113,6 +116,7 @@ class MovementCounter:
             ent[aps[j].entry.contains_many(vehicles.xy)] = j
             ext[aps[j].exit.contains_many(vehicles.xy)] = j
         new = []
+        r = np.hypot(*(vehicles.xy - self.layout.box_centre).T) if n else np.zeros(0)
         for i in range(n):
             vid = int(vehicles.ids[i])
             tr = self.tracks.get(vid)
@@ -124,6 +128,7 @@ class MovementCounter:
             sp = float(vehicles.speed[i])
             tr.last = (float(vehicles.xy[i, 0]), float(vehicles.xy[i, 1]), sp * math.sin(h),
                        sp * math.cos(h))
+            tr.r_min = min(tr.r_min, float(r[i]))
             tr.points += 1
             tr.lengths.append(float(vehicles.length[i]))
             if len(tr.lengths) > 400:  # a vehicle parked for hours: a thinned sample is enough
@@ -224,6 +229,9 @@ class MovementCounter:
                 self._extrapolate(tr, tr.last_seen, "exit", 1.0)
             ok = (tr.points >= self.min_points and tr.entry and tr.exit
                   and tr.exit_t > tr.entry_t)
+            if ok and tr.entry == tr.exit:  # a U-turn is made in the intersection; entering and
+                # leaving by one approach without going there is two vehicles under one id
+                ok = tr.r_min < self.layout.by_name[tr.entry].box_r
             lens = sorted(tr.lengths)
             cls = tr.cls or (length_class(lens[len(lens) // 2]) if lens else "light")
             if ok:
@@ -268,7 +276,7 @@ class MovementCounter:
                 "open": [b.to_dict() for _, b in sorted(self.open.items())],
                 "tracks": [[tid, tr.first_seen, tr.last_seen, tr.points, tr.entry, tr.entry_t,
                             tr.exit, tr.exit_t, tr.lengths[-200:], tr.cls, list(tr.last),
-                            tr.continued]
+                            tr.continued, tr.r_min]
                            for tid, tr in self.tracks.items()]}
 
     def load_state(self, st: dict) -> bool:
@@ -288,6 +296,7 @@ class MovementCounter:
             last = tuple(float(v) for v in row[10]) if len(row) > 10 else (math.nan,) * 2 + (0.0,) * 2
             self.tracks[int(tid)] = _Track(float(fs), float(ls), int(pts), str(en), float(et),
                                            str(ex), float(xt), [float(x) for x in lens], str(cls),
-                                           last, bool(row[11]) if len(row) > 11 else False)
+                                           last, bool(row[11]) if len(row) > 11 else False,
+                                           float(row[12]) if len(row) > 12 else math.inf)
         self._finish(lambda tr: True)
         return True

@@ -23,6 +23,8 @@ class Approach:
     exit: Polygon
     bearing_in: float  # travel direction into the intersection (deg clockwise from north)
     bearing_out: float  # travel direction leaving by this approach
+    box_r: float = 0.0  # distance from the centre to the nearest edge of entry and exit: a
+    #                     vehicle closer than this to the centre is in the intersection
 
 
 @dataclass
@@ -78,6 +80,7 @@ class Layout:
         self.approaches = approaches
         self.by_name = {a.name: a for a in approaches}
         self.zones = zones
+        self.box_centre = self.centre()
         self.lanes: list[Lane] = []
         for z in zones:
             ap = self.by_name.get(z.approach)
@@ -119,7 +122,9 @@ class Layout:
         for a, pin, pout in zip(cfg.approaches, polys_in, polys_out):
             b_in = a.bearing_deg if a.bearing_deg >= 0 else _axis_bearing(pin, centre)
             b_out = (_axis_bearing(pout, centre) + 180.0) % 360.0
-            aps.append(Approach(a.name, pin, pout, b_in, b_out))
+            edge = np.concatenate([_dense_pts(pin.pts), _dense_pts(pout.pts)])
+            box_r = float(np.hypot(*(edge - centre).T).min())
+            aps.append(Approach(a.name, pin, pout, b_in, b_out, box_r))
         cam = None
         zones = []
         for i, z in enumerate(cfg.zones):
@@ -142,4 +147,6 @@ class Layout:
                             f"pixel {z.polygon_px[j]} does not see the road (above the "
                             "horizon or outside the lens)"))
             zones.append(Zone(z.name, z.kind, Polygon(pts), z.approach, z.lane))
-        return cls(aps, zones)
+        lay = cls(aps, zones)
+        lay.box_centre = centre
+        return lay
