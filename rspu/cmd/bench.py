@@ -1,4 +1,5 @@
-"""``rspu bench``: background methods side by side through the same pipeline on the same frames.
+"""``rspu bench``: detection methods side by side (the background models and the learned
+detector, ``--methods``) through the same pipeline on the same frames.
 
 Speed claims are ratios within one run: every method sees the same decoded frames in memory, in
 the same process, one after the other, and the table shows accuracy (CLEAR-MOT in metres,
@@ -34,7 +35,7 @@ from ..offline.loop import process_frames
 from ..pipeline import Pipeline
 from ..sim import cache
 from ..vision.background import make_background
-from ..io.argtypes import non_negative, non_negative_int, positive, positive_int
+from ..io.argtypes import bounded, clip_seconds, non_negative, non_negative_int
 
 STAGES = ("decode", "background", "detection", "interpret", "tracking", "geo", "learn",
           "encode")
@@ -50,7 +51,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--scene", help="a scene folder written by `rspu simulate`")
     g.add_argument("--preset", default="default", choices=_presets(),
                    help="simulate this preset (cached in ~/.cache/rspu or $RSPU_CACHE)")
-    p.add_argument("--seconds", type=positive, default=120.0,
+    p.add_argument("--seconds", type=clip_seconds, default=120.0,
                    help="length of a simulated scene (default 120: the steady state is scored "
                         "from 60 s on)")
     p.add_argument("--seed", type=non_negative_int, default=1,
@@ -67,7 +68,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="score a set of scenes in one table instead of one scene: unseen = "
                         "random sites (seeds --first-seed..), standard = the four standard "
                         "scenes, hard = queues and dusk-low")
-    p.add_argument("--n", type=positive_int, default=3,
+    p.add_argument("--n", type=bounded(int, 1, 100), default=3,
                    help="--suite unseen: how many sites (default 3)")
     p.add_argument("--first-seed", type=non_negative_int, default=101,
                    help="--suite unseen: seed of the first site (default 101)")
