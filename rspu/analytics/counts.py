@@ -8,11 +8,13 @@ continues it; a track first seen just past an entry (last seen just short of an 
 placed in it by its own velocity (``extrapolate_s``: a tracker confirms late and loses early).
 A U-turn counts only if the track went into the intersection (closer to its centre than the
 approach's entry and exit reach): otherwise it is two vehicles under one id (incomplete).
-A track is finished when it has not been seen for ``track_end_s``; it is counted then, in the bin of the last time it
-was seen at all, if it was seen in at least ``min_track_points`` batches, entered before it
-exited, and has both ends (otherwise it is counted as ``incomplete`` in that bin). A bin
-``[k bin_s, (k + 1) bin_s)`` closes once the clock passes its end by ``track_end_s``: no track
-last seen inside it can still be running, so a closed bin never changes. The class is by the
+A track is finished when it has not been seen for ``track_end_s``; it is counted then, in the
+bin of the last time it was seen in its exit, if it was seen in at least ``min_track_points``
+batches, entered before it exited, and has both ends (otherwise it is counted as
+``incomplete`` in the bin it was last seen in). A bin
+``[k bin_s, (k + 1) bin_s)`` closes once the clock passes its end by ``track_end_s`` and no
+running track was in its exit before that end (at most ``HOLD_S`` later): a closed bin never
+changes (a later count goes to the first open bin). The class is by the
 median length over the track (light below ``HEAVY_LENGTH_M``, heavy above) unless the input
 knows it (ground truth).
 
@@ -33,6 +35,7 @@ from .layout import Layout
 from .vehicles import Vehicles, length_class
 
 MAX_EMPTY_BINS = 96 * 7  # a data gap longer than a week of 15-min bins is not filled with zeros
+HOLD_S = 60.0  # longest a bin waits for a track seen in its exit before the bin ended
 KEEP_CLOSED = 96 * 400  # closed bins kept in memory / state (> a year of 15-min bins)
 
 
@@ -221,10 +224,6 @@ class MovementCounter:
                 if self.log is not None:
                     self.log.append((tid, "", "", tr.last_seen))
                 continue
-            k = self._index(tr.last_seen)
-            if self.next_close is not None and k < self.next_close:
-                k = self.next_close  # only after a restart: a closed bin never changes
-            b = self._bin(k)
             if tr.entry and not (tr.exit and tr.exit_t > tr.entry_t) and self.extrapolate_s > 0:
                 self._extrapolate(tr, tr.last_seen, "exit", 1.0)
             ok = (tr.points >= self.min_points and tr.entry and tr.exit
@@ -232,6 +231,12 @@ class MovementCounter:
             if ok and tr.entry == tr.exit:  # a U-turn is made in the intersection; entering and
                 # leaving by one approach without going there is two vehicles under one id
                 ok = tr.r_min < self.layout.by_name[tr.entry].box_r
+            # a movement belongs to the bin of the last time it was seen in its exit (what the
+            # truth and every tracker see alike); anything else to the bin it was last seen in
+            k = self._index(tr.exit_t if ok else tr.last_seen)
+            if self.next_close is not None and k < self.next_close:
+                k = self.next_close  # a closed bin never changes (a late track, a restart)
+            b = self._bin(k)
             lens = sorted(tr.lengths)
             cls = tr.cls or (length_class(lens[len(lens) // 2]) if lens else "light")
             if ok:
@@ -243,6 +248,14 @@ class MovementCounter:
 
     def _close(self, t: float) -> list[Bin]:
         k = self._index(t - self.end_s) - 1  # bins ending at or before t - track_end_s
+        # ... and none a running track could still be counted into (it was in its exit before
+        # the bin's end and lingers in view), unless that has been going on for HOLD_S
+        held = [self._index(tr.exit_t) for tr in self.tracks.values()
+                if tr.exit and not tr.continued and math.isfinite(tr.exit_t)]
+        if held:
+            k_hold = min(held) - 1
+            if k_hold < k and t - (k_hold + 1) * self.bin_s < HOLD_S:
+                k = k_hold
         return self._close_through(k)
 
     def _close_through(self, k: int) -> list[Bin]:

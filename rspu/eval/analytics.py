@@ -1,7 +1,7 @@
 """``rspu eval --analytics``: presence calls, queues and turning-movement counts against the truth.
 
 The truth is the same engine (rspu.analytics.engine) fed the simulator's true footprints (every
-vehicle in the image, with its true class); the tracks go through a second engine on the same
+vehicle inside the scored disc, with its true class: beyond it no camera sees a queue's tail); the tracks go through a second engine on the same
 video clock (seq / fps), so any difference is the detector's and tracker's, never a different
 rule. Measured:
 
@@ -114,6 +114,16 @@ def evaluate(cfg: Config, gt: dict[int, list[dict]], hyp: dict[int, object], fps
     seqs = sorted(s for s in gt if s >= first_seq)
     if not seqs:
         raise EvalError("--analytics: no ground-truth frame to score")
+    from ..geometry.camera import FisheyeCamera
+
+    # the truth the camera could see: vehicles inside the scored disc (a queue's tail beyond it
+    # is out of every detector's reach; zones, entries and exits lie inside it anyway)
+    foot = FisheyeCamera.from_config(cfg.camera).pole_foot[:2]
+    r_max = cfg.roi.max_range_m
+
+    def seen(objs: list[dict]) -> list[dict]:
+        return [o for o in objs if math.hypot(o["x_m"] - foot[0], o["y_m"] - foot[1]) <= r_max]
+
     a_true, a_hyp = Analytics.from_config(cfg), Analytics.from_config(cfg)
     a_true.counter.log, a_hyp.counter.log = [], []
     zones = [z.name for z in a_true.layout.zones]
@@ -122,7 +132,7 @@ def evaluate(cfg: Config, gt: dict[int, list[dict]], hyp: dict[int, object], fps
     q_err_n, q_err_m, q_true_n = [], [], []
     for k, s in enumerate(seqs):
         t = s / fps
-        vt = Vehicles(from_gt(gt[s]))
+        vt = Vehicles(from_gt(seen(gt[s])))
         b = hyp.get(s)
         vh = Vehicles(from_batch(b) if b is not None else [])
         et, eh = a_true.update(t, vt), a_hyp.update(t, vh)
