@@ -125,10 +125,13 @@ def plot(bins: list[Bin], layout: Layout, path: str | Path, title: str = "",
                hatch="//" if turn == "uturn" else None,
                label=f"{ap} {dict(TURN_COLUMNS)[turn]}", edgecolor="white", linewidth=0.5)
         bottom = [a + b for a, b in zip(bottom, h)]
+    ref: dict = {}
     if reference is not None:
         ref = {round(b.start_s, 3): b.total() for b in reference}
         ax.plot(x, [ref.get(round(b.start_s, 3), 0) for b in bins], "k_", markersize=18,
                 markeredgewidth=2.5, label=reference_label)
+    top = max(bottom + ([max(ref.values())] if reference is not None and ref else []), default=1)
+    ax.set_ylim(0, max(1, top) * 1.45)  # room for the legend above the bars
     ax.set_xticks(x)
     ax.set_xticklabels([stamp(b.start_s) for b in bins], rotation=45, ha="right", fontsize=7)
     ax.set_ylabel("vehicles")
