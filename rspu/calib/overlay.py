@@ -168,3 +168,30 @@ def draw_overlay(img: np.ndarray, cam: FisheyeCamera, grid_range_m: float, roi=N
         summary["gcp_err_px"] = dict(zip(gcps.names, [float(e) for e in err]))
     summary["grid_lines"] = int(len(vals) * 2)
     return out, summary
+
+
+FOOTPRINT = (0, 255, 0)
+ROOF = (0, 160, 0)
+
+
+def draw_footprints(img: np.ndarray, cam: FisheyeCamera, dets, label: bool = True) -> np.ndarray:
+    """Draw each detection's footprint rectangle on the road (and its roof at the fitted height,
+    thin) through the camera model, with its length x width: a wrong calibration shows as
+    boxes that miss the vehicles or have sizes no car has."""
+    from ..vision.localise import heading_to_axis
+
+    out = img
+    for d in dets:
+        u = heading_to_axis(d.yaw_deg or 0.0)
+        v = np.array([u[1], -u[0]])
+        c = np.array([d.x, d.y])
+        corners = [c + a * d.length / 2 * u + b * d.width / 2 * v
+                   for a, b in ((1, 1), (1, -1), (-1, -1), (-1, 1), (1, 1))]
+        dense = np.concatenate([np.linspace(corners[i], corners[i + 1], 12) for i in range(4)])
+        _polyline(out, cam, np.c_[dense, np.zeros(len(dense))], FOOTPRINT, 2)
+        _polyline(out, cam, np.c_[dense, np.full(len(dense), d.height)], ROOF, 1)
+        if label:
+            uv, ok = project_valid(cam, np.array([[d.x, d.y, d.height]]))
+            if ok[0]:
+                _text(out, f"{d.length:.1f}x{d.width:.1f}", uv[0] + [6, -6], (200, 255, 200), 0.35)
+    return out

@@ -1,0 +1,313 @@
+"""Several cameras of one site: relative poses from the vehicles they both see.
+
+Why: one camera's self-calibration leaves its yaw free (no north) and its tilt and height
+uncertain; two overlapping cameras seeing the same car at the same instant must put it at the
+same road point. So: (1) each camera's footprint tracks in its own local frame; (2) for each
+pair, a 1-point RANSAC (one simultaneous pair of moving vehicles fixes the rotation from their
+velocities and the translation from their positions) finds which tracks are the same vehicles;
+(3) one least-squares adjustment over every camera's position, yaw, tilt and height (the first
+camera's position and yaw fixed) makes the paired tracks coincide, with the single-camera
+estimates as priors. Positions are compared at the same capture time (tracks interpolated to
+the other camera's timestamps), so cameras need not be synchronised frame by frame.
+
+Agreement is reported on held-out time (fit on the first half of the clip, measured on the
+second): the median and 90th percentile distance between the two cameras' positions of one
+vehicle.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from scipy.optimize import least_squares
+
+from ..geometry.camera import FisheyeCamera
+from .observe import Observations
+from .selfcal import R_DOWN, Estimate, footprints, rotation
+
+GATE_M = 3.0  # two tracks are one vehicle if their median distance is below this
+TILT_PRIOR_RAD = 0.12
+HEIGHT_PRIOR_REL = 0.05
+
+
+@dataclass
+class CamData:
+    name: str
+    est: Estimate
+    t: np.ndarray  # (S,) capture time, s (common clock)
+    uv: np.ndarray  # (S, 2) footprint-centre pixels
+    track: np.ndarray  # (S,)
+    omega: np.ndarray  # (2,) tilt of the single-camera estimate
+
+    def ground(self, p: np.ndarray) -> np.ndarray:
+        """Site-frame road points of the sightings for params p = (wx, wy, log h, x, y, yaw)."""
+        est = self.est
+        R = rotation(np.r_[p[0], p[1], 0.0])
+        h = math.exp(p[2])
+        cam = FisheyeCamera(est.K, est.D, R, -R @ np.array([0.0, 0.0, h]), est.width, est.height)
+        g = cam.pixel_to_ground(self.uv, 0.0)[:, :2]
+        c, s = math.cos(p[5]), math.sin(p[5])
+        return g @ np.array([[c, s], [-s, c]]) + p[3:5]
+
+    def camera(self, p: np.ndarray) -> FisheyeCamera:
+        """The camera in the site frame (centre above (x, y))."""
+        R = rotation(np.r_[p[0], p[1], 0.0])
+        c, s = math.cos(p[5]), math.sin(p[5])
+        Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        Rw = R @ Rz.T
+        C = np.array([p[3], p[4], math.exp(p[2])])
+        return FisheyeCamera(self.est.K, self.est.D, Rw, -Rw @ C, self.est.width, self.est.height)
+
+
+def omega_of(R: np.ndarray) -> np.ndarray:
+    return cv2.Rodrigues(R @ R_DOWN.T)[0].reshape(3)
+
+
+def cam_data(name: str, obs: Observations, est: Estimate, t0: float = 0.0) -> CamData:
+    """Footprints of every sighting at the camera's own estimate, as road-point pixels."""
+    R = est.R
+    cam1 = FisheyeCamera(est.K, est.D, R, -R @ np.array([0.0, 0.0, 1.0]), est.width, est.height)
+    fps, cam = footprints(obs, cam1, est.height_m, max_sightings=10 ** 9)
+    idx = np.array([i for i, _ in fps], int)
+    P = np.array([[d.x, d.y, 0.0] for _, d in fps]).reshape(-1, 3)
+    uv = cam.world_to_pixel(P)
+    t = np.array([obs.sightings[i].t for i in idx]) + t0
+    trk = np.array([obs.sightings[i].track for i in idx])
+    return CamData(name, est, t, uv, trk, omega_of(R)[:2])
+
+
+# ------------------------------------------------------------------ tracks and pairing
+def _tracks(t: np.ndarray, g: np.ndarray, trk: np.ndarray) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    out = {}
+    for k in np.unique(trk):
+        m = (trk == k) & np.isfinite(g).all(axis=1)
+        if m.sum() < 3:
+            continue
+        o = np.argsort(t[m])
+        out[int(k)] = (t[m][o], g[m][o])
+    return out
+
+
+def _interp(tb: np.ndarray, gb: np.ndarray, ta: np.ndarray, slack: float = 0.15):
+    ok = (ta >= tb[0] - slack) & (ta <= tb[-1] + slack)
+    x = np.interp(ta, tb, gb[:, 0])
+    y = np.interp(ta, tb, gb[:, 1])
+    return np.c_[x, y], ok
+
+
+def pair_tracks(A, B, gate: float = GATE_M, t_lo=-np.inf, t_hi=np.inf, min_common: int = 3):
+    """Mutually best track pairs (a, b, distances at common times) within the gate."""
+    cand = []
+    for ka, (ta, ga) in A.items():
+        sel = (ta >= t_lo) & (ta < t_hi)
+        if sel.sum() < min_common:
+            continue
+        ta_, ga_ = ta[sel], ga[sel]
+        for kb, (tb, gb) in B.items():
+            if tb[-1] < ta_[0] or tb[0] > ta_[-1]:
+                continue
+            p, ok = _interp(tb, gb, ta_)
+            if ok.sum() < min_common:
+                continue
+            d = np.hypot(*(p[ok] - ga_[ok]).T)
+            md = float(np.median(d))
+            if md < gate:
+                cand.append((md, ka, kb, d, ta_[ok], ga_[ok], p[ok]))
+    cand.sort(key=lambda c: c[0])
+    used_a, used_b, out = set(), set(), []
+    for c in cand:
+        if c[1] in used_a or c[2] in used_b:
+            continue
+        used_a.add(c[1])
+        used_b.add(c[2])
+        out.append(c)
+    return out
+
+
+def ransac_pair(a: CamData, pa: np.ndarray, b: CamData, pb: np.ndarray, iters: int = 3000,
+                seed: int = 0, tol: float = 2.0) -> tuple[np.ndarray, int]:
+    """(x, y, yaw) of camera b's frame in camera a's site frame from simultaneous moving
+    vehicles, and the number of agreeing sightings."""
+    rng = np.random.default_rng(seed)
+    ga, gb = a.ground(pa), b.ground(np.r_[pb[:3], 0.0, 0.0, 0.0])
+    va, vb = _velocities(a.t, ga, a.track), _velocities(b.t, gb, b.track)
+    ma = np.flatnonzero(np.hypot(*va.T) > 2.5)
+    mb = np.flatnonzero(np.hypot(*vb.T) > 2.5)
+    if len(ma) < 5 or len(mb) < 5:
+        return np.zeros(3), 0
+    # test set: A sightings and, for each, the B sightings within 0.12 s
+    test = rng.choice(len(a.t), min(400, len(a.t)), replace=False)
+    order = np.argsort(b.t)
+    tb_sorted = b.t[order]
+    nb = []
+    for i in test:
+        lo, hi = np.searchsorted(tb_sorted, [a.t[i] - 0.12, a.t[i] + 0.12])
+        nb.append(order[lo:hi])
+    kmax = max((len(x) for x in nb), default=0)
+    if kmax == 0:
+        return np.zeros(3), 0
+    idx = np.full((len(test), kmax), -1)
+    for r, x in enumerate(nb):
+        idx[r, :len(x)] = x
+    best, best_n = np.zeros(3), -1
+    for _ in range(iters):
+        i = int(rng.choice(ma))
+        cands = mb[np.abs(b.t[mb] - a.t[i]) < 0.12]
+        if not len(cands):
+            continue
+        j = int(rng.choice(cands))
+        yaw = math.atan2(va[i, 1], va[i, 0]) - math.atan2(vb[j, 1], vb[j, 0])
+        c, s = math.cos(yaw), math.sin(yaw)
+        Rm = np.array([[c, -s], [s, c]])
+        T = ga[i] - Rm @ gb[j]
+        gbt = gb @ Rm.T + T
+        P = np.where(idx[..., None] >= 0, gbt[np.maximum(idx, 0)], np.inf)
+        d = np.min(np.linalg.norm(P - ga[test][:, None, :], axis=2), axis=1)
+        n = int(np.sum(d < tol))
+        if n > best_n:
+            best, best_n = np.array([T[0], T[1], yaw]), n
+    return best, best_n
+
+
+def _velocities(t, g, trk) -> np.ndarray:
+    v = np.zeros_like(g)
+    for k in np.unique(trk):
+        m = np.flatnonzero(trk == k)
+        if len(m) < 3:
+            continue
+        o = m[np.argsort(t[m])]
+        tt, gg = t[o], g[o]
+        dt = np.gradient(tt)
+        dt = np.where(dt > 1e-3, dt, np.nan)
+        v[o] = np.c_[np.gradient(gg[:, 0]) / dt, np.gradient(gg[:, 1]) / dt]
+    return np.nan_to_num(v)
+
+
+# ------------------------------------------------------------------ joint adjustment
+@dataclass
+class SiteFit:
+    params: dict[str, np.ndarray]  # name -> (wx, wy, log h, x, y, yaw)
+    agreement: dict[str, dict] = field(default_factory=dict)  # "a-b" -> stats
+    pairs_used: int = 0
+
+
+def _residuals(x, cams, fixed, pairs_idx, prior):
+    P = _unpack(x, cams, fixed)
+    G = {c.name: c.ground(P[c.name]) for c in cams}
+    out = []
+    for (an, bn, ia, tb_idx, w) in pairs_idx:
+        ga = G[an][ia]
+        # B positions interpolated at A's times along B's track
+        tb, ib = tb_idx
+        gb = G[bn][ib]
+        ta = cams_by(cams, an).t[ia]
+        p = np.c_[np.interp(ta, tb, gb[:, 0]), np.interp(ta, tb, gb[:, 1])]
+        out.append(((p - ga) * w).ravel())
+    for c in cams:
+        p = P[c.name]
+        out.append(np.r_[(p[0:2] - prior[c.name][0:2]) / TILT_PRIOR_RAD,
+                         (p[2] - prior[c.name][2]) / HEIGHT_PRIOR_REL] * 0.5)
+    return np.concatenate(out)
+
+
+def cams_by(cams, name):
+    for c in cams:
+        if c.name == name:
+            return c
+    raise KeyError(name)
+
+
+def _unpack(x, cams, fixed):
+    P, k = {}, 0
+    for c in cams:
+        if c.name == fixed:
+            P[c.name] = np.r_[x[k:k + 3], 0.0, 0.0, 0.0]
+            k += 3
+        else:
+            P[c.name] = x[k:k + 6].copy()
+            k += 6
+    return P
+
+
+def _pack(P, cams, fixed):
+    return np.concatenate([P[c.name][:3] if c.name == fixed else P[c.name] for c in cams])
+
+
+def _pair_index(cams, P, t_lo, t_hi, gate):
+    """Pairs of tracks (same vehicle) as index arrays into each camera's sightings."""
+    G = {c.name: c.ground(P[c.name]) for c in cams}
+    out, stats = [], {}
+    for i, a in enumerate(cams):
+        for b in cams[i + 1:]:
+            A = _tracks(a.t, G[a.name], a.track)
+            B = _tracks(b.t, G[b.name], b.track)
+            prs = pair_tracks(A, B, gate, t_lo, t_hi)
+            d_all = np.concatenate([p[3] for p in prs]) if prs else np.zeros(0)
+            stats[f"{a.name}-{b.name}"] = d_all
+            for md, ka, kb, d, ta, ga, pb in prs:
+                ia = np.flatnonzero((a.track == ka) & (a.t >= t_lo) & (a.t < t_hi))
+                ia = ia[np.argsort(a.t[ia])]
+                ib = np.flatnonzero(b.track == kb)
+                ib = ib[np.argsort(b.t[ib])]
+                ok = (a.t[ia] >= b.t[ib][0] - 0.15) & (a.t[ia] <= b.t[ib][-1] + 0.15)
+                ia = ia[ok]
+                if len(ia) >= 3:
+                    out.append((a.name, b.name, ia, (b.t[ib], ib), 1.0 / math.sqrt(len(ia))))
+    return out, stats
+
+
+def adjust(cams: list[CamData], init: dict[str, np.ndarray], t_split: float | None = None,
+           rounds: int = 4, log=print) -> SiteFit:
+    """Joint least squares of all cameras' poses on the paired tracks before ``t_split``;
+    agreement measured after it (all the clip when None: in-sample)."""
+    fixed = cams[0].name
+    prior = {c.name: np.r_[c.omega, math.log(c.est.height_m)] for c in cams}
+    P = {k: v.copy() for k, v in init.items()}
+    t_hi = t_split if t_split is not None else np.inf
+    n_pairs = 0
+    for r in range(rounds):
+        gate = [6.0, 4.0, GATE_M, GATE_M][min(r, 3)]
+        pidx, _ = _pair_index(cams, P, -np.inf, t_hi, gate)
+        n_pairs = len(pidx)
+        if not pidx:
+            break
+        x0 = _pack(P, cams, fixed)
+        res = least_squares(_residuals, x0, args=(cams, fixed, pidx, prior), loss="soft_l1",
+                            f_scale=0.5, x_scale="jac", max_nfev=200)
+        P = _unpack(res.x, cams, fixed)
+        log(f"  round {r + 1}: {n_pairs} track pairs, cost {res.cost:.1f}")
+    fit = SiteFit(P, pairs_used=n_pairs)
+    lo = t_split if t_split is not None else -np.inf
+    _, stats = _pair_index(cams, P, lo, np.inf, GATE_M * 2)
+    for k, d in stats.items():
+        fit.agreement[k] = {"pairs_m": int(len(d)), "median_m": float(np.median(d)) if len(d) else float("nan"),
+                            "p90_m": float(np.percentile(d, 90)) if len(d) else float("nan")}
+    return fit
+
+
+def initial_poses(cams: list[CamData], log=print) -> dict[str, np.ndarray]:
+    """Every camera placed in the first camera's frame by pairwise RANSAC (chained through the
+    best-connected camera when two do not overlap)."""
+    P = {c.name: np.r_[c.omega, math.log(c.est.height_m), 0.0, 0.0, 0.0] for c in cams}
+    placed = {cams[0].name}
+    while len(placed) < len(cams):
+        best = None
+        for a in cams:
+            if a.name not in placed:
+                continue
+            for b in cams:
+                if b.name in placed:
+                    continue
+                T, n = ransac_pair(a, P[a.name], b, P[b.name])
+                if best is None or n > best[2]:
+                    best = (a, b, n, T)
+        a, b, n, T = best
+        # T maps b's local frame into a's site frame
+        P[b.name][3:5] = T[:2]
+        P[b.name][5] = T[2]
+        log(f"  {b.name} placed from {a.name}: {n} agreeing sightings")
+        placed.add(b.name)
+    return P
