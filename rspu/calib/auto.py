@@ -110,7 +110,8 @@ def _f(x) -> str:
 
 def site_toml(est: Estimate, source: str, site_id: str, fps: float, pole: tuple[float, float] | None,
               bearing_deg: float | None, altitude_m: float = 0.0, max_range_m: float = 60.0,
-              extra_comments: list[str] | None = None) -> str:
+              extra_comments: list[str] | None = None, north_from: str = "given with --bearing"
+              ) -> str:
     """A complete site config (validated by the caller through config.load)."""
     from .. import config
     from ..config.write import dumps_toml
@@ -134,12 +135,13 @@ def site_toml(est: Estimate, source: str, site_id: str, fps: float, pole: tuple[
             "self-calibration from the traffic (no GCPs, no checkerboard); 1 sigma:"]
     head += ["  " + x for x in summary_lines(est)]
     if pole:
-        head.append(f"geo anchor: pole foot {lat:.7f}, {lon:.7f} (given with --pole)")
+        head.append(f"geo anchor: pole foot {lat:.7f}, {lon:.7f} "
+                    f"({'given with --pole' if north_from.endswith('--bearing') else north_from})")
     else:
         head.append("geo anchor: NONE - a local frame at 0, 0: latitude/longitude are relative "
                     "(give --pole LAT,LON)")
     if bearing_deg is not None:
-        head.append(f"north: the image's up direction faces {bearing_deg:g} deg (given with --bearing)")
+        head.append(f"north: the image's up direction faces {bearing_deg:g} deg ({north_from})")
     else:
         head.append("north: NONE - the image's up direction is taken as north (give --bearing DEG)")
     head += list(extra_comments or [])

@@ -179,11 +179,18 @@ def frame_source(source: str, max_frames: int = 0, seconds: float = 0.0,
     return gen_video(), len(idx), fps
 
 
-def _even(n: int, k: int) -> list[int]:
+CHUNK_FRAMES = 300  # a longer clip is read as runs of this many consecutive frames
+
+
+def _even(n: int, k: int, chunk: int = CHUNK_FRAMES) -> list[int]:
+    """At most k frame indices of n: all of them, or runs of ``chunk`` consecutive frames spread
+    evenly over the clip (tracking needs consecutive frames; the runs cover its whole time)."""
     if k <= 0 or n <= k:
         return list(range(n))
-    step = n / k
-    return sorted({int(math.floor(i * step)) for i in range(k)})
+    runs = max(1, k // chunk)
+    length = k // runs
+    starts = np.linspace(0, n - length, runs).astype(int)
+    return sorted({int(s + j) for s in starts for j in range(length)})
 
 
 class _RecordingTracker:
@@ -221,13 +228,23 @@ def collect(frames: Iterator[tuple[float, np.ndarray]], cfg, total: int = 0,
     """Run the contour path over the frames; keep every confirmed track's silhouettes."""
     from ..pipeline import Pipeline
 
-    pipe = Pipeline(cfg)
-    rec = _RecordingTracker(pipe.tracker)
-    pipe.tracker = rec  # type: ignore[assignment]
+    def fresh():
+        p = Pipeline(cfg)
+        r = _RecordingTracker(p.tracker)
+        p.tracker = r  # type: ignore[assignment]
+        return p, r
+
+    pipe, rec = fresh()
     obs = Observations(cfg.camera.width, cfg.camera.height)
     every = max(1, total // keep_samples) if total else 25
     t_start = time.perf_counter()
+    t_prev, run = None, 0
+    gap = 3.0 / max(cfg.source.fps, 1e-3)
     for k, (t, img) in enumerate(frames):
+        if t_prev is not None and t - t_prev > gap:  # a new run of frames: new background, tracks
+            pipe, rec = fresh()
+            run += 1
+        t_prev = t
         if img.shape[:2] != (cfg.camera.height, cfg.camera.width):
             raise CalibError(f"frame {k} is {img.shape[1]}x{img.shape[0]}, the first was "
                              f"{cfg.camera.width}x{cfg.camera.height}")
@@ -242,7 +259,7 @@ def collect(frames: Iterator[tuple[float, np.ndarray]], cfg, total: int = 0,
             b = d.blob
             if b is None:
                 continue
-            obs.sightings.append(Sighting(tr.id, t, k, b.contour.reshape(-1, 2).astype(np.int32),
+            obs.sightings.append(Sighting(tr.id + 1_000_000 * run, t, k, b.contour.reshape(-1, 2).astype(np.int32),
                                           (float(b.centroid_px[0]), float(b.centroid_px[1]))))
         obs.frames_used += 1
         if progress is not None:

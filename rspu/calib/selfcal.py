@@ -44,7 +44,9 @@ LANE_WIDTH_M, LANE_WIDTH_SD = 3.5, 0.2
 MIN_TRACK_M = 12.0  # a track this long (and straight) constrains the tilt
 MAX_TILT_DEG = 30.0
 K1_MAX = 0.15
-TILT_PRIOR_WEIGHT = 0.2  # direction residual ~0.02 rad per track vs a 0.1 rad (6 deg) tilt prior  # |k1| of real fisheyes with theta_d(theta) increasing to the disc edge  # beyond: not a downward camera (a camera at the horizon)
+K1_SD_MAX = 0.04  # a lens fit less certain than this is not used
+K1_PRIOR_SD = 0.025  # how far real fisheyes are from equidistant (|k1| up to ~0.05)
+TILT_PRIOR_WEIGHT = 0.5  # direction residual ~0.03 rad per track vs a ~0.06 rad (3.5 deg) tilt prior
 
 
 @dataclass
@@ -433,24 +435,56 @@ def _straight_ids(tracks: dict[int, TrackPts], K, D, R, w: int, h: int, height_m
     return ids
 
 
-def _scale_from_cars(obs, cam1, h0: float, iters: int = 5):
-    """Height at which the median car footprint is CAR_WIDTH_M wide (fixed-point iteration)."""
+def _scale_from_cars(obs, cam1, h0: float, iters: int = 10, sil: Silhouettes | None = None):
+    """Height at which the median car footprint is CAR_WIDTH_M wide (damped fixed point on the
+    fast box3d closed form, headings from the tracks); the cars are the tracks whose median
+    footprint is 3.6-5.4 x 1.2-2.6 m at the current height, within 40 m of the pole."""
+    sil = sil if sil is not None else silhouettes(obs)
+    K, D, R, w, hh = cam1.K, cam1.D, cam1.R, cam1.width, cam1.height
     h = h0
-    L = W = np.zeros(0)
-    fps = cam = None
+    Lc = Wc = np.zeros(0)
     for _ in range(iters):
-        fps, cam = footprints(obs, cam1, h)
-        L, W = car_sizes(fps, cam=cam)
-        if len(W) < 20:
-            return None, L, W, fps, cam
-        h_new = h * CAR_WIDTH_M / float(np.median(W))
-        done = abs(h_new - h) < 2e-3 * h
+        cam = FisheyeCamera(K, D, R, -R @ np.array([0.0, 0.0, h]), w, hh)
+        hd = track_headings(sil, obs, cam)
+        fs = footprint_sizes(sil, K, D, R, h, w, hh, heading=hd)
+        L, Wd = fs[:, 0], fs[:, 1]
+        r = np.hypot(fs[:, 2], fs[:, 3])
+        ok = np.isfinite(L) & np.isfinite(hd).all(axis=1) & (r <= 40.0 * h / 10.0)
+        car = car_sightings(sil.track, L, Wd, ok)
+        Lc, Wc = L[car], Wd[car]
+        if len(Wc) < 20:
+            return None, Lc, Wc, None, None
+        h_new = h * (CAR_WIDTH_M / float(np.median(Wc))) ** 0.8  # damped: the car set moves with h
+        done = abs(h_new - h) < 1e-3 * h
         h = h_new
         if done:
             break
     fps, cam = footprints(obs, cam1, h)
-    L, W = car_sizes(fps, cam=cam)
-    return h, L, W, fps, cam
+    return h, Lc, Wc, fps, cam
+
+
+def car_sightings(track: np.ndarray, L: np.ndarray, W: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """Sightings of the tracks that are cars, chosen without a scale (so the height's fixed
+    point is unique): a track's median footprint has a car's shape (length / width 2.0-3.1) and
+    the common size (area within 0.5-1.6x the median of such tracks: no vans, trucks, or
+    fragments)."""
+    tids, med = [], []
+    for t in np.unique(track[ok]):
+        m = ok & (track == t)
+        if m.sum() >= 3:
+            ml, mw = float(np.median(L[m])), float(np.median(W[m]))
+            if mw > 0 and 2.0 <= ml / mw <= 3.1:
+                tids.append(t)
+                med.append(ml * mw)
+    car = np.zeros(len(L), bool)
+    if not tids:
+        return car
+    A = np.array(med)
+    a0 = float(np.median(A))
+    for t, a in zip(tids, A):
+        if 0.5 * a0 <= a <= 1.6 * a0:
+            car |= ok & (track == t)
+    return car
 
 
 def _unit(K, D, R, w, h) -> FisheyeCamera:
@@ -458,7 +492,7 @@ def _unit(K, D, R, w, h) -> FisheyeCamera:
 
 
 def calibrate(obs: Observations, disc: Disc, fov_deg: float = 186.0, parallel: bool = True,
-              h0: float = 10.0, passes: int = 2, log=print) -> Estimate:
+              h0: float = 10.0, passes: int = 2, fit_k1: bool = True, log=print) -> Estimate:
     """Lens, tilt and height from the observations (see the module docstring)."""
     w, hh = obs.width, obs.height
     n_tracks = len(obs.tracks())
@@ -479,6 +513,7 @@ def calibrate(obs: Observations, disc: Disc, fov_deg: float = 186.0, parallel: b
     # straight track the straightest (the footprint centres of a guessed camera are noisier)
     tracks = centroid_tracks(obs)
     straight = _straight_ids(tracks, K, D, R, w, hh, h, 8.0)
+    lens_note = ""
     for it in range(passes):
         # 1. the lens: straight tracks straightest (rotation-free)
         if len(straight) < 4:
@@ -487,6 +522,15 @@ def calibrate(obs: Observations, disc: Disc, fov_deg: float = 186.0, parallel: b
                              "be fitted; a longer clip with traffic through the view is needed")
         sel = [tracks[i] for i in sorted(straight)]
         k1, k1_sd, rms_px = fit_lens(sel, disc, fov_deg, w, hh)
+        if not fit_k1:
+            k1, k1_sd = 0.0, K1_PRIOR_SD
+            lens_note = "the lens is taken as equidistant (k1 = 0, not fitted)"
+        elif abs(k1) >= 0.95 * K1_MAX or k1_sd > K1_SD_MAX:
+            lens_note = (f"the straight tracks do not fix the distortion (k1 {k1:+.3f} +- "
+                         f"{k1_sd:.3f}): an equidistant lens (k1 = 0) is assumed; its error "
+                         "grows with range (a clip with more straight traffic, or `calibrate "
+                         "intrinsics`, fixes it)")
+            k1, k1_sd = 0.0, K1_PRIOR_SD
         K, D = lens(disc, fov_deg, k1)
         straight = _straight_ids(tracks, K, D, R, w, hh, h, 3.0 if it else 5.0)
     log(f"  lens: k1 {k1:+.4f}, f {K[0, 0]:.1f} px ({len(straight)} straight tracks, {rms_px:.2f} px "
@@ -531,6 +575,8 @@ def calibrate(obs: Observations, disc: Disc, fov_deg: float = 186.0, parallel: b
             f"from cars {_fmt(h_car)} m ({len(W)} car sightings), from lanes {_fmt(h_lane)} m "
             f"(lane width {_fmt(lw)} m from {n_lane} tracks) -> {h:.2f} m")
     est = Estimate(K, D, R, float(h), w, hh, disc, fov_deg)
+    if lens_note:
+        est.warnings.append(lens_note)
     fps, cam = footprints(obs, _unit(K, D, R, w, hh), h)
     L, W = car_sizes(fps, cam=cam)
     lw, lw_sd, n_lane = lane_width(footprint_pixels(obs, fps, cam), cam)
@@ -573,6 +619,7 @@ def position_sigma(est: Estimate, om: np.ndarray, cov: np.ndarray, ranges=(10.0,
     c3 = cov[:3, :3] if cov.shape[0] >= 3 else np.pad(cov, ((0, 1), (0, 1)))
     for _ in range(n):
         x = rng.multivariate_normal(np.r_[om[:2], est.D[0]], c3 + 1e-14 * np.eye(3))
+        x[2] = float(np.clip(x[2], -K1_MAX, K1_MAX))
         hs = est.height_m + rng.normal() * est.sigma.get("height_m", 0.0)
         K, D = lens(est.disc, est.fov_deg, x[2])
         R = rotation(np.r_[x[:2], 0.0])
@@ -604,7 +651,7 @@ class Silhouettes:
     index: np.ndarray  # (S,) index into obs.sightings
 
 
-def silhouettes(obs: Observations, n: int = 24, max_sightings: int = 5000,
+def silhouettes(obs: Observations, n: int = 64, max_sightings: int = 5000,
                 seed: int = 0) -> Silhouettes:
     order = np.arange(len(obs.sightings))
     if len(order) > max_sightings:
@@ -623,9 +670,11 @@ def silhouettes(obs: Observations, n: int = 24, max_sightings: int = 5000,
 
 
 def footprint_sizes(sil: Silhouettes, K, D, R, height_m: float, w: int, h: int,
-                    vehicle_h: float = 1.5) -> np.ndarray:
+                    vehicle_h: float = 1.5, heading: np.ndarray | None = None) -> np.ndarray:
     """(S, 4) footprint length, width (m), centre x, y of each silhouette as the box3d closed form
-    gives it for a vehicle ``vehicle_h`` tall (NaN where the silhouette leaves the road)."""
+    gives it for a vehicle ``vehicle_h`` tall (NaN where the silhouette leaves the road); with
+    ``heading`` (S, 2) unit directions of travel, length and width are the extents along and
+    across it (as the localiser measures them with a track's heading)."""
     cam = FisheyeCamera(K, D, R, -R @ np.array([0.0, 0.0, height_m]), w, h)
     g = cam.pixel_to_ground(sil.uv, 0.0)[:, :2].astype(np.float32)
     s = height_m / max(height_m - vehicle_h, 0.5)
@@ -639,6 +688,34 @@ def footprint_sizes(sil: Silhouettes, K, D, R, height_m: float, w: int, h: int,
         inter, poly = cv2.intersectConvexConvex(g0, g1)
         if poly is None or inter <= 1e-4 or len(poly) < 3:
             continue
-        (cx, cy), (a, b), _ = cv2.minAreaRect(poly)
-        out[k] = (max(a, b), min(a, b), cx, cy)
+        poly = poly.reshape(-1, 2)
+        if heading is not None and np.isfinite(heading[k]).all():
+            u = heading[k]
+            v = np.array([-u[1], u[0]])
+            pa, pb = poly @ u, poly @ v
+            c = 0.5 * (pa.max() + pa.min()) * u + 0.5 * (pb.max() + pb.min()) * v
+            out[k] = (pa.max() - pa.min(), pb.max() - pb.min(), c[0], c[1])
+        else:
+            (cx, cy), (a, b), _ = cv2.minAreaRect(poly)
+            out[k] = (max(a, b), min(a, b), cx, cy)
+    return out
+
+
+def track_headings(sil: Silhouettes, obs: Observations, cam: FisheyeCamera) -> np.ndarray:
+    """(S, 2) direction of travel at each silhouette from its track's centroids on the road
+    (NaN where the vehicle hardly moves)."""
+    out = np.full((len(sil.track), 2), np.nan)
+    pos = {}
+    for tid, tr in centroid_tracks(obs).items():
+        g = cam.pixel_to_ground(tr.uv, 0.0)[:, :2]
+        pos[tid] = (tr.t, g)
+    for k, i in enumerate(sil.index):
+        sgt = obs.sightings[int(i)]
+        t, g = pos[sgt.track]
+        j = int(np.searchsorted(t, sgt.t))
+        a, b = max(0, j - 2), min(len(t) - 1, j + 2)
+        d = g[b] - g[a]
+        n = float(np.hypot(*d)) if np.isfinite(d).all() else 0.0
+        if n > 1.0:
+            out[k] = d / n
     return out

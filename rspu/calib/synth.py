@@ -164,3 +164,64 @@ def board_poses(rng: np.random.Generator, n: int, cols: int, rows: int, square: 
         t = centre - Rb @ np.array([cx, cy, 0.0])
         out.append((Rb, t))
     return out
+
+
+# ------------------------------------------------------------------ traffic seen by a camera
+def box_silhouette(cam: FisheyeCamera, centre_xy, heading_rad: float, L: float = 4.5,
+                   W: float = 1.8, H: float = 1.5, n_edge: int = 6) -> np.ndarray | None:
+    """Pixel convex hull (N,2) of a box vehicle on the road as ``cam`` sees it (None if any
+    corner is out of view)."""
+    u = np.array([math.cos(heading_rad), math.sin(heading_rad)])
+    v = np.array([-u[1], u[0]])
+    pts = []
+    for a in np.linspace(-0.5, 0.5, n_edge):
+        for b in (-0.5, 0.5):
+            for z in (0.0, H):
+                pts.append(np.r_[centre_xy + a * L * u + b * W * v, z])
+                pts.append(np.r_[centre_xy + b * L * u + a * W * v, z])
+    uv = cam.world_to_pixel(np.array(pts))
+    if not np.all(np.isfinite(uv)) or np.any(uv < 0) or np.any(uv >= [cam.width, cam.height]):
+        return None
+    return cv2.convexHull(uv.astype(np.float32)).reshape(-1, 2)
+
+
+def traffic_observations(cam: FisheyeCamera, rng: np.random.Generator, n_vehicles: int = 60,
+                         fps: float = 5.0, lane_w: float = 3.5, lanes: int = 2,
+                         centre=(0.0, 0.0), axis_deg: float = 20.0, noise_px: float = 0.7,
+                         reach_m: float = 45.0):
+    """Observations of box cars driving straight through a 4-arm intersection (two roads,
+    ``lanes`` lanes per direction of ``lane_w`` m) at 8-14 m/s, their silhouettes as the camera
+    sees them (rounded to pixels plus noise): what the contour path gives the self-calibration,
+    without rendering."""
+    from .observe import Observations, Sighting
+
+    obs = Observations(cam.width, cam.height)
+    c0 = np.asarray(centre, float)
+    t0 = 0.0
+    for k in range(n_vehicles):
+        road = int(rng.integers(2))
+        ang = math.radians(axis_deg) + road * math.pi / 2
+        sgn = 1 if rng.uniform() < 0.5 else -1
+        e = np.array([math.cos(ang), math.sin(ang)]) * sgn
+        n = np.array([-e[1], e[0]])
+        lane = int(rng.integers(lanes))
+        off = -(0.25 + (lane + 0.5) * lane_w)  # right-hand traffic: right of the road axis
+        L = rng.uniform(4.2, 4.8)
+        W = rng.uniform(1.75, 1.85)
+        v = rng.uniform(8.0, 14.0)
+        t0 += rng.uniform(0.5, 3.0)
+        s = -reach_m
+        t = t0
+        while s <= reach_m:
+            p = c0 + s * e + (off + rng.normal(0, 0.1)) * n
+            hull = box_silhouette(cam, p, math.atan2(e[1], e[0]), L, W)
+            if hull is not None:
+                hull = np.round(hull + rng.normal(0, noise_px, hull.shape)).astype(np.int32)
+                m = cv2.moments(hull.reshape(-1, 1, 2))
+                if m["m00"] > 20:
+                    obs.sightings.append(Sighting(k + 1, t, int(round(t * fps)), hull,
+                                                  (m["m10"] / m["m00"], m["m01"] / m["m00"])))
+            s += v / fps
+            t += 1.0 / fps
+    obs.frames_used = int(round(t0 * fps)) + 1
+    return obs

@@ -1,23 +1,59 @@
-"""``rspu calib-bench``: pose-from-GCP accuracy on random cameras (rspu.calib.bench): ground
-error of the solved pose against the true one, and whether corrupted GCPs are named."""
+"""``rspu calib-bench``: calibration accuracy on random cameras.
+
+--mode clean/px30/m5/two (rspu.calib.bench): pose from GCPs, ground error of the solved pose
+against the true one, and whether corrupted GCPs are named.
+--mode auto (rspu.calib.autobench): the self-calibration (``calibrate auto``) on rendered random
+sites: height, tilt and f errors, position error at 10/30/50 m, beside the GCP calibration of the
+same sites.
+"""
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
-from ..io.argtypes import positive_int
+from ..io.argtypes import positive, positive_int
+
+
+def _seeds(s: str) -> list[int]:
+    out: list[int] = []
+    for part in s.split(","):
+        if "-" in part:
+            a, b = part.split("-")
+            out += list(range(int(a), int(b) + 1))
+        elif part:
+            out.append(int(part))
+    if not out:
+        raise argparse.ArgumentTypeError("no seeds")
+    return out
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from ..calib.bench import MODES
 
     p.add_argument("--cases", type=positive_int, default=40, help="random cameras (seeds 0..N-1)")
-    p.add_argument("--mode", choices=MODES, default="clean",
-                   help="clean, one GCP 30 px off, one 5 m off, two 5 m off")
-    p.add_argument("--quiet", action="store_true", help="only the summary line")
+    p.add_argument("--mode", choices=MODES + ("auto",), default="clean",
+                   help="clean, one GCP 30 px off, one 5 m off, two 5 m off; auto: the "
+                        "self-calibration on rendered random sites")
+    p.add_argument("--seeds", type=_seeds, default=[200, 201, 202, 203],
+                   help="auto: random-site seeds (200,201 or 200-203; the bench suites use 101..)")
+    p.add_argument("--seconds", type=positive, default=60.0, help="auto: clip length rendered")
+    p.add_argument("--cache", default="",
+                   help="auto: scene cache folder (default: $RSPU_CACHE or ~/.cache/rspu)")
+    p.add_argument("--json", default=None, help="auto: also write the rows as JSON here")
+    p.add_argument("--quiet", action="store_true", help="only the summary")
 
 
 def main(args: argparse.Namespace) -> int:
+    if args.mode == "auto":
+        from ..calib.autobench import run as run_auto
+        from ..io.outputs import OutputPlan
+        from ..sim.cache import cache_root
+
+        OutputPlan().write(args.json, "--json").check()
+        root = Path(args.cache) if args.cache else cache_root()
+        run_auto(args.seeds, args.seconds, root, quiet=args.quiet, json_path=args.json)
+        return 0
     from ..calib.bench import run
 
     run(args.cases, args.mode, args.quiet)

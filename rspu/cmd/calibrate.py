@@ -3,6 +3,7 @@
   rspu calibrate pose --config site.toml --gcps points.csv [--write | --out NEW.toml]
   rspu calibrate intrinsics --images DIR --board 9x6 --square 0.04 [--config site.toml --write]
   rspu calibrate check --config site.toml --image frame.png --out overlay.png [--gcps points.csv]
+  rspu calibrate auto SOURCE --out site.toml [--pole LAT,LON] [--bearing DEG] [--force]
 
 Conventions: world = local ENU metres, origin on the road surface under the camera ([site]), z up;
 x_cam = R x_world + t (OpenCV). Yaw = heading of the camera x axis (image +u) projected on the
@@ -25,13 +26,57 @@ import numpy as np
 from .. import config
 from ..io.images import write_image_atomic, write_text_atomic
 from ..io.outputs import OutputPlan
-from ..io.argtypes import positive
+from ..io.argtypes import positive, positive_int
+
+
+def _latlon(s: str) -> tuple[float, float]:
+    try:
+        a, b = (float(x) for x in s.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{s!r}: expected LAT,LON in degrees") from None
+    if not (-90 <= a <= 90 and -180 <= b <= 180):
+        raise argparse.ArgumentTypeError(f"{s!r}: latitude must be in -90..90, longitude in -180..180")
+    return a, b
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    sub = parser.add_subparsers(dest="action", metavar="{pose,intrinsics,check}")
+    sub = parser.add_subparsers(dest="action", metavar="{auto,pose,intrinsics,check}")
     fmt = {"formatter_class": parser.formatter_class}
     sub.required = True
+    p = sub.add_parser("auto", **fmt, help="a whole site config from the camera's own video",
+                       description="Self-calibration from traffic: the lens disc and a fisheye "
+                       "model, tilt from straight vehicle tracks, height from car footprints and "
+                       "lane widths; writes a complete site config with the uncertainties in its "
+                       "comments. No GCPs, no checkerboard.")
+    p.add_argument("source", help="a video file, a folder of frames or an rtsp:// URL")
+    p.add_argument("--out", required=True, help="site TOML to write (never overwritten without --force)")
+    p.add_argument("--force", action="store_true", help="replace an existing --out")
+    p.add_argument("--pole", type=_latlon, default=None, metavar="LAT,LON",
+                   help="WGS84 of the road under the camera (from any map); without it the "
+                        "config has a local frame at 0, 0 and says so")
+    p.add_argument("--bearing", type=float, default=None, metavar="DEG",
+                   help="compass bearing (deg clockwise from north) the top of the image faces; "
+                        "without it the image's up direction is taken as north")
+    p.add_argument("--altitude", type=float, default=0.0, help="[site] altitude_m (m)")
+    p.add_argument("--site-id", default="", help="[site] id (default: the --out file name)")
+    p.add_argument("--fov", type=positive, default=None,
+                   help="the lens' field of view at the disc edge, deg (default 186)")
+    p.add_argument("--max-frames", type=positive_int, default=None,
+                   help="frames read by the vehicle pass (a longer clip is sampled evenly; 1200)")
+    p.add_argument("--seconds", type=positive, default=None,
+                   help="use only the first N seconds (an RTSP stream is read this long; 600)")
+    p.add_argument("--no-parallel", action="store_true",
+                   help="do not assume straight tracks of one road axis are parallel (curved "
+                        "roads, roundabouts)")
+    p.add_argument("--with", dest="with_", action="append", default=[], metavar="OTHER.toml",
+                   help="a calibrated camera of the same site whose view overlaps (repeatable): "
+                        "its [source] is read too, and this camera's pose is refined from the "
+                        "vehicles both see, in the first one's frame (its [site] origin); the "
+                        "agreement is printed in metres")
+    p.add_argument("--json", help="also write the estimate as JSON here")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_auto)
+
     p = sub.add_parser("pose", **fmt, help="camera rvec/tvec from ground control points (CSV)",
                        description="Estimate [camera] rvec/tvec from GCPs: CSV u,v,lat,lon[,alt_m]"
                        "[,name] with a header row; alt_m missing = [site] altitude_m.")
@@ -63,11 +108,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        "whether [camera] is right.")
     p.add_argument("--config", required=True,
                    help="site TOML whose [camera] (K, D, rvec, tvec) and [roi] are drawn")
-    p.add_argument("--image", required=True, help="a frame from the camera (same size as [camera])")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--image", help="a frame from the camera (same size as [camera])")
+    src.add_argument("--source", help="a clip (video, frame folder): the contour path runs over "
+                     "its first --frames frames and the last one is drawn with the vehicles' "
+                     "footprints (length x width) as this calibration puts them on the road")
+    p.add_argument("--frames", type=positive_int, default=150,
+                   help="--source: frames to run before drawing (150)")
     p.add_argument("--out", required=True, help="overlay PNG to write")
     p.add_argument("--gcps", help="CSV u,v,lat,lon[,alt_m][,name] to show")
     p.add_argument("--range-m", type=positive, default=None,
                    help="grid radius around the pole foot (default: [roi] max_range_m, at most 60)")
+    p.add_argument("--step-m", type=positive, default=5.0, help="grid spacing (m; 5)")
     p.set_defaults(func=_check)
 
 
@@ -116,6 +168,129 @@ def update_camera_keys(src: str | Path, values: dict, out: str | Path | None = N
     _write_text(Path(out) if out else src, new)
     config.load(out or src, site=False)  # what the rest of rspu will read
     return cfg
+
+
+# ---------------------------------------------------------------------------- auto
+def _auto(args: argparse.Namespace) -> int:
+    from ..calib import auto
+    from ..io.outputs import OutputError
+
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        raise OutputError("--out", out, "already exists; calibrate auto never replaces a config "
+                          "without --force")
+    plan = OutputPlan()
+    if "://" not in args.source or args.source.startswith("file://"):
+        plan.read(args.source.removeprefix("file://"), "SOURCE")
+    plan.write(args.out, "--out", formats=(".toml",)).write(args.json, "--json").check()
+    res = auto.run(args.source, fov_deg=args.fov or auto.DEFAULT_FOV_DEG,
+                   max_frames=args.max_frames or auto.DEFAULT_MAX_FRAMES,
+                   seconds=args.seconds or 0.0, parallel=not args.no_parallel,
+                   progress=not args.quiet)
+    est = res.estimate
+    if args.pole is None and not args.with_:
+        est.warnings.append("no --pole: latitude/longitude are a local frame at 0, 0 (relative "
+                            "positions only)")
+    if args.bearing is None and not args.with_:
+        est.warnings.append("no --bearing: north is the image's up direction, not true north")
+    sid = args.site_id or auto.site_id_from(out.stem)
+    pole, bearing, extra, north_from = args.pole, args.bearing, [], "given with --bearing"
+    if args.with_:
+        est, pole, bearing, extra = _with_others(args, res)
+        north_from = f"the site frame of {args.with_[0]}"
+    text = auto.site_toml(est, args.source, sid, res.fps, pole, bearing, args.altitude,
+                          extra_comments=extra, north_from=north_from)
+    for line in auto.summary_lines(est):
+        print(line)
+    for w in est.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    write_text_atomic(out, text)
+    config.load(out, site=False)  # what the rest of rspu will read
+    if args.json:
+        cam = est.camera(args.bearing or 0.0)
+        write_text_atomic(args.json, json.dumps({
+            "height_m": est.height_m, "tilt_deg": est.tilt_deg, "f_px": est.f_px,
+            "K": est.K.tolist(), "D": est.D.tolist(), "rvec": cam.rvec.tolist(),
+            "tvec": cam.t.tolist(), "sigma": est.sigma,
+            "position_sigma_m": {str(k): v for k, v in est.position_sigma.items()},
+            "stats": {k: v for k, v in est.stats.items()}, "seconds": res.seconds,
+            "disc": {"cx": res.disc.cx, "cy": res.disc.cy, "radius": res.disc.radius}}, indent=1))
+    t = res.seconds
+    print(f"took {t['total']:.0f} s ({res.observations.frames_used} frames: vehicles "
+          f"{t['vehicles']:.0f} s, estimate {t['estimate']:.0f} s)")
+    print(f"wrote {out} (check it: rspu check-config {out}; draw it: rspu calibrate check "
+          f"--config {out} --source {args.source} --out check.png)")
+    return 0
+
+
+def _with_others(args: argparse.Namespace, res):
+    """Refine this camera's pose against the --with cameras (held fixed) from shared vehicles;
+    returns (estimate in the site's axes, pole lat/lon, bearing, comment lines)."""
+    import math
+
+    import msgspec
+
+    from ..calib import multicam
+    from ..calib.observe import collect, folder_epoch, frame_source
+    from ..calib.selfcal import Estimate
+    from ..geometry.camera import FisheyeCamera
+    from ..geometry.geo import LocalFrame
+
+    est = res.estimate
+    cfgs = [config.load(p, site=False) for p in args.with_]
+    ref = LocalFrame.from_site(cfgs[0].site)
+    e_new = folder_epoch(args.source)
+    cams, placed = [], {}
+    for path, cfg in zip(args.with_, cfgs):
+        src = cfg.source.url
+        if not src:
+            raise ValueError(f"{path}: [source] url is empty: its clip is needed to pair vehicles")
+        it, n, _ = frame_source(src, max_frames=args.max_frames or 1200, seconds=args.seconds or 0.0)
+        c2 = msgspec.structs.replace(cfg, interpret=msgspec.structs.replace(cfg.interpret,
+                                                                            enabled=False))
+        print(f"reading {src} ({path}) for the vehicles both cameras see")
+        obs = collect(it, c2, total=n)
+        cam = FisheyeCamera.from_config(cfg.camera)
+        e0 = folder_epoch(src)
+        t0 = (e0 - e_new) if (e0 is not None and e_new is not None) else 0.0
+        foot = cam.pole_foot
+        # its camera with the world shifted to its pole foot: the local frame CamData expects
+        R = cam.R
+        local = Estimate(cam.K, cam.D, R, cam.height_m, cam.width, cam.height, est.disc, 0.0)
+        name = Path(path).stem
+        d = multicam.cam_data(name, obs, local, t0)
+        e, nn, _ = ref.to_enu(cfg.site.latitude, cfg.site.longitude, cfg.site.altitude_m)
+        placed[name] = np.r_[0.0, 0.0, math.log(cam.height_m), e + foot[0], nn + foot[1], 0.0]
+        cams.append(d)
+    me = multicam.cam_data("this", res.observations, est, 0.0)
+    cams = cams + [me]
+    P0 = multicam.initial_poses(cams, placed_at=placed)
+    frozen = set(placed)
+    t_mid = float(np.median(me.t))
+    held = multicam.adjust(cams, P0, t_split=t_mid, frozen=frozen, log=lambda *_: None)
+    fit = multicam.adjust(cams, held.params, frozen=frozen, log=lambda *_: None)
+    lines = []
+    for k, v in held.agreement.items():
+        if "this" in k:
+            lines.append(f"agreement with {k.replace('this', '').strip('-')}: median "
+                         f"{v['median_m']:.2f} m, p90 {v['p90_m']:.2f} m over {v['pairs_m']} paired "
+                         "positions (held-out second half of the clip)")
+    for k, v in fit.agreement.items():
+        if "this" in k:
+            lines.append(f"agreement with {k.replace('this', '').strip('-')} (all frames, "
+                         f"in-sample): median {v['median_m']:.2f} m, p90 {v['p90_m']:.2f} m")
+    for line in lines:
+        print(line)
+    p = fit.params["this"]
+    cam = me.camera(p)
+    lat, lon, _ = ref.to_wgs84(float(p[3]), float(p[4]), 0.0)
+    h = math.exp(p[2])
+    # in the site's axes with the origin at this pole foot: R absorbs the site yaw
+    new = Estimate(est.K, est.D, cam.R, h, est.width, est.height, est.disc, est.fov_deg,
+                   est.sigma, est.position_sigma, est.stats, est.warnings)
+    new.warnings = [w for w in new.warnings if "--pole" not in w and "--bearing" not in w]
+    return new, (lat, lon), 0.0, [f"pose refined against {', '.join(args.with_)} "
+                                  "(rspu.calib.multicam)"] + lines
 
 
 # ---------------------------------------------------------------------------- pose
@@ -247,6 +422,28 @@ def _intrinsics(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------------- check
+def _last_frame_footprints(cfg, source: str, n: int):
+    """Run the contour path over the first ``n`` frames; (last frame, its footprints)."""
+    import msgspec
+
+    from ..calib.observe import _RecordingTracker, frame_source
+    from ..pipeline import Pipeline
+
+    cfg = msgspec.structs.replace(cfg, interpret=msgspec.structs.replace(cfg.interpret,
+                                                                         enabled=False))
+    it, _, fps = frame_source(source, seconds=0.0)
+    pipe = Pipeline(cfg)
+    rec = _RecordingTracker(pipe.tracker)
+    pipe.tracker = rec  # type: ignore[assignment]
+    img = None
+    for k, (t, frame) in enumerate(it):
+        if k >= n:
+            break
+        pipe.process(frame, k, int(t * 1e9), t=t)
+        img = frame
+    return img, list(rec.last)
+
+
 def _check(args: argparse.Namespace) -> int:
     import cv2
 
@@ -257,22 +454,39 @@ def _check(args: argparse.Namespace) -> int:
 
     cfg = config.load(args.config, site=False)
     (OutputPlan().read(args.config, "--config").read(args.image, "--image")
+     .read(args.source, "--source")
      .read(args.gcps, "--gcps").write(args.out, "--out", image=True).check())
     cam = FisheyeCamera.from_config(cfg.camera)
-    img = cv2.imread(args.image, cv2.IMREAD_COLOR)
+    dets = None
+    if args.source:
+        img, dets = _last_frame_footprints(cfg, args.source, args.frames)
+    else:
+        img = cv2.imread(args.image, cv2.IMREAD_COLOR)
     if img is None:
-        raise FileNotFoundError(f"{args.image}: cannot read image")
+        raise FileNotFoundError(f"{args.image or args.source}: cannot read a frame")
     if (img.shape[1], img.shape[0]) != (cam.width, cam.height):
         raise ValueError(f"{args.image}: {img.shape[1]}x{img.shape[0]} but [camera] is "
                          f"{cam.width}x{cam.height}")
     gcps = read_gcps(args.gcps, cfg.site) if args.gcps else None
     rng = args.range_m if args.range_m else min(cfg.roi.max_range_m, 60.0)
-    out, s = draw_overlay(img, cam, rng, cfg.roi, gcps, max_range_m=cfg.roi.max_range_m)
+    out, s = draw_overlay(img, cam, rng, cfg.roi, gcps, max_range_m=cfg.roi.max_range_m,
+                          step_m=args.step_m)
+    if dets is not None:
+        from ..calib.overlay import draw_footprints
+
+        draw_footprints(out, cam, dets)
+        cars = [d for d in dets if d.height <= 1.8 and 3.0 <= d.length <= 6.0]
+        if cars:
+            print(f"footprints: {len(dets)} in the last frame; cars' median "
+                  f"{float(np.median([d.length for d in cars])):.2f} x "
+                  f"{float(np.median([d.width for d in cars])):.2f} m (expect ~4.5 x 1.8)")
+        else:
+            print(f"footprints: {len(dets)} in the last frame, none car-sized")
     write_image_atomic(args.out, out)
     foot = cam.pole_foot
     print(f"camera: height {cam.height_m:.2f} m, tilt {cam.tilt_deg:.2f} deg, yaw "
           f"{yaw_deg(cam):.2f} deg, pole foot E {foot[0]:+.2f} N {foot[1]:+.2f} m")
-    print(f"grid every 5 m to {rng:.0f} m from the pole foot (labels every 10 m); ROI: {s['roi']}")
+    print(f"grid every {args.step_m:g} m to {rng:.0f} m from the pole foot (labels every 10 m); ROI: {s['roi']}")
     if "roi_png_error" in s:
         print(f"warning: {s['roi_png_error']}", file=sys.stderr)
     if gcps is not None:
