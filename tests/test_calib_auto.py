@@ -110,9 +110,9 @@ def test_no_vehicles_is_refused():
 @pytest.mark.unit
 def test_camera_at_the_horizon_is_refused():
     cam = _camera(tilt=60.0, tilt_dir=0.0, h=9.0)
-    obs = synth.traffic_observations(cam, np.random.default_rng(6), n_vehicles=40, centre=(0, 12),
+    obs = synth.traffic_observations(cam, np.random.default_rng(6), n_vehicles=30, centre=(0, 12),
                                      reach_m=60)
-    with pytest.raises(CalibError, match="horizon|straight"):
+    with pytest.raises(CalibError, match="horizon"):
         selfcal.calibrate(obs, _disc(cam), log=lambda *_: None)
 
 

@@ -45,6 +45,9 @@ from rspu.io.images import write_text_atomic  # noqa: E402
 
 CENTRE_LATLON = (42.229388, -83.739014)
 COMPASS = {"nw": 315.0, "ne": 45.0, "se": 135.0, "sw": 225.0}
+# the centre of the roundabout's central island (grass inside the red truck apron) in each
+# camera's frame 000.jpg, read by eye (pixels, 1280x960): the one hand-made input
+ISLAND_PX = {"nw": (252.0, 655.0), "se": (796.0, 101.0), "sw": (680.0, 80.0)}
 
 
 def observe(folder: Path, cache: Path | None):
@@ -69,6 +72,14 @@ def main() -> int:
     ap.add_argument("--cache", default="", help="folder for the vehicle passes (pickles)")
     ap.add_argument("--json", default="")
     ap.add_argument("--reuse-fit", action="store_true", help="reuse the cached joint fit")
+    ap.add_argument("--init", choices=["centre", "ransac"], default="centre",
+                    help="initial poses: from each camera's own view of the roundabout centre "
+                         "and its name, or pairwise RANSAC on shared vehicles")
+    ap.add_argument("--island", action="store_true",
+                    help="start from the central island's pixel in each frame (ISLAND_PX, by "
+                         "eye) instead of each camera's own circle fit")
+    ap.add_argument("--shared-k1", action="store_true",
+                    help="fit one distortion k1 for all cameras (same lens) in the joint fit")
     ap.add_argument("--reuse-cams", action="store_true",
                     help="reuse the cached single-camera estimates, redo the joint fit")
     ap.add_argument("--equidistant", action="store_true",
@@ -100,10 +111,18 @@ def main() -> int:
             ests[n] = est
             cams.append(multicam.cam_data(n, obs, est, t0=epochs[n] - e0))
       if True:
-        P0 = multicam.initial_poses(cams)
+        if a.init == "centre":
+            P0 = multicam.poses_from_centre(cams, COMPASS, ISLAND_PX if a.island else None)
+        else:
+            P0 = multicam.initial_poses(cams)
         tmid = float(np.median(np.concatenate([c.t for c in cams])))
-        fit = multicam.adjust(cams, P0, t_split=tmid)
-        fit_all = multicam.adjust(cams, fit.params, t_split=None)
+        fit = multicam.adjust(cams, P0, t_split=tmid, shared_k1=a.shared_k1)
+        fit_all = multicam.adjust(cams, fit.params, t_split=None, shared_k1=a.shared_k1, k1=fit.k1)
+        k1_site = fit_all.k1
+        if k1_site is not None:
+            print(f"shared lens k1 {k1_site:+.4f} (held-out fit {fit.k1:+.4f})")
+            for c in cams:  # every camera gets the site's lens (f from its own disc)
+                c.est.K, c.est.D = selfcal.lens(c.est.disc, c.est.fov_deg, k1_site)
         P_held, P, ag_held, ag_all = fit.params, fit_all.params, fit.agreement, fit_all.agreement
         if fit_cache:
             pickle.dump((cams, P_held, P, ag_held, ag_all), fit_cache.open("wb"))

@@ -493,3 +493,33 @@ def rotate_site(P: dict[str, np.ndarray], centre: np.ndarray, rot: float) -> dic
         q[5] = p[5] + rot
         out[k] = q
     return out
+
+
+def poses_from_centre(cams: list[CamData], compass: dict[str, float],
+                      centre_px: dict[str, tuple[float, float]] | None = None, log=print
+                      ) -> dict[str, np.ndarray]:
+    """Initial poses of cameras around one roundabout: each camera finds the roundabout's
+    centre alone (the circles its circulating vehicles drive), and its name says where it
+    stands (``compass``: nw -> 315 deg from the centre); so the centre lies at bearing
+    compass + 180 from it. Site frame: origin at the centre, north up."""
+    P = {}
+    for c in cams:
+        p = np.r_[0.0, 0.0, math.log(c.est.height_m), 0.0, 0.0, 0.0]
+        if centre_px and c.name in centre_px:  # where the central island is in the image
+            cam = c.camera(p)
+            cen = cam.pixel_to_ground(np.array([centre_px[c.name]], float), 0.0)[0, :2]
+            r, n = float("nan"), 0
+        else:
+            cen, r, n = circle_centre([c], {c.name: p})
+        if cen is None:
+            raise ValueError(f"{c.name}: no roundabout centre seen by this camera alone")
+        b_local = math.degrees(math.atan2(cen[0], cen[1]))  # clockwise from the local north
+        target = (compass[c.name] + 180.0) % 360.0
+        psi = math.radians(b_local - target)  # ccw turn of the local frame
+        cs, sn = math.cos(psi), math.sin(psi)
+        T = -np.array([[cs, -sn], [sn, cs]]) @ cen
+        p[3:5], p[5] = T, psi
+        P[c.name] = p
+        log(f"  {c.name}: centre {np.hypot(*cen):.1f} m away at local bearing {b_local:.0f} deg "
+            f"(ring radius {r:.1f} m, {n} sightings): image top faces {(-math.degrees(psi)) % 360:.0f} deg")
+    return P

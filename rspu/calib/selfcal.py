@@ -46,6 +46,7 @@ MAX_TILT_DEG = 30.0
 K1_MAX = 0.15
 K1_SD_MAX = 0.04  # a lens fit less certain than this is not used
 K1_PRIOR_SD = 0.025  # how far real fisheyes are from equidistant (|k1| up to ~0.05)
+MAX_SIZE_SPREAD = 2.0  # log-area spread along a track beyond which the view is not downward
 TILT_PRIOR_WEIGHT = 0.5  # direction residual ~0.03 rad per track vs a ~0.06 rad (3.5 deg) tilt prior
 
 
@@ -463,6 +464,23 @@ def _scale_from_cars(obs, cam1, h0: float, iters: int = 10, sil: Silhouettes | N
     return h, Lc, Wc, fps, cam
 
 
+def size_change_along_tracks(obs: Observations, K, D, w: int, h: int) -> float:
+    """Median over tracks of the standard deviation of log footprint area along the track, seen
+    by a downward camera with the lens K, D: about 0.3 for a downward view (1.3 with the contour
+    path's fragments), far more when the camera looks at the horizon (a vehicle coming closer
+    grows tenfold)."""
+    sil = silhouettes(obs, max_sightings=3000)
+    fs = footprint_sizes(sil, K, D, R_DOWN, 10.0, w, h)
+    A = fs[:, 0] * fs[:, 1]
+    ok = np.isfinite(A) & (A > 0)
+    wt = []
+    for t in np.unique(sil.track[ok]):
+        m = ok & (sil.track == t)
+        if m.sum() >= 5:
+            wt.append(float(np.std(np.log(A[m]))))
+    return float(np.median(wt)) if wt else 0.0
+
+
 def car_sightings(track: np.ndarray, L: np.ndarray, W: np.ndarray, ok: np.ndarray) -> np.ndarray:
     """Sightings of the tracks that are cars, chosen without a scale (so the height's fixed
     point is unique): a track's median footprint has a car's shape (length / width 2.0-3.1) and
@@ -502,6 +520,12 @@ def calibrate(obs: Observations, disc: Disc, fov_deg: float = 186.0, parallel: b
                          "(a longer clip, or one at a busier time)")
     K, D = lens(disc, fov_deg, 0.0)
     R = R_DOWN.copy()
+    spread = size_change_along_tracks(obs, K, D, w, hh)
+    if spread > MAX_SIZE_SPREAD:
+        raise CalibError(f"the camera is not looking down (pointing at the horizon?): seen as a "
+                         f"downward fisheye, one vehicle's footprint changes {math.exp(spread):.0f}-fold "
+                         "along its own track (a downward view keeps it within ~3x); rspu needs a "
+                         "fisheye looking down at the road")
     om, k1, k1_sd = np.zeros(3), 0.0, 0.0
     h = h0
     cov = np.zeros((2, 2))
