@@ -13,10 +13,11 @@ import numpy as np
 import pytest
 
 from rspu import cli, config
-from rspu.calib import autobench, selfcal, synth
+from rspu.calib import selfcal, synth
 from rspu.calib.disc import CalibError, Disc, fit_disc
 from rspu.calib.observe import Observations
 from rspu.geometry.camera import FisheyeCamera
+from rspu.offline import calib_bench as autobench
 
 W = H = 480  # small frames keep the road maps cheap
 F = 150.0
@@ -195,15 +196,16 @@ def test_site_toml_is_a_complete_config(tmp_path):
 
 @pytest.mark.slow
 def test_auto_on_a_rendered_random_site(tmp_path):
-    """End to end on a short rendered random site: the bounds are those measured on the
-    bench's 60 s sites (docs/results.md), widened for a 40 s clip."""
+    """End to end on a short rendered random site (seed 201, 30 s, from the scene cache or
+    rendered): height and f within 8 % (measured on this site: +2.3 % / +2.9 % from 60 s, +5 % /
+    +4 % from 30 s; docs/results.md), and the written config is one rspu loads."""
     from rspu.calib import auto
-    from rspu.sim.export import write_scene
+    from rspu.offline.selfcal import run
+    from rspu.sim import cache
 
-    d = tmp_path / "scene"
-    write_scene(d, "random", 40.0, 201, quiet=True)
+    d = cache.scene("random", 30.0, 201)
     truth = FisheyeCamera.from_config(config.load(d / "site.toml", site=False).camera)
-    res = auto.run(str(d / "video.mp4"), progress=False, log=lambda *_: None)
+    res = run(str(d / "video.mp4"), progress=False, log=lambda *_: None)
     est = res.estimate
     assert abs(est.height_m - truth.height_m) / truth.height_m < 0.08
     assert abs(est.f_px - truth.K[0, 0]) / truth.K[0, 0] < 0.08

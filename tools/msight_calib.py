@@ -39,7 +39,8 @@ sys.path.insert(0, str(ROOT))
 from rspu import config  # noqa: E402
 from rspu.calib import auto, multicam, selfcal  # noqa: E402
 from rspu.calib.disc import fit_disc  # noqa: E402
-from rspu.calib.observe import collect, folder_epoch, frame_source, guess_config  # noqa: E402
+from rspu.calib.observe import folder_epoch, frame_source, guess_config  # noqa: E402
+from rspu.offline.selfcal import collect  # noqa: E402
 from rspu.geometry.geo import LocalFrame  # noqa: E402
 from rspu.io.images import write_text_atomic  # noqa: E402
 
@@ -64,6 +65,23 @@ def observe(folder: Path, cache: Path | None):
     return d, obs
 
 
+def single_cameras(a, names):
+    """Each camera's own self-calibration and its sightings on the common clock."""
+    cams, ests = [], {}
+    epochs = {n: folder_epoch(str(Path(a.data) / n)) for n in names}
+    e0 = min(v for v in epochs.values() if v is not None)
+    for n in names:
+        cache = Path(a.cache) / f"real_{n}.pkl" if a.cache else None
+        d, obs = observe(Path(a.data) / n, cache)
+        print(f"{n}: {len(obs.tracks())} tracks, {len(obs.sightings)} sightings")
+        est = selfcal.calibrate(obs, d, parallel=False, fit_k1=not a.equidistant, passes=1)
+        for line in auto.summary_lines(est):
+            print("  " + line)
+        ests[n] = est
+        cams.append(multicam.cam_data(n, obs, est, t0=epochs[n] - e0))
+    return cams, ests
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("data")
@@ -78,8 +96,6 @@ def main() -> int:
     ap.add_argument("--island", action="store_true",
                     help="start from the central island's pixel in each frame (ISLAND_PX, by "
                          "eye) instead of each camera's own circle fit")
-    ap.add_argument("--shared-k1", action="store_true",
-                    help="fit one distortion k1 for all cameras (same lens) in the joint fit")
     ap.add_argument("--reuse-cams", action="store_true",
                     help="reuse the cached single-camera estimates, redo the joint fit")
     ap.add_argument("--equidistant", action="store_true",
@@ -91,38 +107,21 @@ def main() -> int:
         cams, P_held, P, ag_held, ag_all = pickle.load(fit_cache.open("rb"))
         ests = {c.name: c.est for c in cams}
     else:
-      if a.reuse_cams and fit_cache and fit_cache.exists():
-        cams = pickle.load(fit_cache.open("rb"))[0]
-        for c in cams:
-            if "R0" not in c.__dict__:  # pickled before CamData had R0
-                c.R0 = c.est.R.copy()
-        ests = {c.name: c.est for c in cams}
-      else:
-        cams, ests = [], {}
-        epochs = {n: folder_epoch(str(Path(a.data) / n)) for n in names}
-        e0 = min(v for v in epochs.values() if v is not None)
-        for n in names:
-            cache = Path(a.cache) / f"real_{n}.pkl" if a.cache else None
-            d, obs = observe(Path(a.data) / n, cache)
-            print(f"{n}: {len(obs.tracks())} tracks, {len(obs.sightings)} sightings")
-            est = selfcal.calibrate(obs, d, parallel=False, fit_k1=not a.equidistant, passes=1)
-            for line in auto.summary_lines(est):
-                print("  " + line)
-            ests[n] = est
-            cams.append(multicam.cam_data(n, obs, est, t0=epochs[n] - e0))
-      if True:
+        if a.reuse_cams and fit_cache and fit_cache.exists():
+            cams = pickle.load(fit_cache.open("rb"))[0]
+            for c in cams:
+                if "R0" not in c.__dict__:  # pickled before CamData had R0
+                    c.R0 = c.est.R.copy()
+            ests = {c.name: c.est for c in cams}
+        else:
+            cams, ests = single_cameras(a, names)
         if a.init == "centre":
             P0 = multicam.poses_from_centre(cams, COMPASS, ISLAND_PX if a.island else None)
         else:
             P0 = multicam.initial_poses(cams)
         tmid = float(np.median(np.concatenate([c.t for c in cams])))
-        fit = multicam.adjust(cams, P0, t_split=tmid, shared_k1=a.shared_k1)
-        fit_all = multicam.adjust(cams, fit.params, t_split=None, shared_k1=a.shared_k1, k1=fit.k1)
-        k1_site = fit_all.k1
-        if k1_site is not None:
-            print(f"shared lens k1 {k1_site:+.4f} (held-out fit {fit.k1:+.4f})")
-            for c in cams:  # every camera gets the site's lens (f from its own disc)
-                c.est.K, c.est.D = selfcal.lens(c.est.disc, c.est.fov_deg, k1_site)
+        fit = multicam.adjust(cams, P0, t_split=tmid)
+        fit_all = multicam.adjust(cams, fit.params, t_split=None)
         P_held, P, ag_held, ag_all = fit.params, fit_all.params, fit.agreement, fit_all.agreement
         if fit_cache:
             pickle.dump((cams, P_held, P, ag_held, ag_all), fit_cache.open("wb"))
@@ -156,8 +155,6 @@ def main() -> int:
         h = math.exp(p[2])
         tvec = -Rw @ np.array([0.0, 0.0, h])
         est = ests[c.name]
-        est2 = selfcal.Estimate(est.K, est.D, Rw, h, est.width, est.height, est.disc, est.fov_deg,
-                                est.sigma, est.position_sigma, est.stats, est.warnings)
         bearing_up = (-math.degrees(p[5])) % 360.0
         ag = "; ".join(f"{k}: median {v['median_m']:.2f} m, p90 {v['p90_m']:.2f} m ({v['pairs_m']} "
                        "paired positions)" for k, v in fit.agreement.items() if c.name in k)

@@ -1,80 +1,21 @@
-"""``calibrate auto`` end to end: source -> disc -> vehicles -> estimate -> site config text.
-
-Kept apart from the command so the bench and the tests run exactly what the command runs.
-"""
+"""``calibrate auto``: the estimate as a site config (text with the uncertainties as comments)
+and as summary lines. The run itself (source -> disc -> vehicles -> estimate) is
+rspu.offline.selfcal.run."""
 
 from __future__ import annotations
 
 import math
 import re
 import sys
-import time
-from dataclasses import dataclass
 from datetime import datetime, timezone
 
 import numpy as np
 
-from .disc import CalibError, Disc, fit_disc
-from .observe import Observations, collect, frame_source, guess_config
-from .selfcal import Estimate, calibrate, lens
+from .disc import CalibError
+from .selfcal import Estimate
 
 DEFAULT_FOV_DEG = 186.0
-DEFAULT_MAX_FRAMES = 1200  # frames the contour path reads (a longer clip is sampled evenly)
-
-
-@dataclass
-class AutoResult:
-    estimate: Estimate
-    observations: Observations
-    disc: Disc
-    seconds: dict[str, float]
-    fps: float
-
-
-def run(source: str, fov_deg: float = DEFAULT_FOV_DEG, max_frames: int = DEFAULT_MAX_FRAMES,
-        seconds: float = 0.0, parallel: bool = True, progress: bool = True,
-        log=print) -> AutoResult:
-    """The whole self-calibration of one camera (raises CalibError on unusable input)."""
-    from ..io.progress import Progress
-
-    t0 = time.perf_counter()
-    it, n, fps = frame_source(source, max_frames=max_frames, seconds=seconds)
-    first = next(it, None)
-    if first is None:
-        raise CalibError(f"{source}: no frames could be read")
-    t_first, img0 = first
-    hgt, wid = img0.shape[:2]
-    # the disc from the first frames (held back, then fed to the pipeline too)
-    head = [first]
-    for _ in range(min(9, max(n - 1, 0)) if n else 9):
-        nxt = next(it, None)
-        if nxt is None:
-            break
-        head.append(nxt)
-    disc = fit_disc([f for _, f in head])
-    log(f"lens disc: centre ({disc.cx:.1f}, {disc.cy:.1f}) px, radius {disc.radius:.1f} px "
-        f"(edge fit RMS {disc.rms_px:.2f} px, {100 * disc.clipped:.0f} % of the circle outside "
-        "the frame)")
-    K, D = lens(disc, fov_deg, 0.0)
-    cfg = guess_config(wid, hgt, K, D, fps)
-    t1 = time.perf_counter()
-    bar = Progress(n or None, "calibrate auto: vehicles") if progress else None
-
-    def chain():
-        yield from head
-        yield from it
-
-    obs = collect(chain(), cfg, total=n,
-                  progress=(lambda k, s: bar.update(k, s)) if bar else None)
-    if bar:
-        bar.close(f"{len(obs.sightings)} sightings of {len(obs.tracks())} vehicles")
-    t2 = time.perf_counter()
-    log(f"vehicles: {len(obs.tracks())} tracks, {len(obs.sightings)} sightings in "
-        f"{obs.frames_used} frames")
-    est = calibrate(obs, disc, fov_deg, parallel=parallel, log=log)
-    t3 = time.perf_counter()
-    return AutoResult(est, obs, disc, {"disc": t1 - t0, "vehicles": t2 - t1, "estimate": t3 - t2,
-                                       "total": t3 - t0}, fps)
+DEFAULT_MAX_FRAMES = 1200  # frames the contour path reads (a longer clip: runs of 300 spread over it)
 
 
 def site_id_from(name: str) -> str:
@@ -153,4 +94,4 @@ def print_err(msg: str) -> None:
     print(msg, file=sys.stderr)
 
 
-__all__ = ["run", "site_toml", "summary_lines", "AutoResult", "CalibError", "math"]
+__all__ = ["site_toml", "summary_lines", "CalibError", "math"]

@@ -26,7 +26,7 @@ from scipy.optimize import least_squares
 
 from ..geometry.camera import FisheyeCamera
 from .observe import Observations
-from .selfcal import R_DOWN, Estimate, footprints, rotation
+from .selfcal import Estimate, footprints
 
 GATE_M = 3.0  # two tracks are one vehicle if their median distance is below this
 TILT_PRIOR_RAD = 0.12
@@ -334,8 +334,13 @@ def adjust(cams: list[CamData], init: dict[str, np.ndarray], t_split: float | No
             k += 2 * len(ia)
             wp.append(w * np.sqrt(np.where(e < 0.5, 1.0, 0.5 / np.maximum(e, 1e-9)))[:, None])
         pidx = [(a_, b_, ia, tbi, ww) for (a_, b_, ia, tbi, _), ww in zip(pidx, wp)]
+        lo = np.full(len(x0), -np.inf)
+        hi = np.full(len(x0), np.inf)
+        if shared_k1:  # unbounded, a strong k1 shrinks the whole site (f grows) and all agree
+            lo[-1], hi[-1] = -0.1, 0.1
+            x0[-1] = float(np.clip(x0[-1], -0.099, 0.099))
         res = least_squares(_residuals, x0, args=(cams, fixed, pidx, prior, fz, shared_k1),
-                            loss="linear", x_scale="jac", max_nfev=200)
+                            loss="linear", x_scale="jac", max_nfev=200, bounds=(lo, hi))
         if shared_k1:
             k1 = float(res.x[-1])
         P = _unpack(res.x[:-1] if shared_k1 else res.x, cams, fixed, fz)

@@ -1,9 +1,9 @@
 """What a clip shows the self-calibration: frames (sampled) and the moving vehicles' silhouettes.
 
-The vehicles come from the contour path itself (the product's own background model, blob
-detector and tracker, ``rspu.pipeline.Pipeline``), run with a first-guess camera (the lens disc's
-equidistant model, looking straight down from 10 m): tracking needs metres only loosely, and the
-silhouettes it keeps are pixels, which every later camera hypothesis re-projects.
+The vehicles come from the contour path itself (rspu.offline.selfcal runs the product's
+``Pipeline`` with the first-guess camera of :func:`guess_config`: tracking needs metres only
+loosely, and the silhouettes it keeps are pixels, which every later camera hypothesis
+re-projects); this module holds what they are and where the frames come from.
 
 A source is a video file, a folder of frames (with ``timestamps.csv`` beside them, as the msight
 clips have, the capture times are used) or an RTSP URL (read for ``seconds``).
@@ -14,7 +14,7 @@ from __future__ import annotations
 import csv
 import math
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
@@ -193,22 +193,6 @@ def _even(n: int, k: int, chunk: int = CHUNK_FRAMES) -> list[int]:
     return sorted({int(s + j) for s in starts for j in range(length)})
 
 
-class _RecordingTracker:
-    """The pipeline's tracker, remembering the detections of the last update (to pair a
-    reported track with its silhouette through ``Track.det_index``)."""
-
-    def __init__(self, inner) -> None:
-        self._inner = inner
-        self.last: list = []
-
-    def update(self, dets, t):
-        self.last = list(dets)
-        return self._inner.update(dets, t)
-
-    def __getattr__(self, name):
-        return getattr(self._inner, name)
-
-
 def guess_config(width: int, height: int, K: np.ndarray, D: np.ndarray, fps: float,
                  height_m: float = 10.0):
     """A site config for the first pass: the lens guess looking straight down (image up = north)."""
@@ -220,50 +204,3 @@ def guess_config(width: int, height: int, K: np.ndarray, D: np.ndarray, fps: flo
     return config.Config(site=config.SiteConfig(id="calib"), camera=cam,
                          roi=config.RoiConfig(max_range_m=60.0),
                          source=config.SourceConfig(fps=fps))
-
-
-def collect(frames: Iterator[tuple[float, np.ndarray]], cfg, total: int = 0,
-            progress: Callable[[int, str], None] | None = None, keep_samples: int = 12,
-            min_hits: int = 3) -> Observations:
-    """Run the contour path over the frames; keep every confirmed track's silhouettes."""
-    from ..pipeline import Pipeline
-
-    def fresh():
-        p = Pipeline(cfg)
-        r = _RecordingTracker(p.tracker)
-        p.tracker = r  # type: ignore[assignment]
-        return p, r
-
-    pipe, rec = fresh()
-    obs = Observations(cfg.camera.width, cfg.camera.height)
-    every = max(1, total // keep_samples) if total else 25
-    t_start = time.perf_counter()
-    t_prev, run = None, 0
-    gap = 3.0 / max(cfg.source.fps, 1e-3)
-    for k, (t, img) in enumerate(frames):
-        if t_prev is not None and t - t_prev > gap:  # a new run of frames: new background, tracks
-            pipe, rec = fresh()
-            run += 1
-        t_prev = t
-        if img.shape[:2] != (cfg.camera.height, cfg.camera.width):
-            raise CalibError(f"frame {k} is {img.shape[1]}x{img.shape[0]}, the first was "
-                             f"{cfg.camera.width}x{cfg.camera.height}")
-        if k % every == 0 and len(obs.sample_frames) < keep_samples:
-            obs.sample_frames.append(img.copy())
-        res = pipe.process(img, k, int(t * 1e9), t=t)
-        obs.times.append(t)
-        for tr in res.tracks:
-            if tr.det_index < 0 or tr.hits < min_hits or tr.det_index >= len(rec.last):
-                continue
-            d = rec.last[tr.det_index]
-            b = d.blob
-            if b is None:
-                continue
-            obs.sightings.append(Sighting(tr.id + 1_000_000 * run, t, k, b.contour.reshape(-1, 2).astype(np.int32),
-                                          (float(b.centroid_px[0]), float(b.centroid_px[1]))))
-        obs.frames_used += 1
-        if progress is not None:
-            progress(1, f"{len(obs.sightings)} sightings")
-    obs.frames_read = obs.frames_used
-    obs.seconds = time.perf_counter() - t_start
-    return obs

@@ -16,7 +16,7 @@ Why this way (each step uses only what any clip of a road shows):
    1.8 m wide (median over every car sighting; a length of 3.6-5.4 m at the fitted height
    says car), and adjacent lanes of one direction 3.5 m apart (lane centres = clusters of the
    straight tracks' offsets). Both are priors with a spread (car widths 1.8 +- 0.06 m, lanes
-   3.5 +- 0.2 m): the two estimates are combined by their variances.
+   3.5 +- 0.35 m): the two estimates are combined by their variances.
 4. Uncertainty: the fit's covariance for tilt and k1, the priors' spread and the sample's
    scatter for the height; positions at 10/30/50 m from sampling those.
 
@@ -40,7 +40,7 @@ from .observe import Observations
 R_DOWN = np.diag([1.0, -1.0, -1.0])  # world -> camera, looking down, image up = north
 CAR_WIDTH_M, CAR_WIDTH_SD = 1.8, 0.06
 CAR_LENGTH_M = 4.5
-LANE_WIDTH_M, LANE_WIDTH_SD = 3.5, 0.2
+LANE_WIDTH_M, LANE_WIDTH_SD = 3.5, 0.35  # real lanes 3.0-3.7 m; the comb measured -13..+7 % off on rendered sites
 MIN_TRACK_M = 12.0  # a track this long (and straight) constrains the tilt
 MAX_TILT_DEG = 30.0
 K1_MAX = 0.15
@@ -173,7 +173,6 @@ def fit_lens(tracks: list[TrackPts], disc: Disc, fov_deg: float, w: int, h: int,
     # curvature of the cost -> sigma of k1 (residual variance / (n * second derivative / 2))
     K, D = lens(disc, fov_deg, k1)
     r = straightness_px(tracks, K, D, w, h)
-    n = max(len(r), 1)
     dk = 0.01
     c0, cp, cm = cost(k1), cost(k1 + dk), cost(k1 - dk)
     curv = max((cp + cm - 2 * c0) / dk ** 2, 1e-9)
@@ -251,21 +250,6 @@ def fit_tilt(tracks: list[TrackPts], K, D, w: int, h: int, omega0=(0.0, 0.0)
     except np.linalg.LinAlgError:
         cov = np.linalg.pinv(J.T @ J) * s2
     return np.r_[res.x, 0.0], cov, float(math.degrees(math.sqrt(np.mean(rr ** 2))))
-
-
-def _two_axes(a: np.ndarray) -> np.ndarray:
-    """Label directions (mod pi) into two road axes (k-means on the doubled angle circle)."""
-    z = np.exp(2j * a)
-    c = np.array([z[0], -z[0]]) if len(z) else np.array([1, -1])
-    lab = np.zeros(len(a), int)
-    for _ in range(10):
-        d = np.abs(z[:, None] - c[None, :])
-        lab = np.argmin(d, axis=1)
-        for k in (0, 1):
-            if (lab == k).any():
-                m = z[lab == k].mean()
-                c[k] = m / (abs(m) + 1e-12)
-    return lab
 
 
 # ------------------------------------------------------------------ footprints

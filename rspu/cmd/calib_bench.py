@@ -2,7 +2,7 @@
 
 --mode clean/px30/m5/two (rspu.calib.bench): pose from GCPs, ground error of the solved pose
 against the true one, and whether corrupted GCPs are named.
---mode auto (rspu.calib.autobench): the self-calibration (``calibrate auto``) on rendered random
+--mode auto (rspu.offline.calib_bench): the self-calibration (``calibrate auto``) on rendered random
 sites: height, tilt and f errors, position error at 10/30/50 m, beside the GCP calibration of the
 same sites.
 """
@@ -46,7 +46,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     if args.mode == "auto":
-        from ..calib.autobench import run as run_auto
+        from ..offline.calib_bench import run as run_auto
         from ..io.outputs import OutputPlan
         from ..sim.cache import cache_root
 

@@ -174,6 +174,7 @@ def update_camera_keys(src: str | Path, values: dict, out: str | Path | None = N
 def _auto(args: argparse.Namespace) -> int:
     from ..calib import auto
     from ..io.outputs import OutputError
+    from ..offline.selfcal import run as auto_run
 
     out = Path(args.out)
     if out.exists() and not args.force:
@@ -183,7 +184,7 @@ def _auto(args: argparse.Namespace) -> int:
     if "://" not in args.source or args.source.startswith("file://"):
         plan.read(args.source.removeprefix("file://"), "SOURCE")
     plan.write(args.out, "--out", formats=(".toml",)).write(args.json, "--json").check()
-    res = auto.run(args.source, fov_deg=args.fov or auto.DEFAULT_FOV_DEG,
+    res = auto_run(args.source, fov_deg=args.fov or auto.DEFAULT_FOV_DEG,
                    max_frames=args.max_frames or auto.DEFAULT_MAX_FRAMES,
                    seconds=args.seconds or 0.0, parallel=not args.no_parallel,
                    progress=not args.quiet)
@@ -231,7 +232,8 @@ def _with_others(args: argparse.Namespace, res):
     import msgspec
 
     from ..calib import multicam
-    from ..calib.observe import collect, folder_epoch, frame_source
+    from ..calib.observe import folder_epoch, frame_source
+    from ..offline.selfcal import collect
     from ..calib.selfcal import Estimate
     from ..geometry.camera import FisheyeCamera
     from ..geometry.geo import LocalFrame
@@ -426,7 +428,8 @@ def _last_frame_footprints(cfg, source: str, n: int):
     """Run the contour path over the first ``n`` frames; (last frame, its footprints)."""
     import msgspec
 
-    from ..calib.observe import _RecordingTracker, frame_source
+    from ..calib.observe import frame_source
+    from ..offline.selfcal import _RecordingTracker
     from ..pipeline import Pipeline
 
     cfg = msgspec.structs.replace(cfg, interpret=msgspec.structs.replace(cfg.interpret,

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..calib import pose, synth
 from ..geometry.camera import FisheyeCamera
-from . import pose, synth
 
 RANGES = (10.0, 30.0, 50.0)
 
@@ -73,8 +73,8 @@ def run(seeds: list[int], seconds: float, root: Path, quiet: bool = False,
         json_path: str | None = None, max_frames: int = 0) -> list[dict]:
     from .. import config
     from ..sim import cache
-    from .auto import DEFAULT_MAX_FRAMES
-    from .auto import run as auto_run
+    from ..calib.auto import DEFAULT_MAX_FRAMES
+    from .selfcal import run as auto_run
 
     rows = []
     for seed in seeds:
