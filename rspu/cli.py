@@ -4,7 +4,8 @@ Each command lives in its own module under ``rspu.cmd`` exposing ``add_arguments
 ``main(args) -> int``; only the chosen module is imported, so ``rspu echo`` starts without
 loading OpenCV's whole stack.
 A ConfigError anywhere exits 2 with the key path and reason; an OutputError (an output path that
-is an input or cannot be written, rspu.io.outputs) exits 2 naming the option and the path.
+is an input or cannot be written, rspu.io.outputs) exits 2 naming the option and the path; a
+WriteError (the disk filled up while writing, rspu.io.atomic) exits 2 naming the file.
 """
 
 from __future__ import annotations
@@ -21,7 +22,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "masks": ("rspu.cmd.masks", "write foreground masks (bin%06d.png) for a video or CDnet folder"),
     "simulate": ("rspu.cmd.simulate", "render a synthetic fisheye intersection with ground truth"),
     "eval": ("rspu.cmd.eval", "score tracks and masks against ground truth (CLEAR-MOT, pixels)"),
-    "bench": ("rspu.cmd.bench", "background methods side by side: accuracy and per-stage time"),
+    "bench": ("rspu.cmd.bench", "detection methods side by side (background models, the learned "
+                                "detector): accuracy and per-stage time"),
     "latency": ("rspu.cmd.latency", "measure the live service's capture->receive latency end to end"),
     "echo": ("rspu.cmd.echo", "subscribe to a site's tracks (or --cpm its CPMs, --ros2 its ROS 2 "
                               "messages) and print them"),
@@ -32,7 +34,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "calibrate": ("rspu.cmd.calibrate", "estimate the camera pose/intrinsics and check it on a frame"),
     "calib-bench": ("rspu.cmd.calib_bench", "pose-from-GCP accuracy on random cameras"),
     "router": ("rspu.cmd.router", "run a Zenoh router session that units and vehicles connect to"),
-    "train": ("rspu.cmd.train", "render training data and train the footprint detector (extra [train])"),
+    "train": ("rspu.cmd.train", "render training data and train the footprint detector (PyTorch's "
+                                "CPU build + extra [train]: README)"),
     "detect": ("rspu.cmd.detect", "detect vehicles in images (top-down photos or calibrated frames), JSON lines"),
     "router-acl": ("rspu.cmd.router_acl",
                    "write the site router's access rules: each unit writes only its own site's keys"),
@@ -77,6 +80,7 @@ def run(argv: list[str] | None = None) -> int:
 
         stopsignals.install(exit_at_once=True)
     from .config import ConfigError  # after the handlers: importing the config schema is slow
+    from .io.atomic import WriteError
     from .io.outputs import OutputError
 
     if not argv or argv[0] in ("-h", "--help"):
@@ -104,6 +108,10 @@ def run(argv: list[str] | None = None) -> int:
         return 2
     except OutputError as e:
         print(f"rspu {name}: {_redact(str(e))}", file=sys.stderr)
+        return 2
+    except WriteError as e:  # a full disk, a read-only mount, a FIFO nobody reads
+        print(f"rspu {name}: cannot write {_redact(str(e.filename))}: {e.strerror} (nothing "
+              "there was replaced: an earlier file is as it was)", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130

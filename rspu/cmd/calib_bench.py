@@ -12,32 +12,36 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..io.argtypes import positive, positive_int
+from ..io.argtypes import bounded
 
 
 def _seeds(s: str) -> list[int]:
     out: list[int] = []
-    for part in s.split(","):
-        if "-" in part:
-            a, b = part.split("-")
-            out += list(range(int(a), int(b) + 1))
-        elif part:
-            out.append(int(part))
-    if not out:
-        raise argparse.ArgumentTypeError("no seeds")
+    try:
+        for part in s.split(","):
+            if "-" in part:
+                a, b = part.split("-")
+                out += list(range(int(a), int(b) + 1))
+            elif part:
+                out.append(int(part))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{s!r}: expected seeds like 200,201 or 200-203") from None
+    if not out or len(out) > 1000 or min(out) < 0:
+        raise argparse.ArgumentTypeError(f"{s!r}: 1 to 1000 non-negative seeds")
     return out
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from ..calib.bench import MODES
 
-    p.add_argument("--cases", type=positive_int, default=40, help="random cameras (seeds 0..N-1)")
+    p.add_argument("--cases", type=bounded(int, 1, 100_000), default=40, help="random cameras (seeds 0..N-1)")
     p.add_argument("--mode", choices=MODES + ("auto",), default="clean",
                    help="clean, one GCP 30 px off, one 5 m off, two 5 m off; auto: the "
                         "self-calibration on rendered random sites")
     p.add_argument("--seeds", type=_seeds, default=[200, 201, 202, 203],
                    help="auto: random-site seeds (200,201 or 200-203; the bench suites use 101..)")
-    p.add_argument("--seconds", type=positive, default=60.0, help="auto: clip length rendered")
+    p.add_argument("--seconds", type=bounded(float, 0.0, 3600.0, strict=True), default=60.0,
+                   help="auto: clip length rendered")
     p.add_argument("--cache", default="",
                    help="auto: scene cache folder (default: $RSPU_CACHE or ~/.cache/rspu)")
     p.add_argument("--json", default=None, help="auto: also write the rows as JSON here")

@@ -15,18 +15,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import tempfile
 import tomllib
 from pathlib import Path
 
+import msgspec
 import numpy as np
 
 from .. import config
 from ..io.images import write_image_atomic, write_text_atomic
 from ..io.outputs import OutputPlan
-from ..io.argtypes import positive, positive_int
+from ..io.argtypes import bounded, clip_seconds, positive
 
 
 def _latlon(s: str) -> tuple[float, float]:
@@ -54,16 +53,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--pole", type=_latlon, default=None, metavar="LAT,LON",
                    help="WGS84 of the road under the camera (from any map); without it the "
                         "config has a local frame at 0, 0 and says so")
-    p.add_argument("--bearing", type=float, default=None, metavar="DEG",
+    p.add_argument("--bearing", type=bounded(float, -360.0, 360.0), default=None, metavar="DEG",
                    help="compass bearing (deg clockwise from north) the top of the image faces; "
                         "without it the image's up direction is taken as north")
-    p.add_argument("--altitude", type=float, default=0.0, help="[site] altitude_m (m)")
+    p.add_argument("--altitude", type=bounded(float, -500.0, 9000.0), default=0.0,
+                   help="[site] altitude_m (m)")
     p.add_argument("--site-id", default="", help="[site] id (default: the --out file name)")
-    p.add_argument("--fov", type=positive, default=None,
+    p.add_argument("--fov", type=bounded(float, 120.0, 250.0), default=None,
                    help="the lens' field of view at the disc edge, deg (default 186)")
-    p.add_argument("--max-frames", type=positive_int, default=None,
+    p.add_argument("--max-frames", type=bounded(int, 50, 100_000), default=None,
                    help="frames read by the vehicle pass (a longer clip is sampled evenly; 1200)")
-    p.add_argument("--seconds", type=positive, default=None,
+    p.add_argument("--seconds", type=clip_seconds, default=None,
                    help="use only the first N seconds (an RTSP stream is read this long; 600)")
     p.add_argument("--no-parallel", action="store_true",
                    help="do not assume straight tracks of one road axis are parallel (curved "
@@ -84,10 +84,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--gcps", required=True, help="CSV u,v,lat,lon[,alt_m][,name]")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--write", action="store_true", help="update [camera] rvec/tvec in --config in place")
-    g.add_argument("--out", help="write the updated config text to this file instead")
-    p.add_argument("--sigma-px", type=positive, default=1.0,
-                   help="expected pixel noise of the GCP clicks (floor of the noise estimate; 1.0)")
-    p.add_argument("--outlier-k", type=positive, default=None,
+    g.add_argument("--out", help="write the updated config text to this file instead (a new "
+                                 "file gets the usual 0666 & ~umask mode, an existing one keeps "
+                                 "its own)")
+    p.add_argument("--sigma-px", type=bounded(float, 0.0, 100.0, strict=True), default=1.0,
+                   help="expected pixel noise of the GCP clicks (px; the floor of the noise "
+                        "estimate)")
+    p.add_argument("--outlier-k", type=bounded(float, 0.0, 100.0, strict=True), default=None,
                    help="studentised leave-one-out threshold in sigmas (default 3.72: p=0.001)")
     p.add_argument("--json", help="also write the result (per point and pose) as JSON here")
     p.set_defaults(func=_pose)
@@ -113,13 +116,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     src.add_argument("--source", help="a clip (video, frame folder): the contour path runs over "
                      "its first --frames frames and the last one is drawn with the vehicles' "
                      "footprints (length x width) as this calibration puts them on the road")
-    p.add_argument("--frames", type=positive_int, default=150,
+    p.add_argument("--frames", type=bounded(int, 1, 100_000), default=150,
                    help="--source: frames to run before drawing (150)")
-    p.add_argument("--out", required=True, help="overlay PNG to write")
+    p.add_argument("--out", required=True,
+                   help="overlay image to write (.png, .jpg, ...: by the extension)")
     p.add_argument("--gcps", help="CSV u,v,lat,lon[,alt_m][,name] to show")
-    p.add_argument("--range-m", type=positive, default=None,
+    p.add_argument("--range-m", type=bounded(float, 0.0, 1000.0, strict=True), default=None,
                    help="grid radius around the pole foot (default: [roi] max_range_m, at most 60)")
-    p.add_argument("--step-m", type=positive, default=5.0, help="grid spacing (m; 5)")
+    p.add_argument("--step-m", type=bounded(float, 0.5, 100.0), default=5.0, help="grid spacing (m; 5)")
     p.set_defaults(func=_check)
 
 
@@ -135,19 +139,11 @@ def main(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------------- helpers
 def _write_text(path: Path, text: str) -> None:
-    """Atomic replace so a crash never leaves a half-written site file."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=str(path.parent) or ".", prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        if path.exists():
-            os.chmod(tmp, path.stat().st_mode & 0o7777)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """Atomic replace so a crash never leaves a half-written site file; the file keeps its
+    permission bits, a new one gets the umask's (never a 0600 left by a temporary file)."""
+    from ..io.atomic import write_bytes_atomic
+
+    write_bytes_atomic(path, text.encode())
 
 
 def update_camera_keys(src: str | Path, values: dict, out: str | Path | None = None) -> config.Config:
@@ -161,8 +157,9 @@ def update_camera_keys(src: str | Path, values: dict, out: str | Path | None = N
         cfg = config.from_dict(tomllib.loads(new), str(out or src))
     except tomllib.TOMLDecodeError as e:  # should not happen; do not write a broken file
         raise ValueError(f"internal error: edited TOML does not parse ({e}); nothing written") from None
+    cam = msgspec.structs.asdict(cfg.camera)
     for k, v in values.items():
-        got = np.asarray(getattr(cfg.camera, k), float)
+        got = np.asarray(cam[k], float)
         if not np.allclose(got, np.asarray(v, float), rtol=0, atol=1e-12):
             raise ValueError(f"internal error: camera.{k} did not round-trip; nothing written")
     _write_text(Path(out) if out else src, new)
@@ -306,6 +303,7 @@ def _pose(args: argparse.Namespace) -> int:
      .write(args.out, "--out").write(args.json, "--json").check())
     g = read_gcps(args.gcps, cfg.site)
     c = cfg.camera
+    gcp_pixel_check(g, c)  # before fitting: a point no camera pose can explain
     res = solve_pose(c.K, c.D, g.enu, g.uv, c.width, c.height, names=g.names,
                      sigma_px=args.sigma_px,
                      outlier_k=args.outlier_k if args.outlier_k is not None else CHI2_2DOF_P001)
@@ -364,6 +362,34 @@ def _pose(args: argparse.Namespace) -> int:
         update_camera_keys(args.config, {"rvec": rv, "tvec": tv}, args.out)
         print(f"wrote [camera] rvec/tvec to {dest}")
     return 0
+
+
+def gcp_pixel_check(g, c) -> None:
+    """GcpError naming every GCP whose pixel is outside the [camera] image or outside the lens'
+    image circle (no ray of K, D reaches it: behind the lens), before the fit: with every point
+    outside SciPy said "Residuals are not finite in the initial point"; with two of six, a
+    camera 0.001 m high was fitted and then refused."""
+    from ..calib.gcp import GcpError
+    from ..geometry.camera import FisheyeCamera
+
+    cam = FisheyeCamera.from_pose(c.K, c.D, [0.0, 0.0, 0.0], [0.0, 0.0, 10.0], c.width, c.height)
+    outside, behind = [], []
+    edge = 1.0  # px: a click on the border pixel (centres 0..W-1, its edge at -0.5) is inside
+    for n, (u, v) in zip(g.names, g.uv):
+        if not (-edge <= u <= c.width + edge and -edge <= v <= c.height + edge):
+            outside.append(f"{n} ({u:g}, {v:g})")
+        elif not np.isfinite(cam.pixel_to_ray(np.array([[u, v]]))).all():
+            behind.append(f"{n} ({u:g}, {v:g})")
+    msgs = []
+    if outside:
+        msgs.append(f"{len(outside)} of {len(g)} GCPs are outside the {c.width}x{c.height} image: "
+                    + ", ".join(outside))
+    if behind:
+        msgs.append(f"{len(behind)} of {len(g)} GCPs are outside the lens' image circle (no ray "
+                    "of [camera] K, D reaches them: behind the lens): " + ", ".join(behind))
+    if msgs:
+        raise GcpError("; ".join(msgs) + " (check the u,v columns, the image size and that the "
+                       "clicks were made on this camera's full-size frames)")
 
 
 # ---------------------------------------------------------------------------- intrinsics
@@ -429,22 +455,19 @@ def _last_frame_footprints(cfg, source: str, n: int):
     import msgspec
 
     from ..calib.observe import frame_source
-    from ..offline.selfcal import _RecordingTracker
     from ..pipeline import Pipeline
 
     cfg = msgspec.structs.replace(cfg, interpret=msgspec.structs.replace(cfg.interpret,
                                                                          enabled=False))
     it, _, fps = frame_source(source, seconds=0.0)
     pipe = Pipeline(cfg)
-    rec = _RecordingTracker(pipe.tracker)
-    pipe.tracker = rec  # type: ignore[assignment]
-    img = None
+    img, dets = None, []
     for k, (t, frame) in enumerate(it):
         if k >= n:
             break
-        pipe.process(frame, k, int(t * 1e9), t=t)
+        dets = pipe.process(frame, k, int(t * 1e9), t=t).detections
         img = frame
-    return img, list(rec.last)
+    return img, list(dets)
 
 
 def _check(args: argparse.Namespace) -> int:

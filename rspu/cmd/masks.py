@@ -34,7 +34,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", choices=["cascade", "mog2", "knn"],
                    help="override background.method")
     p.add_argument("--roi", help="0/255 ROI image (default: CDnet ROI.bmp if present)")
-    p.add_argument("--save-background", help="write the final background image (PNG) here")
+    p.add_argument("--save-background", help="write the final background image here (.png, .jpg, ...: by "
+                                                  "the extension)")
     p.add_argument("--max-frames", type=non_negative_int, default=0,
                    help="stop after this many frames (0 = all)")
 
@@ -79,7 +80,14 @@ def main(args: argparse.Namespace) -> int:
             h, w = frame.shape[:2]
             if roi is not None and roi.shape[:2] != (h, w):
                 roi = cv2.resize(roi, (w, h), interpolation=cv2.INTER_NEAREST)
-            model = make_background(cfg, (h, w), roi=roi, initial=start_background(cfg))
+            initial = start_background(cfg)
+            if initial is not None and initial.shape[:2] != (h, w):
+                print(f"rspu masks: background.image {cfg.image}: {initial.shape[1]}x"
+                      f"{initial.shape[0]}, but the frames of {src} are {w}x{h}: a background "
+                      "must be a frame of this camera", file=sys.stderr)
+                writer.close()
+                return 2
+            model = make_background(cfg, (h, w), roi=roi, initial=initial)
             print(f"rspu masks: {src} {w}x{h}, method {cfg.method}"
                   f"{', ROI' if roi is not None else ''} -> {out}", flush=True)
         ta = time.perf_counter()

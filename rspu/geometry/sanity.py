@@ -60,7 +60,7 @@ def camera_problems(cfg: Config) -> list[tuple[str, str]]:
                     "itself"))
     else:
         ref = min(need or math.pi / 2, math.pi / 2)
-        ratio = float(cam._theta_d(np.array([ref]))[0]) / ref if ref > 1e-6 else 1.0
+        ratio = float(cam.theta_d(np.array([ref]))[0]) / ref if ref > 1e-6 else 1.0
         if not 1.0 / LENS_RATIO <= ratio <= LENS_RATIO:
             out.append(("camera.D", f"the lens maps a ray {math.degrees(ref):.0f} deg off the "
                         f"axis {ratio:.3g}x as far out as an equidistant fisheye (real lenses: "
@@ -131,6 +131,11 @@ FORCE_HELP = ("run even if [camera] fails the physical checks (camera 2-50 m abo
               "optical axis at the ground, fx near what the image size allows, r(theta) "
               "increasing over the scored disc, the disc covering a sane part of the image); "
               "they are printed as warnings instead (default: off, a failed check is exit 2)")
+
+
+FORCE_CHECK_HELP = ("report the [camera] physical checks (see `rspu run --help`, --force) as "
+                    "warnings and exit 0 if nothing else is wrong (default: off, a failed check "
+                    "is exit 2, as `rspu run` and `rspu replay` would refuse the config)")
 
 
 def check_camera(cfg: Config, file: str | None = None, force: bool = False) -> list[str]:

@@ -16,36 +16,13 @@ from ..calib.observe import Observations, Sighting, frame_source, guess_config
 from ..calib.selfcal import Estimate, calibrate, lens
 
 
-class _RecordingTracker:
-    """The pipeline's tracker, remembering the detections of the last update (to pair a
-    reported track with its silhouette through ``Track.det_index``)."""
-
-    def __init__(self, inner) -> None:
-        self._inner = inner
-        self.last: list = []
-
-    def update(self, dets, t):
-        self.last = list(dets)
-        return self._inner.update(dets, t)
-
-    def __getattr__(self, name):
-        return getattr(self._inner, name)
-
-
-
 def collect(frames: Iterator[tuple[float, np.ndarray]], cfg, total: int = 0,
             progress: Callable[[int, str], None] | None = None, keep_samples: int = 12,
             min_hits: int = 3) -> Observations:
     """Run the contour path over the frames; keep every confirmed track's silhouettes."""
     from ..pipeline import Pipeline
 
-    def fresh():
-        p = Pipeline(cfg)
-        r = _RecordingTracker(p.tracker)
-        p.tracker = r  # type: ignore[assignment]
-        return p, r
-
-    pipe, rec = fresh()
+    pipe = Pipeline(cfg)
     obs = Observations(cfg.camera.width, cfg.camera.height)
     every = max(1, total // keep_samples) if total else 25
     t_start = time.perf_counter()
@@ -53,7 +30,7 @@ def collect(frames: Iterator[tuple[float, np.ndarray]], cfg, total: int = 0,
     gap = 3.0 / max(cfg.source.fps, 1e-3)
     for k, (t, img) in enumerate(frames):
         if t_prev is not None and t - t_prev > gap:  # a new run of frames: new background, tracks
-            pipe, rec = fresh()
+            pipe = Pipeline(cfg)
             run += 1
         t_prev = t
         if img.shape[:2] != (cfg.camera.height, cfg.camera.width):
@@ -64,9 +41,9 @@ def collect(frames: Iterator[tuple[float, np.ndarray]], cfg, total: int = 0,
         res = pipe.process(img, k, int(t * 1e9), t=t)
         obs.times.append(t)
         for tr in res.tracks:
-            if tr.det_index < 0 or tr.hits < min_hits or tr.det_index >= len(rec.last):
+            if tr.det_index < 0 or tr.hits < min_hits or tr.det_index >= len(res.detections):
                 continue
-            d = rec.last[tr.det_index]
+            d = res.detections[tr.det_index]
             b = d.blob
             if b is None:
                 continue
