@@ -102,6 +102,21 @@ def test_height_from_known_boxes_and_lane_comb():
 
 
 @pytest.mark.unit
+def test_whole_estimate_with_given_intrinsics():
+    """With the lens given (as `calibrate intrinsics` writes it), the tilt and height come from
+    the traffic alone: tilt within 0.5 deg, height within 8 % on box cars (measured -6 %: at
+    150 px focal length a car is ~10 px wide, and the noisy silhouettes' hulls widen it)."""
+    cam = _camera(tilt=3.0, h=9.0)
+    obs = synth.traffic_observations(cam, np.random.default_rng(8), n_vehicles=30, centre=(-5, 4))
+    est = selfcal.calibrate(obs, _disc(cam), intrinsics=(cam.K, cam.D), passes=1,
+                            log=lambda *_: None)
+    assert np.allclose(est.K, cam.K) and np.allclose(est.D, cam.D)
+    e, yaw = autobench.ring_errors(cam, est.camera())
+    assert autobench._axis_angle_deg(cam, est.camera(), yaw) < 0.5
+    assert abs(est.height_m - 9.0) / 9.0 < 0.08, est.height_m
+
+
+@pytest.mark.unit
 def test_no_vehicles_is_refused():
     obs = Observations(W, H)
     with pytest.raises(CalibError, match="no vehicles"):

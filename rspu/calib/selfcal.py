@@ -494,8 +494,10 @@ def _unit(K, D, R, w, h) -> FisheyeCamera:
 
 
 def calibrate(obs: Observations, disc: Disc, fov_deg: float = 186.0, parallel: bool = True,
-              h0: float = 10.0, passes: int = 2, fit_k1: bool = True, log=print) -> Estimate:
-    """Lens, tilt and height from the observations (see the module docstring)."""
+              h0: float = 10.0, passes: int = 2, fit_k1: bool = True,
+              intrinsics: tuple[np.ndarray, np.ndarray] | None = None, log=print) -> Estimate:
+    """Lens, tilt and height from the observations (see the module docstring); ``intrinsics``
+    (K, D, e.g. from ``calibrate intrinsics``) replace the lens from the disc and the tracks."""
     w, hh = obs.width, obs.height
     n_tracks = len(obs.tracks())
     if len(obs.sightings) < 50 or n_tracks < 5:
@@ -522,7 +524,7 @@ def calibrate(obs: Observations, disc: Disc, fov_deg: float = 186.0, parallel: b
     tracks = centroid_tracks(obs)
     straight = _straight_ids(tracks, K, D, R, w, hh, h, 8.0)
     lens_note = ""
-    for it in range(passes):
+    for it in range(passes if intrinsics is None else 0):
         # 1. the lens: straight tracks straightest (rotation-free)
         if len(straight) < 4:
             raise CalibError(f"too few straight vehicle tracks ({len(straight)} of "
@@ -541,8 +543,15 @@ def calibrate(obs: Observations, disc: Disc, fov_deg: float = 186.0, parallel: b
             k1, k1_sd = 0.0, K1_PRIOR_SD
         K, D = lens(disc, fov_deg, k1)
         straight = _straight_ids(tracks, K, D, R, w, hh, h, 3.0 if it else 5.0)
-    log(f"  lens: k1 {k1:+.4f}, f {K[0, 0]:.1f} px ({len(straight)} straight tracks, {rms_px:.2f} px "
-        "off their lines)")
+    if intrinsics is not None:
+        K, D = np.asarray(intrinsics[0], float), np.asarray(intrinsics[1], float).reshape(4)
+        k1, k1_sd = float(D[0]), 0.0
+        lens_note = ""
+        straight = _straight_ids(tracks, K, D, R, w, hh, h, 3.0)
+        log(f"  lens: given (f {K[0, 0]:.1f} px, D {D.round(4).tolist()}); {len(straight)} straight tracks")
+    else:
+        log(f"  lens: k1 {k1:+.4f}, f {K[0, 0]:.1f} px ({len(straight)} straight tracks, "
+            f"{rms_px:.2f} px off their lines)")
     sel = [tracks[i] for i in sorted(straight)]
     hc = None
     L = W = np.zeros(0)

@@ -61,6 +61,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--site-id", default="", help="[site] id (default: the --out file name)")
     p.add_argument("--fov", type=bounded(float, 120.0, 250.0), default=None,
                    help="the lens' field of view at the disc edge, deg (default 186)")
+    p.add_argument("--intrinsics", default=None, metavar="SITE.toml",
+                   help="take the lens (K, D) from this config, e.g. written by `calibrate "
+                        "intrinsics` from checkerboards, instead of fitting it")
     p.add_argument("--max-frames", type=bounded(int, 50, 100_000), default=None,
                    help="frames read by the vehicle pass (a longer clip is sampled evenly; 1200)")
     p.add_argument("--seconds", type=clip_seconds, default=None,
@@ -180,11 +183,16 @@ def _auto(args: argparse.Namespace) -> int:
     plan = OutputPlan()
     if "://" not in args.source or args.source.startswith("file://"):
         plan.read(args.source.removeprefix("file://"), "SOURCE")
+    plan.read(args.intrinsics, "--intrinsics")
     plan.write(args.out, "--out", formats=(".toml",)).write(args.json, "--json").check()
+    intr = None
+    if args.intrinsics:
+        ic = config.load(args.intrinsics, site=False).camera
+        intr = (np.asarray(ic.K, float), np.asarray(ic.D, float))
     res = auto_run(args.source, fov_deg=args.fov or auto.DEFAULT_FOV_DEG,
                    max_frames=args.max_frames or auto.DEFAULT_MAX_FRAMES,
                    seconds=args.seconds or 0.0, parallel=not args.no_parallel,
-                   progress=not args.quiet)
+                   progress=not args.quiet, intrinsics=intr)
     est = res.estimate
     if args.pole is None and not args.with_:
         est.warnings.append("no --pole: latitude/longitude are a local frame at 0, 0 (relative "

@@ -68,7 +68,7 @@ class AutoResult:
 
 def run(source: str, fov_deg: float = DEFAULT_FOV_DEG, max_frames: int = DEFAULT_MAX_FRAMES,
         seconds: float = 0.0, parallel: bool = True, progress: bool = True,
-        log=print) -> AutoResult:
+        intrinsics=None, log=print) -> AutoResult:
     """The whole self-calibration of one camera (raises CalibError on unusable input)."""
     from ..io.progress import Progress
 
@@ -106,7 +106,7 @@ def run(source: str, fov_deg: float = DEFAULT_FOV_DEG, max_frames: int = DEFAULT
     t2 = time.perf_counter()
     log(f"vehicles: {len(obs.tracks())} tracks, {len(obs.sightings)} sightings in "
         f"{obs.frames_used} frames")
-    est = calibrate(obs, disc, fov_deg, parallel=parallel, log=log)
+    est = calibrate(obs, disc, fov_deg, parallel=parallel, intrinsics=intrinsics, log=log)
     t3 = time.perf_counter()
     return AutoResult(est, obs, disc, {"disc": t1 - t0, "vehicles": t2 - t1, "estimate": t3 - t2,
                                        "total": t3 - t0}, fps)
