@@ -117,6 +117,19 @@ def test_whole_estimate_with_given_intrinsics():
 
 
 @pytest.mark.unit
+def test_drift_notices_a_nudged_camera():
+    cam = _camera(tilt=2.0, h=9.0)
+    est = selfcal.Estimate(cam.K, cam.D, cam.R, 9.05, W, H, _disc(cam), 186.0,
+                           sigma={"tilt_deg": 0.2, "height_m": 0.2})
+    assert not selfcal.drift(est, cam)["moved"]
+    nudged = synth.look_down_rotation(30.0, 4.5, 60.0)  # 2.5 deg more tilt
+    est2 = selfcal.Estimate(cam.K, cam.D, nudged, 9.05, W, H, _disc(cam), 186.0,
+                            sigma={"tilt_deg": 0.2, "height_m": 0.2})
+    d = selfcal.drift(est2, cam)
+    assert d["moved"] and abs(d["tilt_drift_deg"] - 2.5) < 0.05
+
+
+@pytest.mark.unit
 def test_no_vehicles_is_refused():
     obs = Observations(W, H)
     with pytest.raises(CalibError, match="no vehicles"):

@@ -736,3 +736,25 @@ def track_headings(sil: Silhouettes, obs: Observations, cam: FisheyeCamera) -> n
         if n > 1.0:
             out[k] = d / n
     return out
+
+
+def drift(est: Estimate, cam: FisheyeCamera, k: float = 2.0) -> dict:
+    """How far a fresh estimate from the traffic is from a site's configured camera, in its
+    own uncertainty: tilt of the optical axis (the yaw is not observable without a bearing) and
+    height. ``moved`` when either differs by more than ``k`` sigma (and a floor: 0.3 deg,
+    2 %), the mark of a camera nudged by wind or maintenance."""
+    a_cfg = cam.R.T @ np.array([0.0, 0.0, 1.0])
+    a_new = est.R.T @ np.array([0.0, 0.0, 1.0])
+    # compare the axes' tilt from the vertical (yaw-free) and their tilt direction is unknown
+    t_cfg = math.degrees(math.acos(float(np.clip(-a_cfg[2], -1, 1))))
+    t_new = math.degrees(math.acos(float(np.clip(-a_new[2], -1, 1))))
+    d_tilt = t_new - t_cfg
+    d_h = est.height_m - cam.height_m
+    s_t = max(est.sigma.get("tilt_deg", float("nan")), 0.15)
+    s_h = max(est.sigma.get("height_m", float("nan")), 0.01 * cam.height_m)
+    lim_t = max(k * s_t, 0.3)
+    lim_h = max(k * s_h, 0.02 * cam.height_m)
+    return {"tilt_cfg_deg": t_cfg, "tilt_now_deg": t_new, "tilt_drift_deg": d_tilt,
+            "tilt_limit_deg": lim_t, "height_cfg_m": cam.height_m, "height_now_m": est.height_m,
+            "height_drift_m": d_h, "height_limit_m": lim_h,
+            "moved": bool(abs(d_tilt) > lim_t or abs(d_h) > lim_h)}

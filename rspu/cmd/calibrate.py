@@ -39,7 +39,7 @@ def _latlon(s: str) -> tuple[float, float]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    sub = parser.add_subparsers(dest="action", metavar="{auto,pose,intrinsics,check}")
+    sub = parser.add_subparsers(dest="action", metavar="{auto,refine,pose,intrinsics,check}")
     fmt = {"formatter_class": parser.formatter_class}
     sub.required = True
     p = sub.add_parser("auto", **fmt, help="a whole site config from the camera's own video",
@@ -79,6 +79,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--json", help="also write the estimate as JSON here")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_auto)
+
+    p = sub.add_parser("refine", **fmt, help="has the camera moved? the traffic's estimate "
+                       "against the site config", description="Run the self-calibration on a "
+                       "recorded clip of a configured site with its lens, and compare the tilt "
+                       "and height with [camera]: a drift beyond the estimate's uncertainty is "
+                       "reported (exit 1). Offline only: the live service does not run it yet.")
+    p.add_argument("source", help="a clip of the site (video file, frame folder)")
+    p.add_argument("--config", required=True, help="the site config the camera runs with")
+    p.add_argument("--max-frames", type=bounded(int, 50, 100_000), default=None,
+                   help="frames read by the vehicle pass (1200)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_refine)
 
     p = sub.add_parser("pose", **fmt, help="camera rvec/tvec from ground control points (CSV)",
                        description="Estimate [camera] rvec/tvec from GCPs: CSV u,v,lat,lon[,alt_m]"
@@ -298,6 +310,30 @@ def _with_others(args: argparse.Namespace, res):
     new.warnings = [w for w in new.warnings if "--pole" not in w and "--bearing" not in w]
     return new, (lat, lon), 0.0, [f"pose refined against {', '.join(args.with_)} "
                                   "(rspu.calib.multicam)"] + lines
+
+
+def _refine(args: argparse.Namespace) -> int:
+    from ..calib import auto
+    from ..calib.selfcal import drift
+    from ..geometry.camera import FisheyeCamera
+    from ..offline.selfcal import run as auto_run
+
+    cfg = config.load(args.config, site=False)
+    OutputPlan().read(args.config, "--config").read(args.source, "SOURCE").check()
+    cam = FisheyeCamera.from_config(cfg.camera)
+    res = auto_run(args.source, max_frames=args.max_frames or auto.DEFAULT_MAX_FRAMES,
+                   progress=not args.quiet, intrinsics=(cam.K, cam.D))
+    d = drift(res.estimate, cam)
+    print(f"tilt: configured {d['tilt_cfg_deg']:.2f} deg, from the traffic {d['tilt_now_deg']:.2f} "
+          f"deg (drift {d['tilt_drift_deg']:+.2f}, limit {d['tilt_limit_deg']:.2f})")
+    print(f"height: configured {d['height_cfg_m']:.2f} m, from the traffic {d['height_now_m']:.2f} m "
+          f"(drift {d['height_drift_m']:+.2f}, limit {d['height_limit_m']:.2f})")
+    if d["moved"]:
+        print(f"camera moved: the traffic's estimate is beyond its uncertainty; re-run "
+              f"`rspu calibrate auto` (or `calibrate pose`) for {args.config}")
+        return 1
+    print("camera where the config says (within the estimate's uncertainty)")
+    return 0
 
 
 # ---------------------------------------------------------------------------- pose
