@@ -147,6 +147,15 @@ def main() -> int:
     report = {"agreement_held_out": ag_held, "agreement_in_sample": ag_all,
               "centre_radius_m": radius, "north": info, "cameras": {}}
     for c in cams:
+        if a.equidistant:  # the lens is assumed, not fitted: its prior is the k1 uncertainty
+            est = c.est
+            est.sigma["k1"] = selfcal.K1_PRIOR_SD
+            th = math.radians(est.fov_deg / 2)
+            est.sigma["f_px"] = abs(est.disc.radius / th * (1 / (1 + selfcal.K1_PRIOR_SD * th * th) - 1))
+            full = np.zeros((3, 3))
+            full[:2, :2] = np.eye(2) * math.radians(2.0) ** 2
+            full[2, 2] = selfcal.K1_PRIOR_SD ** 2
+            est.position_sigma = selfcal.position_sigma(est, np.zeros(3), full)
         p = Ps[c.name]
         cam = c.camera(p)
         lat, lon, _ = frame.to_wgs84(float(p[3]), float(p[4]), 0.0)
