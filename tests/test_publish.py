@@ -15,7 +15,6 @@ from rspu.service.publish import PublishError, TrackPublisher, keys, zenoh_confi
 from tests.helpers.net import free_port, wait_for
 from tests.helpers.zenoh_conf import zconf
 
-pytestmark = pytest.mark.unit
 
 
 def batch(seq: int) -> TrackBatch:
@@ -31,11 +30,13 @@ def get_one(session: zenoh.Session, key: str):
     return None
 
 
+@pytest.mark.unit
 def test_keys() -> None:
     assert keys("abc") == {"tracks": "rspu/abc/tracks", "status": "rspu/abc/status",
                            "alive": "rspu/abc/alive"}
 
 
+@pytest.mark.unit
 def test_peer_publish_get_status_liveliness() -> None:
     ep = f"tcp/127.0.0.1:{free_port()}"
     status = {"healthy": True, "frames": {"processed": 3}}
@@ -51,16 +52,18 @@ def test_peer_publish_get_status_liveliness() -> None:
             l1 = sub.liveliness().declare_subscriber(
                 "rspu/s1/alive", lambda s: alive.append(s.kind == zenoh.SampleKind.PUT), history=True)
             assert wait_for(lambda: alive == [True], 5)
-            time.sleep(0.2)  # let the subscriber declaration reach the publisher
+            # the publisher knows the subscriber (its declaration arrived): nothing put from
+            # here on is filtered out at the writer
+            assert wait_for(lambda: pub.links()[1], 5), "the subscriber never matched"
             r = get_one(sub, "rspu/s1/tracks")  # nothing published yet: an error reply
             assert r is not None and r.ok is None
             sent = []
-            for i in range(20):
+            for i in range(20):  # one at a time (see test_client_mode_through_router)
                 b = batch(i)
                 publish_ns, enc_s, put_s = pub.publish(b)
                 assert publish_ns == b.publish_ns >= b.capture_ns and enc_s >= 0 and put_s >= 0
                 sent.append(b)
-            assert wait_for(lambda: len(got) == 20, 5), len(got)
+                assert wait_for(lambda: len(got) == i + 1, 5), (i, len(got))
             dec = [from_msgpack(x) for x in got]
             assert encs[0] == "application/msgpack;rspu.tracks/1"
             assert [d.seq for d in dec] == list(range(20))
@@ -78,7 +81,17 @@ def test_peer_publish_get_status_liveliness() -> None:
         pub.close()
 
 
+@pytest.mark.service  # a real Zenoh router (in this process)
 def test_client_mode_through_router() -> None:
+    """Publisher and subscriber as clients of a router: every batch arrives, in order.
+
+    Two things made this flaky (6 of 10 arrived): puts before the subscriber's declaration
+    reached the publisher through the router are filtered at the writer (wait for the
+    publisher's matching status, not a sleep), and tracks are put with congestion control DROP
+    (a real-time stream never blocks the loop): a burst faster than the transmit thread gets
+    the CPU overflows its queue on a loaded machine and the excess is dropped by design. The
+    daemon puts one batch per frame, so the batches go one at a time here too, each after the
+    previous one arrived: an empty queue never drops."""
     ep = f"tcp/127.0.0.1:{free_port()}"
     with zenoh.open(zconf("router", listen=[ep])):
         pub = TrackPublisher(ZenohCfg(mode="client", listen=[], connect=[ep]), "s1", dict)
@@ -92,16 +105,18 @@ def test_client_mode_through_router() -> None:
                     "rspu/s1/alive", lambda s: alive.append(s.kind == zenoh.SampleKind.PUT),
                     history=True)
                 assert wait_for(lambda: alive == [True], 5)
-                time.sleep(0.3)
+                assert wait_for(lambda: pub.links()[1], 5), "the subscriber never matched"
                 for i in range(10):
                     pub.publish(batch(i))
-                assert wait_for(lambda: len(got) == 10, 5), len(got)
+                    assert wait_for(lambda: len(got) == i + 1, 5), (i, len(got))
+                assert [from_msgpack(x).seq for x in got] == list(range(10))
                 pub.close()
                 assert wait_for(lambda: alive == [True, False], 3)
         finally:
             pub.close()
 
 
+@pytest.mark.unit
 def test_config_file_applied_first_then_our_keys(tmp_path) -> None:
     f = tmp_path / "z.json5"
     f.write_text('{ mode: "client", scouting: { multicast: { enabled: true } }, '
@@ -114,6 +129,7 @@ def test_config_file_applied_first_then_our_keys(tmp_path) -> None:
     assert json.loads(conf.get_json("timestamping/enabled"))["peer"] is True  # the file's key kept
 
 
+@pytest.mark.unit
 def test_listen_port_in_use_is_a_clear_error() -> None:
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))

@@ -17,8 +17,10 @@ import numpy as np
 import pytest
 
 from rspu import config
-from rspu.service.worker import (FrameRing, Masked, Ready, Result, Saved, WorkerProcess,
-                                 _dec_from, _enc, write_labels)
+from rspu.service.ring import FrameRing
+from rspu.service.wire import ENCODER, FROM_WORKER, Masked, Ready, Result, Saved
+from rspu.service.worker import write_labels
+from rspu.service.worker_process import WorkerProcess
 
 
 def small_cfg(size: int = 160, detector: str = "contour") -> config.Config:
@@ -57,7 +59,7 @@ def test_ring_write_skips_busy_slots_and_unlinks() -> None:
 @pytest.mark.service
 def test_ring_unlinked_after_owner_is_killed(tmp_path: Path) -> None:
     """The daemon dying with SIGKILL must not leak the segment (the resource tracker unlinks)."""
-    code = ("import sys, time; from rspu.service.worker import FrameRing; "
+    code = ("import sys, time; from rspu.service.ring import FrameRing; "
             "r = FrameRing.create(2, (8, 8, 3)); print(r.name, flush=True); time.sleep(30)")
     p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
                          text=True)
@@ -80,7 +82,7 @@ def test_messages_roundtrip_numpy_scalars() -> None:
                       age_s=0.0, pos_sigma_m=0.1, bbox_px=[np.int64(1), 2, 3, 4])
     r = Result(0, 5, 123, TrackBatch(site="a", seq=5, capture_ns=123, publish_ns=0, objects=[obj]),
                {"background": np.float64(0.01)}, 1, 1, 2)
-    back = _dec_from.decode(_enc.encode(r))
+    back = FROM_WORKER.decode(ENCODER.encode(r))
     assert isinstance(back, Result) and back.batch.objects[0].lat == pytest.approx(33.9)
     assert type(back.batch.objects[0].x_m) is float
 

@@ -3,7 +3,7 @@
 ``start`` declares, on the Zenoh session the tracks go out on, what an rmw_zenoh_cpp node with
 one publisher would declare (see :mod:`rspu.ros2.rmw`): the node's and the publisher's liveliness
 tokens, and a Zenoh publisher on the topic key. The daemon hands each batch to :meth:`submit`
-*after* the tracks batch was put; that only appends to a bounded queue. The thread maps and
+*after* the tracks batch was put; that only appends to a bounded queue (:class:`rspu.io.outbox.Outbox`). The thread maps and
 encodes it (``rspu.ros2.mapping``) and puts it with the rmw attachment (sequence number from 1,
 source timestamp, GID). If the thread falls behind, the oldest waiting batch is dropped and
 counted: a ROS subscriber with keep-last QoS would drop it too, and the event loop never waits.
@@ -11,14 +11,13 @@ counted: a ROS subscriber with keep-last QoS would drop it too, and the event lo
 
 from __future__ import annotations
 
-import collections
 import logging
-import threading
 import time
 from dataclasses import dataclass
 from typing import Callable
 
 from ..config import LocalisationConfig, Ros2Config
+from ..io.outbox import Outbox
 from ..messages import TrackBatch
 from . import rmw
 from .idl import TRACKED_OBJECTS
@@ -75,18 +74,22 @@ class Ros2Publisher:
         self.names = Ros2Names.from_config(rc, site_id)
         self._reliable = rc.reliability == "reliable"
         self.mapper = TrackedObjectsMapper(site_id, rc.frame_id, localisation)
-        self._on_sent, self._on_dropped = on_sent, on_dropped
-        self._q: collections.deque = collections.deque()
-        self._backlog = backlog
-        self._cv = threading.Condition()
-        self._stop = False
-        self._thread: threading.Thread | None = None
+        self._on_sent = on_sent
+        self._box: Outbox[TrackBatch] = Outbox(
+            "ros2", self._send, backlog=backlog, on_dropped=on_dropped, log=log,
+            what=lambda b: f"ROS 2 message for batch seq {getattr(b, 'seq', '?')}")
         self._pub = None
         self._tokens: list = []
         self.gid = bytes(rmw.GID_SIZE)
         self.sequence_number = 0  # of the last message put
-        self.dropped = 0
-        self.errors = 0
+
+    @property
+    def dropped(self) -> int:
+        return self._box.dropped
+
+    @property
+    def errors(self) -> int:
+        return self._box.errors
 
     def start(self, session) -> None:
         """Declare tokens and publisher on ``session`` (a zenoh.Session; None: encode only)."""
@@ -104,57 +107,30 @@ class Ros2Publisher:
             log.info("ROS 2: node %s%s publishing autoware_perception_msgs/msg/TrackedObjects "
                      "on %s (domain %d, key %s)", self.names.namespace.rstrip("/") + "/",
                      self.names.node, self.names.topic, self.names.domain_id, self.names.key)
-        self._thread = threading.Thread(target=self._run, name="ros2", daemon=True)
-        self._thread.start()
+        self._box.start()
 
-    # -- event loop side: never blocks -------------------------------------------------------
     def submit(self, batch: TrackBatch) -> None:
-        with self._cv:
-            if self._stop:
-                return
-            self._q.append(batch)
-            drop = len(self._q) - self._backlog
-            for _ in range(max(drop, 0)):
-                self._q.popleft()
-            self._cv.notify()
-        if drop > 0:
-            self.dropped += drop
-            if self._on_dropped:
-                self._on_dropped(drop)
+        """Event loop side: a deque append, never blocks."""
+        self._box.submit(batch)
 
     # -- ROS 2 thread --------------------------------------------------------------------------
-    def _run(self) -> None:
-        while True:
-            with self._cv:
-                while not self._q and not self._stop:
-                    self._cv.wait()
-                if not self._q and self._stop:
-                    return
-                batch = self._q.popleft()
-            try:
-                t0 = time.perf_counter()
-                payload = self.mapper.encode(batch)
-                enc_s = time.perf_counter() - t0
-                self.sequence_number += 1
-                if self._pub is not None:
-                    self._pub.put(payload, attachment=rmw.attachment(
-                        self.sequence_number, time.time_ns(), self.gid))
-                if self._on_sent:
-                    self._on_sent(len(payload), enc_s)
-            except Exception:  # noqa: BLE001 - a ROS 2 problem must not take the tracks down
-                self.errors += 1
-                log.exception("ROS 2 message for batch seq %s failed", getattr(batch, "seq", "?"))
+    def _send(self, batch: TrackBatch) -> None:
+        t0 = time.perf_counter()
+        payload = self.mapper.encode(batch)
+        enc_s = time.perf_counter() - t0
+        self.sequence_number += 1
+        if self._pub is not None:
+            self._pub.put(payload, attachment=rmw.attachment(
+                self.sequence_number, time.time_ns(), self.gid))
+        if self._on_sent:
+            self._on_sent(len(payload), enc_s)
 
     def close(self, timeout: float = 1.0) -> None:
         """Tokens first (``ros2 node list`` forgets us at once), then the queue, the publisher."""
         for t in self._tokens:
             _quietly(t.undeclare)
         self._tokens = []
-        with self._cv:
-            self._stop = True
-            self._cv.notify()
-        if self._thread is not None:
-            self._thread.join(timeout)
+        self._box.close(timeout)
         if self._pub is not None:
             _quietly(self._pub.undeclare)
             self._pub = None

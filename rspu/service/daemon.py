@@ -6,12 +6,10 @@ This module is wiring only; each unit has one job:
 * :class:`~rspu.service.supervisor.Supervisor`: the vision worker, its restarts and saves,
 * :class:`~rspu.service.health.Health`: counters, the health JSON and the status line,
 * :class:`~rspu.service.publish.TrackPublisher`: Zenoh.
-* :class:`~rspu.v2x.publisher.CpmPublisher`: ETSI CPMs on ``rspu/<site>/cpm`` (``[v2x] cpm``),
-  on a thread of its own, fed each batch after the tracks batch was put.
-* :class:`~rspu.ros2.publisher.Ros2Publisher`: the same batch as a ROS 2 TrackedObjects message
-  over rmw_zenoh (``[ros2] enabled``), likewise on a thread of its own.
-* :class:`~rspu.service.view.View`: the live view page (``[view]``), handed each published
-  batch and the ring slot of its frame; its encoder process draws only while someone watches.
+* :mod:`~rspu.service.side_outputs`: the outputs beside the tracks, one list started, fed
+  each published batch and stopped in order: ETSI CPMs (``[v2x] cpm``) and ROS 2
+  TrackedObjects (``[ros2] enabled``), each on a thread of its own, and the live view page
+  (``[view]``), handed the batch and the ring slot of its frame.
 
 The asyncio loop (uvloop) only does bookkeeping: it never waits on vision work or on a blocking
 read. A frame arrives from the ingest thread, goes to the worker when it is idle (else it waits,
@@ -34,6 +32,7 @@ import threading
 import time
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ..config import Config, with_overrides
 from .aio import bounded, sleep_or_stop
@@ -43,11 +42,16 @@ from .redact import redact_text as redact
 from .metrics import Metrics, MetricsError
 from .notify import FlowWatchdog, Notifier
 from .publish import PublishError, TrackPublisher
+from . import side_outputs
+from .side_outputs import SESSION_OUTPUTS, SideOutput, ViewOutput
 from . import stopsignals
 from .source import Frame, open_source
 from .stopsignals import STOP_SIGNALS
 from .supervisor import Supervisor
-from .worker import Result
+from .wire import Result
+
+if TYPE_CHECKING:
+    from .view.server import View
 
 log = logging.getLogger("rspu.daemon")
 
@@ -78,16 +82,17 @@ class Daemon:
         self._stop = asyncio.Event()
         self.health = Health(cfg.site.id, cfg.source.url, self.metrics, status_line)
         self.ingest = Ingest(cfg.source)
-        self.supervisor = Supervisor(cfg, self.metrics, self.health, self._stop,
-                                     on_result=self._on_result, on_idle=self._on_idle,
-                                     on_saved=self._on_saved)
+        learned = b""
         if self.state is not None:  # the pipeline's learned state survives restarts and reboots
             from ..io.state import encode_value
 
-            learned = self.state.store.get("pipeline")
-            if learned is not None:
-                self.supervisor.learned = encode_value(learned)
-            self.supervisor.on_learned = self._on_learned
+            stored = self.state.store.get("pipeline")
+            learned = b"" if stored is None else encode_value(stored)
+        self.supervisor = Supervisor(cfg, self.metrics, self.health, self._stop,
+                                     on_result=self._on_result, on_idle=self._on_idle,
+                                     on_saved=self._on_saved, on_masked=self._on_masked,
+                                     on_learned=self._on_learned if self.state else None,
+                                     learned=learned)
         self.publisher = TrackPublisher(cfg.zenoh, cfg.site.id, self.status)
         # systemd (Type=notify): READY=1 at the first published batch, WATCHDOG=1 while frames
         # flow, STATUS= every second, STOPPING=1 at shutdown; no-ops outside systemd
@@ -97,23 +102,23 @@ class Daemon:
         self._last_publish = 0.0  # monotonic
         self._capture_mono: dict[int, float] = {}  # seq -> monotonic capture time (in flight)
         self._t_started = time.monotonic()
-        self.cpm = _cpm_publisher(cfg, self.metrics) if cfg.v2x.cpm else None
-        self.ros2 = _ros2_publisher(cfg, self.metrics) if cfg.ros2.enabled else None
         self._links: tuple[int, bool] = (0, False)  # Zenoh peers, a tracks subscriber matches
-        self.view = None
-        if cfg.view.enabled:
-            from .view.server import View
+        # CPM, ROS 2, the live view: each its own part, fed every published batch
+        self.outputs: list[SideOutput] = side_outputs.build(cfg, self.metrics, self.status,
+                                                            self.supervisor)
 
-            self.view = View(cfg, self.metrics, self.status, self.supervisor)
-            self.supervisor.on_masked = self.view.on_masked
+    @property
+    def view(self) -> View | None:
+        """The live view, while it is on (it asks the worker for masks)."""
+        return next((o.view for o in self.outputs if isinstance(o, ViewOutput)), None)
 
     def status(self) -> dict:
         """Health JSON (the status queryable calls this on a Zenoh thread: reads only)."""
         s = self.health.status(self.ingest.stats(), self.supervisor.view())
         s["zenoh"] = {"peers": self._links[0], "subscribers": self._links[1]}
+        on = {o.name for o in self.outputs}
         s["publishers"] = {"tracks": self.publisher.session is not None,
-                           "cpm": self.cpm is not None,
-                           "ros2": self.ros2 is not None}
+                           **{name: name in on for name in SESSION_OUTPUTS}}
         return s
 
     # ================================================================ frames
@@ -177,6 +182,11 @@ class Daemon:
         except Exception as e:  # noqa: BLE001 - never fatal
             log.warning("learned state not stored: %s", e)
 
+    def _on_masked(self, slot: int, seq: int) -> None:
+        view = self.view
+        if view is not None:
+            view.on_masked(slot, seq)
+
     def _on_saved(self, path: str, written: bool = True) -> None:
         if self.state is not None and written and path == self.state.background_path:
             self.state.saved()
@@ -196,12 +206,8 @@ class Daemon:
         cap = self._capture_mono.pop(r.seq, None)
         lat = time.monotonic() - cap if cap else (publish_ns - r.capture_ns) / 1e9
         self.health.published(max(lat, 0.0), len(r.batch.objects))
-        if self.cpm is not None:
-            self.cpm.submit(r.batch)  # after the put; a deque append, the CPM thread does the rest
-        if self.ros2 is not None:
-            self.ros2.submit(r.batch)  # likewise
-        if self.view is not None:
-            self.view.on_batch(r.batch, r.slot)  # after the put; no drawing here
+        for o in self.outputs:  # after the put; none of them blocks
+            o.on_batch(r.batch, r.slot)
         self._last_publish = time.monotonic()
         if not self.notifier.ready_sent:
             self.notifier.ready(f"publishing on rspu/{self.cfg.site.id}/tracks")
@@ -256,23 +262,12 @@ class Daemon:
             return 2
         if addr:
             log.info("metrics on http://%s:%d/metrics", addr[0], addr[1])
-        # 1b. the live view: an aid, not the product; a port in use leaves it off, tracks go on
-        if self.view is not None:
-            from .view.server import ViewError
-
-            try:
-                host, port = await self.view.start()
-                scheme = "https" if cfg.view.tls_certificate else "http"
-                log.info("live view on %s://%s:%d/", scheme, host, port)
-            except ViewError as e:
-                log.warning("%s; the live view is off, tracks are published as usual", e)
-                await self.view.stop()
-                self.supervisor.on_masked = None
-                self.view = None
+        # 1b. the outputs that need no Zenoh session (the live view): an aid, not the product;
+        #     one that cannot start (a port in use) is left off, tracks go on
+        await self._start_outputs(None)
         # 2. Zenoh (client mode: a router not up yet is retried, not fatal)
         if not await self._open_zenoh():
-            if self.view is not None:
-                await self.view.stop()
+            await self._stop_outputs(session=False)
             self.metrics.close()
             self.supervisor.cleanup()
             return 0 if self._stop.is_set() else 2
@@ -351,18 +346,7 @@ class Daemon:
         while True:
             try:
                 await loop.run_in_executor(None, self.publisher.open)
-                if self.cpm is not None:
-                    try:
-                        await loop.run_in_executor(None, self.cpm.start, self.publisher.session)
-                    except Exception as e:  # noqa: BLE001 - CPMs are optional; tracks go on
-                        log.error("v2x: cannot publish CPMs: %s", e)
-                        self.cpm = None
-                if self.ros2 is not None:
-                    try:
-                        await loop.run_in_executor(None, self.ros2.start, self.publisher.session)
-                    except Exception as e:  # noqa: BLE001 - ROS 2 is optional; tracks go on
-                        log.error("ros2: cannot publish TrackedObjects: %s", e)
-                        self.ros2 = None
+                await self._start_outputs(self.publisher.session)  # CPM, ROS 2: optional
                 return True
             except PublishError as e:
                 if "Unable to connect" not in str(e):
@@ -372,6 +356,18 @@ class Daemon:
             if await sleep_or_stop(self._stop, delay):
                 return False
             delay = min(delay * 2, ZENOH_RETRY_MAX_S)
+
+    async def _start_outputs(self, session) -> None:
+        """Start the outputs that need ``session`` (None: those that need none); one that
+        cannot start is dropped from the list (it said why)."""
+        want = session is not None
+        for o in [o for o in self.outputs if o.needs_session == want]:
+            if not await o.start(session):
+                self.outputs.remove(o)
+
+    async def _stop_outputs(self, *, session: bool) -> None:
+        for o in [o for o in self.outputs if o.needs_session == session]:
+            await o.stop()
 
     async def _shutdown(self, watchdog: asyncio.Task | None) -> None:
         self.notifier.stopping()
@@ -384,45 +380,12 @@ class Daemon:
         if watchdog is not None:
             watchdog.cancel()
         self.publisher.undeclare_token()  # liveliness first: watchers see us go at once
-        if self.cpm is not None:
-            await bounded(self.cpm.close, 0.5)
-        if self.ros2 is not None:
-            await bounded(self.ros2.close, 0.5)
+        await self._stop_outputs(session=True)  # CPM, ROS 2: before the session closes
         await bounded(self.publisher.close, 0.5)
-        if self.view is not None:
-            await self.view.stop()  # before the ring is freed: no slot is pinned after this
+        await self._stop_outputs(session=False)  # the view: before the ring is freed
         await self.supervisor.stop()
         self.metrics.close()
         self.notifier.close()
-
-
-def _cpm_publisher(cfg: Config, metrics: Metrics):
-    from ..v2x.publisher import CpmPublisher
-    from ..v2x.stream import CpmStream
-
-    def make_stream() -> CpmStream:
-        return CpmStream.from_config(cfg.site, cfg.v2x)
-
-    def on_sent(msgs, encode_s: float) -> None:  # CPM thread; prometheus_client is thread-safe
-        metrics.cpm_messages.inc(len(msgs))
-        metrics.cpm_objects.inc(sum(m.objects for m in msgs))
-        metrics.cpm_bytes.inc(sum(len(m.data) for m in msgs))
-        metrics.cpm_encode.observe(encode_s)
-
-    return CpmPublisher(make_stream, cfg.site.id, on_sent=on_sent,
-                        on_dropped=metrics.cpm_dropped.inc)
-
-
-def _ros2_publisher(cfg: Config, metrics: Metrics):
-    from ..ros2.publisher import Ros2Publisher
-
-    def on_sent(nbytes: int, encode_s: float) -> None:  # ROS 2 thread
-        metrics.ros2_messages.inc()
-        metrics.ros2_bytes.inc(nbytes)
-        metrics.ros2_encode.observe(encode_s)
-
-    return Ros2Publisher(cfg.ros2, cfg.site.id, localisation=cfg.localisation, on_sent=on_sent,
-                         on_dropped=metrics.ros2_dropped.inc)
 
 
 def _loop_factory():

@@ -28,8 +28,9 @@ from .health import Health, WorkerView
 from .metrics import Metrics
 from .source import Frame
 from .shm import start_resource_tracker, sweep_stale_rings
-from .worker import (Fatal, FrameRing, FromWorker, LearnedState, Masked, Ready, Result, Saved,
-                     WorkerProcess, warm_up)
+from .ring import FrameRing
+from .wire import Fatal, FromWorker, LearnedState, Masked, Ready, Result, Saved
+from .worker_process import WorkerProcess, warm_up
 
 log = logging.getLogger("rspu.daemon")
 
@@ -53,20 +54,26 @@ class InFlight:
 class Supervisor:
     def __init__(self, cfg: Config, metrics: Metrics, health: Health, stop: asyncio.Event,
                  on_result: Callable[[Result], None], on_idle: Callable[[], None],
-                 on_saved: Callable[[str, bool], None] | None = None) -> None:
-        """``on_result``: a frame's result (on the loop); ``on_idle``: the worker can take a
-        frame (it became ready, or finished one)."""
+                 on_saved: Callable[[str, bool], None] | None = None,
+                 on_learned: Callable[[bytes], None] | None = None,
+                 on_masked: Callable[[int, int], None] | None = None,
+                 learned: bytes = b"") -> None:
+        """The callbacks run on the loop. ``on_result``: a frame's result; ``on_idle``: the
+        worker can take a frame (it became ready, or finished one); ``on_saved(path,
+        written)``: a background save ended; ``on_learned(data)``: the worker sent what the
+        pipeline learned (LearnedState); ``on_masked(slot, seq)``: the live view's labels of
+        that frame are in the mask ring. ``learned``: a state learned earlier, for the first
+        worker."""
         self.cfg = cfg
         self.metrics, self.health, self._stop = metrics, health, stop
         self._on_result, self._on_idle, self._on_saved = on_result, on_idle, on_saved
-        self.learned = b""  # the pipeline's learned state (LearnedState), for the next worker
-        self.on_learned: Callable[[bytes], None] | None = None
+        self._on_learned, self._on_masked = on_learned, on_masked
+        self.learned = learned  # the pipeline's learned state (LearnedState), for the next worker
         self._cfg_bytes = msgspec.msgpack.encode(cfg)
         self.loop: asyncio.AbstractEventLoop | None = None
         self.ring: FrameRing | None = None
         # the live view's label planes, one per ring slot (only when [view] is enabled)
         self.masks: FrameRing | None = None
-        self.on_masked: Callable[[int, int], None] | None = None  # (slot, seq), on the loop
         self._pins: dict[int, int] = {}  # slot -> readers outside the worker (the live view)
         self.worker: WorkerProcess | None = None
         self.state = "starting"  # starting | ready | restarting | unhealthy | stopped
@@ -258,12 +265,12 @@ class Supervisor:
                             msg.error, self.cfg.worker.background_save_s)
             _resolve(self._saved_fut, msg.ok)
         elif isinstance(msg, Masked):
-            if self.on_masked is not None:
-                self.on_masked(msg.slot, msg.seq)
+            if self._on_masked is not None:
+                self._on_masked(msg.slot, msg.seq)
         elif isinstance(msg, LearnedState):
             self.learned = msg.data
-            if self.on_learned is not None:
-                self.on_learned(msg.data)
+            if self._on_learned is not None:
+                self._on_learned(msg.data)
         elif isinstance(msg, Fatal):
             self.error = msg.error
             self.fatal = True

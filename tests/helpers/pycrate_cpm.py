@@ -18,6 +18,7 @@ original (the outermost extensible constraint), so the encoding is again unchang
 from __future__ import annotations
 
 import hashlib
+import os
 import importlib.util
 import re
 import sys
@@ -52,7 +53,7 @@ def load():
 
         path.parent.mkdir(parents=True, exist_ok=True)
         compile_text(src)
-        tmp = path.with_name(path.name + ".tmp.py")
+        tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.py")  # two test workers at once
         generate_modules(PycrateGenerator, str(tmp))
         tmp.replace(path)
     name = f"_cpm_pycrate_{key}"

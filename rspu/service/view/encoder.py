@@ -20,7 +20,8 @@ import msgspec
 
 from ...config import Config
 from ...messages import TrackBatch
-from ..worker import CONTEXT, FrameRing
+from ..ring import FrameRing
+from ..worker_process import CONTEXT
 
 log = logging.getLogger("rspu.view")
 
