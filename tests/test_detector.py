@@ -329,7 +329,7 @@ def test_fresh_install_runs_the_demo_with_the_learned_detector(tmp_path):
                    check=True, timeout=300)
     py = venv / "bin" / "python"
     src = tmp_path / "src"
-    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(".git", "runs", "*.egg-info",
+    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(".git", ".venv", "runs", "*.egg-info",
                                                              "__pycache__", "build"))
     # build isolation as a newcomer's `pip install .` has it (the venv's setuptools may predate
     # the project's metadata)
