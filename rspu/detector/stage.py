@@ -57,6 +57,8 @@ class LearnedDetector:
         return self.to_detections(self.boxes(frame))
 
     def to_detections(self, b: Boxes) -> list[Detection]:
+        """Boxes (grid cells) -> Detections (ENU metres), every step on all boxes at once; only
+        building the Detection objects is per box (a loop over numbers, ~3 us each)."""
         if not len(b):
             return []
         xy = self.grid.to_enu(np.stack([b.col, b.row], 1))
@@ -66,36 +68,48 @@ class LearnedDetector:
         n = len(b)
         if not n:
             return []
-        hs = np.array([CLASS_HEIGHT_M[CLASSES[int(c)]] for c in b.cls])
-        corners = np.stack([footprint_corners(xy[i, 0], xy[i, 1], float(b.yaw_deg[i]),
-                                              float(b.length[i]), float(b.width[i]))
-                            for i in range(n)])  # (n, 4, 2)
+        yaw = [float(y) for y in b.yaw_deg]
+        L = np.array([float(v) for v in b.length])  # float64, as the scalar path read them
+        Wd = np.array([float(v) for v in b.width])
+        score = np.array([float(v) for v in b.score])
+        cls = [int(c) for c in b.cls]
+        hs = np.array([CLASS_HEIGHT_M[CLASSES[c]] for c in cls])
+        rad = [math.radians(y) for y in yaw]  # math.sin/cos: bit for bit what footprint_corners does
+        sin = np.array([math.sin(a) for a in rad])
+        cos = np.array([math.cos(a) for a in rad])
+        # footprint_corners of all n at once, (n, 4, 2): the same operations in the same order
+        u, v = np.stack([sin, cos], 1), np.stack([cos, -sin], 1)
+        ha, hb = (0.5 * L)[:, None] * u, (0.5 * Wd)[:, None] * v
+        corners = np.stack([xy + ha + hb, xy + ha - hb, xy - ha - hb, xy - ha + hb], 1)
         pts = np.concatenate([np.concatenate([corners, np.zeros((n, 4, 1))], 2),
                               np.concatenate([corners, hs[:, None, None].repeat(4, 1)], 2)], 1)
         uv = self.cam.world_to_pixel(pts.reshape(-1, 3)).reshape(n, 8, 2)
-        W, H = self.cam.width, self.cam.height
+        # the image box of the finite projections, clipped to the frame (none finite: 0, 0, 0, 0)
+        fin = np.isfinite(uv).all(2, keepdims=True)
+        lo = np.where(fin, uv, np.inf).min(1)
+        hi = np.where(fin, uv, -np.inf).max(1)
+        top = np.array([self.cam.width - 1, self.cam.height - 1])
+        anyf = fin[:, :, 0].any(1)[:, None]
+        lo = np.where(anyf, np.clip(lo, 0, top), 0.0)
+        hi = np.where(anyf, np.clip(hi, 0, top), 0.0)
+        # position covariance: sigma along (ax) and across (pe) the long axis, grown for weak peaks
+        s_w = SIGMA_FLOOR_M + SIGMA_PER_M * Wd
+        s_l = SIGMA_FLOOR_M + SIGMA_PER_M * L
+        grow = 1.0 + np.maximum(0.0, 0.6 - score)
+        ax, pe = u, v  # the long axis and across it
+        g2, l2, w2 = (np.array([v ** 2 for v in x.tolist()])[:, None, None]  # Python's pow, as
+                      for x in (grow, s_l, s_w))                           # the scalar path
+        cov = g2 * (l2 * (ax[:, :, None] * ax[:, None, :]) + w2 * (pe[:, :, None] * pe[:, None, :]))
         out = []
-        for i in range(n):
-            u = uv[i]
-            u = u[np.isfinite(u).all(1)]
-            if len(u):
-                x0, y0 = np.clip(u.min(0), 0, [W - 1, H - 1])
-                x1, y1 = np.clip(u.max(0), 0, [W - 1, H - 1])
-            else:
-                x0 = y0 = x1 = y1 = 0.0
-            bbox = (int(x0), int(y0), max(1, int(math.ceil(x1 - x0))), max(1, int(math.ceil(y1 - y0))))
-            L, Wd = float(b.length[i]), float(b.width[i])
-            s_w = SIGMA_FLOOR_M + SIGMA_PER_M * Wd
-            s_l = SIGMA_FLOOR_M + SIGMA_PER_M * L
-            grow = 1.0 + max(0.0, 0.6 - float(b.score[i]))
-            a = math.radians(float(b.yaw_deg[i]))
-            ax = np.array([math.sin(a), math.cos(a)])
-            pe = np.array([ax[1], -ax[0]])
-            cov = (grow ** 2) * (s_l ** 2 * np.outer(ax, ax) + s_w ** 2 * np.outer(pe, pe))
-            out.append(Detection(x=float(xy[i, 0]), y=float(xy[i, 1]), cov=cov, length=L,
-                                 width=Wd, yaw_deg=float(b.yaw_deg[i]), bbox=bbox,
-                                 area_px=float((x1 - x0) * (y1 - y0)), height=float(hs[i]),
-                                 score=float(b.score[i]), cls=CLASSES[int(b.cls[i])]))
+        for x, y, c, le, wi, ya, box, h, sc, k in zip(
+                xy[:, 0].tolist(), xy[:, 1].tolist(), list(cov), L.tolist(), Wd.tolist(), yaw,
+                np.concatenate([lo, hi], 1).tolist(), hs.tolist(), score.tolist(), cls):
+            x0, y0, x1, y1 = box
+            out.append(Detection(x=x, y=y, cov=c, length=le, width=wi, yaw_deg=ya,
+                                 bbox=(int(x0), int(y0), max(1, math.ceil(x1 - x0)),
+                                       max(1, math.ceil(y1 - y0))),
+                                 area_px=(x1 - x0) * (y1 - y0), height=h, score=sc,
+                                 cls=CLASSES[k]))
         return out
 
     def footprint_mask(self, dets: list[Detection]) -> np.ndarray:
