@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import json
 import tempfile
-import time
 from pathlib import Path
 
 import cv2
@@ -26,8 +25,8 @@ import numpy as np
 from rspu import config as config_mod
 from rspu.eval.measure import score_run
 from rspu.interpret.raster import rect_corners
-from rspu.messages import to_json
 from rspu.pipeline import Pipeline, build_detector, site_geometry
+from rspu.pipeline.offline import process_frames
 from rspu.sim.cache import scene as scene_dir
 
 
@@ -85,16 +84,10 @@ def _frames(scene: Path):
 def ceiling(scene: Path, interpret: bool, out: Path, max_frames: int = 0, truth: bool = True
             ) -> dict:
     pipe = _pipeline(_cfg(scene, interpret), scene, truth)
-    (out / "masks").mkdir(parents=True, exist_ok=True)
     ti: list[float] = []
-    with open(out / "tracks.jsonl", "wb") as f:
-        for seq, img in enumerate(_frames(scene)):
-            if max_frames and seq >= max_frames:
-                break
-            res = pipe.process(img, seq, time.time_ns())
-            ti.append(res.timings.get("interpret", 0.0))
-            f.write(to_json(res.batch) + b"\n")
-            cv2.imwrite(str(out / "masks" / f"bin{seq + 1:06d}.png"), res.mask)
+    out.mkdir(parents=True, exist_ok=True)
+    process_frames(pipe, enumerate(_frames(scene), 1), out / "tracks.jsonl", out / "masks",
+                   max_frames, on_frame=lambda res: ti.append(res.timings.get("interpret", 0.0)))
     if max_frames:
         from rspu.eval.inputs import load_gt, load_tracks, pole_foot_from_site
         from rspu.eval.tracking import EvalParams, evaluate_tracking

@@ -31,7 +31,7 @@ from ..eval.variants import VARIANTS
 from ..io.frames import decode_all
 from ..io.images import write_text_atomic
 from ..io.progress import Progress
-from ..offline.loop import process_frames
+from ..pipeline.offline import process_frames
 from ..pipeline import Pipeline
 from ..sim import cache
 from ..vision.background import make_background

@@ -184,8 +184,8 @@ def run_scene(scene: str | Path, out_dir: str | Path, method: str = "cascade",
     """Run the pipeline over ``scene/video.mp4`` (or, with an oracle, over its ground truth)
     and write ``out_dir/tracks.jsonl`` and ``out_dir/masks/bin%06d.png`` (1-based)."""
     from .. import config as config_mod
-    from ..messages import to_json
     from ..pipeline import Pipeline, build_detector, site_geometry
+    from ..pipeline.offline import process_frames
 
     scene, out_dir = Path(scene), Path(out_dir)
     cfg = method_config(config_mod.load(scene / "site.toml"), method)
@@ -207,26 +207,17 @@ def run_scene(scene: str | Path, out_dir: str | Path, method: str = "cascade",
         pipe = Pipeline(cfg, detector=det, cam=cam)
         blank = np.zeros(shape + (3,), np.uint8)
         frames = (blank for _ in range(n_total))
-    (out_dir / "masks").mkdir(parents=True, exist_ok=True)
+    out_dir.mkdir(parents=True, exist_ok=True)
     prog = None
     if progress:
         from ..io.progress import Progress
 
         prog = Progress(n_total, f"{scene.name} {oracle or method}")
-    t0 = time.perf_counter()
-    n = 0
-    with open(out_dir / "tracks.jsonl", "wb") as f:
-        for seq, img in enumerate(frames):
-            res = pipe.process(img, seq, time.time_ns())
-            f.write(to_json(res.batch) + b"\n")
-            cv2.imwrite(str(out_dir / "masks" / f"bin{seq + 1:06d}.png"), res.mask,
-                        [cv2.IMWRITE_PNG_COMPRESSION, 1])
-            n += 1
-            if prog is not None:
-                prog.update()
+    run = process_frames(pipe, enumerate(frames, 1), out_dir / "tracks.jsonl", out_dir / "masks",
+                         on_frame=None if prog is None else (lambda _: prog.update()))
     if prog is not None:
         prog.close()
-    return RunInfo(n, time.perf_counter() - t0)
+    return RunInfo(run.frames, run.seconds)
 
 
 def _scene_frames(scene: Path) -> int:

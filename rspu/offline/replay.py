@@ -13,7 +13,7 @@ from ..config import Config
 from ..io.frames import frame_count, iter_frames
 from ..io.progress import Progress
 from ..pipeline import Pipeline, build_pipeline
-from .loop import process_frames
+from ..pipeline.offline import process_frames
 
 
 def run_replay(cfg: Config, video: str, out: str, masks: str | None = None,

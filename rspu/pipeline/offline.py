@@ -1,5 +1,7 @@
-"""The offline loop ``replay`` and ``bench`` share: every frame through the core, stamped and
-written like the live service would publish it, masks written off the main thread.
+"""The one offline loop: frames -> ``tracks.jsonl`` + masks, every frame through the core,
+stamped and written like the live service would publish it, masks written off the main thread.
+``replay``, ``bench``, the evaluation's scene runs (rspu.eval.measure.run_scene, oracles
+included) and the tools use it; a new output of the offline pass goes here, once.
 
 The tracks file is written beside its target and renamed over it only when at least one frame
 was processed: a run that fails, is interrupted or rejects every frame leaves an earlier file as
@@ -17,7 +19,7 @@ import numpy as np
 from ..io.atomic import AtomicFile
 from ..io.images import MaskWriter
 from ..messages import to_json, to_msgpack
-from ..pipeline import FrameResult, Pipeline
+from .core import FrameResult, Pipeline
 
 
 @dataclass
