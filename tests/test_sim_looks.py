@@ -95,14 +95,23 @@ def test_looks_are_deterministic_from_the_seed(tmp_path):
     make_drone_set(tmp_path)
     bank = drone.CarBank(tmp_path)
     kw = dict(model_frac=0.6, crop_frac=0.4)
-    _, _, (f1, i1, v1, _) = render_once(5, bank, **kw)
+    sim, _, (f1, i1, v1, _) = render_once(5, bank, **kw)
     _, _, (f2, i2, v2, _) = render_once(5, bank, **kw)
     assert np.array_equal(f1, f2) and np.array_equal(i1, i2) and v1 == v2
-    looks_a = [render_once(5, bank, **kw)[0].renderer.looks.cache[k].variant for k in (1, 2)]
-    sims = [render_once(s, bank, **kw)[0] for s in range(6)]
-    seen = {tuple((lk.kind, lk.variant, round(lk.gloss, 3)) for lk in
-                  s.renderer.looks.cache.values()) for s in sims}
-    assert len(seen) > 1 and len(looks_a) == 2  # other seeds, other looks
+
+    def looks(s) -> tuple:
+        return tuple((lk.kind, lk.variant, round(lk.gloss, 3)) for lk in
+                     s.renderer.looks.cache.values())
+
+    assert set(sim.renderer.looks.cache) >= {1, 2}
+    # other seeds, other looks: render seeds until one differs (each render builds a whole
+    # simulation, ~3 s; the first other seed already differs, the bound keeps the old six)
+    seen = {looks(sim)}
+    for s in range(6):
+        seen.add(looks(render_once(s, bank, **kw)[0]))
+        if len(seen) > 1:
+            break
+    assert len(seen) > 1
 
 
 @pytest.mark.parametrize("kw,kind", [(dict(model_frac=1.0), MODEL),
