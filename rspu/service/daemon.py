@@ -82,17 +82,17 @@ class Daemon:
         self._stop = asyncio.Event()
         self.health = Health(cfg.site.id, cfg.source.url, self.metrics, status_line)
         self.ingest = Ingest(cfg.source)
-        learned = b""
+        learned, on_learned = b"", None
         if self.state is not None:  # the pipeline's learned state survives restarts and reboots
             from ..io.state import encode_value
 
             stored = self.state.store.get("pipeline")
             learned = b"" if stored is None else encode_value(stored)
+            on_learned = self._on_learned  # kept in the state directory as it comes
         self.supervisor = Supervisor(cfg, self.metrics, self.health, self._stop,
                                      on_result=self._on_result, on_idle=self._on_idle,
                                      on_saved=self._on_saved, on_masked=self._on_masked,
-                                     on_learned=self._on_learned if self.state else None,
-                                     learned=learned)
+                                     on_learned=on_learned, learned=learned)
         self.publisher = TrackPublisher(cfg.zenoh, cfg.site.id, self.status)
         # systemd (Type=notify): READY=1 at the first published batch, WATCHDOG=1 while frames
         # flow, STATUS= every second, STOPPING=1 at shutdown; no-ops outside systemd
