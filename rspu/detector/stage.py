@@ -74,7 +74,7 @@ class LearnedDetector:
         score = np.array([float(v) for v in b.score])
         cls = [int(c) for c in b.cls]
         hs = np.array([CLASS_HEIGHT_M[CLASSES[c]] for c in cls])
-        rad = [math.radians(y) for y in yaw]  # math.sin/cos: bit for bit what footprint_corners does
+        rad = [math.radians(y) for y in yaw]  # math.sin/cos: bit for bit as footprint_corners
         sin = np.array([math.sin(a) for a in rad])
         cos = np.array([math.cos(a) for a in rad])
         # footprint_corners of all n at once, (n, 4, 2): the same operations in the same order

@@ -3,8 +3,8 @@
 ``start`` declares, on the Zenoh session the tracks go out on, what an rmw_zenoh_cpp node with
 one publisher would declare (see :mod:`rspu.ros2.rmw`): the node's and the publisher's liveliness
 tokens, and a Zenoh publisher on the topic key. The daemon hands each batch to :meth:`submit`
-*after* the tracks batch was put; that only appends to a bounded queue (:class:`rspu.io.outbox.Outbox`). The thread maps and
-encodes it (``rspu.ros2.mapping``) and puts it with the rmw attachment (sequence number from 1,
+*after* the tracks batch was put; that only appends to a bounded queue
+(:class:`rspu.io.outbox.Outbox`). The thread maps and encodes it (``rspu.ros2.mapping``) and puts it with the rmw attachment (sequence number from 1,
 source timestamp, GID). If the thread falls behind, the oldest waiting batch is dropped and
 counted: a ROS subscriber with keep-last QoS would drop it too, and the event loop never waits.
 """

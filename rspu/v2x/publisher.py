@@ -3,8 +3,8 @@
 The daemon hands each batch to :meth:`CpmPublisher.submit` *after* the tracks batch was put. That
 call only appends to a bounded queue (microseconds, :class:`rspu.io.outbox.Outbox`); a thread of
 its own runs the generation rules, encodes and puts the message(s). If it falls behind, the
-oldest waiting batch is dropped and counted (the next batch restates every object that is due), so the event loop never waits
-for the encoder. The first message pays the ASN.1 load (~0.1-1 s); ``start`` does it up front on
+oldest waiting batch is dropped and counted (the next batch restates every object that is
+due), so the event loop never waits for the encoder. The first message pays the ASN.1 load (~0.1-1 s); ``start`` does it up front on
 the thread, before any batch arrives.
 """
 
