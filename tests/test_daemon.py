@@ -417,7 +417,11 @@ def test_realtime_false_processes_every_frame(tmp_path: Path) -> None:
                 (tmp_path / "daemon.log").read_text()
             time.sleep(0.3)
             seqs = [b.seq for _, b in w.batches()]
-            assert seqs == list(range(seqs[0], 60)) and seqs[0] < 30, seqs
+            # in order; completeness from the daemon's own count: the tracks are put with
+            # congestion control DROP, so a subscriber of a burst this fast (every frame as soon
+            # as the worker is free) may miss some on a loaded box by design (not the ingest's
+            # doing: it flaked here with 5-12 missing, processed 60, dropped 0)
+            assert seqs == sorted(set(seqs)) and seqs[0] < 30 and seqs[-1] == 59, seqs
             st = w.status()
             assert st["frames"] == {"processed": 60, "dropped": 0, "failed": 0, "rejected": 0}
             dt = stop_daemon(proc)
@@ -441,7 +445,9 @@ def test_latency_command_measures_a_real_run(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stdout + r.stderr
     assert re.search(r"capture->receive p50 [\d.]+ ms, p90 [\d.]+ ms, p99 [\d.]+ ms", r.stdout)
     res = json.loads(out_json.read_text())
-    assert res["steady_batches"] >= 15 and res["lost"] == 0 and res["seq_gaps"] == 0
+    # nothing lost between the put and the subscriber; a gap is a frame the newest-frame policy
+    # skipped (a loaded box), each counted (how many is a speed figure: `rspu latency` prints it)
+    assert res["steady_batches"] >= 15 and res["lost"] == 0 and res["seq_gaps"] <= res["dropped"]
     assert 0 < res["latency_ms"]["p50"] < 500
     assert abs(res["subscriber_mean_all_ms"] - res["exporter_mean_ms"]) < 10
     assert {"background", "detection", "publish"} <= set(res["stage_mean_ms"])

@@ -424,9 +424,9 @@ def test_speed_1200_frames(tmp_path):
         xy = np.stack([r * np.cos(a), r * np.sin(a)], 1)
         gt[k] = GtFrame(k, ids, xy, np.full(30, 500.0), np.full(30, 5.0), np.zeros(30))
         hyp[k] = HypFrame(k, ids + 1000, xy + rng.normal(0, 0.5, (30, 2)))
-    t0 = time.perf_counter()
+    t0 = time.process_time()  # CPU time: wall time on a shared box measures the neighbours
     r = evaluate_tracking(gt, hyp, EvalParams())
-    assert time.perf_counter() - t0 < 5.0
+    assert time.process_time() - t0 < 5.0
     assert r["gt"] == 36000 and r["mota"] > 0.9 and not math.isnan(r["idf1"])
 
 

@@ -258,6 +258,10 @@ def test_unit_put_on_another_sites_keys_is_dropped(pki, router):
                 *[us.liveliness().declare_token(t) for t in south.tokens(str(us.zid()))],
                 *[un.liveliness().declare_token(t) for t in forged]]
         time.sleep(0.5)
+        # the own-site publishers know the vehicle's subscriptions (they arrive through the
+        # router; before, a declared publisher drops its puts at the writer): not a sleep
+        assert wait_for(lambda: all(pubs[k].matching_status.matching for k in (
+            (un, "rspu/north/tracks"), (un, north.key), (us, "rspu/south/tracks"))), 10)
         att = b"\x00" * 33
         # puts on the session and on declared publishers (the daemon's way: one sends only while
         # it knows a subscriber, so the router must tell units about vehicles' subscriptions)
