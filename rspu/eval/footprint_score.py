@@ -16,7 +16,7 @@ import numpy as np
 
 from ..geometry.camera import FisheyeCamera
 from .fisheye_labels import LabelFrame, centre_px, inside
-from .tracking import _lsa
+from .tracking import assign_pairs
 
 BANDS_M = (0.0, 15.0, 30.0, 45.0, 60.0, math.inf)
 
@@ -130,7 +130,7 @@ def match_frame(lab: LabelArrays, det: FrameDets, crit: Criterion) -> list[tuple
         else:
             ok = np.array([[bool(np.isfinite(det.uv[j]).all()) and inside(lab.corners[i], det.uv[j])
                             for j in range(m)] for i in range(n)], bool).reshape(n, m)
-    return _lsa(np.where(ok, d, 0.0), ok)
+    return assign_pairs(np.where(ok, d, 0.0), ok)
 
 
 @dataclass

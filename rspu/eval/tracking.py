@@ -59,7 +59,7 @@ class MatchRecord:
 # ------------------------------------------------------------------------------ CLEAR-MOT
 
 
-def _lsa(cost: np.ndarray, valid: np.ndarray) -> list[tuple[int, int]]:
+def assign_pairs(cost: np.ndarray, valid: np.ndarray) -> list[tuple[int, int]]:
     """Hungarian with forbidden pairs: maximum cardinality first, then minimum total distance."""
     from scipy.optimize import linear_sum_assignment
 
@@ -130,7 +130,7 @@ class ClearMotMatcher:
                 g_used[i] = h_used[j] = True
                 pairs.append((i, j))
         v2 = f.valid & ~g_used[:, None] & ~h_used[None, :]  # 2. Hungarian for the rest
-        for i, j in _lsa(f.d, v2):
+        for i, j in assign_pairs(f.d, v2):
             g_used[i] = h_used[j] = True
             pairs.append((i, j))
         for i, j in pairs:

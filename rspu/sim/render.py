@@ -498,9 +498,14 @@ class Renderer:
         tint = 1.0 + (np.array(self.p.tint_end) - 1.0) * a
         return b, tint
 
-    def render(self, snap: dict, t: float) -> tuple[np.ndarray, np.ndarray, dict[int, int], set]:
+    def render(self, snap: dict, t: float, noise_rng: np.random.Generator | None = None
+               ) -> tuple[np.ndarray, np.ndarray, dict[int, int], set]:
         """One frame. Returns (frame BGR uint8, id buffer uint16 of vehicle ids, visible px per
         vehicle id, ids whose box reaches into the image circle).
+
+        ``noise_rng``: draw this frame's sensor noise from another stream than the scene's (an
+        extra render, e.g. the empty road for training, then leaves the scene's frames as
+        they are).
 
         The steps, in the order they paint: project the vehicles, cast sun shadows into a mask,
         paint the vehicle bodies far first, the trees over them, count what stays visible,
@@ -519,7 +524,7 @@ class Renderer:
         ids, open_px = self._paint_trees(frame, ids, t)
         vis_px = self._visible_px(ids, snap, veh)
         out = self._light(frame, ids, shadow, open_px, t, contact)
-        return self._sensor(out, t), ids, vis_px, veh.in_image
+        return self._sensor(out, t, self._noise_rng if noise_rng is None else noise_rng), ids, vis_px, veh.in_image
 
     # ---------------------------------------------------------------- render steps
     def _project_vehicles(self, snap: dict) -> Projected:
@@ -760,13 +765,12 @@ class Renderer:
         out = cv2.multiply(frame, gain3, dtype=cv2.CV_8U)
         return cv2.GaussianBlur(out, (3, 3), 0.6)  # lens MTF: no razor-sharp polygon edges
 
-    def _sensor(self, out: np.ndarray, t: float) -> np.ndarray:
+    def _sensor(self, out: np.ndarray, t: float, r: np.random.Generator) -> np.ndarray:
         """Sensor noise (more in the dark: a gain-up camera), clipped, black outside the
         image circle."""
         H, W = out.shape[:2]
         b, _ = self.brightness(t)
         sigma = self.p.noise_sigma / max(b, 0.3) ** 0.5
-        r = self._noise_rng
         oy, ox = int(r.integers(0, 64)), int(r.integers(0, 64))
         nz = self._noise_unit[oy:oy + H, ox:ox + W]
         out = cv2.addWeighted(out, 1.0, nz, float(sigma) / 8.0, 0.0, dtype=cv2.CV_8U)

@@ -127,10 +127,7 @@ def render_site(root: Path, seed: int, frames: int, spacing_s: float,
         objs = sim.objects(snap, vis, inim)
         shots.append((t, img, ids if masks else None, objs))
         if background:
-            keep = sim.renderer._noise_rng
-            sim.renderer._noise_rng = bg_noise
-            bgs.append(sim.renderer.render(_empty_snapshot(snap), t)[0])
-            sim.renderer._noise_rng = keep
+            bgs.append(sim.renderer.render(_empty_snapshot(snap), t, noise_rng=bg_noise)[0])
         for _ in range(step):
             sim.traffic.step(dt)
     # the site's camera and encoder (exposure, blur, noise, H.264 at its bit rate) over the
