@@ -55,20 +55,38 @@ def fill(out: np.ndarray, img: np.ndarray, valid: np.ndarray, geom: np.ndarray,
     ``img``/``bg`` (H, W, 3) uint8 grid images, ``valid``/``bg_known`` (H, W) 0/1 (any
     dtype), ``geom`` from :func:`geometry`. ``bg`` None: the background is unknown
     everywhere."""
+    fill_fixed(out, valid, geom)
+    return fill_frame(out, img, valid, bg, bg_known)
+
+
+def fill_fixed(out: np.ndarray, valid: np.ndarray, geom: np.ndarray) -> np.ndarray:
+    """The channels that are the same in every frame of one camera (position, validity,
+    range, bearing): written once per camera at run time (:func:`fill` writes them too)."""
     c = out.shape[0]
+    if c not in LAYOUTS:
+        raise ValueError(f"{c} input channels: rspu knows {sorted(LAYOUTS)}")
+    out[C_EN] = geom[0:2]
+    out[C_VALID] = valid.astype(np.float32, copy=False)
+    if c == V2_CH:
+        out[C_RANGE] = geom[2]
+        out[C_BEAR] = geom[3:5]
+    return out
+
+
+def fill_frame(out: np.ndarray, img: np.ndarray, valid: np.ndarray,
+               bg: np.ndarray | None = None, bg_known: np.ndarray | None = None) -> np.ndarray:
+    """The channels that change per frame (the image; v2: the background and where it is
+    known), beside fixed channels :func:`fill_fixed` wrote."""
+    c = out.shape[0]
+    if c not in LAYOUTS:
+        raise ValueError(f"{c} input channels: rspu knows {sorted(LAYOUTS)}")
     v = valid.astype(np.float32, copy=False)
     out[C_IMG] = img.transpose(2, 0, 1)
     out[C_IMG] *= 1.0 / 255.0
     out[C_IMG] -= 0.5
     out[C_IMG] *= v[None]
-    out[C_EN] = geom[0:2]
-    out[C_VALID] = v
     if c == V1_CH:
         return out
-    if c != V2_CH:
-        raise ValueError(f"{c} input channels: rspu knows {sorted(LAYOUTS)}")
-    out[C_RANGE] = geom[2]
-    out[C_BEAR] = geom[3:5]
     if bg is None:
         out[C_BG] = 0.0
         out[C_BG_KNOWN] = 0.0

@@ -13,6 +13,9 @@ Anti-aliasing: near the pole a 0.375 m cell spans ~12 fisheye pixels, at the rim
 several cells. Sampling the full-resolution frame everywhere would alias the near field, so each
 cell reads the level of an image pyramid (full, 1/2, 1/4, 1/8 size by 2x2 averaging, packed side by side into one
 atlas image) that has at least one pixel per cell; the remap then reads the atlas.
+Per frame only the part of each reduced level that some cell reads (or that the next level is
+averaged from) is computed, written in place into the atlas: the same pixels where they are
+read (2x2 averaging is local), less work (``pyramid_regions``).
 
 Grid: column = (x - x0) / cell, row = (y0 - y) / cell, the pole foot at the grid centre; cell
 centres at +0.5.
@@ -67,6 +70,7 @@ class RoadGrid:
         self._maps: tuple[np.ndarray, np.ndarray] | None = None
         self._atlas: np.ndarray | None = None
         self._rects: list = []
+        self._regions: list | None = None
         if camera is not None:
             self._build_maps(camera)
 
@@ -123,9 +127,15 @@ class RoadGrid:
         self._rects = rects
         self.valid = ok
         self.level = level
+        self._regions = pyramid_regions(rects, mu, mv, level, ok)
 
     def resample(self, frame: np.ndarray) -> np.ndarray:
         """A BGR fisheye frame -> (S, S, 3) uint8 on the grid (0 where the grid sees nothing)."""
+        return self.remap_atlas(self.build_atlas(frame))
+
+    def build_atlas(self, frame: np.ndarray) -> np.ndarray:
+        """The frame and the parts of its reductions the grid reads, in the atlas (reused: the
+        returned array is overwritten by the next call)."""
         if self._maps is None:
             raise ValueError("this grid has no camera: use resample_top_down")
         a = self._atlas
@@ -134,12 +144,24 @@ class RoadGrid:
             raise ValueError(f"frame is {frame.shape[1]}x{frame.shape[0]}, the grid's camera "
                              f"is {w}x{h}")
         a[y:y + h, x:x + w] = frame
+        if self._regions is None:  # every level whole
+            prev = frame
+            for x, y, w, h in self._rects[1:]:  # 2x2 area averaging: OpenCV's fast path
+                prev = cv2.resize(prev, (w, h), dst=a[y:y + h, x:x + w],
+                                  interpolation=cv2.INTER_AREA)
+            return a
         prev = frame
-        for x, y, w, h in self._rects[1:]:  # 2x2 area averaging: OpenCV's fast path
-            prev = cv2.resize(prev, (w, h), interpolation=cv2.INTER_AREA)
-            a[y:y + h, x:x + w] = prev
+        for (x, y, w, h), (c0, r0, c1, r1) in zip(self._rects[1:], self._regions):
+            if c1 > c0 and r1 > r0:
+                cv2.resize(prev[2 * r0:2 * r1, 2 * c0:2 * c1], (c1 - c0, r1 - r0),
+                           dst=a[y + r0:y + r1, x + c0:x + c1], interpolation=cv2.INTER_AREA)
+            prev = a[y:y + h, x:x + w]  # this level, for the next one
+        return a
+
+    def remap_atlas(self, atlas: np.ndarray) -> np.ndarray:
+        """The atlas -> (S, S, 3) uint8 on the grid: one remap through the fixed-point map."""
         m1, m2 = self._maps
-        return cv2.remap(a, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+        return cv2.remap(atlas, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                          borderValue=0)
 
     def resample_nearest(self, img: np.ndarray) -> np.ndarray:
@@ -165,6 +187,42 @@ class RoadGrid:
         out[0, 3:5] = self.position_channels(lean)
         out[0, 5] = v
         return out
+
+
+def pyramid_regions(rects: list, mu: np.ndarray, mv: np.ndarray, level: np.ndarray,
+                    ok: np.ndarray, margin: int = 2) -> list[tuple[int, int, int, int]] | None:
+    """Per reduced level (1, 2, ...) the part (col0, row0, col1, row1; level pixels) to compute:
+    what its cells read (atlas maps ``mu``, ``mv``, bilinear: the pixel and the next one, plus
+    ``margin`` for the fixed-point map's rounding) and what the next level is averaged from.
+    None (compute every level whole) when a level's size is odd (its reduction is then not a
+    plain 2x2 average, so a part of it would differ from the whole) or a read comes near a
+    level's edge (where bilinear reads may reach the neighbouring level)."""
+    n = len(rects)
+    if any(rects[k][2] % 2 or rects[k][3] % 2 for k in range(n - 1)):
+        return None
+    need: list[list[int] | None] = [None] * n
+    for k in range(n - 1, 0, -1):
+        x, y, w, h = rects[k]
+        m = ok & (level == k)
+        box = None
+        if m.any():
+            u, v = mu[m] - x, mv[m] - y
+            box = [int(np.floor(u.min())) - margin, int(np.floor(v.min())) - margin,
+                   int(np.floor(u.max())) + 2 + margin, int(np.floor(v.max())) + 2 + margin]
+            if box[0] < 0 or box[1] < 0 or box[2] > w or box[3] > h:
+                return None
+        if k + 1 < n and need[k + 1] is not None:  # what the next level averages
+            c0, r0, c1, r1 = need[k + 1]
+            up = [2 * c0, 2 * r0, 2 * c1, 2 * r1]
+            box = up if box is None else [min(box[0], up[0]), min(box[1], up[1]),
+                                          max(box[2], up[2]), max(box[3], up[3])]
+        if box is None:
+            box = [0, 0, 0, 0]
+        # even corners: a level's part is then averaged from whole 2x2 blocks of the one above
+        box = [box[0] - box[0] % 2, box[1] - box[1] % 2, min(w, box[2] + box[2] % 2),
+               min(h, box[3] + box[3] % 2)]
+        need[k] = box
+    return [tuple(b) for b in need[1:]]  # type: ignore[misc]
 
 
 def top_down_to_grid(img: np.ndarray, m_per_px: float, cell_m: float) -> np.ndarray:

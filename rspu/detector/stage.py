@@ -9,6 +9,7 @@ through the camera (what the tracker carries as ``bbox_px``). The model comes lo
 from __future__ import annotations
 
 import math
+import time
 
 import cv2
 import numpy as np
@@ -27,6 +28,30 @@ from .load import Model
 SIGMA_FLOOR_M = 0.25
 SIGMA_PER_M = 0.04
 
+# the parts of one frame's detection, in order (``LearnedDetector.clock``; rspu bench's breakdown;
+# background: the v2 models' estimate update)
+PARTS = ("atlas", "remap", "blob", "network", "decode", "background", "to_detections")
+
+
+class PartClock:
+    """Wall and CPU seconds of each part of the last frame (``parts[name] = (wall, cpu)``).
+    CPU time is the process's, all threads: on a shared machine it says what a part costs,
+    the wall time also what it waited for a core. About 1 us a lap."""
+
+    def __init__(self) -> None:
+        self.parts: dict[str, tuple[float, float]] = {}
+        self._t = (0.0, 0.0)
+
+    def start(self) -> None:
+        self.parts = {}
+        self._t = (time.perf_counter(), time.process_time())
+
+    def lap(self, name: str) -> None:
+        t = (time.perf_counter(), time.process_time())
+        w, c = self.parts.get(name, (0.0, 0.0))
+        self.parts[name] = (w + t[0] - self._t[0], c + t[1] - self._t[1])
+        self._t = t
+
 
 class LearnedDetector:
     """``threshold``: the smallest score reported (rspu.detector.thresholds decides it)."""
@@ -43,7 +68,11 @@ class LearnedDetector:
         self.last_output: np.ndarray | None = None  # the last frame's network output (drawing)
         s = self.spec.size
         self._geom = channels.geometry(s, self.spec.cell_m, self.grid.Hc)
+        self._valid = self.grid.valid.astype(np.float32)
+        # the network input; its fixed channels (position, validity, ...) written once here
         self._blob = np.zeros((1, self.spec.in_ch, s, s), np.float32)
+        channels.fill_fixed(self._blob[0], self._valid, self._geom)
+        self.clock = PartClock()
         # v2 models read the site's background estimate beside the frame
         self.background: GridBackground | None = (
             GridBackground(self.grid.valid) if self.spec.in_ch == channels.V2_CH else None)
@@ -56,21 +85,30 @@ class LearnedDetector:
             self.background.seed(self.grid.resample(empty_road))
 
     def boxes(self, frame: np.ndarray) -> Boxes:
-        img = self.grid.resample(frame)
+        clk = self.clock
+        clk.start()
+        atlas = self.grid.build_atlas(frame)
+        clk.lap("atlas")
+        img = self.grid.remap_atlas(atlas)
         self.last_grid = img
+        clk.lap("remap")
         bgm = self.background
         bg = None if bgm is None else bgm.image
-        channels.fill(self._blob[0], img, self.grid.valid, self._geom, bg,
-                      None if bgm is None else bgm.known)
+        channels.fill_frame(self._blob[0], img, self._valid, bg,
+                            None if bgm is None else bgm.known)
+        clk.lap("blob")
         out = self.backend.infer(self._blob)
         self.last_output = out
+        clk.lap("network")
         if self.spec.n_out > 11:
             b = decode_votes(out, self.threshold, self.spec.cell_m, self.grid.Hc, self._origin)
         else:
             b = decode(out, self.threshold)
+        clk.lap("decode")
         if bgm is not None:  # what it sees now is held out of the estimate, then it learns
             self.hold_boxes(b)
             bgm.update(img)
+            clk.lap("background")
         return b
 
     def hold_boxes(self, b: Boxes) -> None:
@@ -99,7 +137,10 @@ class LearnedDetector:
         return sigmoid(output[0])
 
     def detect(self, frame: np.ndarray) -> list[Detection]:
-        return self.to_detections(self.boxes(frame))
+        """One frame's detections; ``clock.parts`` then holds what each part took."""
+        dets = self.to_detections(self.boxes(frame))
+        self.clock.lap("to_detections")
+        return dets
 
     def to_detections(self, b: Boxes) -> list[Detection]:
         """Boxes (grid cells) -> Detections (ENU metres), every step on all boxes at once; only
