@@ -34,6 +34,7 @@ from ..io.progress import Progress
 from ..pipeline.offline import process_frames
 from ..pipeline import Pipeline
 from ..sim import cache
+from ..detector.stage import PARTS
 from ..vision.background import make_background
 from ..io.argtypes import bounded, clip_seconds, non_negative, non_negative_int
 
@@ -76,6 +77,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="steady state scored from S seconds on (default 60)")
     p.add_argument("--max-frames", type=non_negative_int, default=0,
                    help="process only the first N frames (0 = all; then nothing is scored)")
+    p.add_argument("--threads", type=non_negative_int, default=0,
+                   help="OpenCV threads (cv2.setNumThreads: remap, resize, the network on the "
+                        "opencv backend; 0 = OpenCV's default, one per core)")
     p.add_argument("--json", metavar="FILE", help="write all numbers here")
     p.add_argument("--keep", metavar="DIR",
                    help="keep tracks and masks of each method under this folder")
@@ -88,20 +92,78 @@ def _stats(v: list[float]) -> tuple[float, float]:
 
 def run_variant(cfg: Config, frames: list[np.ndarray], decode_s: list[float],
                 out_dir: Path, label: str) -> dict:
-    """Process the frames; write tracks.jsonl and masks; return per-stage times."""
+    """Process the frames; write tracks.jsonl and masks; return per-stage times (and, for the
+    learned detector, the wall and CPU time of each part of its detection stage)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     prog = Progress(len(frames), f"bench {label}")
-    run = process_frames(Pipeline(cfg), enumerate(frames, 1), out_dir / "tracks.jsonl",
-                         out_dir / "masks", on_frame=lambda _: prog.update())
+    pipe = Pipeline(cfg)
+    clock = getattr(getattr(pipe.detector, "net", None), "clock", None)
+    parts: dict[str, tuple[list[float], list[float]]] = {}
+
+    def on_frame(_res) -> None:
+        prog.update()
+        if clock is not None:
+            for k, (w, c) in clock.parts.items():
+                pw, pc = parts.setdefault(k, ([], []))
+                pw.append(w)
+                pc.append(c)
+
+    run = process_frames(pipe, enumerate(frames, 1), out_dir / "tracks.jsonl",
+                         out_dir / "masks", on_frame=on_frame)
     prog.close()
     st: dict[str, list[float]] = {k: [] for k in STAGES}
     st.update(run.stages)
     st["decode"] = list(decode_s)
     t_all = run.core_s
     dec = float(np.sum(decode_s))
-    return {"stages_ms": {k: _stats(v) for k, v in st.items()},
-            "fps_core": len(frames) / t_all if t_all else 0.0,
-            "fps_with_decode": len(frames) / (t_all + dec) if t_all else 0.0}
+    r = {"stages_ms": {k: _stats(v) for k, v in st.items()},
+         "fps_core": len(frames) / t_all if t_all else 0.0,
+         "fps_with_decode": len(frames) / (t_all + dec) if t_all else 0.0}
+    if parts:
+        r["detection_parts_ms"] = parts_stats(parts)
+    return r
+
+
+def parts_stats(parts: dict[str, tuple[list[float], list[float]]], skip: int = 5) -> dict:
+    """Per part and their total per frame: wall and CPU median / p90 (ms), the first ``skip``
+    frames left out (first runs allocate)."""
+    out: dict[str, dict[str, float]] = {}
+    n = min(len(w) for w, _ in parts.values())
+    tot_w = np.zeros(max(0, n - skip))
+    tot_c = np.zeros(max(0, n - skip))
+    for k in [p for p in PARTS if p in parts]:
+        w = np.asarray(parts[k][0][skip:n]) * 1000.0
+        c = np.asarray(parts[k][1][skip:n]) * 1000.0
+        if not len(w):
+            continue
+        tot_w += w
+        tot_c += c
+        out[k] = _pstats(w, c)
+    if len(tot_w):
+        out["total"] = _pstats(tot_w, tot_c)
+    return out
+
+
+def _pstats(w: np.ndarray, c: np.ndarray) -> dict[str, float]:
+    return {"wall_median": float(np.median(w)), "wall_p90": float(np.percentile(w, 90)),
+            "cpu_median": float(np.median(c)), "cpu_p90": float(np.percentile(c, 90))}
+
+
+def format_parts(rows: dict[str, dict], threads: int) -> str:
+    """The learned detection stage by part: wall and CPU (the process's, all threads) ms."""
+    out = []
+    for name, r in rows.items():
+        p = r.get("detection_parts_ms")
+        if not p:
+            continue
+        out.append(f"{name}: detection stage by part, {threads} OpenCV thread(s), ms per frame "
+                   "(CPU = the process's CPU time, all threads; wall includes waiting for a "
+                   "core on a loaded machine)")
+        out.append(f"  {'part':<14} {'wall med':>8} {'p90':>6} {'CPU med':>8} {'p90':>6}")
+        for k, v in p.items():
+            out.append(f"  {k:<14} {v['wall_median']:8.2f} {v['wall_p90']:6.2f} "
+                       f"{v['cpu_median']:8.2f} {v['cpu_p90']:6.2f}")
+    return "\n".join(out)
 
 
 def format_steady_table(rows: dict[str, dict], steady_from_s: float) -> str:
@@ -162,6 +224,8 @@ def main_suite(args: argparse.Namespace, methods: list[str]) -> int:
 
 
 def main(args: argparse.Namespace) -> int:
+    if args.threads:
+        cv2.setNumThreads(args.threads)
     default = "cascade" if args.suite else "cascade,mog2,knn,stock"
     methods = [m.strip() for m in (args.methods or default).split(",") if m.strip()]
     for m in methods:
@@ -207,6 +271,9 @@ def main(args: argparse.Namespace) -> int:
             tmp.cleanup()
     print()
     print(format_table({k: v for k, v in rows.items() if "stages_ms" in v}))
+    parts = format_parts(rows, cv2.getNumThreads())
+    if parts:
+        print("\n" + parts)
     st = format_steady_table(rows, args.steady_from)
     if st:
         print("\n" + st)
