@@ -122,3 +122,21 @@ def test_fast_path_gives_the_detections_of_the_old_path_on_a_rendered_frame():
         assert abs(a.x - b.x) <= 1e-9 and abs(a.y - b.y) <= 1e-9
         assert abs(a.score - b.score) <= 1e-9 and a.cls == b.cls and a.bbox == b.bbox
         assert abs(a.length - b.length) <= 1e-9 and abs(a.yaw_deg - b.yaw_deg) <= 1e-9
+
+
+@pytest.mark.unit
+def test_bench_breakdown_has_every_part_and_their_total():
+    from rspu.cmd.bench import format_parts, parts_stats
+
+    rng = np.random.default_rng(0)
+    parts = {k: ([float(v) for v in rng.uniform(0.001, 0.002, 20)],
+                 [float(v) for v in rng.uniform(0.001, 0.002, 20)])
+             for k in ("atlas", "remap", "blob", "network", "decode", "to_detections")}
+    st = parts_stats(parts, skip=5)
+    assert list(st) == ["atlas", "remap", "blob", "network", "decode", "to_detections", "total"]
+    w = np.sum([np.asarray(parts[k][0][5:]) for k in parts], 0) * 1000.0
+    assert st["total"]["wall_median"] == pytest.approx(float(np.median(w)))
+    assert all(v["cpu_p90"] >= v["cpu_median"] > 0 for v in st.values())
+    text = format_parts({"learned": {"detection_parts_ms": st}, "cascade": {}}, 1)
+    assert "learned: detection stage by part, 1 OpenCV thread" in text and "total" in text
+    assert "cascade" not in text

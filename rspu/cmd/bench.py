@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -156,9 +157,10 @@ def format_parts(rows: dict[str, dict], threads: int) -> str:
         p = r.get("detection_parts_ms")
         if not p:
             continue
+        la = " ".join(f"{v:.1f}" for v in os.getloadavg())
         out.append(f"{name}: detection stage by part, {threads} OpenCV thread(s), ms per frame "
                    "(CPU = the process's CPU time, all threads; wall includes waiting for a "
-                   "core on a loaded machine)")
+                   f"core on a loaded machine; load average now {la})")
         out.append(f"  {'part':<14} {'wall med':>8} {'p90':>6} {'CPU med':>8} {'p90':>6}")
         for k, v in p.items():
             out.append(f"  {k:<14} {v['wall_median']:8.2f} {v['wall_p90']:6.2f} "

@@ -40,15 +40,23 @@ class OpenCvBackend:
 
 
 class OnnxRuntimeBackend:
+    """``threads`` 0: as many as OpenCV uses (``cv2.getNumThreads()``, what ``rspu bench
+    --threads`` sets), so both backends run on the same cores. Its threads wait without
+    spinning: on a unit shared with the capture and the event loop a spinning thread takes a
+    core the others need (measured: two spinning threads cost twice the CPU of one on the
+    loaded 2-core machine)."""
+
     name = "onnxruntime"
 
-    def __init__(self, path: Path, threads: int = 2) -> None:
+    def __init__(self, path: Path, threads: int = 0) -> None:
         try:
             import onnxruntime as ort
         except ImportError:
             raise ModelError("onnxruntime is not installed", "detection.learned.backend") from None
         so = ort.SessionOptions()
-        so.intra_op_num_threads = threads
+        so.intra_op_num_threads = threads if threads > 0 else max(1, cv2.getNumThreads())
+        so.inter_op_num_threads = 1
+        so.add_session_config_entry("session.intra_op.allow_spinning", "0")
         try:
             self.sess = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
         except Exception as e:
