@@ -140,3 +140,23 @@ def test_bench_breakdown_has_every_part_and_their_total():
     text = format_parts({"learned": {"detection_parts_ms": st}, "cascade": {}}, 1)
     assert "learned: detection stage by part, 1 OpenCV thread" in text and "total" in text
     assert "cascade" not in text
+
+
+@pytest.mark.skipif(not DEFAULT_MODEL.exists(), reason="no shipped model in rspu/models")
+@pytest.mark.unit
+def test_onnxruntime_backend_gives_the_opencv_backends_output():
+    """The faster backend runs the same network: outputs equal to float noise (measured max
+    3e-6 on a grid image; 1e-4 allowed) on the shipped model's real input layout."""
+    pytest.importorskip("onnxruntime")
+    from rspu.detector.backend import make_backend
+    from rspu.detector.model import load_spec
+
+    spec = load_spec(None)
+    cam = make_camera(presets.get("default"))
+    g = RoadGrid(spec.size, spec.cell_m, cam)
+    blob = channels.build(g.resample(_frame(cam, 5)), g.valid, channels.geometry(
+        spec.size, spec.cell_m, g.Hc), spec.in_ch)[None]
+    a = make_backend("opencv", spec.path).infer(blob)
+    b = make_backend("onnxruntime", spec.path).infer(blob)
+    assert a.shape == b.shape == spec.output_shape
+    assert float(np.abs(a - b).max()) <= 1e-4
