@@ -79,8 +79,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-frames", type=non_negative_int, default=0,
                    help="process only the first N frames (0 = all; then nothing is scored)")
     p.add_argument("--threads", type=non_negative_int, default=0,
-                   help="OpenCV threads (cv2.setNumThreads: remap, resize, the network on the "
-                        "opencv backend; 0 = OpenCV's default, one per core)")
+                   help="OpenCV threads for the run (cv2.setNumThreads: remap, resize, the "
+                        "network; the onnxruntime backend takes as many); default 0 = OpenCV's "
+                        "own choice, one per core")
     p.add_argument("--json", metavar="FILE", help="write all numbers here")
     p.add_argument("--keep", metavar="DIR",
                    help="keep tracks and masks of each method under this folder")
