@@ -43,7 +43,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 _FLAGS = ("cache", "seed", "first_site", "sites", "frames_per_site", "spacing_s", "val_sites",
           "val_frames", "grid", "cell_m", "plane_m", "crop", "batch", "epochs", "samples_per_epoch",
           "lr", "weight_decay", "photo_frac", "drone", "drone_m_per_px", "drone_train_groups",
-          "drone_val_groups", "real_data", "view", "labels", "inputs", "target", "looks",
+          "drone_val_groups", "real_data", "labels", "inputs", "target", "looks",
           "bg_dropout", "bg_patches", "recolour", "road_looks", "negatives", "val_looks",
           "val_looks_sites", "widths", "head", "depth", "workers",
           "loader_workers", "threads")

@@ -35,7 +35,6 @@ class TrainConfig:
     real_data: str = ""  # drone crops + GridSmart asphalt for rendering ("" = --drone's parent)
     drone_train_groups: list[int] = field(default_factory=lambda: [0, 1, 2, 3, 4])
     drone_val_groups: list[int] = field(default_factory=lambda: [5, 6, 7, 8, 9])
-    view: str = "grid"  # grid = the road-plane grid; fisheye = the half-size fisheye image
     labels: int = 0  # 1: the true vehicle pixels as an extra channel (the background-label ceiling)
     inputs: str = "v1"  # v1 = image + position; v2 = + range, bearing, background estimate
     target: str = "centre"  # centre = heatmap + offset; votes = + dense votes, body, height
@@ -100,7 +99,6 @@ HELP: dict[str, str] = {
     "real_data": "folder holding drone-nadir-cars and gridsmart-ucr for rendering",
     "drone_train_groups": "drone photo groups that train (comma list)",
     "drone_val_groups": "drone photo groups that only measure (comma list)",
-    "view": "grid (the road-plane grid) or fisheye (the half-size fisheye image: a comparison run)",
     "labels": ("1: the true vehicle pixels as an extra channel (the background-label ceiling; "
                "a comparison run)"),
     "inputs": "v1 (image, position) or v2 (+ range, bearing, background estimate channels)",
@@ -205,8 +203,6 @@ def problems(cfg: TrainConfig) -> list[str]:
     if both:
         out.append(f"--drone-train-groups/--drone-val-groups: group {both[0]} is in both: a "
                    "group that measures must not train")
-    if cfg.view not in ("grid", "fisheye"):
-        out.append(f"--view {cfg.view!r}: grid or fisheye")
     if cfg.inputs not in ("v1", "v2"):
         out.append(f"--inputs {cfg.inputs!r}: v1 or v2")
     if cfg.target not in ("centre", "votes"):

@@ -51,10 +51,6 @@ class SampleSet(torch.utils.data.Dataset):
             return self._v2(rng)
         if self.photos and rng.random() < c.photo_frac:
             x, meta = samples.photo_sample(self.photos, rng, c.crop)
-        elif c.view == "fisheye":
-            from .fisheye import fisheye_sample
-
-            x, meta = fisheye_sample(self.frames[int(rng.integers(len(self.frames)))], rng, c.crop)
         else:
             fr = self.frames[int(rng.integers(len(self.frames)))]
             x, meta = samples.sim_sample(fr, rng, c.grid, c.crop, c.cell_m)
@@ -254,8 +250,6 @@ def prepare(cfg: TrainConfig) -> tuple[list, list, list]:
     if bad:
         raise ValueError(f"training sites {bad[0]}.. overlap the reserved seeds 1-120")
     t0 = time.perf_counter()
-    if cfg.view not in ("grid", "fisheye"):
-        raise ValueError(f"--view {cfg.view!r}: grid or fisheye")
     v2 = cfg.inputs == "v2"
     masks = bool(cfg.labels) or v2
     dirs = data.render_sites(root, seeds, cfg.frames_per_site, cfg.spacing_s, cfg.workers,
@@ -267,10 +261,6 @@ def prepare(cfg: TrainConfig) -> tuple[list, list, list]:
     if v2:
         frames = samples.load_sim_frames(dirs, cfg.grid, cfg.cell_m, False, cfg.plane_m, True)
         vframes = samples.load_sim_frames(vdirs, cfg.grid, cfg.cell_m, False, cfg.plane_m, True)
-    elif cfg.view == "fisheye":
-        from .fisheye import load_fisheye_frames
-
-        frames, vframes = load_fisheye_frames(dirs), load_fisheye_frames(vdirs)
     else:
         frames = samples.load_sim_frames(dirs, cfg.grid, cfg.cell_m, bool(cfg.labels),
                                          cfg.plane_m)
@@ -320,7 +310,7 @@ def train(cfg: TrainConfig) -> Path:
     start = 0
     if ck.exists():
         st = torch.load(ck, weights_only=False)
-        if st["key"] != cfg.data_key():
+        if {k: v for k, v in st["key"].items() if k != "view"} != cfg.data_key():
             raise SystemExit(f"rspu train: {ck} was made with other settings; use another --out "
                              "or delete it")
         model.load_state_dict(st["model"])
@@ -355,16 +345,12 @@ def train(cfg: TrainConfig) -> Path:
         dt = time.perf_counter() - t0
         ev = {"epoch": epoch + 1, "train_s": dt, "samples_per_s": n * cfg.batch / dt,
               "loss": {k: v / max(n, 1) for k, v in acc.items()}}
-        if cfg.view == "fisheye":
-            from .fisheye import validate_fisheye
-
-            ev["val"] = validate_fisheye(model, vframes)
-        elif cfg.inputs == "v2":
+        if cfg.inputs == "v2":
             ev["val"] = validate_v2(model, vframes, cfg)
         else:
             ev["val"] = validate_sim(model, vframes, cfg)
         photos_now = cfg.inputs == "v1" or (epoch + 1) % 3 == 0 or epoch + 1 == cfg.epochs
-        if cfg.drone and cfg.view == "grid" and not cfg.labels and photos_now:
+        if cfg.drone and not cfg.labels and photos_now:
             ev["photos"] = validate_photos(model, Path(cfg.drone), cfg.drone_val_groups, cfg)
         hist["epochs"].append(ev)
         hist["train_s"] = hist.get("train_s", 0.0) + dt
@@ -377,7 +363,7 @@ def train(cfg: TrainConfig) -> Path:
         (out / "history.json").write_text(json.dumps(hist, indent=1, default=float) + "\n")
         plot_curves(hist, out / "curves.png")
     hist["total_s"] = time.perf_counter() - t_start
-    if cfg.view != "grid" or cfg.labels:  # a comparison run: its numbers are the result
+    if cfg.labels:  # a comparison run: its numbers are the result
         (out / "history.json").write_text(json.dumps(hist, indent=1, default=float) + "\n")
         return out / "history.json"
     thr, sweep = choose_threshold(model, vframes, cfg)
