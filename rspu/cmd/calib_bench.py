@@ -35,9 +35,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from ..calib.bench import MODES
 
     p.add_argument("--cases", type=bounded(int, 1, 100_000), default=40, help="random cameras (seeds 0..N-1)")
-    p.add_argument("--mode", choices=MODES + ("auto",), default="clean",
+    p.add_argument("--mode", choices=MODES + ("auto", "anchor"), default="clean",
                    help="clean, one GCP 30 px off, one 5 m off, two 5 m off; auto: the "
-                        "self-calibration on rendered random sites")
+                        "self-calibration on rendered random sites; anchor: the two-point map "
+                        "anchor (calibrate anchor / --map-point) on the random sites' cameras")
     p.add_argument("--seeds", type=_seeds, default=[200, 201, 202, 203],
                    help="auto: random-site seeds (200,201 or 200-203; the bench suites use 101..)")
     p.add_argument("--seconds", type=bounded(float, 0.0, 3600.0, strict=True), default=60.0,
@@ -46,9 +47,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="auto: scene cache folder (default: $RSPU_CACHE or ~/.cache/rspu)")
     p.add_argument("--json", default=None, help="auto: also write the rows as JSON here")
     p.add_argument("--quiet", action="store_true", help="only the summary")
+    p.add_argument("--trials", type=bounded(int, 1, 100_000), default=200,
+                   help="anchor: point pairs per seed and condition")
+    p.add_argument("--calibrated", default=None, metavar="DIR",
+                   help="anchor: use the cameras calibrate auto wrote as DIR/auto-SEED.toml "
+                        "instead of the true ones")
+    p.add_argument("--rescale", action="store_true", help="anchor: fit with --rescale")
 
 
 def main(args: argparse.Namespace) -> int:
+    if args.mode == "anchor":
+        from ..offline.anchor_bench import run as run_anchor
+
+        run_anchor(args.seeds, args.trials, calibrated=args.calibrated, rescale=args.rescale,
+                   quiet=args.quiet)
+        return 0
     if args.mode == "auto":
         from ..offline.calib_bench import run as run_auto
         from ..io.outputs import OutputPlan

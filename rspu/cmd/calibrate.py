@@ -4,6 +4,8 @@
   rspu calibrate intrinsics --images DIR --board 9x6 --square 0.04 [--config site.toml --write]
   rspu calibrate check --config site.toml --image frame.png --out overlay.png [--gcps points.csv]
   rspu calibrate auto SOURCE --out site.toml [--pole LAT,LON] [--bearing DEG] [--force]
+  rspu calibrate auto SOURCE --out site.toml --map-point U,V=LAT,LON --map-point U,V=LAT,LON
+  rspu calibrate anchor --config site.toml --map-point U,V=LAT,LON ... (--out NEW.toml | --write)
 
 Conventions: world = local ENU metres, origin on the road surface under the camera ([site]), z up;
 x_cam = R x_world + t (OpenCV). Yaw = heading of the camera x axis (image +u) projected on the
@@ -39,7 +41,7 @@ def _latlon(s: str) -> tuple[float, float]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    sub = parser.add_subparsers(dest="action", metavar="{auto,refine,pose,intrinsics,check}")
+    sub = parser.add_subparsers(dest="action", metavar="{auto,anchor,refine,pose,intrinsics,check}")
     fmt = {"formatter_class": parser.formatter_class}
     sub.required = True
     p = sub.add_parser("auto", **fmt, help="a whole site config from the camera's own video",
@@ -78,7 +80,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "agreement is printed in metres")
     p.add_argument("--json", help="also write the estimate as JSON here")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _map_point_arguments(p, required=False)
     p.set_defaults(func=_auto)
+
+    p = sub.add_parser("anchor", **fmt, help="geo anchor and north of a calibrated site from "
+                       "road points read off a map", description="Fit the pole foot's lat/lon "
+                       "and north of --config's camera to two or more road points seen in a "
+                       "frame whose lat/lon were read off any map (rspu.calib.anchor); prints "
+                       "each point's residual and the anchor's uncertainty. Without --out or "
+                       "--write nothing is written.")
+    p.add_argument("--config", required=True, help="the calibrated site TOML (calibrate auto)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--out", help="write the anchored config here (never over an existing file "
+                                 "without --force)")
+    g.add_argument("--write", action="store_true", help="update --config in place")
+    p.add_argument("--force", action="store_true", help="replace an existing --out")
+    p.add_argument("--height-sigma", type=bounded(float, 0.0, 50.0, strict=True), default=None,
+                   metavar="PCT", help="the calibration's height uncertainty, %% (default: from "
+                   "the config's comments as calibrate auto writes them, else 2)")
+    p.add_argument("--json", help="also write the fit (per point) as JSON here")
+    _map_point_arguments(p, required=True)
+    p.set_defaults(func=_anchor)
 
     p = sub.add_parser("refine", **fmt, help="has the camera moved? the traffic's estimate "
                        "against the site config", description="Run the self-calibration on a "
@@ -142,6 +164,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.set_defaults(func=_check)
 
 
+def _map_point_arguments(p: argparse.ArgumentParser, required: bool) -> None:
+    from ..calib import anchor
+
+    p.add_argument("--map-point", action="append", default=[], type=anchor.parse_map_point,
+                   required=required, metavar="U,V=LAT,LON", dest="map_point",
+                   help="a road point seen at pixel U,V whose WGS84 LAT,LON was read off a map "
+                        "(two or more, >= 10 m apart): the pole's lat/lon and north are fitted "
+                        "to them" + ("" if required else " (instead of --pole/--bearing)"))
+    p.add_argument("--pixel-sigma", type=bounded(float, 0.0, 100.0), default=anchor.DEFAULT_SIGMA_PX,
+                   help="--map-point: the clicks' error, px")
+    p.add_argument("--map-sigma", type=bounded(float, 0.0, 100.0), default=anchor.DEFAULT_SIGMA_MAP_M,
+                   help="--map-point: the map's error, m")
+    p.add_argument("--rescale", action="store_true",
+                   help="--map-point: take the height from the points' spacing (default: keep "
+                        "the calibration's and report the spacing as a check)")
+
+
 def main(args: argparse.Namespace) -> int:
     from ..calib.gcp import GcpError
 
@@ -192,6 +231,12 @@ def _auto(args: argparse.Namespace) -> int:
     if out.exists() and not args.force:
         raise OutputError("--out", out, "already exists; calibrate auto never replaces a config "
                           "without --force")
+    if args.map_point and (args.pole is not None or args.bearing is not None or args.with_):
+        raise ValueError("--map-point: give the anchor either as --map-point points or as "
+                         "--pole/--bearing (or --with), not both")
+    if len(args.map_point) == 1:
+        raise ValueError("--map-point: need at least two points (got 1): the bearing comes from "
+                         "the line between them")
     plan = OutputPlan()
     if "://" not in args.source or args.source.startswith("file://"):
         plan.read(args.source.removeprefix("file://"), "SOURCE")
@@ -206,16 +251,18 @@ def _auto(args: argparse.Namespace) -> int:
                    seconds=args.seconds or 0.0, parallel=not args.no_parallel,
                    progress=not args.quiet, intrinsics=intr)
     est = res.estimate
-    if args.pole is None and not args.with_:
+    if args.pole is None and not args.with_ and not args.map_point:
         est.warnings.append("no --pole: latitude/longitude are a local frame at 0, 0 (relative "
                             "positions only)")
-    if args.bearing is None and not args.with_:
+    if args.bearing is None and not args.with_ and not args.map_point:
         est.warnings.append("no --bearing: north is the image's up direction, not true north")
     sid = args.site_id or auto.site_id_from(out.stem)
     pole, bearing, extra, north_from = args.pole, args.bearing, [], "given with --bearing"
     if args.with_:
         est, pole, bearing, extra = _with_others(args, res)
         north_from = f"the site frame of {args.with_[0]}"
+    if args.map_point:
+        est, pole, bearing, extra, north_from = _auto_anchor(args, est)
     text = auto.site_toml(est, args.source, sid, res.fps, pole, bearing, args.altitude,
                           extra_comments=extra, north_from=north_from)
     for line in auto.summary_lines(est):
@@ -225,7 +272,7 @@ def _auto(args: argparse.Namespace) -> int:
     write_text_atomic(out, text)
     config.load(out, site=False)  # what the rest of rspu will read
     if args.json:
-        cam = est.camera(args.bearing or 0.0)
+        cam = est.camera(bearing or 0.0)
         write_text_atomic(args.json, json.dumps({
             "height_m": est.height_m, "tilt_deg": est.tilt_deg, "f_px": est.f_px,
             "K": est.K.tolist(), "D": est.D.tolist(), "rvec": cam.rvec.tolist(),
@@ -239,6 +286,28 @@ def _auto(args: argparse.Namespace) -> int:
     print(f"wrote {out} (check it: rspu check-config {out}; draw it: rspu calibrate check "
           f"--config {out} --source {args.source} --out check.png)")
     return 0
+
+
+def _auto_anchor(args: argparse.Namespace, est):
+    """--map-point on calibrate auto: the pole and bearing fitted to the points
+    (rspu.calib.anchor); returns (estimate, pole, bearing, comment lines, how)."""
+    import dataclasses
+
+    from ..calib import anchor
+
+    hs = float(est.sigma.get("height_m", float("nan"))) / est.height_m
+    an = anchor.fit_anchor(args.map_point, est.camera(0.0), sigma_px=args.pixel_sigma,
+                           sigma_map_m=args.map_sigma, altitude_m=args.altitude,
+                           height_sigma=hs if np.isfinite(hs) and hs > 0 else
+                           anchor.DEFAULT_HEIGHT_SIGMA, rescale=args.rescale,
+                           disc=anchor.Disc(est.disc.cx, est.disc.cy, est.disc.radius))
+    for line in anchor.point_table(an) + anchor.summary_lines(an):
+        print(line)
+    if an.rescale:
+        est = dataclasses.replace(est, height_m=est.height_m * an.scale_applied)
+    est.warnings.extend(an.warnings)
+    return (est, (an.lat, an.lon), an.bearing_deg,
+            ["anchor: " + x for x in anchor.summary_lines(an)], anchor.how_text(an))
 
 
 def _with_others(args: argparse.Namespace, res):
@@ -310,6 +379,57 @@ def _with_others(args: argparse.Namespace, res):
     new.warnings = [w for w in new.warnings if "--pole" not in w and "--bearing" not in w]
     return new, (lat, lon), 0.0, [f"pose refined against {', '.join(args.with_)} "
                                   "(rspu.calib.multicam)"] + lines
+
+
+# ---------------------------------------------------------------------------- anchor
+def _anchor(args: argparse.Namespace) -> int:
+    from ..calib import anchor
+    from ..calib.pose import yaw_deg
+    from ..calib.tomledit import set_table_keys
+    from ..geometry.camera import FisheyeCamera
+    from ..io.outputs import OutputError
+
+    dest = Path(args.out) if args.out else (Path(args.config) if args.write else None)
+    if args.out and dest.exists() and not args.force:
+        raise OutputError("--out", dest, "already exists; calibrate anchor never replaces a "
+                          "file without --force (or --write to update --config in place)")
+    (OutputPlan().read(args.config, "--config").write(args.out, "--out", formats=(".toml",))
+     .write(args.json, "--json").check())
+    cfg = config.load(args.config, site=False)
+    text = Path(args.config).read_text()
+    if dest is not None and (keys := anchor.enu_geometry(cfg)):
+        raise ValueError(f"{args.config}: {', '.join(keys)} hold road-plane geometry of the "
+                         "present frame, which anchoring turns and moves: anchor first, then "
+                         "draw them (or remove them and redraw)")
+    hs = args.height_sigma / 100 if args.height_sigma else anchor.height_sigma_from_comments(text)
+    cam = FisheyeCamera.from_config(cfg.camera)
+    an = anchor.fit_anchor(args.map_point, cam, sigma_px=args.pixel_sigma,
+                           sigma_map_m=args.map_sigma, altitude_m=cfg.site.altitude_m,
+                           height_sigma=hs or anchor.DEFAULT_HEIGHT_SIGMA, rescale=args.rescale,
+                           disc=anchor.disc_from_comments(text))
+    for line in anchor.point_table(an) + anchor.summary_lines(an):
+        print(line)
+    for w in an.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    new = anchor.anchored_camera(cam, an)
+    print(f"camera: height {new.height_m:.2f} m, tilt {new.tilt_deg:.2f} deg, image +u faces "
+          f"{yaw_deg(new):.2f} deg")
+    if args.json:
+        write_text_atomic(args.json, json.dumps(anchor.as_json(an), indent=1))
+    if dest is None:
+        print("nothing written (give --out NEW.toml or --write)")
+        return 0
+    lines = anchor.summary_lines(an) + [f"warning: {w}" for w in an.warnings]
+    new_text = anchor.retext_header(text, [f"by rspu calibrate anchor {len(an.points)} points: "
+                                           + " ".join(p.text for p in args.map_point)] + lines)
+    new_text = set_table_keys(new_text, "site", {"latitude": an.lat, "longitude": an.lon})
+    new_text = set_table_keys(new_text, "camera", {"rvec": [float(x) for x in new.rvec],
+                                                   "tvec": [float(x) for x in new.t]})
+    config.from_dict(tomllib.loads(new_text), str(dest))  # refuse to write what rspu won't read
+    write_text_atomic(dest, new_text)
+    config.load(dest, site=False)
+    print(f"wrote {dest}")
+    return 0
 
 
 def _refine(args: argparse.Namespace) -> int:
