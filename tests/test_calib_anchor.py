@@ -261,3 +261,20 @@ def test_auto_anchors_its_estimate_from_map_points(tmp_path):
     assert np.allclose(cam.R, _true_camera().R, atol=1e-7)
     assert abs(cfg.site.latitude - LAT0) < 1e-7 and abs(cfg.site.longitude - LON0) < 1e-7
     assert tomllib.loads(text)["site"]["latitude"] == cfg.site.latitude
+
+
+def test_points_from_a_gcp_csv_and_none_at_all(tmp_path, capsys):
+    """--map-points FILE (the GCP CSV, which calibrate check --gcps draws) gives the same fit;
+    with no point at all the command says so."""
+    from rspu.calib.gcp import write_gcps
+
+    src = _config(tmp_path)
+    pts = _points(TRI)
+    csv = tmp_path / "pts.csv"
+    write_gcps(csv, ["a", "b", "c"], [(p.u, p.v) for p in pts], [p.lat for p in pts],
+               [p.lon for p in pts])
+    assert cli.run(["calibrate", "anchor", "--config", str(src), "--map-points", str(csv),
+                    "--map-point", _arg(pts[0])]) == 0
+    assert "bearing 57.00 deg" in capsys.readouterr().out
+    assert cli.run(["calibrate", "anchor", "--config", str(src)]) == 2
+    assert "--map-point: need at least two points (got 0)" in capsys.readouterr().err

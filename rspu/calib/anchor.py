@@ -51,9 +51,10 @@ class MapPoint:
     lat: float
     lon: float
     text: str = ""
+    src: str = FLAG  # the argument it came from (--map-point, or --map-points FILE)
 
     def label(self, i: int) -> str:
-        return f"{FLAG} #{i + 1} ({self.text or f'{self.u:g},{self.v:g}={self.lat:g},{self.lon:g}'})"
+        return f"{self.src} #{i + 1} ({self.text or f'{self.u:g},{self.v:g}={self.lat:g},{self.lon:g}'})"
 
 
 def parse_map_point(s: str) -> MapPoint:

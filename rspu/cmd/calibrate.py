@@ -98,8 +98,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--height-sigma", type=bounded(float, 0.0, 50.0, strict=True), default=None,
                    metavar="PCT", help="the calibration's height uncertainty, %% (default: from "
                    "the config's comments as calibrate auto writes them, else 2)")
+    p.add_argument("--map-points", metavar="CSV", help="more points from a file in the GCP "
+                   "format u,v,lat,lon[,alt_m][,name] (the same file draws them: calibrate "
+                   "check --gcps)")
     p.add_argument("--json", help="also write the fit (per point) as JSON here")
-    _map_point_arguments(p, required=True)
+    _map_point_arguments(p, required=False)
     p.set_defaults(func=_anchor)
 
     p = sub.add_parser("refine", **fmt, help="has the camera moved? the traffic's estimate "
@@ -393,9 +396,17 @@ def _anchor(args: argparse.Namespace) -> int:
     if args.out and dest.exists() and not args.force:
         raise OutputError("--out", dest, "already exists; calibrate anchor never replaces a "
                           "file without --force (or --write to update --config in place)")
-    (OutputPlan().read(args.config, "--config").write(args.out, "--out", formats=(".toml",))
-     .write(args.json, "--json").check())
+    (OutputPlan().read(args.config, "--config").read(args.map_points, "--map-points")
+     .write(args.out, "--out", formats=(".toml",)).write(args.json, "--json").check())
     cfg = config.load(args.config, site=False)
+    points = list(args.map_point)
+    if args.map_points:
+        from ..calib.gcp import read_gcps
+
+        g = read_gcps(args.map_points, cfg.site)
+        points += [anchor.MapPoint(float(u), float(v), float(la), float(lo), n,
+                                   f"--map-points {args.map_points}")
+                   for (u, v), la, lo, n in zip(g.uv, g.lat, g.lon, g.names)]
     text = Path(args.config).read_text()
     if dest is not None and (keys := anchor.enu_geometry(cfg)):
         raise ValueError(f"{args.config}: {', '.join(keys)} hold road-plane geometry of the "
@@ -403,7 +414,7 @@ def _anchor(args: argparse.Namespace) -> int:
                          "draw them (or remove them and redraw)")
     hs = args.height_sigma / 100 if args.height_sigma else anchor.height_sigma_from_comments(text)
     cam = FisheyeCamera.from_config(cfg.camera)
-    an = anchor.fit_anchor(args.map_point, cam, sigma_px=args.pixel_sigma,
+    an = anchor.fit_anchor(points, cam, sigma_px=args.pixel_sigma,
                            sigma_map_m=args.map_sigma, altitude_m=cfg.site.altitude_m,
                            height_sigma=hs or anchor.DEFAULT_HEIGHT_SIGMA, rescale=args.rescale,
                            disc=anchor.disc_from_comments(text))
@@ -420,8 +431,9 @@ def _anchor(args: argparse.Namespace) -> int:
         print("nothing written (give --out NEW.toml or --write)")
         return 0
     lines = anchor.summary_lines(an) + [f"warning: {w}" for w in an.warnings]
-    new_text = anchor.retext_header(text, [f"by rspu calibrate anchor {len(an.points)} points: "
-                                           + " ".join(p.text for p in args.map_point)] + lines)
+    new_text = anchor.retext_header(text, [f"by rspu calibrate anchor from {len(an.points)} "
+                                           "points: " + " ".join(f"{p.u:g},{p.v:g}={p.lat:.8f},{p.lon:.8f}"
+                                                      for p in points)] + lines)
     new_text = set_table_keys(new_text, "site", {"latitude": an.lat, "longitude": an.lon})
     new_text = set_table_keys(new_text, "camera", {"rvec": [float(x) for x in new.rvec],
                                                    "tvec": [float(x) for x in new.t]})
