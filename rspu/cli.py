@@ -40,6 +40,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "router": ("rspu.cmd.router", "run a Zenoh router session that units and vehicles connect to"),
     "train": ("rspu.cmd.train", "render training data and train the footprint detector (PyTorch's "
                                 "CPU build + extra [train]: README)"),
+    "adapt": ("rspu.cmd.adapt", "fine-tune the footprint detector for one site from its own "
+                                "unlabelled video (PyTorch's CPU build + extra [train])"),
     "detect": ("rspu.cmd.detect", "detect vehicles in images (top-down photos or calibrated frames), JSON lines"),
     "router-acl": ("rspu.cmd.router_acl",
                    "write the site router's access rules: each unit writes only its own site's keys"),
