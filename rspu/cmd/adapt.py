@@ -33,6 +33,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--drone", default="",
                    help="drone-nadir-cars folder: real car crops (groups 0-4) as vehicle "
                         "looks and its photos mixed in (default: none)")
+    p.add_argument("--crop-looks", type=bounded(float, 0.0, 1.0), default=None,
+                   help="with --drone: the share of pasted cars wearing a real drone crop, the "
+                        "other vehicles lofted models (default: each random preset's mix, "
+                        "boxes too)")
+    p.add_argument("--photo-frac", type=bounded(float, 0.0, 0.9), default=0.15,
+                   help="with --drone: the share of samples that are real top-down photos")
     p.add_argument("--frames", type=bounded(int, 8, 5000), default=160,
                    help="pasted training frames")
     p.add_argument("--epochs", type=bounded(int, 1, 100), default=6, help="fine-tuning epochs")
@@ -104,6 +110,8 @@ def main(args: argparse.Namespace) -> int:
     a = AdaptConfig(out=str(out), seed=args.seed, minutes=args.minutes, model=args.model,
                     frames=args.frames, epochs=args.epochs,
                     samples_per_epoch=args.samples_per_epoch, lr=args.lr, drone=args.drone,
+                    photo_frac=args.photo_frac,
+                    crop_looks=-1.0 if args.crop_looks is None else args.crop_looks,
                     track_frames=args.track_frames)
     try:
         onnx = adapt(a, cfg, str(video), bg)

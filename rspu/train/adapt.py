@@ -53,6 +53,7 @@ class AdaptConfig:
     samples_per_epoch: int = 3200
     lr: float = 5e-4
     photo_frac: float = 0.15
+    crop_looks: float = -1.0  # share of cars wearing a real drone crop (< 0: each preset's mix)
     drone: str = ""  # drone-nadir-cars (groups 0-4: photos and crop looks); "" = none
     track_frames: int = 1500  # video frames the contour path runs over for the placement
     threads: int = 1
@@ -90,16 +91,19 @@ def _load_frames(path: Path) -> list:
 
 
 def pasted(cam: FisheyeCamera, background: np.ndarray, where, n: int, seed: int, stream: int,
-           grid: int, cell_m: float, plane_m: float, out: Path, bank, label: str) -> list:
+           grid: int, cell_m: float, plane_m: float, out: Path, bank, label: str,
+           crop_looks: float = -1.0) -> list:
     """The pasted frames of one stream (cached in ``out``)."""
     from ..io.progress import Progress
 
-    path = out / f"frames-{label}-s{seed}-n{n}.npz"
+    crop = crop_looks if crop_looks >= 0 and bank is not None else None
+    path = out / (f"frames-{label}-s{seed}-n{n}" + (f"-crop{crop:g}" if crop is not None else "")
+                  + ".npz")
     if path.exists():
         return _load_frames(path)
     prog = Progress(n, f"paste {label} frames")
     fr = site_paste.site_frames(cam, background, where, n, seed * 7919 + stream, grid, cell_m,
-                                plane_m, car_bank=bank, progress=prog)
+                                plane_m, car_bank=bank, progress=prog, crop_frac=crop)
     prog.close(f"{sum(len(f.objs) for f in fr)} vehicles")
     _frames_npz(path, fr)
     return fr
@@ -151,9 +155,9 @@ def adapt(a: AdaptConfig, cfg: Config, video: str, background: np.ndarray) -> Pa
                          "to know where the site's roads are (a longer or busier video?)")
     t_place = time.perf_counter()
     frames = pasted(cam, background, where, a.frames, a.seed, 1, tc.grid, tc.cell_m, tc.plane_m,
-                    out, bank, "train")
+                    out, bank, "train", a.crop_looks)
     vframes = pasted(cam, background, where, a.val_frames, a.seed, 2, tc.grid, tc.cell_m,
-                     tc.plane_m, out, bank, "val")
+                     tc.plane_m, out, bank, "val", a.crop_looks)
     t_frames = time.perf_counter()
     photos = []
     if a.drone and a.photo_frac > 0:

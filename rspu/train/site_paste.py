@@ -53,11 +53,13 @@ class Painter:
     shadow_shift: np.ndarray
 
 
-def make_painter(cam: FisheyeCamera, seed: int, car_bank=None, pool_s: float = 240.0
-                 ) -> Painter:
+def make_painter(cam: FisheyeCamera, seed: int, car_bank=None, pool_s: float = 240.0,
+                 crop_frac: float | None = None) -> Painter:
     """A renderer of the random preset ``seed`` (its sun, light, vehicle mix and looks; no
     trees: the site's own trees are in its median) drawing through ``cam``, and the vehicles
-    its traffic produces over ``pool_s`` seconds."""
+    its traffic produces over ``pool_s`` seconds. ``crop_frac``: the share of cars wearing a
+    real drone photo (the rest of the vehicles lofted models, no plain boxes) instead of the
+    preset's own mix of looks."""
     from ..sim import presets
     from ..sim.render import Renderer, camera_theta
     from ..sim.scene import Traffic
@@ -66,6 +68,8 @@ def make_painter(cam: FisheyeCamera, seed: int, car_bank=None, pool_s: float = 2
     # the site's lens disc is the image circle (the median is black beyond it anyway)
     theta = camera_theta(cam)
     p = replace(p, trees=0, fov_deg=float(min(2 * math.degrees(np.nanmax(theta)), 230.0)))
+    if crop_frac is not None and car_bank is not None:
+        p = replace(p, crop_frac=float(crop_frac), model_frac=1.0 - float(crop_frac))
     ss = np.random.SeedSequence([seed, 0xAD])
     r_traffic, r_render = (np.random.default_rng(s) for s in ss.spawn(2))
     traffic = Traffic(p, r_traffic)
@@ -184,7 +188,8 @@ def objects(snap: dict, vis: dict[int, int], inim: set, pole: np.ndarray) -> np.
 def site_frames(cam: FisheyeCamera, background: np.ndarray, where: Placement, n_frames: int,
                 seed: int, grid_size: int, cell_m: float, plane_m: float = 0.0,
                 painters: int = 4, per_frame: tuple[int, int] = (6, 26), car_bank=None,
-                progress=None, keep_fisheye: bool = False) -> list:
+                progress=None, keep_fisheye: bool = False, crop_frac: float | None = None
+                ) -> list:
     """``n_frames`` pasted frames on the network's grid (SimFrame), drawn by ``painters``
     renderers of random presets ``seed * 100 + 5000 + k`` (their suns and vehicle mixes).
     With ``keep_fisheye`` each item is (SimFrame, fisheye image, id buffer)."""
@@ -193,7 +198,8 @@ def site_frames(cam: FisheyeCamera, background: np.ndarray, where: Placement, n_
     grid = RoadGrid(grid_size, cell_m, cam, plane_m=plane_m)
     valid = grid.valid.astype(np.uint8)
     pole = cam.pole_foot.astype(np.float64)
-    ps = [make_painter(cam, 5000 + seed * 100 + k, car_bank) for k in range(painters)]
+    ps = [make_painter(cam, 5000 + seed * 100 + k, car_bank, crop_frac=crop_frac)
+          for k in range(painters)]
     rng = np.random.default_rng([seed, 0x5A7E])
     out = []
     for k in range(n_frames):
