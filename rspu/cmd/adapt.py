@@ -33,11 +33,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--drone", default="",
                    help="drone-nadir-cars folder: real car crops (groups 0-4) as vehicle "
                         "looks and its photos mixed in (default: none)")
-    p.add_argument("--crop-looks", type=bounded(float, 0.0, 1.0), default=None,
+    p.add_argument("--crop-looks", type=bounded(float, -1.0, 1.0), default=0.7,
                    help="with --drone: the share of pasted cars wearing a real drone crop, the "
-                        "other vehicles lofted models (default: each random preset's mix, "
-                        "boxes too)")
-    p.add_argument("--photo-frac", type=bounded(float, 0.0, 0.9), default=0.15,
+                        "other vehicles lofted models; -1: each random preset's own mix, plain "
+                        "boxes too (the first, worse settings)")
+    p.add_argument("--photo-frac", type=bounded(float, 0.0, 0.9), default=0.3,
                    help="with --drone: the share of samples that are real top-down photos")
     p.add_argument("--frames", type=bounded(int, 8, 5000), default=160,
                    help="pasted training frames")
@@ -111,7 +111,7 @@ def main(args: argparse.Namespace) -> int:
                     frames=args.frames, epochs=args.epochs,
                     samples_per_epoch=args.samples_per_epoch, lr=args.lr, drone=args.drone,
                     photo_frac=args.photo_frac,
-                    crop_looks=-1.0 if args.crop_looks is None else args.crop_looks,
+                    crop_looks=args.crop_looks,
                     track_frames=args.track_frames)
     try:
         onnx = adapt(a, cfg, str(video), bg)

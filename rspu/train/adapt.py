@@ -52,8 +52,8 @@ class AdaptConfig:
     epochs: int = 6
     samples_per_epoch: int = 3200
     lr: float = 5e-4
-    photo_frac: float = 0.15
-    crop_looks: float = -1.0  # share of cars wearing a real drone crop (< 0: each preset's mix)
+    photo_frac: float = 0.3
+    crop_looks: float = 0.7  # share of cars wearing a real drone crop (< 0: each preset's mix)
     drone: str = ""  # drone-nadir-cars (groups 0-4: photos and crop looks); "" = none
     track_frames: int = 1500  # video frames the contour path runs over for the placement
     threads: int = 1
