@@ -240,3 +240,36 @@ def test_auto_on_a_rendered_random_site(tmp_path):
     out = tmp_path / "site.toml"
     out.write_text(auto.site_toml(est, str(d / "video.mp4"), "t", res.fps, None, None))
     config.load(out, site=False)
+
+
+def _painted_road(cam: FisheyeCamera) -> np.ndarray:
+    """A road seen by ``cam``: grey asphalt with white stripes 0.15 m wide along two axes 70 deg
+    apart (lane lines every 3.5 m, stop lines), as a BGR frame."""
+    v, u = np.mgrid[0:H, 0:W]
+    g = cam.pixel_to_ground(np.c_[u.ravel(), v.ravel()].astype(float), 0.0)[:, :2]
+    img = np.full(len(g), 90, np.uint8)
+    ok = np.isfinite(g).all(axis=1) & (np.hypot(*g.T) < 40)
+    for ang, off in ((20.0, 0.4), (90.0, 1.1)):
+        a = math.radians(ang)
+        d = g @ np.array([-math.sin(a), math.cos(a)]) + off
+        img[ok & (np.abs(d - 3.5 * np.round(d / 3.5)) < 0.075)] = 230
+    img[~ok] = 0
+    img = cv2.GaussianBlur(img.reshape(H, W), (3, 3), 0.7)
+    return cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+
+
+@pytest.mark.unit
+def test_tilt_from_painted_road_lines():
+    """The background's straight markings alone (no vehicle) give the tilt: the two families
+    of stripes are parallel only through the right tilt (3 deg here, found within 0.3)."""
+    from rspu.calib import lines
+
+    cam = _camera(tilt=3.0, h=9.0)
+    bg = lines.background([_painted_road(cam)] * 3)
+    segs = selfcal.road_lines(bg, cam.K, cam.D, selfcal.R_DOWN, W, H)
+    assert len(segs) >= 20
+    om, cov, rms = selfcal.fit_tilt(segs, cam.K, cam.D, W, H)
+    est = FisheyeCamera(cam.K, cam.D, selfcal.rotation(om), np.zeros(3), W, H)
+    assert abs(est.tilt_deg - 3.0) < 0.3, est.tilt_deg
+    ang, _, _ = selfcal.track_directions(segs, cam.K, cam.D, selfcal.rotation(om), W, H)
+    assert len(selfcal.direction_groups(ang)) >= 2  # both axes: the whole tilt is constrained

@@ -10,8 +10,12 @@ Why this way (each step uses only what any clip of a road shows):
    centres (a point at road height), cast through a candidate camera at unit height onto the
    road, must lie on lines: least squares on the perpendicular residuals of every straight track
    (relative to its length, robust loss; turning vehicles fall out as outliers), plus, when
-   ``parallel`` is on, the directions of tracks of one road axis agreeing. The height cannot
-   change straightness (it only scales the road), so it is fitted after.
+   ``parallel`` is on, the directions of tracks of one road axis agreeing. The road's straight
+   markings (lane and stop lines, crosswalk stripes: rspu.calib.lines, from the median of the
+   sampled frames) join the tracks in that parallel fit: hundreds of exact edges in both road
+   axes where a minute of traffic gives 10-25 noisy tracks, often along one axis (which leaves
+   the tilt about that axis free). The height cannot change straightness (it only scales the
+   road), so it is fitted after.
 3. Height (the scale): the footprints of cars (box3d localiser, the product's own) must be
    1.8 m wide (median over every car sighting; a length of 3.6-5.4 m at the fitted height
    says car), and adjacent lanes of one direction 3.5 m apart (lane centres = clusters of the
@@ -35,6 +39,7 @@ from scipy.optimize import least_squares
 
 from ..geometry.camera import FisheyeCamera
 from .disc import CalibError, Disc
+from . import lines
 from .observe import Observations
 
 R_DOWN = np.diag([1.0, -1.0, -1.0])  # world -> camera, looking down, image up = north
@@ -214,6 +219,13 @@ def direction_groups(ang: np.ndarray, tol_deg: float = 8.0, min_n: int = 3) -> l
         groups.append(best)
         left = np.setdiff1d(left, best)
     return groups
+
+
+def road_lines(bg: np.ndarray, K, D, R, w: int, h: int) -> list[TrackPts]:
+    """The background's straight markings (rspu.calib.lines) as point sequences beside the
+    vehicle tracks (negative ids): the tilt fit treats both alike."""
+    return [TrackPts(-1 - i, q, np.arange(len(q), dtype=float))
+            for i, q in enumerate(lines.segments(bg, K, D, R, w, h))]
 
 
 def fit_tilt(tracks: list[TrackPts], K, D, w: int, h: int, omega0=(0.0, 0.0)
@@ -495,7 +507,8 @@ def _unit(K, D, R, w, h) -> FisheyeCamera:
 
 def calibrate(obs: Observations, disc: Disc, fov_deg: float = 186.0, parallel: bool = True,
               h0: float = 10.0, passes: int = 2, fit_k1: bool = True,
-              intrinsics: tuple[np.ndarray, np.ndarray] | None = None, log=print) -> Estimate:
+              intrinsics: tuple[np.ndarray, np.ndarray] | None = None, use_lines: bool = True,
+              log=print) -> Estimate:
     """Lens, tilt and height from the observations (see the module docstring); ``intrinsics``
     (K, D, e.g. from ``calibrate intrinsics``) replace the lens from the disc and the tracks."""
     w, hh = obs.width, obs.height
@@ -553,6 +566,9 @@ def calibrate(obs: Observations, disc: Disc, fov_deg: float = 186.0, parallel: b
         log(f"  lens: k1 {k1:+.4f}, f {K[0, 0]:.1f} px ({len(straight)} straight tracks, "
             f"{rms_px:.2f} px off their lines)")
     sel = [tracks[i] for i in sorted(straight)]
+    # the road's paint (median of the sampled frames: no traffic) beside the tracks
+    bg = lines.background(obs.sample_frames)
+    n_lines = 0
     hc = None
     L = W = np.zeros(0)
     for it in range(passes):
@@ -561,6 +577,10 @@ def calibrate(obs: Observations, disc: Disc, fov_deg: float = 186.0, parallel: b
         ftracks = footprint_pixels(obs, fps, cam)
         fsel = [ftracks[i] for i in sorted(straight) if i in ftracks]
         if parallel:
+            if use_lines and bg is not None:
+                segs = road_lines(bg, K, D, R, w, hh)
+                n_lines = len(segs)
+                fsel = fsel + segs
             om, cov, rms_dir = fit_tilt(fsel, K, D, w, hh, omega0=om[:2])
         R = rotation(om)
         tilt = _unit(K, D, R, w, hh).tilt_deg
@@ -588,7 +608,8 @@ def calibrate(obs: Observations, disc: Disc, fov_deg: float = 186.0, parallel: b
         wsum = sum(1 / v for _, v in parts)
         h = sum(x / v for x, v in parts) / wsum
         h_sd = math.sqrt(1 / wsum)
-        log(f"  pass {it + 1}: tilt {tilt:.2f} deg (directions within {rms_dir:.2f} deg), height "
+        log(f"  pass {it + 1}: tilt {tilt:.2f} deg ({len(fsel) - n_lines} straight tracks, {n_lines} "
+            f"straight road markings; directions within {rms_dir:.2f} deg), height "
             f"from cars {_fmt(h_car)} m ({len(W)} car sightings), from lanes {_fmt(h_lane)} m "
             f"(lane width {_fmt(lw)} m from {n_lane} tracks) -> {h:.2f} m")
     est = Estimate(K, D, R, float(h), w, hh, disc, fov_deg)
@@ -599,6 +620,7 @@ def calibrate(obs: Observations, disc: Disc, fov_deg: float = 186.0, parallel: b
     lw, lw_sd, n_lane = lane_width(footprint_pixels(obs, fps, cam), cam)
     est.stats = {"tracks": n_tracks, "sightings": len(obs.sightings),
                  "straight_tracks": len(straight), "straight_rms_px": rms_px,
+                 "road_lines": n_lines,
                  "parallel_rms_deg": rms_dir, "car_sightings": int(len(W)),
                  "car_length_median_m": float(np.median(L)) if len(L) else float("nan"),
                  "car_width_median_m": float(np.median(W)) if len(W) else float("nan"),
