@@ -28,6 +28,7 @@ BEV_PX = 800  # its size in pixels (1 px = 0.01 height units = 1 cm at 1 m)
 MIN_SEG = 0.35  # shortest segment kept, in height units (3.5 m at 10 m)
 MAX_SEGMENTS = 400
 BAND_PX = 3.0  # edge pixels this close to a segment's line belong to it (3 cm at 1 m)
+SUPPORT = 0.6  # share of a segment's length that must be an edge across it (see _supported)
 
 
 def background(frames: list[np.ndarray]) -> np.ndarray | None:
@@ -39,9 +40,10 @@ def background(frames: list[np.ndarray]) -> np.ndarray | None:
 
 
 def segments(bg: np.ndarray, K, D, R, w: int, h: int, n_pts: int = 12,
-             edge_points: bool = False) -> list[np.ndarray]:
+             edge_points: bool = False, support: float = SUPPORT) -> list[np.ndarray]:
     """Straight edge segments of the background as (n_pts, 2) image-pixel polylines, found in
-    the bird's-eye view of the camera K, D, R at unit height."""
+    the bird's-eye view of the camera K, D, R at unit height; each must be an edge across its
+    own direction on at least ``support`` of its length (0: every Hough segment)."""
     cam = FisheyeCamera(K, D, R, -R @ np.array([0.0, 0.0, 1.0]), w, h)
     res = 2 * BEV_HALF / BEV_PX
     xs = (np.arange(BEV_PX) + 0.5) * res - BEV_HALF
@@ -64,7 +66,10 @@ def segments(bg: np.ndarray, K, D, R, w: int, h: int, n_pts: int = 12,
         return []
     segs = found.reshape(-1, 4).astype(float)
     lens = np.hypot(segs[:, 2] - segs[:, 0], segs[:, 3] - segs[:, 1])
-    segs = segs[np.argsort(-lens)][:MAX_SEGMENTS]
+    segs = segs[np.argsort(-lens)]
+    if support > 0:
+        segs = segs[_supported(bev, segs, support)]
+    segs = segs[:MAX_SEGMENTS]
     ey, ex = np.nonzero(edges)
     E = np.c_[ex, ey].astype(float)
     out = []
@@ -95,3 +100,33 @@ def segments(bg: np.ndarray, K, D, R, w: int, h: int, n_pts: int = 12,
         if np.isfinite(q).all():
             out.append(q)
     return out
+
+
+def _supported(bev: np.ndarray, segs: np.ndarray, need: float, tol_deg: float = 12.0) -> np.ndarray:
+    """Segments along which the image gradient is strong and across the segment (an edge of
+    paint all the way), on at least ``need`` of their length: a chord that Hough drew across a
+    crosswalk's stripes or through clutter touches edges only here and there, and at an angle."""
+    g = bev.astype(np.float32)
+    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
+    mag = np.hypot(gx, gy)
+    thr = 40.0  # ~ Canny's low threshold on the blurred view
+    cos_tol = math.cos(math.radians(tol_deg))
+    keep = np.zeros(len(segs), bool)
+    H, W = bev.shape
+    for k, (x0, y0, x1, y1) in enumerate(segs):
+        L = math.hypot(x1 - x0, y1 - y0)
+        n_s = max(int(L), 2)
+        t = np.linspace(0.0, 1.0, n_s)
+        e = np.array([x1 - x0, y1 - y0]) / max(L, 1e-9)
+        nrm = np.array([-e[1], e[0]])
+        best = np.zeros(n_s, bool)
+        for off in (-1.5, -0.5, 0.5, 1.5):
+            x = np.clip(np.round(x0 + t * (x1 - x0) + off * nrm[0]).astype(int), 0, W - 1)
+            y = np.clip(np.round(y0 + t * (y1 - y0) + off * nrm[1]).astype(int), 0, H - 1)
+            m = mag[y, x]
+            c = np.abs(gx[y, x] * nrm[0] + gy[y, x] * nrm[1]) / np.maximum(m, 1e-6)
+            best |= (m > thr) & (c > cos_tol)
+        keep[k] = best.mean() >= need
+    return keep
+

@@ -52,6 +52,7 @@ K1_MAX = 0.15
 K1_SD_MAX = 0.04  # a lens fit less certain than this is not used
 K1_PRIOR_SD = 0.025  # how far real fisheyes are from equidistant (|k1| up to ~0.05)
 MAX_SIZE_SPREAD = 2.0  # log-area spread along a track beyond which the view is not downward
+LINE_SUPPORT = lines.SUPPORT  # markings: share of a Hough segment that must be an edge across it
 TILT_PRIOR_WEIGHT = 0.5  # direction residual ~0.03 rad per track vs a ~0.06 rad (3.5 deg) tilt prior
 
 
@@ -225,15 +226,17 @@ def road_lines(bg: np.ndarray, K, D, R, w: int, h: int) -> list[TrackPts]:
     """The background's straight markings (rspu.calib.lines) as point sequences beside the
     vehicle tracks (negative ids): the tilt fit treats both alike."""
     return [TrackPts(-1 - i, q, np.arange(len(q), dtype=float))
-            for i, q in enumerate(lines.segments(bg, K, D, R, w, h))]
+            for i, q in enumerate(lines.segments(bg, K, D, R, w, h, support=LINE_SUPPORT))]
 
 
-def fit_tilt(tracks: list[TrackPts], K, D, w: int, h: int, omega0=(0.0, 0.0)
+def fit_tilt(tracks: list[TrackPts], K, D, w: int, h: int, omega0=(0.0, 0.0), prior=(0.0, 0.0)
              ) -> tuple[np.ndarray, np.ndarray, float]:
     """(omega (3,), covariance (2,2) rad^2, RMS direction deviation deg): the tilt that makes
-    the straight tracks of each road axis parallel (a wrong tilt makes them converge)."""
+    the straight tracks of each road axis parallel (a wrong tilt makes them converge); a weak
+    prior holds what they cannot see at ``prior`` (level; a running site: its configured tilt)."""
     ang0, _, _ = track_directions(tracks, K, D, rotation(np.r_[omega0, 0.0]), w, h)
     groups = direction_groups(ang0)
+    p0 = np.asarray(prior, float)
     if not groups or sum(len(g) for g in groups) < 4:
         raise CalibError("too few straight vehicle tracks along one road (parallel lanes) to "
                          "fit the tilt; a longer clip with traffic along the roads is needed")
@@ -248,7 +251,7 @@ def fit_tilt(tracks: list[TrackPts], K, D, w: int, h: int, omega0=(0.0, 0.0)
             out.append(np.where(np.isfinite(d), d, 0.0) * np.sqrt(np.maximum(L[g], 1e-3) / max(np.median(L[g]), 1e-3)))
         # a weak prior toward level (poles are installed near plumb): only a tilt the tracks
         # cannot see (one road axis constrains one tilt component) is held by it
-        out.append(np.asarray(x, float) * TILT_PRIOR_WEIGHT)
+        out.append((np.asarray(x, float) - p0) * TILT_PRIOR_WEIGHT)
         return np.concatenate(out)
 
     res = least_squares(fun, np.asarray(omega0, float), loss="soft_l1", f_scale=0.01,
@@ -413,7 +416,7 @@ def lane_width(tracks: dict[int, TrackPts], cam, lo: float = 2.8, hi: float = 4.
 
 
 # ------------------------------------------------------------------ the whole estimate
-def _straight_ids(tracks: dict[int, TrackPts], K, D, R, w: int, h: int, height_m: float,
+def straight_ids(tracks: dict[int, TrackPts], K, D, R, w: int, h: int, height_m: float,
                   tol_px: float) -> set[int]:
     """Tracks at least MIN_TRACK_M long whose points lie on a line to ``tol_px`` (RMS, pixels)."""
     cam = FisheyeCamera(K, D, R, -R @ np.array([0.0, 0.0, 1.0]), w, h)
@@ -535,7 +538,7 @@ def calibrate(obs: Observations, disc: Disc, fov_deg: float = 186.0, parallel: b
     # silhouette centroids: measured straight from the pixels (no camera needed), and on a
     # straight track the straightest (the footprint centres of a guessed camera are noisier)
     tracks = centroid_tracks(obs)
-    straight = _straight_ids(tracks, K, D, R, w, hh, h, 8.0)
+    straight = straight_ids(tracks, K, D, R, w, hh, h, 8.0)
     lens_note = ""
     for it in range(passes if intrinsics is None else 0):
         # 1. the lens: straight tracks straightest (rotation-free)
@@ -555,12 +558,12 @@ def calibrate(obs: Observations, disc: Disc, fov_deg: float = 186.0, parallel: b
                          "intrinsics`, fixes it)")
             k1, k1_sd = 0.0, K1_PRIOR_SD
         K, D = lens(disc, fov_deg, k1)
-        straight = _straight_ids(tracks, K, D, R, w, hh, h, 3.0 if it else 5.0)
+        straight = straight_ids(tracks, K, D, R, w, hh, h, 3.0 if it else 5.0)
     if intrinsics is not None:
         K, D = np.asarray(intrinsics[0], float), np.asarray(intrinsics[1], float).reshape(4)
         k1, k1_sd = float(D[0]), 0.0
         lens_note = ""
-        straight = _straight_ids(tracks, K, D, R, w, hh, h, 3.0)
+        straight = straight_ids(tracks, K, D, R, w, hh, h, 3.0)
         log(f"  lens: given (f {K[0, 0]:.1f} px, D {D.round(4).tolist()}); {len(straight)} straight tracks")
     else:
         log(f"  lens: k1 {k1:+.4f}, f {K[0, 0]:.1f} px ({len(straight)} straight tracks, "
