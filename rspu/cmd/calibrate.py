@@ -84,7 +84,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        "against the site config", description="Run the self-calibration on a "
                        "recorded clip of a configured site with its lens, and compare the tilt "
                        "and height with [camera]: a drift beyond the estimate's uncertainty is "
-                       "reported (exit 1). Offline only: the live service does not run it yet.")
+                       "reported (exit 1). The running unit checks itself the same way from its live "
+                       "tracks ([calibration] drift_check: rspu_calibration_drift, one log line "
+                       "'camera moved').")
     p.add_argument("source", help="a clip of the site (video file, frame folder)")
     p.add_argument("--config", required=True, help="the site config the camera runs with")
     p.add_argument("--max-frames", type=bounded(int, 50, 100_000), default=None,

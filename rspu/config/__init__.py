@@ -50,6 +50,7 @@ from .interpret import InterpretConfig
 from .ros2 import Ros2Config
 from .analytics import ZONE_KINDS, AnalyticsConfig, ApproachConfig, ZoneConfig
 from .view import VIEW_LAYERS, ViewConfig, is_loopback_listen
+from .calibration import CalibrationConfig
 from .schema import Config
 from .migrate import MOVED, RENAMED, get_dotted, check_moved, migrate, migrate_renamed, deep_copy
 from .load import from_dict, read_toml, SITE_SECTIONS, load, with_overrides
@@ -104,6 +105,7 @@ __all__ = [
     "Ros2Config",
     "VIEW_LAYERS",
     "ViewConfig",
+    "CalibrationConfig",
     "ZONE_KINDS",
     "AnalyticsConfig",
     "ApproachConfig",

@@ -7,6 +7,7 @@ from typing import Annotated
 from .analytics import AnalyticsConfig, ApproachConfig, ZoneConfig
 from .background import BackgroundConfig
 from .base import Section, doc
+from .calibration import CalibrationConfig
 from .camera import CameraConfig
 from .detection import DetectionConfig
 from .interpret import InterpretConfig
@@ -46,6 +47,7 @@ class Config(Section):
     ros2: Ros2Config = Ros2Config()
     view: ViewConfig = ViewConfig()
     analytics: AnalyticsConfig = AnalyticsConfig()
+    calibration: CalibrationConfig = CalibrationConfig()
     zones: Annotated[list[ZoneConfig], doc("presence, stop-bar and count zones ([[zones]])")] = []
     approaches: Annotated[list[ApproachConfig],
                           doc("the intersection's legs: entry and exit polygons "

@@ -124,6 +124,20 @@ TABLE: tuple[MetricDef, ...] = (
               labels=("from_approach", "to_approach", "turn", "vehicle_class")),
     MetricDef("count_bins", "counter", "rspu_count_bins",
               "Turning-movement count bins closed and published"),
+    # the live calibration check ([calibration] drift_check)
+    MetricDef("calib_drift", "gauge", "rspu_calibration_drift",
+              "Change of the camera estimated from the live tracks since the first estimate "
+              "after the start: tilt_deg (angle of the optical axis), height_m (NaN: no scale "
+              "yet)", labels=("quantity",)),
+    MetricDef("calib_drift_sigma", "gauge", "rspu_calibration_drift_sigma",
+              "1-sigma uncertainty of rspu_calibration_drift", labels=("quantity",)),
+    MetricDef("calib_moved", "gauge", "rspu_calibration_moved",
+              "1 while the drift is beyond its limit ([calibration] drift_sigma, at least 0.3 deg "
+              "or 2 % of the height): the camera moved since the start"),
+    MetricDef("calib_estimates", "counter", "rspu_calibration_estimates",
+              "Live camera estimates by outcome: ok, failed (too little straight evidence in "
+              "the window), skipped (two windows already waiting for the estimate: a slow box)",
+              labels=("outcome",)),
 )
 
 
@@ -164,6 +178,11 @@ class Metrics:
             self.stage.labels(stage=s)
         for k in ("stream", "websocket"):
             self.view_clients.labels(kind=k)
+        for q in ("tilt_deg", "height_m"):
+            self.calib_drift.labels(quantity=q).set(float("nan"))
+            self.calib_drift_sigma.labels(quantity=q).set(float("nan"))
+        for o in ("ok", "failed", "skipped"):
+            self.calib_estimates.labels(outcome=o)
         self.build_info.labels(version=__version__).set(1)
         self.worker_healthy.set(0)
         self._server: ThreadingHTTPServer | None = None

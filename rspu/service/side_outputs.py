@@ -1,7 +1,7 @@
 """The live service's outputs beside the tracks: each its own part, built from the config into
 one list the daemon starts, feeds and stops in order (``[v2x] cpm``, ``[ros2] enabled``,
-``[[zones]]``/``[[approaches]]``, ``[view] enabled``; a new output is one more class here and one
-more line in :func:`build`).
+``[[zones]]``/``[[approaches]]``, ``[calibration] drift_check``, ``[view] enabled``; a new output
+is one more class here and one more line in :func:`build`).
 
 Each is an aid, not the product: one that cannot start is logged and left off, the tracks go on.
 An output that puts on the service's Zenoh session (CPM, ROS 2) starts once the session is open
@@ -137,6 +137,11 @@ def build(cfg: Config, metrics: Metrics, status: Callable[[], dict],
     analytics = live_analytics(cfg, metrics, state_dir)  # None without zones and approaches
     if analytics is not None:
         out.append(AnalyticsOutput(analytics))
+    from .calib_drift import live_check
+
+    check = live_check(cfg, metrics, frames)  # None with [calibration] drift_check = false
+    if check is not None:
+        out.append(check)  # a SideOutput itself: a thread and a process of its own
     if cfg.view.enabled:
         from .view.server import View
 
