@@ -18,6 +18,7 @@ from rspu.calib.disc import CalibError, Disc, fit_disc
 from rspu.calib.observe import Observations
 from rspu.geometry.camera import FisheyeCamera
 from rspu.offline import calib_bench as autobench
+from tests.helpers.nudge import painted_road
 
 W = H = 480  # small frames keep the road maps cheap
 F = 150.0
@@ -242,22 +243,6 @@ def test_auto_on_a_rendered_random_site(tmp_path):
     config.load(out, site=False)
 
 
-def _painted_road(cam: FisheyeCamera) -> np.ndarray:
-    """A road seen by ``cam``: grey asphalt with white stripes 0.15 m wide along two axes 70 deg
-    apart (lane lines every 3.5 m, stop lines), as a BGR frame."""
-    v, u = np.mgrid[0:H, 0:W]
-    g = cam.pixel_to_ground(np.c_[u.ravel(), v.ravel()].astype(float), 0.0)[:, :2]
-    img = np.full(len(g), 90, np.uint8)
-    ok = np.isfinite(g).all(axis=1) & (np.hypot(*g.T) < 40)
-    for ang, off in ((20.0, 0.4), (90.0, 1.1)):
-        a = math.radians(ang)
-        d = g @ np.array([-math.sin(a), math.cos(a)]) + off
-        img[ok & (np.abs(d - 3.5 * np.round(d / 3.5)) < 0.075)] = 230
-    img[~ok] = 0
-    img = cv2.GaussianBlur(img.reshape(H, W), (3, 3), 0.7)
-    return cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
-
-
 @pytest.mark.unit
 def test_tilt_from_painted_road_lines():
     """The background's straight markings alone (no vehicle) give the tilt: the two families
@@ -265,7 +250,7 @@ def test_tilt_from_painted_road_lines():
     from rspu.calib import lines
 
     cam = _camera(tilt=3.0, h=9.0)
-    bg = lines.background([_painted_road(cam)] * 3)
+    bg = lines.background([painted_road(cam)] * 3)
     segs = selfcal.road_lines(bg, cam.K, cam.D, selfcal.R_DOWN, W, H)
     assert len(segs) >= 20
     om, cov, rms = selfcal.fit_tilt(segs, cam.K, cam.D, W, H)

@@ -8,6 +8,7 @@ import math
 import tomllib
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -16,7 +17,7 @@ from rspu.calib import refine, synth
 from rspu.geometry.camera import FisheyeCamera
 from tests.helpers.daemon import scrape, start_daemon, stop_daemon, write_config
 from tests.helpers.net import free_port, wait_for
-from tests.helpers.nudge import nudged_clip
+from tests.helpers.nudge import nudged_clip, painted_road
 
 
 @pytest.mark.unit
@@ -36,6 +37,31 @@ def test_tilt_omega_and_compare():
     assert d.moved and abs(d.tilt_deg - 1.0) < 1e-3 and abs(d.tilt_sigma_deg - 0.1414) < 1e-3
     c = refine.LiveEstimate(np.array([math.radians(0.2), 0.0]), C, 9.05, 0.05, 10, 80, 12)
     assert not refine.compare(a, c).moved  # within the 0.3 deg floor and 3 sigma
+
+
+@pytest.mark.unit
+def test_window_of_a_turned_camera_is_a_move():
+    """refine on its own (no daemon): windows of painted-road frames (no tracks) from a camera,
+    from the same camera again, and from it turned 1.5 deg: the same camera is within its limit,
+    the turned one is beyond it and measured within 0.2 deg (one pass read it 1.03)."""
+    W = H = 480
+    K = np.array([[150.0, 0, W / 2 - 0.5], [0, 150.0, H / 2 - 0.5], [0, 0, 1.0]])
+    D = np.array([-0.03, 0, 0, 0.0])
+    R = synth.look_down_rotation(30.0, 3.0, 60.0)
+    cam = FisheyeCamera(K, D, R, -R @ np.array([0, 0, 9.0]), W, H)
+    R2 = cv2.Rodrigues(np.array([math.radians(1.5), 0.0, 0.0]))[0] @ R  # about its own x axis
+    turned = FisheyeCamera(K, D, R2, -R2 @ np.array([0, 0, 9.0]), W, H)
+    est = []
+    for c in (cam, cam, turned):
+        w = refine.Window(0.0)
+        w.frames = [painted_road(c)[..., 1]] * 3
+        p = refine.prepare(cam, w)  # measured through the configured camera, as live
+        assert not p.tracks and len(p.segments) >= 20
+        est.append(refine.estimate(cam, w))
+    assert refine.axis_angle_deg(refine.tilt_omega(cam), est[0].omega) < 0.3
+    same, moved = refine.compare(est[0], est[1]), refine.compare(est[0], est[2])
+    assert not same.moved and same.tilt_deg < 0.05
+    assert moved.moved and abs(moved.tilt_deg - 1.5) < 0.2, moved
 
 
 @pytest.mark.slow

@@ -97,9 +97,9 @@ class CalibrationDrift:
                 self._pool = CONTEXT.Pool(1, initializer=os.nice, initargs=(10,))
             return self._pool
 
-    def _fit(self, pool, p: refine.Prepared) -> refine.LiveEstimate | None:
-        c = self.cam
-        r = pool.apply_async(refine.fit, (c.K, c.D, c.width, c.height, p, self.omega0))
+    def _fit(self, pool, *args) -> refine.LiveEstimate | None:
+        """refine.fit in the process; None when the check is stopping."""
+        r = pool.apply_async(refine.fit, args)
         while True:
             try:
                 return r.get(timeout=0.5)
@@ -109,9 +109,10 @@ class CalibrationDrift:
 
     def _estimate(self, w: refine.Window) -> None:
         try:
-            p = refine.prepare(self.cam, w)
             pool = self._fit_pool()
-            est = self._fit(pool, p) if pool is not None else None
+            if pool is None:
+                return
+            est = refine.estimate(self.cam, w, lambda *a: self._fit(pool, *a))
             if est is None:
                 return
         except CalibError as e:

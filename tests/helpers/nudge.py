@@ -1,4 +1,4 @@
-"""A clip whose camera is nudged mid-way: the frames after ``at`` are what the same camera sees
+"""Frames of a camera that moved: a clip whose camera is nudged mid-way: the frames after ``at`` are what the same camera sees
 once turned by ``deg`` about a horizontal axis of its own (a pure rotation of a fisheye is an
 exact remap of its image: no parallax); ``half`` shrinks the clip to keep the pipeline quick."""
 
@@ -60,3 +60,20 @@ def nudged_clip(video: Path, out: Path, cam: FisheyeCamera, at: int, deg: float,
     p.stdin.close()
     assert p.wait() == 0
     return out
+
+
+def painted_road(cam: FisheyeCamera) -> np.ndarray:
+    """A road seen by ``cam``: grey asphalt with white stripes 0.15 m wide along two axes 70 deg
+    apart (lane lines every 3.5 m, stop lines), as a BGR frame."""
+    H, W = cam.height, cam.width
+    v, u = np.mgrid[0:H, 0:W]
+    g = cam.pixel_to_ground(np.c_[u.ravel(), v.ravel()].astype(float), 0.0)[:, :2]
+    img = np.full(len(g), 90, np.uint8)
+    ok = np.isfinite(g).all(axis=1) & (np.hypot(*g.T) < 40)
+    for ang, off in ((20.0, 0.4), (90.0, 1.1)):
+        a = math.radians(ang)
+        d = g @ np.array([-math.sin(a), math.cos(a)]) + off
+        img[ok & (np.abs(d - 3.5 * np.round(d / 3.5)) < 0.075)] = 230
+    img[~ok] = 0
+    img = cv2.GaussianBlur(img.reshape(H, W), (3, 3), 0.7)
+    return cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
