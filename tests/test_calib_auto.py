@@ -18,6 +18,7 @@ from rspu.calib.disc import CalibError, Disc, fit_disc
 from rspu.calib.observe import Observations
 from rspu.geometry.camera import FisheyeCamera
 from rspu.offline import calib_bench as autobench
+from tests.helpers.nudge import painted_road
 
 W = H = 480  # small frames keep the road maps cheap
 F = 150.0
@@ -240,3 +241,20 @@ def test_auto_on_a_rendered_random_site(tmp_path):
     out = tmp_path / "site.toml"
     out.write_text(auto.site_toml(est, str(d / "video.mp4"), "t", res.fps, None, None))
     config.load(out, site=False)
+
+
+@pytest.mark.unit
+def test_tilt_from_painted_road_lines():
+    """The background's straight markings alone (no vehicle) give the tilt: the two families
+    of stripes are parallel only through the right tilt (3 deg here, found within 0.3)."""
+    from rspu.calib import lines
+
+    cam = _camera(tilt=3.0, h=9.0)
+    bg = lines.background([painted_road(cam)] * 3)
+    segs = selfcal.road_lines(bg, cam.K, cam.D, selfcal.R_DOWN, W, H)
+    assert len(segs) >= 20
+    om, cov, rms = selfcal.fit_tilt(segs, cam.K, cam.D, W, H)
+    est = FisheyeCamera(cam.K, cam.D, selfcal.rotation(om), np.zeros(3), W, H)
+    assert abs(est.tilt_deg - 3.0) < 0.3, est.tilt_deg
+    ang, _, _ = selfcal.track_directions(segs, cam.K, cam.D, selfcal.rotation(om), W, H)
+    assert len(selfcal.direction_groups(ang)) >= 2  # both axes: the whole tilt is constrained
