@@ -10,8 +10,12 @@ Why this way (each step uses only what any clip of a road shows):
    centres (a point at road height), cast through a candidate camera at unit height onto the
    road, must lie on lines: least squares on the perpendicular residuals of every straight track
    (relative to its length, robust loss; turning vehicles fall out as outliers), plus, when
-   ``parallel`` is on, the directions of tracks of one road axis agreeing. The height cannot
-   change straightness (it only scales the road), so it is fitted after.
+   ``parallel`` is on, the directions of tracks of one road axis agreeing. The road's straight
+   markings (lane and stop lines, crosswalk stripes: rspu.calib.lines, from the median of the
+   sampled frames) join the tracks in that parallel fit: hundreds of exact edges in both road
+   axes where a minute of traffic gives 10-25 noisy tracks, often along one axis (which leaves
+   the tilt about that axis free). The height cannot change straightness (it only scales the
+   road), so it is fitted after.
 3. Height (the scale): the footprints of cars (box3d localiser, the product's own) must be
    1.8 m wide (median over every car sighting; a length of 3.6-5.4 m at the fitted height
    says car), and adjacent lanes of one direction 3.5 m apart (lane centres = clusters of the
@@ -35,6 +39,7 @@ from scipy.optimize import least_squares
 
 from ..geometry.camera import FisheyeCamera
 from .disc import CalibError, Disc
+from . import lines
 from .observe import Observations
 
 R_DOWN = np.diag([1.0, -1.0, -1.0])  # world -> camera, looking down, image up = north
@@ -47,6 +52,7 @@ K1_MAX = 0.15
 K1_SD_MAX = 0.04  # a lens fit less certain than this is not used
 K1_PRIOR_SD = 0.025  # how far real fisheyes are from equidistant (|k1| up to ~0.05)
 MAX_SIZE_SPREAD = 2.0  # log-area spread along a track beyond which the view is not downward
+LINE_SUPPORT = lines.SUPPORT  # markings: share of a Hough segment that must be an edge across it
 TILT_PRIOR_WEIGHT = 0.5  # direction residual ~0.03 rad per track vs a ~0.06 rad (3.5 deg) tilt prior
 
 
@@ -216,12 +222,21 @@ def direction_groups(ang: np.ndarray, tol_deg: float = 8.0, min_n: int = 3) -> l
     return groups
 
 
-def fit_tilt(tracks: list[TrackPts], K, D, w: int, h: int, omega0=(0.0, 0.0)
+def road_lines(bg: np.ndarray, K, D, R, w: int, h: int) -> list[TrackPts]:
+    """The background's straight markings (rspu.calib.lines) as point sequences beside the
+    vehicle tracks (negative ids): the tilt fit treats both alike."""
+    return [TrackPts(-1 - i, q, np.arange(len(q), dtype=float))
+            for i, q in enumerate(lines.segments(bg, K, D, R, w, h, support=LINE_SUPPORT))]
+
+
+def fit_tilt(tracks: list[TrackPts], K, D, w: int, h: int, omega0=(0.0, 0.0), prior=(0.0, 0.0)
              ) -> tuple[np.ndarray, np.ndarray, float]:
     """(omega (3,), covariance (2,2) rad^2, RMS direction deviation deg): the tilt that makes
-    the straight tracks of each road axis parallel (a wrong tilt makes them converge)."""
+    the straight tracks of each road axis parallel (a wrong tilt makes them converge); a weak
+    prior holds what they cannot see at ``prior`` (level; a running site: its configured tilt)."""
     ang0, _, _ = track_directions(tracks, K, D, rotation(np.r_[omega0, 0.0]), w, h)
     groups = direction_groups(ang0)
+    p0 = np.asarray(prior, float)
     if not groups or sum(len(g) for g in groups) < 4:
         raise CalibError("too few straight vehicle tracks along one road (parallel lanes) to "
                          "fit the tilt; a longer clip with traffic along the roads is needed")
@@ -236,7 +251,7 @@ def fit_tilt(tracks: list[TrackPts], K, D, w: int, h: int, omega0=(0.0, 0.0)
             out.append(np.where(np.isfinite(d), d, 0.0) * np.sqrt(np.maximum(L[g], 1e-3) / max(np.median(L[g]), 1e-3)))
         # a weak prior toward level (poles are installed near plumb): only a tilt the tracks
         # cannot see (one road axis constrains one tilt component) is held by it
-        out.append(np.asarray(x, float) * TILT_PRIOR_WEIGHT)
+        out.append((np.asarray(x, float) - p0) * TILT_PRIOR_WEIGHT)
         return np.concatenate(out)
 
     res = least_squares(fun, np.asarray(omega0, float), loss="soft_l1", f_scale=0.01,
@@ -401,7 +416,7 @@ def lane_width(tracks: dict[int, TrackPts], cam, lo: float = 2.8, hi: float = 4.
 
 
 # ------------------------------------------------------------------ the whole estimate
-def _straight_ids(tracks: dict[int, TrackPts], K, D, R, w: int, h: int, height_m: float,
+def straight_ids(tracks: dict[int, TrackPts], K, D, R, w: int, h: int, height_m: float,
                   tol_px: float) -> set[int]:
     """Tracks at least MIN_TRACK_M long whose points lie on a line to ``tol_px`` (RMS, pixels)."""
     cam = FisheyeCamera(K, D, R, -R @ np.array([0.0, 0.0, 1.0]), w, h)
@@ -495,7 +510,8 @@ def _unit(K, D, R, w, h) -> FisheyeCamera:
 
 def calibrate(obs: Observations, disc: Disc, fov_deg: float = 186.0, parallel: bool = True,
               h0: float = 10.0, passes: int = 2, fit_k1: bool = True,
-              intrinsics: tuple[np.ndarray, np.ndarray] | None = None, log=print) -> Estimate:
+              intrinsics: tuple[np.ndarray, np.ndarray] | None = None, use_lines: bool = True,
+              log=print) -> Estimate:
     """Lens, tilt and height from the observations (see the module docstring); ``intrinsics``
     (K, D, e.g. from ``calibrate intrinsics``) replace the lens from the disc and the tracks."""
     w, hh = obs.width, obs.height
@@ -522,7 +538,7 @@ def calibrate(obs: Observations, disc: Disc, fov_deg: float = 186.0, parallel: b
     # silhouette centroids: measured straight from the pixels (no camera needed), and on a
     # straight track the straightest (the footprint centres of a guessed camera are noisier)
     tracks = centroid_tracks(obs)
-    straight = _straight_ids(tracks, K, D, R, w, hh, h, 8.0)
+    straight = straight_ids(tracks, K, D, R, w, hh, h, 8.0)
     lens_note = ""
     for it in range(passes if intrinsics is None else 0):
         # 1. the lens: straight tracks straightest (rotation-free)
@@ -542,17 +558,20 @@ def calibrate(obs: Observations, disc: Disc, fov_deg: float = 186.0, parallel: b
                          "intrinsics`, fixes it)")
             k1, k1_sd = 0.0, K1_PRIOR_SD
         K, D = lens(disc, fov_deg, k1)
-        straight = _straight_ids(tracks, K, D, R, w, hh, h, 3.0 if it else 5.0)
+        straight = straight_ids(tracks, K, D, R, w, hh, h, 3.0 if it else 5.0)
     if intrinsics is not None:
         K, D = np.asarray(intrinsics[0], float), np.asarray(intrinsics[1], float).reshape(4)
         k1, k1_sd = float(D[0]), 0.0
         lens_note = ""
-        straight = _straight_ids(tracks, K, D, R, w, hh, h, 3.0)
+        straight = straight_ids(tracks, K, D, R, w, hh, h, 3.0)
         log(f"  lens: given (f {K[0, 0]:.1f} px, D {D.round(4).tolist()}); {len(straight)} straight tracks")
     else:
         log(f"  lens: k1 {k1:+.4f}, f {K[0, 0]:.1f} px ({len(straight)} straight tracks, "
             f"{rms_px:.2f} px off their lines)")
     sel = [tracks[i] for i in sorted(straight)]
+    # the road's paint (median of the sampled frames: no traffic) beside the tracks
+    bg = lines.background(obs.sample_frames)
+    n_lines = 0
     hc = None
     L = W = np.zeros(0)
     for it in range(passes):
@@ -561,6 +580,10 @@ def calibrate(obs: Observations, disc: Disc, fov_deg: float = 186.0, parallel: b
         ftracks = footprint_pixels(obs, fps, cam)
         fsel = [ftracks[i] for i in sorted(straight) if i in ftracks]
         if parallel:
+            if use_lines and bg is not None:
+                segs = road_lines(bg, K, D, R, w, hh)
+                n_lines = len(segs)
+                fsel = fsel + segs
             om, cov, rms_dir = fit_tilt(fsel, K, D, w, hh, omega0=om[:2])
         R = rotation(om)
         tilt = _unit(K, D, R, w, hh).tilt_deg
@@ -588,7 +611,8 @@ def calibrate(obs: Observations, disc: Disc, fov_deg: float = 186.0, parallel: b
         wsum = sum(1 / v for _, v in parts)
         h = sum(x / v for x, v in parts) / wsum
         h_sd = math.sqrt(1 / wsum)
-        log(f"  pass {it + 1}: tilt {tilt:.2f} deg (directions within {rms_dir:.2f} deg), height "
+        log(f"  pass {it + 1}: tilt {tilt:.2f} deg ({len(fsel) - n_lines} straight tracks, {n_lines} "
+            f"straight road markings; directions within {rms_dir:.2f} deg), height "
             f"from cars {_fmt(h_car)} m ({len(W)} car sightings), from lanes {_fmt(h_lane)} m "
             f"(lane width {_fmt(lw)} m from {n_lane} tracks) -> {h:.2f} m")
     est = Estimate(K, D, R, float(h), w, hh, disc, fov_deg)
@@ -599,6 +623,7 @@ def calibrate(obs: Observations, disc: Disc, fov_deg: float = 186.0, parallel: b
     lw, lw_sd, n_lane = lane_width(footprint_pixels(obs, fps, cam), cam)
     est.stats = {"tracks": n_tracks, "sightings": len(obs.sightings),
                  "straight_tracks": len(straight), "straight_rms_px": rms_px,
+                 "road_lines": n_lines,
                  "parallel_rms_deg": rms_dir, "car_sightings": int(len(W)),
                  "car_length_median_m": float(np.median(L)) if len(L) else float("nan"),
                  "car_width_median_m": float(np.median(W)) if len(W) else float("nan"),
