@@ -18,8 +18,6 @@ from rspu.calib.disc import Disc
 from rspu.geometry.camera import FisheyeCamera
 from rspu.geometry.geo import LocalFrame
 
-pytestmark = pytest.mark.unit
-
 W = H = 480
 F = 150.0
 HEIGHT = 9.0
@@ -76,6 +74,7 @@ def _foot_error_m(an: anchor.Anchor) -> float:
 TRI = [(14.0, 6.0), (-10.0, -16.0), (4.0, -22.0)]
 
 
+@pytest.mark.unit
 def test_recovers_a_known_bearing_and_anchor_from_exact_points():
     local = _estimate().camera(0.0)
     for pts in (_points(TRI), _points(TRI[:2])):
@@ -94,6 +93,7 @@ def test_recovers_a_known_bearing_and_anchor_from_exact_points():
     assert any("third point" in w for w in an.warnings)  # two points: said how little is checked
 
 
+@pytest.mark.unit
 def test_noise_stays_within_the_predicted_uncertainty():
     """2 px clicks, 0.5 m map error, 30 m apart: error / predicted sigma has an RMS near 1
     (measured 0.9-1.1 on the random sites: rspu calib-bench --mode anchor)."""
@@ -119,6 +119,7 @@ def test_noise_stays_within_the_predicted_uncertainty():
         assert 0.75 < rms < 1.3, rms
 
 
+@pytest.mark.unit
 def test_height_check_refuses_or_rescales_a_wrong_height(tmp_path, capsys):
     """Precise points (0.5 px, 0.1 m) say the height is 12 % off: refused by default (beyond
     its 2 %), --rescale takes the points' scale (height within 1 %, anchor within 0.05 m)."""
@@ -136,6 +137,7 @@ def test_height_check_refuses_or_rescales_a_wrong_height(tmp_path, capsys):
     assert an.scale_applied == 1.0 and any("height may be off" in w for w in an.warnings)
 
 
+@pytest.mark.unit
 def test_anchor_command_writes_a_new_config_and_keeps_the_input(tmp_path, capsys):
     src = _config(tmp_path)
     before = src.read_text()
@@ -179,6 +181,7 @@ def _bad(tmp_path, capsys, points: list[str], extra: list[str] = ()) -> str:
     return capsys.readouterr().err
 
 
+@pytest.mark.unit
 def test_bad_inputs_exit_2_naming_what_is_wrong(tmp_path, capsys):
     a, b, c = (_arg(p) for p in _points(TRI))
     err = _bad(tmp_path, capsys, [a])
@@ -218,6 +221,7 @@ def test_bad_inputs_exit_2_naming_what_is_wrong(tmp_path, capsys):
     assert "implies a height" in err and "--rescale" in err
 
 
+@pytest.mark.unit
 def test_anchor_refuses_a_config_with_road_geometry_of_the_old_frame(tmp_path, capsys):
     src = _config(tmp_path)
     src.write_text(src.read_text().replace(
@@ -230,6 +234,7 @@ def test_anchor_refuses_a_config_with_road_geometry_of_the_old_frame(tmp_path, c
     assert "roi.polygons_enu" in capsys.readouterr().err
 
 
+@pytest.mark.unit
 def test_auto_refuses_map_points_with_pole_or_bearing_and_a_single_point(tmp_path, capsys):
     a, b, _ = (_arg(p) for p in _points(TRI))
     out = tmp_path / "s.toml"
@@ -242,6 +247,7 @@ def test_auto_refuses_map_points_with_pole_or_bearing_and_a_single_point(tmp_pat
     assert not out.exists()
 
 
+@pytest.mark.unit
 def test_auto_anchors_its_estimate_from_map_points(tmp_path):
     """calibrate auto --map-point: the fitted pole and bearing go into the written config as
     --pole/--bearing would, with the anchor's comments."""
@@ -263,6 +269,7 @@ def test_auto_anchors_its_estimate_from_map_points(tmp_path):
     assert tomllib.loads(text)["site"]["latitude"] == cfg.site.latitude
 
 
+@pytest.mark.unit
 def test_points_from_a_gcp_csv_and_none_at_all(tmp_path, capsys):
     """--map-points FILE (the GCP CSV, which calibrate check --gcps draws) gives the same fit;
     with no point at all the command says so."""
@@ -278,3 +285,41 @@ def test_points_from_a_gcp_csv_and_none_at_all(tmp_path, capsys):
     assert "bearing 57.00 deg" in capsys.readouterr().out
     assert cli.run(["calibrate", "anchor", "--config", str(src)]) == 2
     assert "--map-point: need at least two points (got 0)" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_auto_with_map_points_on_a_rendered_random_site(tmp_path, capsys):
+    """End to end: calibrate auto --map-point on a rendered random site (seed 201, 30 s, from the
+    scene cache or rendered; 300 frames): the pole foot within 1.5 m and the image axes within
+    3 deg of the truth; a third point 8 m off is refused by name, and the run is kept as an
+    unanchored config (exit 2)."""
+    from rspu.calib.pose import yaw_deg
+    from rspu.sim import cache
+
+    d = cache.scene("random", 30.0, 201)
+    truth = FisheyeCamera.from_config(config.load(d / "site.toml", site=False).camera)
+    foot = truth.pole_foot
+    fr = LocalFrame(LAT0, LON0, 0.0)
+    P = np.array([[foot[0] + 14, foot[1] + 6, 0], [foot[0] - 10, foot[1] - 16, 0],
+                  [foot[0] + 4, foot[1] - 22, 0]])
+    uv = truth.world_to_pixel(P)
+    lat, lon, _ = fr.to_wgs84(P[:, 0], P[:, 1], np.zeros(3))
+    pts = [f"{u:.2f},{v:.2f}={a:.8f},{b:.8f}" for (u, v), a, b in zip(uv, lat, lon)]
+    base = ["calibrate", "auto", str(d / "video.mp4"), "--quiet", "--max-frames", "300"]
+    out = tmp_path / "site.toml"
+    args = base + ["--out", str(out)] + [x for p in pts for x in ("--map-point", p)]
+    assert cli.run(args) == 0
+    cfg = config.load(out, site=False)
+    e, n, _ = fr.to_enu(cfg.site.latitude, cfg.site.longitude)
+    assert math.hypot(e - foot[0], n - foot[1]) < 1.5
+    cam = FisheyeCamera.from_config(cfg.camera)
+    assert abs((yaw_deg(cam) - yaw_deg(truth) + 180) % 360 - 180) < 3.0
+    _, la3, lo3 = pts[2].replace("=", ",").split(",")[1:]
+    bad = pts[:2] + [pts[2].split("=")[0] + f"={float(la3):.8f},{float(lo3) + 1e-4:.8f}"]
+    out2 = tmp_path / "bad.toml"
+    args = base + ["--out", str(out2)] + [x for p in bad for x in ("--map-point", p)]
+    capsys.readouterr()
+    assert cli.run(args) == 2
+    err = capsys.readouterr().err
+    assert "--map-point #3" in err and "WITHOUT the anchor" in err
+    assert "geo anchor: NONE" in out2.read_text()

@@ -450,6 +450,7 @@ def enu_geometry(cfg) -> list[str]:
 
 
 _OLD = ("# geo anchor:", "# north:", "# warning: no --pole", "# warning: no --bearing",
+        "# warning: the --map-point anchor was refused",
         "# anchor:", "#   anchor:")
 
 

@@ -266,8 +266,16 @@ def _auto(args: argparse.Namespace) -> int:
     if args.with_:
         est, pole, bearing, extra = _with_others(args, res)
         north_from = f"the site frame of {args.with_[0]}"
+    refused = None
     if args.map_point:
-        est, pole, bearing, extra, north_from = _auto_anchor(args, est)
+        from ..calib.anchor import AnchorError
+
+        try:
+            est, pole, bearing, extra, north_from = _auto_anchor(args, est)
+        except AnchorError as e:  # keep the run: written unanchored, said so, exit 2
+            refused = e
+            est.warnings.append(f"the --map-point anchor was refused ({e}): latitude/longitude "
+                                "are a local frame at 0, 0 and north is the image's up direction")
     text = auto.site_toml(est, args.source, sid, res.fps, pole, bearing, args.altitude,
                           extra_comments=extra, north_from=north_from)
     for line in auto.summary_lines(est):
@@ -290,6 +298,11 @@ def _auto(args: argparse.Namespace) -> int:
           f"{t['vehicles']:.0f} s, estimate {t['estimate']:.0f} s)")
     print(f"wrote {out} (check it: rspu check-config {out}; draw it: rspu calibrate check "
           f"--config {out} --source {args.source} --out check.png)")
+    if refused is not None:
+        print(f"rspu calibrate auto: {refused}; {out} was written WITHOUT the anchor (a local "
+              f"frame): fix the points and run `rspu calibrate anchor --config {out} "
+              "--map-point ... --write`", file=sys.stderr)
+        return 2
     return 0
 
 
