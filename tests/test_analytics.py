@@ -255,7 +255,7 @@ def test_counts_match_the_simulators_routes():
         an.update(b.capture_ns / 1e9, from_batch(b))
     an.finish()
     move = {"straight": "through", "left": "left", "right": "right"}
-    counted = [(tid, m) for tid, m, _, _ in an.counter.log if m]
+    counted = [(f.id, f.movement) for f in an.counter.log if f.movement]
     assert len(counted) >= 15
     for tid, m in counted:
         frm, to = m.split("->")

@@ -1,10 +1,21 @@
 """Turning-movement counts: each track's entry approach -> exit approach, by class, in bins.
 
 A track's movement is the approach whose entry polygon it was first seen in and the approach
-whose exit polygon it was last seen in (the contract of ``[[approaches]]``). A track lost and picked up again
-under a new id (occlusion in the box) keeps its entry: a track that starts outside every entry
-within ``stitch_s`` and ``stitch_m`` of where a lost one (entry seen, no exit) was heading
-continues it; a track first seen just past an entry (last seen just short of an exit) is
+whose exit polygon it was last seen in (the contract of ``[[approaches]]``). A track broken in
+two (occlusion in the box, a vehicle missed while it crosses under the pole, a queued one
+whose track dies before the light turns green) is joined again when both ends
+are known: a *head* (seen in an entry, ended without an exit) waits, finished, for a *tail* (a
+track that began outside every entry and reached an exit). When a tail finishes, the heads
+that ended at most ``stitch_s`` before it began (or overlap it by at most ``OVERLAP_S``: a
+tracker coasts a lost track a few frames), from which its first position is ahead (not back
+out along the head's approach) and about the mean of the two speeds x the gap away (within
+``stitch_m`` + ``SPEED_TOL_MPS`` x the gap), are assigned to the tails one to one (Hungarian;
+cost: the gap and the distance error relative to their bounds), together with the running
+tails that compete for them; a joined pair counts once, as the head's entry -> the tail's exit,
+when the tail finishes. A stopped head picked up again on the spot by a track seen in its
+entry (a queued vehicle) is continued by that one. A head no tail took within its wait
+(``stitch_s`` after it ended, and while a candidate tail still runs; at most ``HOLD_S``) is
+incomplete. A track first seen just past an entry (last seen just short of an exit) is
 placed in it by its own velocity (``extrapolate_s``: a tracker confirms late and loses early).
 A U-turn counts only if the track went into the intersection (closer to its centre than the
 approach's entry and exit reach): otherwise it is two vehicles under one id (incomplete).
@@ -34,6 +45,10 @@ from ..config import AnalyticsConfig
 from .layout import Layout
 from .vehicles import Vehicles, length_class
 
+OVERLAP_S = 1.0  # a tail may begin this long before its head's last sighting (coasting)
+STOPPED_MPS, SAME_SPOT_M = 1.0, 3.0  # a stopped head picked up again in its lane: within this
+SPEED_TOL_MPS = 1.0  # a broken track's gap: distance = mean of the two speeds x gap, give or
+#                    take stitch_m + this x gap (speed estimates at a track's ends are rough)
 MAX_EMPTY_BINS = 96 * 7  # a data gap longer than a week of 15-min bins is not filled with zeros
 HOLD_S = 60.0  # longest a bin waits for a track seen in its exit before the bin ended
 KEEP_CLOSED = 96 * 400  # closed bins kept in memory / state (> a year of 15-min bins)
@@ -51,8 +66,23 @@ class _Track:
     lengths: list[float] = field(default_factory=list)
     cls: str = ""
     last: tuple[float, float, float, float] = (math.nan, math.nan, 0.0, 0.0)  # x, y, vx, vy
-    continued: bool = False  # a later track took over its entry (a broken track, stitched)
+    continued: bool = False  # a later track took over its entry (a broken track, joined)
     r_min: float = math.inf  # closest it came to the intersection's centre (m)
+    first: tuple[float, float, float, float] = (math.nan, math.nan, 0.0, 0.0)  # at first_seen
+    pending: bool = False  # a finished head waiting for its tail
+
+
+@dataclass
+class Finished:
+    """A finished track as evaluation sees it (``MovementCounter.log``)."""
+
+    id: int
+    movement: str  # "A->B", "" when not counted
+    cls: str
+    last_seen: float
+    entry: str
+    exit: str
+    continued: bool  # a later track took it over (counted there)
 
 
 @dataclass
@@ -95,14 +125,15 @@ class MovementCounter:
         # a track lost and picked up again as a new one (common where vehicles occlude each
         # other in the box) keeps its entry: a new track that starts outside every entry within
         # this window of where a lost one (entry seen, no exit yet) was going continues it
-        self.stitch_s = min(float(acfg.stitch_s), self.end_s)
+        self.stitch_s = float(acfg.stitch_s)
         self.stitch_m = float(acfg.stitch_m)
         # a tracker confirms a track a few frames after the vehicle appears, and loses it a
         # little before it leaves: a track first seen just past an entry (or last seen just
         # short of an exit), moving along the approach, is placed in it by its own velocity
         self.extrapolate_s = float(acfg.extrapolate_s)
-        self.log: list[tuple[int, str, str, float]] | None = None  # a list: every finished
-        #   track as (id, "A->B" or "", class, last seen) (evaluation pairs them with the truth)
+        self.joins: list[tuple[int, int, float]] = []  # (head, tail, cost) with ``log`` on
+        self.log: list[Finished] | None = None  # a list: every finished track (evaluation
+        #   pairs them with the truth)
 
     # ------------------------------------------------------------------ input
     def update(self, t: float, vehicles: Vehicles) -> list[Bin]:
@@ -123,14 +154,16 @@ class MovementCounter:
         for i in range(n):
             vid = int(vehicles.ids[i])
             tr = self.tracks.get(vid)
-            if tr is None:
-                tr = self.tracks[vid] = _Track(t, t)
-                new.append((i, tr))
-            tr.last_seen = t
             h = math.radians(float(vehicles.heading[i]))
             sp = float(vehicles.speed[i])
-            tr.last = (float(vehicles.xy[i, 0]), float(vehicles.xy[i, 1]), sp * math.sin(h),
-                       sp * math.cos(h))
+            state = (float(vehicles.xy[i, 0]), float(vehicles.xy[i, 1]), sp * math.sin(h),
+                     sp * math.cos(h))
+            if tr is None:
+                tr = self.tracks[vid] = _Track(t, t, first=state)
+                new.append((i, tr))
+            tr.last_seen = t
+            tr.pending = False  # seen again under its id: not lost after all
+            tr.last = state
             tr.r_min = min(tr.r_min, float(r[i]))
             tr.points += 1
             tr.lengths.append(float(vehicles.length[i]))
@@ -143,35 +176,101 @@ class MovementCounter:
             if ext[i] >= 0:
                 tr.exit, tr.exit_t = aps[ext[i]].name, t
         for i, tr in new:
-            if ent[i] < 0 and self.stitch_s > 0:
-                self._stitch(t, tr)
             if not tr.entry and self.extrapolate_s > 0:
                 self._extrapolate(tr, t, "entry", -1.0)
+            if tr.entry and self.stitch_s > 0:
+                for hd in self.tracks.values():
+                    if hd.pending and self._succeeds(hd, tr):
+                        hd.pending, hd.continued = False, True
         self._finish(lambda tr: t - tr.last_seen >= self.end_s - 1e-9)
         return self._close(t)
 
-    def _stitch(self, t: float, tr: _Track) -> None:
-        """``tr`` just appeared outside every entry: continue the nearest lost track whose
-        entry was seen and whose exit was not, if it was last seen at most ``stitch_s`` ago
-        and ``tr`` is where it was going (within ``stitch_m`` + 2 m per second of the gap)."""
-        best, best_d = None, math.inf
-        x, y = tr.last[0], tr.last[1]
-        for p in self.tracks.values():
-            dt = t - p.last_seen
-            if p is tr or p.continued or not p.entry or dt <= 0 or dt > self.stitch_s + 1e-9:
-                continue
-            if p.exit and p.exit_t > p.entry_t:
-                continue
-            px, py, vx, vy = p.last
-            d = math.hypot(px + vx * dt - x, py + vy * dt - y)
-            if d <= self.stitch_m + 2.0 * dt and d < best_d:
-                best, best_d = p, d
-        if best is not None:
-            best.continued = True
-            tr.entry, tr.entry_t = best.entry, best.entry_t
-            tr.points += best.points
-            tr.lengths = best.lengths[-200:] + tr.lengths
-            tr.cls = tr.cls or best.cls
+    # ------------------------------------------------------------------ joining
+    @staticmethod
+    def _complete(tr: _Track) -> bool:
+        return bool(tr.entry and tr.exit and tr.exit_t > tr.entry_t)
+
+    def _is_head(self, tr: _Track) -> bool:
+        return (bool(tr.entry) and not tr.continued and not self._complete(tr)
+                and tr.points >= self.min_points)
+
+    @staticmethod
+    def _is_tail(tr: _Track) -> bool:
+        return not tr.entry and bool(tr.exit) and not tr.continued
+
+    def _succeeds(self, hd: _Track, tr: _Track) -> bool:
+        """``tr`` (seen in an entry) picked the head's vehicle up again where it was lost (a
+        queued vehicle's track broken and restarted in its lane): the head is no longer open,
+        ``tr`` counts the vehicle."""
+        dt = tr.first_seen - hd.last_seen
+        return (tr is not hd and tr.entry == hd.entry and -OVERLAP_S <= dt <= self.stitch_s + 1e-9
+                and math.hypot(hd.last[2], hd.last[3]) < STOPPED_MPS
+                and math.hypot(tr.first[0] - hd.last[0], tr.first[1] - hd.last[1]) <= SAME_SPOT_M)
+
+    def _join_cost(self, hd: _Track, tl: _Track) -> float:
+        """How well tail ``tl`` continues head ``hd`` (lower is better; inf: impossible)."""
+        dt = tl.first_seen - hd.last_seen
+        if dt < -OVERLAP_S or dt > self.stitch_s + 1e-9 or tl.exit == hd.entry:
+            return math.inf
+        hx, hy, hvx, hvy = hd.last
+        tx, ty, tvx, tvy = tl.first
+        if not (math.isfinite(hx) and math.isfinite(tx)):
+            return math.inf
+        g = max(dt, 0.0)
+        d = math.hypot(tx - hx, ty - hy)
+        # in the gap the vehicle went from the head's last speed to the tail's first: about
+        # their mean times the gap (a queued one pulling away, a fast one going straight on)
+        # (a tracker's first speed lags: the tail's speed is the higher of its first and last)
+        v_tail = max(math.hypot(tvx, tvy), math.hypot(tl.last[2], tl.last[3]))
+        err = abs(d - 0.5 * (math.hypot(hvx, hvy) + v_tail) * g)
+        tol = self.stitch_m + SPEED_TOL_MPS * g
+        if err > tol:
+            return math.inf
+        if d > self.stitch_m:  # ahead: into the intersection from the head's approach, or on
+            b = math.radians(self.layout.by_name[hd.entry].bearing_in)
+            if (tx - hx) * math.sin(b) + (ty - hy) * math.cos(b) < 0.0:
+                return math.inf
+        return g / max(self.stitch_s, 1e-3) + err / tol
+
+    def _join(self, finishing: list[_Track]) -> None:
+        """Assign heads to the finishing tails (and the running ones that compete for the same
+        heads) one to one; a finishing tail given a head takes over its entry."""
+        from scipy.optimize import linear_sum_assignment
+
+        heads = [tr for tr in self.tracks.values() if tr.pending]
+        if not heads or not finishing:
+            return
+        tails = finishing + [tr for tr in self.tracks.values()
+                             if not tr.pending and self._is_tail(tr) and tr not in finishing]
+        cost = np.array([[self._join_cost(h, tl) for tl in tails] for h in heads])
+        ok = np.isfinite(cost)
+        if not ok[:, :len(finishing)].any():
+            return
+        r, c = linear_sum_assignment(np.where(ok, cost, 1e6))
+        for i, j in zip(r, c):
+            if j < len(finishing) and ok[i, j]:
+                hd, tl = heads[i], tails[j]
+                if self.log is not None:
+                    ids = {id(v): k for k, v in self.tracks.items()}
+                    self.joins.append((ids[id(hd)], ids[id(tl)], round(float(cost[i, j]), 3)))
+                hd.continued, hd.pending = True, False
+                tl.entry, tl.entry_t = hd.entry, hd.entry_t
+                tl.points += hd.points
+                tl.lengths = hd.lengths[-200:] + tl.lengths
+                tl.cls = tl.cls or hd.cls
+                tl.r_min = min(tl.r_min, hd.r_min)
+
+    def _head_waits(self, hd: _Track) -> bool:
+        """A pending head waits while a tail could still claim it: ``stitch_s`` after it ended,
+        and while a running track that began in time (a candidate tail) runs, up to HOLD_S."""
+        age = self.now - hd.last_seen
+        if age > HOLD_S:
+            return False
+        if age <= self.stitch_s + 1e-9:
+            return True
+        return any(not tr.pending and not tr.entry and not tr.continued
+                   and -OVERLAP_S <= tr.first_seen - hd.last_seen <= self.stitch_s + 1e-9
+                   for tr in self.tracks.values())
 
     def _extrapolate(self, tr: _Track, t: float, what: str, sign: float) -> None:
         """Entry (``sign`` -1: back along the velocity from the first position) or exit (+1:
@@ -201,7 +300,7 @@ class MovementCounter:
 
     def finish(self) -> list[Bin]:
         """End of the input (a recorded file): count every track, close every bin."""
-        self._finish(lambda tr: True)
+        self._finish(lambda tr: True, flush=True)
         if self.next_close is None:
             return []
         last = max([self._index(self.now)] + list(self.open))
@@ -217,41 +316,65 @@ class MovementCounter:
             b = self.open[k] = Bin(k * self.bin_s, (k + 1) * self.bin_s)
         return b
 
-    def _finish(self, done) -> None:
-        for tid in [tid for tid, tr in self.tracks.items() if done(tr)]:
-            tr = self.tracks.pop(tid)
-            if tr.continued:  # counted by the track that took it over
-                if self.log is not None:
-                    self.log.append((tid, "", "", tr.last_seen))
-                continue
-            if tr.entry and not (tr.exit and tr.exit_t > tr.entry_t) and self.extrapolate_s > 0:
+    def _finish(self, done, flush: bool = False) -> None:
+        """Count the tracks ``done`` says have ended (in the order they were last seen: a head
+        ends before its tail). A head without exit waits (``pending``) for a tail; ``flush``:
+        the input ended, nothing waits."""
+        ended = sorted(((tid, tr) for tid, tr in self.tracks.items()
+                        if not tr.pending and done(tr)), key=lambda x: x[1].last_seen)
+        joining = self.stitch_s > 0
+        for tid, tr in ended:
+            if tr.entry and not self._complete(tr) and self.extrapolate_s > 0:
                 self._extrapolate(tr, tr.last_seen, "exit", 1.0)
-            ok = (tr.points >= self.min_points and tr.entry and tr.exit
-                  and tr.exit_t > tr.entry_t)
-            if ok and tr.entry == tr.exit:  # a U-turn is made in the intersection; entering and
-                # leaving by one approach without going there is two vehicles under one id
-                ok = tr.r_min < self.layout.by_name[tr.entry].box_r
-            # a movement belongs to the bin of the last time it was seen in its exit (what the
-            # truth and every tracker see alike); anything else to the bin it was last seen in
-            k = self._index(tr.exit_t if ok else tr.last_seen)
-            if self.next_close is not None and k < self.next_close:
-                k = self.next_close  # a closed bin never changes (a late track, a restart)
-            b = self._bin(k)
-            lens = sorted(tr.lengths)
-            cls = tr.cls or (length_class(lens[len(lens) // 2]) if lens else "light")
-            if ok:
-                b.add(f"{tr.entry}->{tr.exit}", cls)
-            elif tr.points >= self.min_points:
-                b.incomplete += 1
+            if joining and self._is_head(tr):
+                tr.pending = True  # counted when a tail takes it, or incomplete at expiry
+                if any(self._succeeds(tr, o) for o in self.tracks.values() if o.entry
+                       and not o.pending and not o.continued):
+                    tr.pending, tr.continued = False, True
+        if joining:
+            tails = [tr for _, tr in ended if self._is_tail(tr)]
+            self._join(tails)
+        for tid, tr in ended:
+            if tr.pending:
+                continue
+            self._count(tid, self.tracks.pop(tid))
+        for tid in [tid for tid, tr in self.tracks.items()
+                    if tr.continued or (tr.pending and (flush or not self._head_waits(tr)))]:
+            tr = self.tracks.pop(tid)
+            tr.pending = False
+            self._count(tid, tr)
+
+    def _count(self, tid: int, tr: _Track) -> None:
+        if tr.continued:  # counted by the track that took it over
             if self.log is not None:
-                self.log.append((tid, f"{tr.entry}->{tr.exit}" if ok else "", cls, tr.last_seen))
+                self.log.append(Finished(tid, "", "", tr.last_seen, tr.entry, tr.exit, True))
+            return
+        ok = tr.points >= self.min_points and self._complete(tr)
+        if ok and tr.entry == tr.exit:  # a U-turn is made in the intersection; entering and
+            # leaving by one approach without going there is two vehicles under one id
+            ok = tr.r_min < self.layout.by_name[tr.entry].box_r
+        # a movement belongs to the bin of the last time it was seen in its exit (what the
+        # truth and every tracker see alike); anything else to the bin it was last seen in
+        k = self._index(tr.exit_t if ok else tr.last_seen)
+        if self.next_close is not None and k < self.next_close:
+            k = self.next_close  # a closed bin never changes (a late track, a restart)
+        b = self._bin(k)
+        lens = sorted(tr.lengths)
+        cls = tr.cls or (length_class(lens[len(lens) // 2]) if lens else "light")
+        if ok:
+            b.add(f"{tr.entry}->{tr.exit}", cls)
+        elif tr.points >= self.min_points:
+            b.incomplete += 1
+        if self.log is not None:
+            self.log.append(Finished(tid, f"{tr.entry}->{tr.exit}" if ok else "", cls,
+                                     tr.last_seen, tr.entry, tr.exit, False))
 
     def _close(self, t: float) -> list[Bin]:
         k = self._index(t - self.end_s) - 1  # bins ending at or before t - track_end_s
         # ... and none a running track could still be counted into (it was in its exit before
         # the bin's end and lingers in view), unless that has been going on for HOLD_S
         held = [self._index(tr.exit_t) for tr in self.tracks.values()
-                if tr.exit and not tr.continued and math.isfinite(tr.exit_t)]
+                if tr.exit and not tr.continued and not tr.pending and math.isfinite(tr.exit_t)]
         if held:
             k_hold = min(held) - 1
             if k_hold < k and t - (k_hold + 1) * self.bin_s < HOLD_S:
@@ -289,7 +412,7 @@ class MovementCounter:
                 "open": [b.to_dict() for _, b in sorted(self.open.items())],
                 "tracks": [[tid, tr.first_seen, tr.last_seen, tr.points, tr.entry, tr.entry_t,
                             tr.exit, tr.exit_t, tr.lengths[-200:], tr.cls, list(tr.last),
-                            tr.continued, tr.r_min]
+                            tr.continued, tr.r_min, list(tr.first), tr.pending]
                            for tid, tr in self.tracks.items()]}
 
     def load_state(self, st: dict) -> bool:
@@ -310,6 +433,10 @@ class MovementCounter:
             self.tracks[int(tid)] = _Track(float(fs), float(ls), int(pts), str(en), float(et),
                                            str(ex), float(xt), [float(x) for x in lens], str(cls),
                                            last, bool(row[11]) if len(row) > 11 else False,
-                                           float(row[12]) if len(row) > 12 else math.inf)
-        self._finish(lambda tr: True)
+                                           float(row[12]) if len(row) > 12 else math.inf,
+                                           tuple(float(v) for v in row[13]) if len(row) > 13
+                                           else last, bool(row[14]) if len(row) > 14 else False)
+        for tr in self.tracks.values():
+            tr.pending = False  # every track ends now: heads and tails are joined among them
+        self._finish(lambda tr: True, flush=True)
         return True

@@ -90,13 +90,14 @@ class AnalyticsConfig(Section):
     track_end_s: Annotated[Annotated[float, Meta(gt=0.0, le=600.0)],
                            doc("a track not seen for this long is finished and counted (s)")] = 3.0
     stitch_s: Annotated[NonNeg, Meta(le=60.0),
-                        doc("a track that starts outside every entry this soon after a lost one "
-                            "(entry seen, no exit) ended, where it was heading, continues it "
-                            "(a track broken by occlusion keeps its movement; at most "
-                            "track_end_s; 0 = off)")] = 2.0
+                        doc("a track broken in two keeps one movement: a track that ended "
+                            "without an exit (seen in an entry) is joined to one that began "
+                            "outside every entry at most this long after it ended and reached an "
+                            "exit, if the gap fits the two speeds (one to one, Hungarian; s; 0 = "
+                            "off)")] = 4.0
     stitch_m: Annotated[NonNeg, Meta(le=50.0),
-                        doc("how far from the lost track's predicted position the new one may "
-                            "start (m; + 2 m per second of the gap)")] = 5.0
+                        doc("how far the tail's first position may be from where the mean of the "
+                            "two speeds puts it (m; + 1 m per second of the gap)")] = 5.0
     extrapolate_s: Annotated[NonNeg, Meta(le=10.0),
                              doc("a track first seen just past an entry (or last seen just short "
                                  "of an exit), moving along that approach, counts from (to) it if "

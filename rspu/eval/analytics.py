@@ -28,6 +28,7 @@ from ..analytics.engine import Analytics
 from ..analytics.vehicles import Vehicles, from_batch, from_gt
 from ..config import Config
 from ..messages import from_json
+from .count_breakdown import Matcher, breakdown, format_breakdown
 from .inputs import EvalError
 
 
@@ -130,11 +131,13 @@ def evaluate(cfg: Config, gt: dict[int, list[dict]], hyp: dict[int, object], fps
     calls_t = np.zeros((len(seqs), len(zones)), bool)
     calls_h = np.zeros_like(calls_t)
     q_err_n, q_err_m, q_true_n = [], [], []
+    matcher = Matcher()
     for k, s in enumerate(seqs):
         t = s / fps
         vt = Vehicles(from_gt(seen(gt[s])))
         b = hyp.get(s)
         vh = Vehicles(from_batch(b) if b is not None else [])
+        matcher.add(t, vt.xy, vt.ids, vh)
         et, eh = a_true.update(t, vt), a_hyp.update(t, vh)
         for j, z in enumerate(zones):
             calls_t[k, j] = a_true.presence.calls[z].call
@@ -173,6 +176,7 @@ def evaluate(cfg: Config, gt: dict[int, list[dict]], hyp: dict[int, object], fps
               "true_mean_vehicles": round(float(np.mean(q_true_n)), 2) if q_true_n else None,
               "true_max_vehicles": int(max(q_true_n)) if q_true_n else 0}
     counts = count_scores(a_true, a_hyp)
+    counts["breakdown"] = breakdown(matcher, a_true.counter.log, a_hyp.counter.log)
     return {"layout_zones": zones, "frames": len(seqs), "presence": presence, "queues": queues,
             "counts": counts}
 
@@ -237,6 +241,8 @@ def format_analytics(r: dict) -> str:
                  f"{'-' if acc is None else f'{acc:.1%}'} (by class "
                  f"{'-' if c['overall_accuracy_by_class'] is None else format(c['overall_accuracy_by_class'], '.1%')}"
                  f"); incomplete true {c['incomplete_true']}, tracks {c['incomplete_tracks']}")
+    if "breakdown" in c:
+        lines.append(format_breakdown(c["breakdown"]))
     for mv, m in sorted(c["per_movement"].items()):
         a = "-" if m["accuracy"] is None else f"{m['accuracy']:.0%}"
         lines.append(f"    {mv:<8} {m['turn']:<8} true {m['true']:>4} counted {m['counted']:>4} "
