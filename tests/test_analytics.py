@@ -8,6 +8,7 @@ import io
 import json
 import tomllib
 
+import numpy as np
 import pytest
 
 from rspu import config
@@ -438,3 +439,71 @@ def test_counts_a_uturn_only_through_the_intersection():
     b = an.finish()[0]
     assert b.movements == {"S->S": {"light": 1}} and b.incomplete == 1
     assert an.layout.movement("S", "S") == "uturn"
+
+
+def _path(vid, x0, y0, vx, vy, t0, t1, dt=0.1):
+    """A vehicle at constant velocity, one batch per dt in [t0, t1]."""
+    import math
+
+    hd = math.degrees(math.atan2(vx, vy)) % 360.0
+    sp = math.hypot(vx, vy)
+    n = int(round((t1 - t0) / dt))
+    return [(t0 + k * dt, car(vid, x0 + vx * k * dt, y0 + vy * k * dt, hd, sp)) for k in range(n + 1)]
+
+
+def test_counts_join_tracks_broken_across_the_box_one_to_one():
+    # two vehicles lost as they reach the box (S at y = -12, W at x = -12) and picked up 2.6 s
+    # later in the N and E exits under new ids: each counted once with its movement (the gap is
+    # longer than a tracker coasts; the old rule joined only within 2 s)
+    cfg = cfg_with(bin_s=60, track_end_s=2.0, stitch_s=4.0)
+    an = Analytics.from_config(cfg)
+    an.counter.log = []
+    s_head = _path(1, 2.0, -38.0, 0.0, 10.0, 5.0, 7.6)       # S entry .. y = -12
+    s_tail = _path(2, 2.0, 14.0, 0.0, 10.0, 10.2, 12.6)      # N exit from y = 14
+    w_head = _path(3, -38.0, -2.0, 10.0, 0.0, 5.1, 7.7)      # W entry .. x = -12
+    w_tail = _path(4, 14.0, -2.0, 10.0, 0.0, 10.3, 12.7)     # E exit from x = 14
+    for t, vs in merge(s_head, s_tail, w_head, w_tail):
+        an.update(t, vs)
+    bins = an.finish()
+    assert bins[0].movements == {"S->N": {"light": 1}, "W->E": {"light": 1}}
+    assert bins[0].incomplete == 0
+    assert sorted((h, t) for h, t, _ in an.counter.joins) == [(1, 2), (3, 4)]
+    # without joining: four incomplete fragments
+    an = Analytics.from_config(cfg_with(bin_s=60, track_end_s=2.0, stitch_s=0.0))
+    for t, vs in merge(s_head, s_tail, w_head, w_tail):
+        an.update(t, vs)
+    b = an.finish()[0]
+    assert b.movements == {} and b.incomplete == 4
+
+
+def test_counts_do_not_join_unrelated_fragments():
+    cfg = cfg_with(bin_s=60, track_end_s=2.0, stitch_s=4.0)
+    an = Analytics.from_config(cfg)
+    # a vehicle that stopped at S's stop bar and was lost there ...
+    stopped = [(t, car(1, 2.0, -12.0, 0.0, 0.0)) for t in np.arange(5.0, 8.0, 0.1)]
+    # ... is not the one first seen 1 s later 30 m away in N's exit at 12 m/s (it could not
+    # have got there), nor one leaving by its own approach (S's exit, heading south)
+    far = _path(2, 2.0, 18.0, 0.0, 12.0, 8.9, 10.5)
+    back = _path(3, -2.0, -14.0, 0.0, -10.0, 8.5, 10.5)
+    for t, vs in merge(stopped, far, back):
+        an.update(t, vs)
+    b = an.finish()[0]
+    assert b.movements == {} and b.incomplete == 3
+    assert an.counter.joins == []
+
+
+def test_counts_a_queued_vehicle_picked_up_again_is_counted_once():
+    # a vehicle waiting at S's stop bar loses its track (id 1) and is picked up on the spot by
+    # id 2, which drives on to N: one count, the first fragment not left open for a tail
+    cfg = cfg_with(bin_s=60, track_end_s=2.0, stitch_s=4.0)
+    an = Analytics.from_config(cfg)
+    wait1 = _path(1, 2.0, -30.0, 0.0, 10.0, 0.0, 1.6) + \
+        [(t, car(1, 2.0, -14.0, 0.0, 0.0)) for t in np.arange(1.7, 5.0, 0.1)]
+    wait2 = [(t, car(2, 2.0, -14.2, 0.0, 0.0)) for t in np.arange(6.0, 9.0, 0.1)] + \
+        _path(2, 2.0, -14.2, 0.0, 10.0, 9.0, 14.0)
+    # a false track in N's exit where id 1 could have got to by then: not its tail
+    tail = _path(3, 2.0, 10.5, 0.0, 10.0, 8.8, 10.5)
+    for t, vs in merge(wait1, wait2, tail):
+        an.update(t, vs)
+    b = an.finish()[0]
+    assert b.movements == {"S->N": {"light": 1}}

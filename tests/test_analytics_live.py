@@ -212,3 +212,58 @@ def test_counts_survive_a_kill_mid_bin(tmp_path: Path) -> None:
     rows = (tmp_path / "c.csv").read_text().splitlines()
     assert rows[0].startswith("Interval Start,W Left light")
     assert sum(int(x) for x in rows[1].split(",")[1:]) >= before
+
+
+def test_live_unit_publishes_a_joined_movement_once(tmp_path: Path) -> None:
+    """The live unit's analytics (rspu.service.analytics, what `rspu run` feeds each batch) on a
+    vehicle whose track broke in the box: a real Zenoh subscriber receives one S->N count, in
+    the bin of its exit, and `rspu counts` on the same batches gives the same bin."""
+    from rspu.messages import TrackBatch, TrackObject
+    from rspu.service.analytics import LiveAnalytics
+    from rspu.service.metrics import Metrics
+    from tests.test_analytics import APPROACHES, SITE, ZONES, _path, merge
+
+    raw = SITE | {"approaches": APPROACHES, "zones": ZONES,
+                  "analytics": {"bin_s": 60, "track_end_s": 2.0, "stitch_s": 4.0,
+                                "failsafe_after_s": 0.0}}
+    cfg = config.from_dict(raw)
+    t0 = 1_800_000_000.0  # UTC s, a multiple of 60: the bin [t0, t0 + 60)
+    head = _path(1, 2.0, -38.0, 0.0, 10.0, t0 + 5.0, t0 + 7.6)   # S entry .. y = -12, lost
+    tail = _path(2, 2.0, 14.0, 0.0, 10.0, t0 + 10.2, t0 + 12.6)  # N exit, a new id
+    batches = []
+    for k, (t, vs) in enumerate(merge(head, tail)):
+        objs = [TrackObject(track_id=v.id, lat=0.0, lon=0.0, x_m=v.x, y_m=v.y,
+                            speed_mps=v.speed_mps, heading_deg=v.heading_deg, length_m=4.5,
+                            width_m=1.8, stopped=False, age_s=0.0, pos_sigma_m=0.3,
+                            bbox_px=[0, 0, 1, 1]) for v in vs]
+        batches.append(TrackBatch(site="t", seq=k, capture_ns=int(round(t * 1e9)),
+                                  publish_ns=int(round(t * 1e9)), objects=objs))
+    port = free_port()
+    with zenoh.open(zconf("peer", listen=[f"tcp/127.0.0.1:{port}"])) as pub_s, \
+            zenoh.open(zconf("peer", connect=[f"tcp/127.0.0.1:{port}"])) as sub_s:
+        rec = Recorder(sub_s, "t")
+        live = LiveAnalytics(cfg, Metrics(), str(tmp_path / "state"))
+        live.start(pub_s)
+        time.sleep(0.5)  # the subscriber's declaration reaches the publisher
+        for b in batches:
+            live.on_batch(b)
+        # counted as soon as the tail ended (track_end_s later), before its bin closes
+        live.tick(t0 + 12.6 + 2.1)
+        assert live.engine.counter.current().movements == {"S->N": {"light": 1}}
+        for now in (t0 + 30.0, t0 + 63.0, t0 + 125.0):
+            live.tick(now)
+        assert wait_for(lambda: len(rec.bins) >= 2, 10), rec.bins
+        live.close()
+    first = [b for b in rec.bins if b.start_ns == int(t0 * 1e9)]
+    assert len(first) == 1 and first[0].movements == {"S->N": {"light": 1}}, rec.bins
+    assert all(not b.movements for b in rec.bins if b.start_ns != int(t0 * 1e9)), rec.bins
+    # the recorded batches through `rspu counts` (the same engine): the same bin
+    (tmp_path / "rec.jsonl").write_bytes(b"".join(to_json(b) + b"\n" for b in batches))
+    (tmp_path / "site.toml").write_text(config.dumps_toml(raw))
+    r = subprocess.run([sys.executable, "-m", "rspu", "counts", "--config",
+                        str(tmp_path / "site.toml"), "--tracks", str(tmp_path / "rec.jsonl"),
+                        "--json", str(tmp_path / "c.json")], capture_output=True, text=True,
+                       cwd=REPO)
+    assert r.returncode == 0, r.stderr
+    off = json.loads((tmp_path / "c.json").read_text())["bins"]
+    assert [b["movements"] for b in off if b["movements"]] == [{"S->N": {"light": 1}}], off

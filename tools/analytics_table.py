@@ -2,7 +2,8 @@
 
     python tools/analytics_table.py NAME=EVAL.json ...
 
-(each EVAL.json from `rspu eval --gt SCENE --tracks T --analytics --bin-s 60 --json EVAL.json`)."""
+(each EVAL.json from `rspu eval --gt SCENE --tracks T --analytics --bin-s 60 --json EVAL.json`;
+the last column is its count breakdown, rspu.eval.count_breakdown)."""
 
 from __future__ import annotations
 
@@ -22,13 +23,20 @@ def row(name: str, path: str) -> str:
              f"{q['vehicles']['p90']} ({q['metres']['p90']} m), n={q['samples']}",
              f"{'-' if acc is None else format(acc, '.1%')} ({c['counted_vehicles']}/{c['true_vehicles']})",
              f"{'-' if worst is None else format(worst, '.0%')} ({len(mv)} mvts >= 3 veh)"]
+    b = c.get("breakdown")
+    if b:
+        cells.append(f"{b['right']} / {b['wrong']} / {b['fragmented']} / "
+                     f"{b['one_track_no_entry'] + b['one_track_no_exit']} / {b['never_tracked']}"
+                     f"; +{sum(b['extra'].values())}")
     return "| " + " | ".join(cells) + " |"
 
 
 if __name__ == "__main__":
     print("| scene, tracks | presence agreement | missed/false calls | on/off delay p90 (s) | "
-          "queue error p90 vehicles (m) | counts overall (counted/true) | worst movement |")
-    print("|---|---|---|---|---|---|---|")
+          "queue error p90 vehicles (m) | counts overall (counted/true) | worst movement | "
+          "true movements: right / wrong / fragmented / one track, an end missing / never "
+          "tracked; + extra counts |")
+    print("|---|---|---|---|---|---|---|---|")
     for arg in sys.argv[1:]:
         name, _, path = arg.partition("=")
         print(row(name, path))

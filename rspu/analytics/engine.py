@@ -16,7 +16,7 @@ from ..config import AnalyticsConfig, Config
 from .counts import Bin, MovementCounter
 from .layout import Layout
 from .presence import Change, Presence
-from .queues import LaneQueue, queues
+from .queues import Held, LaneQueue, queues
 from .vehicles import Vehicle, Vehicles
 
 
@@ -33,6 +33,7 @@ class Analytics:
         self.layout, self.acfg = layout, acfg
         self.presence = Presence(layout.zones, acfg)
         self.counter = MovementCounter(layout, acfg)
+        self.held = Held(acfg)
         self._next_queue = -math.inf
         self.last_queues: list[LaneQueue] = []
         self.last_batch_t = -math.inf
@@ -51,8 +52,9 @@ class Analytics:
         ev = Events()
         self.last_batch_t = t
         ev.changes = self.presence.update(t, vehicles)
+        queued = self.held.update(t, vehicles)
         if t >= self._next_queue:
-            self.last_queues = ev.queues = queues(self.layout.lanes, vehicles, self.acfg)
+            self.last_queues = ev.queues = queues(self.layout.lanes, queued, self.acfg)
             ev.queue_t = t
             self._next_queue = math.floor(t) + 1.0
         ev.bins = self.counter.update(t, vehicles)

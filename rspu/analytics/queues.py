@@ -13,9 +13,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+import math
+
 from ..config import AnalyticsConfig
 from .layout import Lane
-from .vehicles import Vehicles
+from .vehicles import Vehicle, Vehicles
 
 OVERRUN_M = 3.0  # a vehicle a little past the stop line still heads its lane's queue
 
@@ -59,3 +61,42 @@ def by_approach(qs: list[LaneQueue]) -> dict[str, dict]:
         a["vehicles"] += q.vehicles
         a["length_m"] = max(a["length_m"], q.length_m)
     return out
+
+
+class Held:
+    """Stopped vehicles whose track was lost keep their place in the queue for a while.
+
+    Why: a vehicle waiting at a red light is the one a detector loses most (it merges into its
+    neighbours, the background model starts to absorb it) and a queue is a chain, so one lost
+    vehicle cuts off every one behind it. A vehicle last seen stopped (at most
+    ``queue_speed_mps``) is held at its last position for ``queue_hold_s``, until a track is
+    seen within ``SAME_SPOT_M`` of it (picked up again, or the spot is driven through: the queue
+    moved)."""
+
+    SAME_SPOT_M = 3.0
+
+    def __init__(self, acfg: AnalyticsConfig) -> None:
+        self.hold_s = float(acfg.queue_hold_s)
+        self.speed = float(acfg.queue_speed_mps)
+        self.last: dict[int, tuple[float, Vehicle]] = {}  # id -> (last seen, as seen)
+        self.held: dict[int, tuple[float, Vehicle]] = {}
+
+    def update(self, t: float, vehicles: Vehicles) -> Vehicles:
+        """This batch's vehicles plus the held ones (for the queue only)."""
+        if self.hold_s <= 0:
+            return vehicles
+        seen = {int(v.id): v for v in vehicles.list}
+        for vid, (ts, v) in self.last.items():  # lost since the previous batch
+            if vid not in seen and v.speed_mps <= self.speed:
+                self.held[vid] = (ts, v)
+        self.last = {vid: (t, v) for vid, v in seen.items()}
+        xy = vehicles.xy
+        for vid in list(self.held):
+            ts, v = self.held[vid]
+            near = len(xy) and float(np.min(np.hypot(xy[:, 0] - v.x, xy[:, 1] - v.y))) <= \
+                self.SAME_SPOT_M
+            if vid in seen or t - ts > self.hold_s or near or not math.isfinite(v.x):
+                del self.held[vid]
+        if not self.held:
+            return vehicles
+        return Vehicles(vehicles.list + [v for _, v in self.held.values()])

@@ -87,6 +87,10 @@ class AnalyticsConfig(Section):
                                "its first vehicle (m)")] = 8.0
     queue_max_m: Annotated[Annotated[float, Meta(gt=0.0, le=1000.0)],
                            doc("how far back from the stop bar a queue is followed (m)")] = 120.0
+    queue_hold_s: Annotated[NonNeg, Meta(le=600.0),
+                            doc("a vehicle whose track was lost while stopped keeps its place in "
+                                "the queue this long, until a track is seen on its spot (s; 0 = "
+                                "off)")] = 30.0
     track_end_s: Annotated[Annotated[float, Meta(gt=0.0, le=600.0)],
                            doc("a track not seen for this long is finished and counted (s)")] = 3.0
     stitch_s: Annotated[NonNeg, Meta(le=60.0),

@@ -127,6 +127,7 @@ def evaluate(cfg: Config, gt: dict[int, list[dict]], hyp: dict[int, object], fps
 
     a_true, a_hyp = Analytics.from_config(cfg), Analytics.from_config(cfg)
     a_true.counter.log, a_hyp.counter.log = [], []
+    a_true.held.hold_s = 0.0  # the truth loses no vehicle: nothing to hold in its queues
     zones = [z.name for z in a_true.layout.zones]
     calls_t = np.zeros((len(seqs), len(zones)), bool)
     calls_h = np.zeros_like(calls_t)
