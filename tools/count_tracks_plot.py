@@ -62,16 +62,18 @@ for apr in layout.approaches:
         ax.fill([q[0] for q in p], [q[1] for q in p], color=col, alpha=0.18)
         ax.plot([q[0] for q in p], [q[1] for q in p], color=col, lw=1)
     c = apr.entry.centroid
-    ax.text(c[0], c[1], apr.name, fontsize=14, weight="bold")
+    ax.text(c[0], c[1], apr.name, fontsize=14, weight="bold", clip_on=True)
 for pts in paths_t.values():
     ax.plot([p[0] for p in pts], [p[1] for p in pts], color="0.75", lw=3, zorder=1)
 colour = {"counted": "tab:green", "joined": "tab:orange", "lost": "tab:red"}
 for tid, pts in paths_h.items():
+    if len(pts) < 3:  # a flicker: never counted either way
+        continue
     col = colour.get(fate.get(tid, "lost"), "tab:red")
     ax.plot([p[0] for p in pts], [p[1] for p in pts], color=col, lw=1.2, zorder=2)
     ax.plot(*pts[0], "o", color=col, ms=4, zorder=3)
     ax.plot(*pts[-1], "x", color=col, ms=6, zorder=3)
-    ax.text(pts[-1][0] + 0.4, pts[-1][1] + 0.4, str(tid), fontsize=6, color=col)
+    ax.text(pts[-1][0] + 0.4, pts[-1][1] + 0.4, str(tid), fontsize=6, color=col, clip_on=True)
 e = a.extent
 ax.set_xlim(-e, e)
 ax.set_ylim(-e, e)

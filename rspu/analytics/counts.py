@@ -46,6 +46,7 @@ from .layout import Layout
 from .vehicles import Vehicles, length_class
 
 OVERLAP_S = 1.0  # a tail may begin this long before its head's last sighting (coasting)
+MAX_TURN_COS = math.cos(math.radians(120.0))  # a head and its tail differ by at most a turn
 STOPPED_MPS, SAME_SPOT_M = 1.0, 3.0  # a stopped head picked up again in its lane: within this
 SPEED_TOL_MPS = 1.0  # a broken track's gap: distance = mean of the two speeds x gap, give or
 #                    take stitch_m + this x gap (speed estimates at a track's ends are rough)
@@ -226,6 +227,14 @@ class MovementCounter:
         tol = self.stitch_m + SPEED_TOL_MPS * g
         if err > tol:
             return math.inf
+        vt = (tl.last[2], tl.last[3]) if math.hypot(tl.last[2], tl.last[3]) > v_tail - 1e-9 \
+            else (tvx, tvy)
+        if math.hypot(hvx, hvy) >= 1.0 and math.hypot(*vt) >= 1.0:  # a turn, not a reversal
+            cosang = (hvx * vt[0] + hvy * vt[1]) / (math.hypot(hvx, hvy) * math.hypot(*vt))
+            if cosang < MAX_TURN_COS:
+                return math.inf
+        if d > self.stitch_m and (tx - hx) * vt[0] + (ty - hy) * vt[1] < 0.0:
+            return math.inf  # the tail drives back towards where the head was lost
         if d > self.stitch_m:  # ahead: into the intersection from the head's approach, or on
             b = math.radians(self.layout.by_name[hd.entry].bearing_in)
             if (tx - hx) * math.sin(b) + (ty - hy) * math.cos(b) < 0.0:
