@@ -249,8 +249,9 @@ class MovementCounter:
         heads = [tr for tr in self.tracks.values() if tr.pending]
         if not heads or not finishing:
             return
+        done = {id(tr) for tr in finishing}
         tails = finishing + [tr for tr in self.tracks.values()
-                             if not tr.pending and self._is_tail(tr) and tr not in finishing]
+                             if not tr.pending and self._is_tail(tr) and id(tr) not in done]
         cost = np.array([[self._join_cost(h, tl) for tl in tails] for h in heads])
         ok = np.isfinite(cost)
         if not ok[:, :len(finishing)].any():
