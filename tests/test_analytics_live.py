@@ -140,8 +140,10 @@ def test_zone_calls_and_counts_live_equal_rspu_counts(tmp_path: Path) -> None:
                        capture_output=True, text=True, cwd=REPO)
     assert r.returncode == 0, r.stderr
     off = {b["start_s"]: b["movements"] for b in json.loads((tmp_path / "c.json").read_text())["bins"]}
+    # the unit also publishes the empty bins from its own start, before the recorder's first batch;
+    # an empty bin and a bin not written count the same (no vehicle): every counted bin must agree
     for start, mv in live.items():
-        assert off.get(start) == mv, (start, mv, off.get(start))
+        assert off.get(start, {}) == mv, (start, mv, off.get(start))
 
 
 def _stored_counts(state_dir: Path) -> int:

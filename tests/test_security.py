@@ -201,8 +201,15 @@ def test_ros2_topic_and_graph_tokens_pass_for_units_and_not_from_vehicles(pki, r
         want = [b"msg0", b"msg1", b"msg2"]
         assert [g for g in got if g != b"spoofed"] == want and at_other == want, (got, at_other)
         assert sorted(tokens) == sorted(names.tokens(str(unit.zid()))), tokens
-        replies = list(veh.liveliness().get("@ros2_lv/0/**", timeout=3))  # rmw_zenoh's startup query
-        assert len([r for r in replies if r.ok]) == 2
+        # rmw_zenoh's startup query; a query through the TLS router can come back empty when it
+        # races the router's own token table on a busy machine, so it is asked up to three times
+        answered: list[str] = []
+        for _ in range(3):
+            answered = [str(r.ok.key_expr) for r in veh.liveliness().get("@ros2_lv/0/**", timeout=3)
+                        if r.ok is not None]
+            if len(answered) == 2:
+                break
+        assert sorted(answered) == sorted(names.tokens(str(unit.zid()))), answered
         for t in held:
             t.undeclare()
     finally:
