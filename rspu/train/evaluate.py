@@ -17,22 +17,11 @@ import numpy as np
 from ..detector import channels
 from ..detector.decode import decode, decode_votes
 from ..detector.layout import (CLASSES, OUT_BODY, OUT_HEAT, OUT_OFF, OUT_VOTE, STRIDE)
-from .samples import MIN_VISIBLE_PX, SimFrame
+from .samples import MIN_VISIBLE_PX, SimFrame, match_centres
 from .targets import make_targets
 
 BANDS_M = (0, 10, 20, 30, 40, 50, 60)
 ORACLES = ("none", "peaks", "offsets", "peaks+offsets", "votes", "peaks+votes")
-
-
-def _match(gt_xy: np.ndarray, det_xy: np.ndarray, gate: float):
-    from scipy.optimize import linear_sum_assignment
-
-    if not len(gt_xy) or not len(det_xy):
-        return np.zeros(0, int), np.zeros(0, int), np.zeros(0)
-    d = np.hypot(gt_xy[:, None, 0] - det_xy[None, :, 0], gt_xy[:, None, 1] - det_xy[None, :, 1])
-    r, c = linear_sum_assignment(np.where(d <= gate, d, 1e6))
-    ok = d[r, c] <= gate
-    return r[ok], c[ok], d[r[ok], c[ok]]
 
 
 def frame_input(fr: SimFrame, size: int, cell_m: float, in_ch: int,
@@ -123,9 +112,9 @@ def score(infer, frames: list[SimFrame], size: int, cell_m: float, in_ch: int,
         g = o[care]
         n_gt += len(g)
         for gate in gates:
-            gi, di, dd = _match(g[:, :2], det, gate)
+            gi, di, dd = match_centres(g[:, :2], det, gate)
             left = np.setdiff1d(np.arange(len(det)), di)
-            _, dj, _ = _match(o[dont][:, :2], det[left], gate)
+            _, dj, _ = match_centres(o[dont][:, :2], det[left], gate)
             rest = np.setdiff1d(left, left[dj])  # neither a vehicle that counts nor don't-care
             fp[gate] += int(np.sum(np.hypot(det[rest, 0], det[rest, 1]) <= range_m))
             tp[gate] += len(gi)
