@@ -42,8 +42,10 @@ MAX_SITE = MAX_CN - len(UNIT_CN_PREFIX)
 UNIT_DATA = ["put", "delete", "declare_queryable", "reply", "liveliness_token"]
 UNIT_GRAPH = ["liveliness_token"]
 # what the router passes to a unit: others' subscriptions (a declared publisher sends only while
-# it knows a matching subscriber) and queries for its queryables (status, the latest tracks)
-UNIT_HEARS = ["declare_subscriber", "query"]
+# it knows a matching subscriber), queries for its queryables (status, the latest tracks) and
+# liveliness queries for its own tokens (a late vehicle's startup query may be routed to it;
+# denied, Zenoh ends the vehicle's query with no reply at all)
+UNIT_HEARS = ["declare_subscriber", "query", "liveliness_query"]
 VEHICLE_ASKS = ["declare_subscriber", "query", "declare_liveliness_subscriber", "liveliness_query"]
 # what a vehicle receives; the queryables let a vehicle's own router route its queries to units
 VEHICLE_RECEIVES = ["put", "delete", "reply", "liveliness_token", "declare_queryable"]
